@@ -1,0 +1,50 @@
+"""twin bench NAME [SCENARIO] [--json]: the benchmarks behind the figures in the docs."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+from twin.commands.common import add_cache_arg, emit_json, emit_table, open_scenario
+from twin.errors import TwinError
+
+# name -> module with run(scenario, **options) -> dict
+BENCHES = {
+    "build": "twin.bench.build",
+    "store": "twin.bench.store",
+    "los": "twin.bench.los",
+    "verify": "twin.bench.verify",
+    "step": "twin.bench.step",
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="run a benchmark: " + ", ".join(BENCHES))
+    p.add_argument("name", help="which benchmark: " + ", ".join(BENCHES))
+    p.add_argument("scenario", nargs="?", default="manhattan")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
+    p.add_argument("--seed", type=int, default=0)
+    add_cache_arg(p)
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.name not in BENCHES:
+        raise TwinError(f"unknown benchmark {args.name!r}; choose one of {', '.join(BENCHES)}")
+    try:
+        mod = importlib.import_module(BENCHES[args.name])
+    except ModuleNotFoundError as e:
+        if e.name and BENCHES[args.name].startswith(e.name):
+            raise TwinError(f"benchmark {args.name!r} is not part of this build") from None
+        raise
+    if getattr(mod, "NEEDS_SCENARIO", True):
+        scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
+    else:
+        scn = args.scenario
+    result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir)
+    if args.json:
+        emit_json(result)
+    else:
+        emit_table({k: v for k, v in result.items() if not isinstance(v, (list, dict))})
+    return 0

@@ -1,0 +1,56 @@
+"""Helpers shared by the command modules: scenario loading with a progress bar, output."""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+from twin.config import load_config
+from twin.scenario import Scenario, build_bundle, resolve
+
+
+def add_cache_arg(p: Any) -> None:
+    p.add_argument("--cache-dir", default=None, help="bundle cache (default $TWIN_CACHE_DIR or ~/.cache/twin)")
+
+
+def open_scenario(name: str, cache: str | None, *, force: bool = False, quiet: bool = False) -> tuple[Scenario, bool]:
+    """Load (building when needed, with a progress bar on a terminal) a scenario."""
+    cfg = load_config(resolve(name))
+    show = not quiet and sys.stderr.isatty()
+    if show:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
+                      transient=True) as bar:
+            task = bar.add_task(f"building {cfg.name}", total=1.0)
+
+            def say(stage: str, frac: float) -> None:
+                bar.update(task, completed=frac, description=f"building {cfg.name}: {stage}")
+
+            folder, built = build_bundle(cfg, cache=cache, force=force, progress=say)
+    else:
+        folder, built = build_bundle(cfg, cache=cache, force=force)
+    return Scenario(cfg, folder), built
+
+
+def emit_json(obj: Any) -> None:
+    print(json.dumps(obj, indent=None, default=_default))
+
+
+def _default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def emit_table(rows: dict[str, Any]) -> None:
+    width = max((len(k) for k in rows), default=0)
+    for k, v in rows.items():
+        if isinstance(v, float):
+            v = f"{v:.4g}"
+        print(f"{k:<{width}}  {v}")

@@ -1,0 +1,296 @@
+"""Typed, validated scenario configuration read from TOML.
+
+Every field carries its unit in its name or metadata and a valid range. A bad value fails when
+the file is read, naming the key, the value and the allowed range. Unknown keys are errors:
+a config never silently drops what the user wrote.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from twin.errors import TwinError
+
+
+def _f(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
+       lo_open: bool = False, choices: tuple | None = None) -> Any:
+    """A config field with its documentation and validity range."""
+    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """How the road network is made (netgenerate) or read (an existing .net.xml)."""
+
+    source: str = _f("grid", "grid | spider | random | file", choices=("grid", "spider", "random", "file"))
+    file: str = _f("", "path to a .net.xml when source = 'file' (relative to the scenario file)")
+    width_m: float = _f(1500.0, "grid extent in x [m]", lo=0.0, lo_open=True)
+    height_m: float = _f(1500.0, "grid extent in y [m]", lo=0.0, lo_open=True)
+    blocks_x: int = _f(8, "number of blocks along x (grid: junctions = blocks + 1)", lo=1, hi=200)
+    blocks_y: int = _f(8, "number of blocks along y", lo=1, hi=200)
+    lanes: int = _f(2, "car lanes per direction", lo=1, hi=6)
+    speed_mps: float = _f(13.89, "road speed limit [m/s]", lo=0.0, lo_open=True, hi=70.0)
+    spider_arms: int = _f(8, "spider: number of arms", lo=3, hi=64)
+    spider_circles: int = _f(6, "spider: number of circles", lo=1, hi=64)
+    random_iterations: int = _f(60, "random: netgenerate --rand.iterations", lo=1, hi=10000)
+
+
+@dataclass(frozen=True)
+class BuildingsConfig:
+    """City blocks between the roads, shrunk by a setback, split into lots and extruded."""
+
+    setback_m: float = _f(6.0, "distance from the block edge (road + sidewalk) to the facade [m]", lo=0.0, hi=100.0)
+    lots_x: int = _f(2, "lots per block along x", lo=1, hi=20)
+    lots_y: int = _f(2, "lots per block along y", lo=1, hi=20)
+    lot_gap_m: float = _f(8.0, "gap between neighbouring lots of one block [m]", lo=0.0, hi=100.0)
+    min_area_m2: float = _f(50.0, "footprints smaller than this are dropped [m^2]", lo=0.0)
+    height_min_m: float = _f(20.0, "lowest building [m]", lo=0.0, lo_open=True)
+    height_max_m: float = _f(80.0, "tallest building [m]", lo=0.0, lo_open=True)
+    height_distribution: str = _f("uniform", "uniform | lognormal (clipped to [min, max])",
+                                  choices=("uniform", "lognormal"))
+    keep_fraction: float = _f(1.0, "share of lots that get a building (the rest stay open) [0-1]", lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class DemandConfig:
+    """SUMO demand: pedestrian and vehicle trips, generated from the seed."""
+
+    duration_s: float = _f(1800.0, "recorded traffic duration [s]", lo=0.0, lo_open=True, hi=86400.0)
+    warmup_s: float = _f(300.0, "simulated before recording so that the streets are full [s]", lo=0.0, hi=86400.0)
+    step_s: float = _f(1.0, "SUMO step length = trajectory sample period [s]", lo=0.0, lo_open=True, hi=10.0)
+    pedestrian_period_s: float = _f(0.6, "one new pedestrian trip every this many seconds [s]", lo=0.0, lo_open=True)
+    vehicle_period_s: float = _f(1.5, "one new vehicle trip every this many seconds [s]", lo=0.0, lo_open=True)
+    min_trip_m: float = _f(300.0, "shortest straight-line trip [m]", lo=0.0)
+    pedestrians: bool = _f(True, "generate pedestrian trips")
+    vehicles: bool = _f(True, "generate vehicle trips")
+
+
+@dataclass(frozen=True)
+class UsersConfig:
+    """Which SUMO users are served, and in which class (they keep it for life)."""
+
+    urllc: int = _f(30, "URLLC users kept present at every decision step", lo=0, hi=100000)
+    embb: int = _f(200, "eMBB users kept present at every decision step", lo=0, hi=100000)
+    urllc_kinds: list = _f(["pedestrian", "vehicle"], "kinds eligible for URLLC")
+    embb_kinds: list = _f(["pedestrian", "vehicle"], "kinds eligible for eMBB")
+    min_presence_s: float = _f(20.0, "a user must stay at least this long to be picked [s]", lo=0.0)
+
+
+@dataclass(frozen=True)
+class UavsConfig:
+    """The UAV fleet."""
+
+    count: int = _f(5, "number of UAVs", lo=1, hi=1000)
+    altitude_min_m: float = _f(22.0, "lowest flight altitude h_min [m]", lo=0.0, lo_open=True)
+    altitude_max_m: float = _f(150.0, "highest flight altitude h_max [m]", lo=0.0, lo_open=True)
+    max_speed_mps: float = _f(30.0, "maximum UAV speed v_max [m/s]", lo=0.0, lo_open=True, hi=200.0)
+    decision_interval_s: float = _f(10.0, "decision interval Delta t [s]", lo=0.0, lo_open=True, hi=3600.0)
+
+
+@dataclass(frozen=True)
+class RadioConfig:
+    """Channel constants (the paper's Simulation Parameters table where it gives them)."""
+
+    carrier_ghz: float = _f(73.0, "carrier frequency [GHz]", lo=0.0, lo_open=True)
+    tx_power_dbm: float = _f(30.0, "UAV transmit power P_i [dBm]", lo=-50.0, hi=60.0)
+    tx_gain_dbi: float = _f(10.0, "UAV antenna gain G_i [dBi]", lo=-20.0, hi=60.0)
+    rx_gain_dbi: float = _f(0.0, "user antenna gain G_j [dBi]", lo=-20.0, hi=60.0)
+    bandwidth_mhz: float = _f(100.0, "bandwidth per UAV, shared equally among its users [MHz]", lo=0.0, lo_open=True)
+    noise_figure_db: float = _f(7.0, "receiver noise figure [dB]", lo=0.0, hi=30.0)
+    noise_psd_dbm_hz: float = _f(-174.0, "thermal noise density [dBm/Hz]", lo=-200.0, hi=-100.0)
+    los_alpha_db: float = _f(69.8, "LoS path-loss intercept alpha [dB]", lo=0.0)
+    los_beta: float = _f(2.0, "LoS path-loss exponent beta", lo=0.0, lo_open=True)
+    los_sigma_db: float = _f(3.1, "LoS shadowing std [dB]", lo=0.0)
+    nlos_alpha_db: float = _f(86.6, "NLoS path-loss intercept [dB]", lo=0.0)
+    nlos_beta: float = _f(2.45, "NLoS path-loss exponent", lo=0.0, lo_open=True)
+    nlos_sigma_db: float = _f(8.0, "NLoS shadowing std [dB]", lo=0.0)
+    rician_k: float = _f(2.0, "Rician K factor under LoS (linear)", lo=0.0)
+    range_m: float = _f(300.0, "UAV communication range [m]", lo=0.0, lo_open=True)
+    user_height_m: float = _f(1.5, "antenna height of ground users [m]", lo=0.0, hi=10.0)
+    shadowing: bool = _f(True, "draw log-normal shadowing")
+    fading: bool = _f(True, "draw small-scale fading")
+
+
+@dataclass(frozen=True)
+class CoverageConfig:
+    """Coverage verification (Algorithm 1)."""
+
+    epsilon: float = _f(0.01, "Q_u = 1 when the estimated P_f < epsilon", lo=0.0, lo_open=True, hi=1.0)
+    alpha: float = _f(0.6, "defensive-mixture weight of the prediction, in [0, 1)", lo=0.0, hi=0.999999)
+    samples: int = _f(100, "LoS samples per user and decision step N", lo=1, hi=10_000_000)
+    history: int = _f(8, "velocity samples fed to the LSTM-MDN H", lo=1, hi=1000)
+    components: int = _f(3, "MDN mixture components K", lo=1, hi=64)
+    region: str = _f("disc", "disc (the paper's worst case) | street (disc within walkable/drivable area)",
+                     choices=("disc", "street"))
+    min_radius_m: float = _f(0.5, "mobility radius floor for users standing still [m]", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A whole scenario: one TOML file."""
+
+    name: str = _f("scenario", "scenario name")
+    seed: int = _f(0, "master seed: SUMO, demand, buildings and users all derive from it", lo=0, hi=2**31 - 1)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    buildings: BuildingsConfig = field(default_factory=BuildingsConfig)
+    demand: DemandConfig = field(default_factory=DemandConfig)
+    users: UsersConfig = field(default_factory=UsersConfig)
+    uavs: UavsConfig = field(default_factory=UavsConfig)
+    radio: RadioConfig = field(default_factory=RadioConfig)
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
+    source_dir: str = field(default="", metadata={"internal": True})
+
+    # ------------------------------------------------------------------ derived
+    def build_hash(self) -> str:
+        """Hash of what the bundle depends on (not the radio/coverage sections)."""
+        d = to_dict(self)
+        for k in ("radio", "coverage", "uavs", "name", "source_dir"):
+            d.pop(k, None)
+        if self.network.source == "file":
+            p = Path(self.source_dir) / self.network.file
+            d["network"]["file_sha"] = hashlib.sha256(p.read_bytes()).hexdigest() if p.exists() else ""
+        blob = json.dumps(d, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+SECTIONS = ("network", "buildings", "demand", "users", "uavs", "radio", "coverage")
+_KINDS = ("pedestrian", "vehicle")
+
+
+def to_dict(cfg: Any) -> dict:
+    """The config as plain TOML-able data (internal fields dropped)."""
+    out = {}
+    for f in dataclasses.fields(cfg):
+        if f.metadata.get("internal"):
+            continue
+        v = getattr(cfg, f.name)
+        out[f.name] = to_dict(v) if dataclasses.is_dataclass(v) else v
+    return out
+
+
+def _check_value(where: str, f: dataclasses.Field, value: Any, hint: type) -> Any:
+    origin = typing.get_origin(hint) or hint
+    if hint is bool or origin is bool:
+        if not isinstance(value, bool):
+            raise TwinError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is int or origin is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TwinError(f"{where}: expected an integer, got {value!r}")
+    elif hint is float or origin is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TwinError(f"{where}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise TwinError(f"{where}: expected a finite number, got {value!r}")
+    elif hint is str or origin is str:
+        if not isinstance(value, str):
+            raise TwinError(f"{where}: expected a string, got {value!r}")
+    elif origin is list:
+        if not isinstance(value, list):
+            raise TwinError(f"{where}: expected a list, got {value!r}")
+        bad = [v for v in value if v not in _KINDS]
+        if bad:
+            raise TwinError(f"{where}: unknown kind {bad[0]!r}; use any of {list(_KINDS)}")
+        return list(value)
+    m = f.metadata
+    if m.get("choices") and value not in m["choices"]:
+        raise TwinError(f"{where}: {value!r} is not one of {list(m['choices'])}")
+    lo, hi = m.get("lo"), m.get("hi")
+    if lo is not None and (value < lo or (m.get("lo_open") and value == lo)):
+        rel = ">" if m.get("lo_open") else ">="
+        rng = f"{rel} {lo}" + (f" and <= {hi}" if hi is not None else "")
+        raise TwinError(f"{where} = {value!r} is out of range: use a value {rng}")
+    if hi is not None and value > hi:
+        raise TwinError(f"{where} = {value!r} is out of range: use a value <= {hi}")
+    return value
+
+
+def _build(cls: type, data: dict, where: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+    kwargs = {}
+    for key, value in data.items():
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            raise TwinError(f"{where}: unknown key {key!r}; known keys here: {known}")
+        kwargs[key] = _check_value(f"{where}.{key}" if where else key, fields[key], value, hints[key])
+    return cls(**kwargs)
+
+
+def from_dict(data: dict, *, origin: str = "<dict>", source_dir: str = "") -> ScenarioConfig:
+    """Validate plain data (as read from TOML) into a ScenarioConfig."""
+    top: dict[str, Any] = {}
+    sub: dict[str, Any] = {}
+    hints = typing.get_type_hints(ScenarioConfig)
+    for key, value in data.items():
+        if key in SECTIONS:
+            if not isinstance(value, dict):
+                raise TwinError(f"{origin}: [{key}] must be a table, got {value!r}")
+            sub[key] = _build(hints[key], value, f"{origin}: {key}")
+        elif key in ("name", "seed"):
+            top[key] = value
+        else:
+            raise TwinError(f"{origin}: unknown key {key!r}; known top-level keys: name, seed, "
+                            + ", ".join(f"[{s}]" for s in SECTIONS))
+    top_fields = {f.name: f for f in dataclasses.fields(ScenarioConfig)}
+    for key, value in list(top.items()):
+        top[key] = _check_value(f"{origin}: {key}", top_fields[key], value, hints[key])
+    cfg = ScenarioConfig(**top, **sub, source_dir=source_dir)
+    _cross_check(cfg, origin)
+    return cfg
+
+
+def _cross_check(cfg: ScenarioConfig, origin: str) -> None:
+    b, u, n = cfg.buildings, cfg.uavs, cfg.network
+    if b.height_min_m > b.height_max_m:
+        raise TwinError(f"{origin}: buildings.height_min_m ({b.height_min_m}) > buildings.height_max_m "
+                        f"({b.height_max_m}); make the minimum <= the maximum")
+    if u.altitude_min_m > u.altitude_max_m:
+        raise TwinError(f"{origin}: uavs.altitude_min_m ({u.altitude_min_m}) > uavs.altitude_max_m "
+                        f"({u.altitude_max_m}); make the minimum <= the maximum")
+    if n.source == "file" and not n.file:
+        raise TwinError(f"{origin}: network.source = 'file' needs network.file = 'path/to/x.net.xml'")
+    if not (cfg.demand.pedestrians or cfg.demand.vehicles):
+        raise TwinError(f"{origin}: demand.pedestrians and demand.vehicles are both false; enable at least one")
+    if cfg.demand.duration_s < cfg.demand.step_s:
+        raise TwinError(f"{origin}: demand.duration_s must be at least one demand.step_s")
+
+
+def load_config(path: str | Path) -> ScenarioConfig:
+    """Read and validate a scenario TOML file."""
+    p = Path(path)
+    if not p.is_file():
+        raise TwinError(f"{p}: no such scenario file; check the path or run 'twin scenarios'")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise TwinError(f"{p}: malformed TOML ({e}); fix the syntax at that line") from None
+    except UnicodeDecodeError:
+        raise TwinError(f"{p}: not a UTF-8 text file; give a scenario .toml") from None
+    cfg = from_dict(data, origin=str(p), source_dir=str(p.parent.resolve()))
+    if "name" not in data:
+        cfg = dataclasses.replace(cfg, name=p.stem)
+    return cfg
+
+
+def replace(cfg: ScenarioConfig, **sections: dict) -> ScenarioConfig:
+    """A copy of cfg with some section fields overridden, re-validated: replace(cfg, demand={...})."""
+    d = to_dict(cfg)
+    for sec, vals in sections.items():
+        if sec in SECTIONS:
+            d[sec].update(vals)
+        else:
+            d[sec] = vals
+    return from_dict(d, origin=cfg.name, source_dir=cfg.source_dir)

@@ -1,0 +1,234 @@
+"""Scenarios: find a scenario file, build its bundle once (cached by the config hash), load it."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from collections.abc import Callable
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin import __version__
+from twin.city.buildings import make_buildings
+from twin.city.model import City
+from twin.city.network import generate_network, parse_network
+from twin.config import ScenarioConfig, load_config, to_dict
+from twin.errors import TwinError
+from twin.traffic.demand import make_demand
+from twin.traffic.simulate import record_traffic
+from twin.traffic.store import TrajectoryStore
+from twin.traffic.tools import sumo_version
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, float], None]  # (stage, fraction done)
+BUNDLE_FILES = ("manifest.json", "net.net.xml", "buildings.npz", "streets.npz", "city.ply", "traffic.npz")
+
+
+# ---------------------------------------------------------------------- locations
+def bundled_scenario_dir() -> Path:
+    """The scenarios shipped with twin (inside the wheel, or the repository's scenarios/)."""
+    here = Path(__file__).resolve().parent
+    for cand in (here / "_bundled" / "scenarios", here.parent / "scenarios"):
+        if cand.is_dir():
+            return cand
+    return here / "_bundled" / "scenarios"
+
+
+def user_scenario_dir() -> Path:
+    """Where imported scenarios go: $TWIN_SCENARIO_DIR, else ~/.local/share/twin/scenarios."""
+    env = os.environ.get("TWIN_SCENARIO_DIR")
+    base = Path(env) if env else Path(os.environ.get("XDG_DATA_HOME", Path.home() / ".local" / "share")) / "twin" / "scenarios"
+    return base
+
+
+def cache_dir(override: str | Path | None = None) -> Path:
+    """Bundle cache: the argument, else $TWIN_CACHE_DIR, else ~/.cache/twin."""
+    if override:
+        return Path(override)
+    env = os.environ.get("TWIN_CACHE_DIR")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "twin"
+
+
+def list_scenarios() -> dict[str, Path]:
+    """Scenario name -> file, user scenarios shadowing bundled ones of the same name."""
+    out: dict[str, Path] = {}
+    for d in (bundled_scenario_dir(), user_scenario_dir()):
+        if d.is_dir():
+            for p in sorted(d.glob("*.toml")):
+                out[p.stem] = p
+    return out
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A scenario name (bundled or user) or a path to a .toml file."""
+    s = str(name_or_path)
+    p = Path(s)
+    if s.endswith(".toml") or os.sep in s or p.is_file():
+        if not p.is_file():
+            raise TwinError(f"{p}: no such scenario file; check the path or run 'twin scenarios'")
+        return p
+    known = list_scenarios()
+    if s not in known:
+        names = ", ".join(known) or "none"
+        raise TwinError(f"unknown scenario {s!r}; known: {names} (or give a path to a .toml)")
+    return known[s]
+
+
+# ---------------------------------------------------------------------- building
+def bundle_path(cfg: ScenarioConfig, cache: str | Path | None = None) -> Path:
+    return cache_dir(cache) / f"{cfg.name}-{cfg.build_hash()}"
+
+
+def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force: bool = False,
+                 progress: Progress | None = None) -> tuple[Path, bool]:
+    """Build the bundle unless an identical one exists. Returns (folder, built_now).
+
+    The bundle is written into a temporary folder beside its final place and renamed into place
+    only when complete: a failed or killed build never leaves a half-written bundle, and any
+    previous bundle stays intact.
+    """
+    final = bundle_path(cfg, cache)
+    if (final / "manifest.json").is_file() and not force:
+        return final, False
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    say = progress or (lambda stage, frac: None)
+    timings: dict[str, float] = {}
+    try:
+        t0 = time.perf_counter()
+        say("network", 0.0)
+        net_file = generate_network(cfg.network, tmp / "net.net.xml", cfg.seed, cfg.source_dir)
+        geom = parse_network(net_file)
+        if cfg.demand.pedestrians and not geom.has_pedestrian_lanes:
+            raise TwinError(f"{cfg.name}: the network has no pedestrian lanes (sidewalks); rebuild it with "
+                            "'netconvert --sidewalks.guess --crossings.guess' or set demand.pedestrians = false")
+        timings["network_s"] = time.perf_counter() - t0
+        say("buildings", 0.05)
+        t1 = time.perf_counter()
+        rng = np.random.default_rng([cfg.seed, 1])
+        footprints, heights = make_buildings(geom.streets, geom.bounds, cfg.buildings, rng)
+        city = City.from_parts(geom, footprints, heights)
+        city.save(tmp)
+        timings["buildings_s"] = time.perf_counter() - t1
+        say("demand", 0.1)
+        t2 = time.perf_counter()
+        routes = make_demand(net_file, tmp, cfg.demand, cfg.seed)
+        timings["demand_s"] = time.perf_counter() - t2
+        t3 = time.perf_counter()
+        end = cfg.demand.warmup_s + cfg.demand.duration_s
+        store, shortfall = record_traffic(net_file, routes, cfg.demand, cfg.users, cfg.seed,
+                                          log_file=tmp / "sumo.log",
+                                          progress=lambda t: say("traffic", 0.15 + 0.8 * t / end))
+        timings["traffic_s"] = time.perf_counter() - t3
+        say("saving", 0.95)
+        store.save(tmp / "traffic.npz")
+        manifest = {
+            "name": cfg.name, "config_hash": cfg.build_hash(), "config": to_dict(cfg),
+            "twin_version": __version__, "sumo_version": sumo_version(),
+            "created_unix": time.time(), "timings": timings,
+            "shortfall_max": {"urllc": int(shortfall[:, 0].max()), "embb": int(shortfall[:, 1].max())},
+            "shortfall_steps": int((shortfall.sum(1) > 0).sum()),
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+        if final.exists():  # --force: swap the old bundle out only now
+            old = final.parent / f".old-{final.name}-{os.getpid()}"
+            os.replace(final, old)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, final)
+        say("done", 1.0)
+        return final, True
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+# ---------------------------------------------------------------------- loading
+class Scenario:
+    """A loaded scenario: config, city, traffic and (lazily) the LoS engine."""
+
+    def __init__(self, config: ScenarioConfig, folder: Path):
+        self.config = config
+        self.folder = folder
+        try:
+            self.manifest: dict[str, Any] = json.loads((folder / "manifest.json").read_text())
+        except (OSError, ValueError):
+            raise TwinError(f"{folder}: damaged bundle; rebuild with 'twin build {config.name} --force'") from None
+
+    @cached_property
+    def city(self) -> City:
+        try:
+            return City.load(self.folder)
+        except (OSError, ValueError, KeyError) as e:
+            raise TwinError(f"{self.folder}: damaged city files ({e}); rebuild with "
+                            f"'twin build {self.config.name} --force'") from None
+
+    @cached_property
+    def traffic(self) -> TrajectoryStore:
+        return TrajectoryStore.load(self.folder / "traffic.npz")
+
+    @cached_property
+    def los(self) -> Any:
+        """The default LoS engine (Embree) on this city."""
+        return self.los_engine("embree")
+
+    def los_engine(self, engine: str = "embree") -> Any:
+        from twin.radio.los import make_los
+
+        return make_los(self.city, engine=engine)
+
+    def __repr__(self) -> str:
+        return f"Scenario({self.config.name!r}, {self.folder})"
+
+
+def load_scenario(name_or_path: str | Path, *, cache: str | Path | None = None,
+                  progress: Progress | None = None) -> Scenario:
+    """Load a scenario by name or path, building its bundle first when it is missing."""
+    cfg = load_config(resolve(name_or_path))
+    folder, _ = build_bundle(cfg, cache=cache, progress=progress)
+    return Scenario(cfg, folder)
+
+
+def summary(scn: Scenario) -> dict[str, Any]:
+    """The facts `twin info --json` prints."""
+    city, tr = scn.city, scn.traffic
+    by_kind, by_class = tr.count_by_kind(), tr.count_by_class()
+    pc = tr.present_by_class()
+    hr = [float(city.heights.min()), float(city.heights.max())] if len(city.heights) else [0.0, 0.0]
+    return {
+        "name": scn.config.name,
+        "bundle": str(scn.folder),
+        "config_hash": scn.manifest.get("config_hash"),
+        "area_m": list(city.size_m),
+        "bounds_m": list(city.bounds),
+        "buildings": len(city.footprints),
+        "triangles": int(len(city.mesh.faces)),
+        "height_range_m": hr,
+        "persons": by_kind["pedestrian"],
+        "vehicles": by_kind["vehicle"],
+        "urllc": by_class["urllc"],
+        "embb": by_class["embb"],
+        "present_min": int(tr.present.sum(1).min()),
+        "present_max": int(tr.present.sum(1).max()),
+        "urllc_present_min": int(pc[:, 0].min()),
+        "embb_present_min": int(pc[:, 1].min()),
+        "duration_s": tr.duration_s,
+        "dt_s": tr.dt,
+        "steps": tr.n_steps,
+        "uavs": scn.config.uavs.count,
+        "sumo_version": scn.manifest.get("sumo_version"),
+        "twin_version": scn.manifest.get("twin_version"),
+        **({"height_sources": scn.manifest["height_sources"]} if "height_sources" in scn.manifest else {}),
+    }
