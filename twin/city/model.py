@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import shapely
-import trimesh
+import trimesh  # noqa: F401 - the mesh type in the dataclass
 from shapely.geometry import Polygon
 
 from twin.city.network import Lane, NetworkGeometry
@@ -67,10 +67,12 @@ class City:
         pts, off = s["lane_points"], s["lane_offsets"]
         lanes = [Lane(lid, kind, pts[off[i]:off[i + 1]].astype(np.float64), float(width))
                  for i, (lid, kind, width) in enumerate(json.loads(str(s["lane_meta"])))]
-        mesh = trimesh.load(folder / "city.ply", process=False, force="mesh")
-        if len(footprints) == 0:
-            mesh = trimesh.Trimesh(vertices=np.zeros((0, 3)), faces=np.zeros((0, 3), dtype=np.int64), process=False)
-        return cls(tuple(float(v) for v in b["bounds"]), footprints, heights, mesh,
+        # The mesh is re-extruded from the float64 footprints (fast) rather than read back from
+        # city.ply, whose float32 vertices would disagree with the exact engine by ~1e-6 m.
+        # city.ply stays in the bundle for other tools (MeshLab, Blender).
+        from twin.city.mesh import extrude
+
+        return cls(tuple(float(v) for v in b["bounds"]), footprints, heights, extrude(footprints, heights),
                    walkable, drivable, lanes)
 
 

@@ -1,0 +1,77 @@
+"""The command line as a user meets it: real subprocesses, exit codes, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import TINY
+
+
+def twin(*args: str, env: dict | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, cwd=cwd, timeout=300)
+
+
+def tiny_toml(tmp_path: Path) -> Path:
+    lines = [f'name = "{TINY["name"]}"', f"seed = {TINY['seed']}"]
+    for sec, vals in TINY.items():
+        if isinstance(vals, dict):
+            lines.append(f"[{sec}]")
+            for k, v in vals.items():
+                lines.append(f"{k} = {json.dumps(v)}")
+    p = tmp_path / "tinytest.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def test_info_json_and_cache(tmp_path: Path) -> None:
+    scn = tiny_toml(tmp_path)
+    env = {"TWIN_CACHE_DIR": str(tmp_path / "cache")}
+    r = twin("build", str(scn), env=env)
+    assert r.returncode == 0, r.stderr
+    assert "built in" in r.stdout
+    r = twin("build", str(scn), env=env)
+    assert r.returncode == 0 and "up to date" in r.stdout
+    r = twin("info", str(scn), "--json", env=env)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    for key in ("area_m", "buildings", "triangles", "height_range_m", "persons", "vehicles", "urllc", "embb",
+                "duration_s", "dt_s"):
+        assert key in info
+    r = twin("simulate", str(scn), "--steps", "3", "--json", env=env)
+    rows = [json.loads(line) for line in r.stdout.splitlines()]
+    assert r.returncode == 0 and len(rows) == 3 and rows[1]["t_s"] - rows[0]["t_s"] == 10
+
+
+def test_scenarios_lists_bundled() -> None:
+    r = twin("scenarios", "--json")
+    assert r.returncode == 0
+    names = {row["name"] for row in json.loads(r.stdout)}
+    assert {"manhattan", "tiny"} <= names
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["info", "atlantis"], "unknown scenario 'atlantis'"),
+    (["build", "nowhere/x.toml"], "no such scenario file"),
+    (["simulate", "tiny", "--steps", "0"], "--steps 0"),
+    (["frobnicate"], "invalid choice"),
+    (["bench", "warp"], "unknown benchmark 'warp'"),
+])
+def test_bad_input_one_line_exit_2(args: list[str], fragment: str) -> None:
+    r = twin(*args)
+    assert r.returncode == 2
+    assert fragment in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bad_toml_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[uavs]\naltitude_min_m = 300.0\n")
+    r = twin("info", str(bad))
+    assert r.returncode == 2 and "altitude_min_m" in r.stderr and "Traceback" not in r.stderr
