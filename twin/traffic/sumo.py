@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import math
 from collections.abc import Callable
@@ -15,6 +17,19 @@ from twin.traffic.tools import sumo_home
 log = logging.getLogger(__name__)
 
 PEDESTRIAN, VEHICLE = 0, 1
+
+
+def import_libsumo():  # noqa: ANN201 - the libsumo module
+    """Import libsumo, keeping its pyarrow-version notice (printed to stdout) out of our output."""
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            import libsumo
+    except ImportError:
+        raise TwinError("libsumo is not installed; run 'pip install libsumo'") from None
+    if buf.getvalue().strip():
+        log.debug("libsumo: %s", buf.getvalue().strip())
+    return libsumo
 
 
 class SumoRun:
@@ -43,10 +58,7 @@ class SumoRun:
         if SumoRun._active:
             raise TwinError("a SUMO simulation is already running in this process; close it first")
         sumo_home()  # a clear error when SUMO is missing
-        try:
-            import libsumo
-        except ImportError:
-            raise TwinError("libsumo is not installed; run 'pip install libsumo'") from None
+        libsumo = import_libsumo()
         cmd = ["sumo", "-n", str(self.net), "--step-length", f"{self.step_s}", "--seed", str(self.seed),
                "--begin", "0", "--end", f"{self.end_s}", "--no-step-log", "true", "--no-warnings", "true",
                "--duration-log.disable", "true", "--time-to-teleport", "120", "--collision.action", "none"]

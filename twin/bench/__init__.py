@@ -1,0 +1,1 @@
+"""Benchmarks behind `twin bench NAME`; each module has run(scenario, **options) -> dict."""
