@@ -33,8 +33,11 @@ def _f(default: Any, doc: str, *, lo: float | None = None, hi: float | None = No
 class NetworkConfig:
     """How the road network is made (netgenerate) or read (an existing .net.xml)."""
 
-    source: str = _f("grid", "grid | spider | random | file", choices=("grid", "spider", "random", "file"))
-    file: str = _f("", "path to a .net.xml when source = 'file' (relative to the scenario file)")
+    source: str = _f("grid", "grid | spider | random | file (a .net.xml) | osm (an .osm / .osm.pbf extract)",
+                     choices=("grid", "spider", "random", "file", "osm"))
+    file: str = _f("", "the .net.xml (source = 'file') or OSM extract (source = 'osm'); relative to the scenario "
+                       "file, or 'sumo:<path>' inside SUMO_HOME, or 'assets:<path>' inside twin's assets")
+    bbox: list = _f([], "osm: crop to [west, south, east, north] in degrees (empty = whole file)", choices=None)
     width_m: float = _f(1500.0, "grid extent in x [m]", lo=0.0, lo_open=True)
     height_m: float = _f(1500.0, "grid extent in y [m]", lo=0.0, lo_open=True)
     blocks_x: int = _f(8, "number of blocks along x (grid: junctions = blocks + 1)", lo=1, hi=200)
@@ -50,6 +53,9 @@ class NetworkConfig:
 class BuildingsConfig:
     """City blocks between the roads, shrunk by a setback, split into lots and extruded."""
 
+    source: str = _f("blocks", "blocks (lots in the faces between roads) | osm (the extract's building "
+                               "footprints; needs network.source = 'osm')", choices=("blocks", "osm"))
+    storey_m: float = _f(3.0, "osm: height per building:levels when no height tag [m]", lo=0.0, lo_open=True, hi=20.0)
     setback_m: float = _f(6.0, "distance from the block edge (road + sidewalk) to the facade [m]", lo=0.0, hi=100.0)
     lots_x: int = _f(2, "lots per block along x", lo=1, hi=20)
     lots_y: int = _f(2, "lots per block along y", lo=1, hi=20)
@@ -64,8 +70,13 @@ class BuildingsConfig:
 
 @dataclass(frozen=True)
 class DemandConfig:
-    """SUMO demand: pedestrian and vehicle trips, generated from the seed."""
+    """SUMO demand: pedestrian and vehicle trips, generated from the seed or read from files."""
 
+    source: str = _f("random", "random (randomTrips.py from the seed) | files (the route/trip files below)",
+                     choices=("random", "files"))
+    files: list = _f([], "files: SUMO route/trip files (same path rules as network.file)")
+    additional: list = _f([], "files: SUMO additional files, e.g. vType definitions")
+    begin_s: float = _f(0.0, "simulation clock at the start (files: e.g. 54000 for 15:00) [s]", lo=0.0, hi=1e7)
     duration_s: float = _f(1800.0, "recorded traffic duration [s]", lo=0.0, lo_open=True, hi=86400.0)
     warmup_s: float = _f(300.0, "simulated before recording so that the streets are full [s]", lo=0.0, hi=86400.0)
     step_s: float = _f(1.0, "SUMO step length = trajectory sample period [s]", lo=0.0, lo_open=True, hi=10.0)
@@ -157,11 +168,31 @@ class ScenarioConfig:
         d = to_dict(self)
         for k in ("radio", "coverage", "uavs", "name", "source_dir"):
             d.pop(k, None)
-        if self.network.source == "file":
-            p = Path(self.source_dir) / self.network.file
-            d["network"]["file_sha"] = hashlib.sha256(p.read_bytes()).hexdigest() if p.exists() else ""
+        refs = ([self.network.file] if self.network.source in ("file", "osm") else [])
+        if self.demand.source == "files":
+            refs += list(self.demand.files) + list(self.demand.additional)
+        d["file_sha"] = {}
+        for ref in refs:
+            p = resolve_path(ref, self.source_dir)
+            d["file_sha"][ref] = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else ""
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def resolve_path(ref: str, source_dir: str) -> Path:
+    """A file named in a scenario: 'sumo:<p>' inside SUMO_HOME, 'assets:<p>' in twin's assets,
+    else relative to the scenario file's folder (or absolute)."""
+    if ref.startswith("sumo:"):
+        from twin.traffic.tools import sumo_home
+
+        return sumo_home() / ref[5:]
+    if ref.startswith("assets:"):
+        here = Path(__file__).resolve().parent
+        for base in (here / "_bundled" / "assets", here.parent / "assets"):
+            if (base / ref[7:]).exists():
+                return base / ref[7:]
+        return here.parent / "assets" / ref[7:]
+    return Path(source_dir) / ref
 
 
 SECTIONS = ("network", "buildings", "demand", "users", "uavs", "radio", "coverage")
@@ -200,9 +231,19 @@ def _check_value(where: str, f: dataclasses.Field, value: Any, hint: type) -> An
     elif origin is list:
         if not isinstance(value, list):
             raise TwinError(f"{where}: expected a list, got {value!r}")
-        bad = [v for v in value if v not in _KINDS]
-        if bad:
-            raise TwinError(f"{where}: unknown kind {bad[0]!r}; use any of {list(_KINDS)}")
+        if f.name.endswith("_kinds"):
+            bad = [v for v in value if v not in _KINDS]
+            if bad:
+                raise TwinError(f"{where}: unknown kind {bad[0]!r}; use any of {list(_KINDS)}")
+        elif f.name == "bbox":
+            ok = len(value) in (0, 4) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            if not ok:
+                raise TwinError(f"{where}: expected [west, south, east, north] in degrees, got {value!r}")
+            if value and not (-180 <= value[0] < value[2] <= 180 and -90 <= value[1] < value[3] <= 90):
+                raise TwinError(f"{where} = {value!r} is an empty or invalid box; give west < east and south < north")
+            return [float(v) for v in value]
+        elif not all(isinstance(v, str) for v in value):
+            raise TwinError(f"{where}: expected a list of strings, got {value!r}")
         return list(value)
     m = f.metadata
     if m.get("choices") and value not in m["choices"]:
@@ -260,8 +301,12 @@ def _cross_check(cfg: ScenarioConfig, origin: str) -> None:
     if u.altitude_min_m > u.altitude_max_m:
         raise TwinError(f"{origin}: uavs.altitude_min_m ({u.altitude_min_m}) > uavs.altitude_max_m "
                         f"({u.altitude_max_m}); make the minimum <= the maximum")
-    if n.source == "file" and not n.file:
-        raise TwinError(f"{origin}: network.source = 'file' needs network.file = 'path/to/x.net.xml'")
+    if n.source in ("file", "osm") and not n.file:
+        raise TwinError(f"{origin}: network.source = '{n.source}' needs network.file = 'path/to/the/file'")
+    if b.source == "osm" and n.source != "osm":
+        raise TwinError(f"{origin}: buildings.source = 'osm' needs network.source = 'osm' (footprints come from the extract)")
+    if cfg.demand.source == "files" and not cfg.demand.files:
+        raise TwinError(f"{origin}: demand.source = 'files' needs demand.files = ['routes.rou.xml', ...]")
     if not (cfg.demand.pedestrians or cfg.demand.vehicles):
         raise TwinError(f"{origin}: demand.pedestrians and demand.vehicles are both false; enable at least one")
     if cfg.demand.duration_s < cfg.demand.step_s:

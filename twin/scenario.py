@@ -18,9 +18,9 @@ from twin import __version__
 from twin.city.buildings import make_buildings
 from twin.city.model import City
 from twin.city.network import generate_network, parse_network
-from twin.config import ScenarioConfig, load_config, to_dict
+from twin.config import ScenarioConfig, load_config, resolve_path, to_dict
 from twin.errors import TwinError
-from twin.traffic.demand import make_demand
+from twin.traffic.demand import demand_files, make_demand
 from twin.traffic.simulate import record_traffic
 from twin.traffic.store import TrajectoryStore
 from twin.traffic.tools import sumo_version
@@ -117,19 +117,29 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
         say("buildings", 0.05)
         t1 = time.perf_counter()
         rng = np.random.default_rng([cfg.seed, 1])
-        footprints, heights = make_buildings(geom.streets, geom.bounds, cfg.buildings, rng)
+        extra: dict[str, Any] = {}
+        if cfg.buildings.source == "osm":
+            from twin.city.osm import osm_buildings
+
+            footprints, heights, extra["height_sources"] = osm_buildings(
+                resolve_path(cfg.network.file, cfg.source_dir), net_file, geom, cfg.buildings, rng)
+        else:
+            footprints, heights = make_buildings(geom.streets, geom.bounds, cfg.buildings, rng)
         city = City.from_parts(geom, footprints, heights)
         city.save(tmp)
         timings["buildings_s"] = time.perf_counter() - t1
         say("demand", 0.1)
         t2 = time.perf_counter()
-        routes = make_demand(net_file, tmp, cfg.demand, cfg.seed)
+        if cfg.demand.source == "files":
+            routes, additional = demand_files(cfg.demand, cfg.source_dir)
+        else:
+            routes, additional = make_demand(net_file, tmp, cfg.demand, cfg.seed), []
         timings["demand_s"] = time.perf_counter() - t2
         t3 = time.perf_counter()
-        end = cfg.demand.warmup_s + cfg.demand.duration_s
-        store, shortfall = record_traffic(net_file, routes, cfg.demand, cfg.users, cfg.seed,
-                                          log_file=tmp / "sumo.log",
-                                          progress=lambda t: say("traffic", 0.15 + 0.8 * t / end))
+        d = cfg.demand
+        store, shortfall = record_traffic(
+            net_file, routes, d, cfg.users, cfg.seed, additional=additional, log_file=tmp / "sumo.log",
+            progress=lambda t: say("traffic", 0.15 + 0.8 * (t - d.begin_s) / (d.warmup_s + d.duration_s)))
         timings["traffic_s"] = time.perf_counter() - t3
         say("saving", 0.95)
         store.save(tmp / "traffic.npz")
@@ -139,6 +149,7 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
             "created_unix": time.time(), "timings": timings,
             "shortfall_max": {"urllc": int(shortfall[:, 0].max()), "embb": int(shortfall[:, 1].max())},
             "shortfall_steps": int((shortfall.sum(1) > 0).sum()),
+            **extra,
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
         if final.exists():  # --force: swap the old bundle out only now

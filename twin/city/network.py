@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import logging
 import shutil
 import xml.etree.ElementTree as ET
@@ -12,7 +13,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
-from twin.config import NetworkConfig
+from twin.config import NetworkConfig, resolve_path
 from twin.errors import TwinError
 from twin.traffic.tools import run_tool
 
@@ -54,12 +55,20 @@ class NetworkGeometry:
 def generate_network(cfg: NetworkConfig, out: Path, seed: int, source_dir: str = "") -> Path:
     """Write ``out`` (a .net.xml) with netgenerate, or copy the configured file."""
     if cfg.source == "file":
-        src = Path(source_dir) / cfg.file
+        src = resolve_path(cfg.file, source_dir)
         if not src.is_file():
             raise TwinError(f"network.file: {src} does not exist; give the path to a .net.xml "
                             "(relative to the scenario file)")
-        shutil.copyfile(src, out)
+        if src.suffix == ".gz":
+            with gzip.open(src, "rb") as fin, open(out, "wb") as fout:
+                shutil.copyfileobj(fin, fout)
+        else:
+            shutil.copyfile(src, out)
         return out
+    if cfg.source == "osm":
+        from twin.city.osm import osm_network
+
+        return osm_network(cfg, resolve_path(cfg.file, source_dir), out)
     common = [
         f"--default.lanenumber={cfg.lanes}", f"--default.speed={cfg.speed_mps}",
         "--sidewalks.guess", "--sidewalks.guess.max-speed=1000", "--sidewalks.guess.min-speed=0",

@@ -4,19 +4,32 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from twin.config import DemandConfig
+from twin.config import DemandConfig, resolve_path
+from twin.errors import TwinError
 from twin.traffic.tools import run_tool
 
 
+def demand_files(cfg: DemandConfig, source_dir: str) -> tuple[list[Path], list[Path]]:
+    """The route and additional files of a ``source = 'files'`` demand, checked to exist."""
+    out = []
+    for group in (cfg.files, cfg.additional):
+        paths = [resolve_path(ref, source_dir) for ref in group]
+        for ref, p in zip(group, paths):
+            if not p.is_file():
+                raise TwinError(f"demand file {ref!r} ({p}) does not exist; fix the path in the scenario's [demand]")
+        out.append(paths)
+    return out[0], out[1]
+
+
 def make_demand(net: Path, out_dir: Path, cfg: DemandConfig, seed: int) -> list[Path]:
-    """Write the route files for the configured demand; returns their paths (pedestrians first)."""
-    end = cfg.warmup_s + cfg.duration_s
+    """Write the route files for the configured random demand; returns their paths (pedestrians first)."""
+    end = cfg.begin_s + cfg.warmup_s + cfg.duration_s
     files = []
     if cfg.pedestrians:
         ped = out_dir / "pedestrians.rou.xml"
         ped_trips = out_dir / "pedestrians.trips.xml"
         run_tool("randomTrips.py", [
-            "-n", str(net), "-o", str(ped_trips), "-r", str(ped), "--pedestrians", "-b", "0", "-e", f"{end}",
+            "-n", str(net), "-o", str(ped_trips), "-r", str(ped), "--pedestrians", "-b", f"{cfg.begin_s}", "-e", f"{end}",
             "-p", f"{cfg.pedestrian_period_s}", "--min-distance", f"{cfg.min_trip_m}",
             "--seed", str(seed), "--prefix", "p", "--validate",
         ], python_tool=True, cwd=out_dir)
@@ -26,7 +39,7 @@ def make_demand(net: Path, out_dir: Path, cfg: DemandConfig, seed: int) -> list[
         veh = out_dir / "vehicles.rou.xml"
         trips = out_dir / "vehicles.trips.xml"
         run_tool("randomTrips.py", [
-            "-n", str(net), "-o", str(trips), "-r", str(veh), "-b", "0", "-e", f"{end}",
+            "-n", str(net), "-o", str(trips), "-r", str(veh), "-b", f"{cfg.begin_s}", "-e", f"{end}",
             "-p", f"{cfg.vehicle_period_s}", "--min-distance", f"{cfg.min_trip_m}",
             "--seed", str(seed + 1), "--prefix", "v", "--validate", "--fringe-factor", "5",
             "--trip-attributes", 'departLane="best" departSpeed="max"',

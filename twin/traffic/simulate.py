@@ -15,7 +15,7 @@ from twin.traffic.users import assign_classes
 
 
 def record_traffic(net: Path, routes: list[Path], demand: DemandConfig, users: UsersConfig, seed: int,
-                   *, log_file: Path | None = None,
+                   *, additional: list[Path] | None = None, log_file: Path | None = None,
                    progress: Callable[[float], None] | None = None) -> tuple[TrajectoryStore, np.ndarray]:
     """Simulate warm-up plus duration; record the duration. Returns the store and the class shortfall."""
     index: dict[tuple[int, str], int] = {}
@@ -28,9 +28,11 @@ def record_traffic(net: Path, routes: list[Path], demand: DemandConfig, users: U
         rows.append((np.concatenate(cols), np.vstack([vals for _, _, vals in domains])))
         times.append(t)
 
-    end = demand.warmup_s + demand.duration_s + demand.step_s  # one extra step: duration is the span
-    with SumoRun(net, routes, step_s=demand.step_s, seed=seed, end_s=end, log_file=log_file) as sim:
-        sim.run(demand.warmup_s + demand.step_s / 2, on_step, progress)
+    begin = demand.begin_s
+    end = begin + demand.warmup_s + demand.duration_s + demand.step_s  # one extra step: duration is the span
+    with SumoRun(net, routes, step_s=demand.step_s, seed=seed, end_s=end, begin_s=begin,
+                 additional=additional, log_file=log_file) as sim:
+        sim.run(begin + demand.warmup_s + demand.step_s / 2, on_step, progress)
     T, U = len(times), len(index)
     if U == 0:
         raise TwinError("SUMO produced no users in the recorded window; raise the demand rates or duration")

@@ -42,8 +42,9 @@ class SumoRun:
     _active = False  # libsumo allows one simulation per process
 
     def __init__(self, net: Path, routes: list[Path], *, step_s: float, seed: int, end_s: float,
-                 log_file: Path | None = None):
+                 begin_s: float = 0.0, additional: list[Path] | None = None, log_file: Path | None = None):
         self.net, self.routes, self.step_s, self.seed, self.end_s = net, routes, step_s, seed, end_s
+        self.begin_s, self.additional = begin_s, additional or []
         self.log_file = log_file
         self._ls = None
 
@@ -60,12 +61,14 @@ class SumoRun:
         sumo_home()  # a clear error when SUMO is missing
         libsumo = import_libsumo()
         cmd = ["sumo", "-n", str(self.net), "--step-length", f"{self.step_s}", "--seed", str(self.seed),
-               "--begin", "0", "--end", f"{self.end_s}", "--no-step-log", "true", "--no-warnings", "true",
+               "--begin", f"{self.begin_s}", "--end", f"{self.end_s}", "--no-step-log", "true", "--no-warnings", "true",
                "--duration-log.disable", "true", "--time-to-teleport", "120", "--collision.action", "none"]
         if self.routes:
             cmd += ["-r", ",".join(str(r) for r in self.routes)]
+        if self.additional:
+            cmd += ["--additional-files", ",".join(str(a) for a in self.additional)]
         if self.log_file:
-            cmd += ["--log", str(self.log_file)]
+            cmd += ["--log", str(self.log_file), "--error-log", str(self.log_file)]
         try:
             libsumo.start(cmd)
         except Exception as e:  # noqa: BLE001 - libsumo raises its own error types
@@ -106,7 +109,7 @@ class SumoRun:
     def run(self, record_from_s: float, on_step: Callable[[float, list], None],
             progress: Callable[[float], None] | None = None) -> None:
         """Step to end_s; call on_step(t, objects) for every step at or after record_from_s."""
-        n = int(round(self.end_s / self.step_s))
+        n = int(round((self.end_s - self.begin_s) / self.step_s))
         for _ in range(n):
             t, objs = self.step()
             if t >= record_from_s - 1e-9:
