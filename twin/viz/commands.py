@@ -1,0 +1,94 @@
+"""twin record | view: a .rrd replay (rerun) and a live web viewer (viser)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+from pathlib import Path
+from typing import Any
+
+from twin.commands.common import add_cache_arg, emit_table, open_scenario
+from twin.errors import TwinError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help="record a run of a scenario into a Rerun .rrd file (headless)")
+    p.add_argument("scenario", help="a scenario name (see 'twin scenarios') or a .toml path")
+    p.add_argument("--steps", type=int, default=100, help="decision steps to record (default 100)")
+    p.add_argument("--out", default=None, help="the .rrd to write (default NAME.rrd)")
+    p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: heuristic UAVs)")
+    p.add_argument("--method", default="pis", help="coverage estimator for P_f (default pis)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the coverage samples")
+    add_cache_arg(p)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("view", help="open a scenario or a run in a web viewer (viser)")
+    p.add_argument("target", help="a scenario name or .toml, a run folder, or a .rrd (prints how to open it)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="port to listen on (default 8080)")
+    p.add_argument("--steps", type=int, default=60, help="decision steps to show (default 60)")
+    p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: heuristic UAVs)")
+    p.add_argument("--method", default="pis", help="coverage estimator for P_f (default pis)")
+    p.add_argument("--seed", type=int, default=0)
+    add_cache_arg(p)
+    p.set_defaults(func=cmd_view)
+
+
+def _episode(args: argparse.Namespace, target: str, policy: str | None) -> tuple[Any, Any]:
+    from twin.viz.episode import run_episode
+    from twin.viz.runs import PolicyPilot, check_run_dir
+
+    if policy:
+        check_run_dir(policy)  # fail on a bad folder before building anything
+    scn, _ = open_scenario(target, args.cache_dir)
+    pilot = PolicyPilot(policy, scn) if policy else None
+    return scn, run_episode(scn, args.steps, pilot=pilot, method=args.method, seed=args.seed)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from twin.viz.recorder import record
+
+    out = Path(args.out or f"{Path(args.scenario).stem}.rrd")
+    if out.suffix != ".rrd":
+        raise TwinError(f"--out {out}: a recording needs the .rrd suffix; e.g. --out {out.with_suffix('.rrd').name}")
+    if not out.parent.exists():
+        raise TwinError(f"--out {out}: folder {out.parent} does not exist; create it or pick another --out")
+    scn, ep = _episode(args, args.scenario, args.policy)
+    facts = record(scn, ep, out)
+    emit_table(facts)
+    print(f"open it with: rerun {out}")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from twin.viz.runs import check_rrd, rrd_hint, run_scenario_name
+    from twin.viz.viewer import Viewer, check_port
+
+    target = args.target
+    if target.endswith(".rrd"):
+        print(rrd_hint(check_rrd(target)))
+        return 0
+    check_port(args.host, args.port)
+    policy = args.policy
+    p = Path(target)
+    if p.is_dir():  # a run folder: its scenario, flown by its policy
+        policy = target
+        from twin.viz.runs import check_run_dir
+
+        check_run_dir(p)
+        name = run_scenario_name(p)
+        if name is None:
+            raise TwinError(f"{p}: the run folder does not name its scenario (run.json); retrain with 'twin train'")
+        target = name
+    scn, ep = _episode(args, target, policy)
+    viewer = Viewer(scn, ep, host=args.host, port=args.port)
+    # SIGTERM (and SIGINT, also where a background shell ignores it) stops the server cleanly
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: viewer.request_stop())
+    print(f"twin viewer on {viewer.url} ({len(ep.frames)} frames of {scn.config.name}); Ctrl-C to stop", flush=True)
+    viewer.serve_forever()
+    print("twin viewer stopped", flush=True)
+    return 0
