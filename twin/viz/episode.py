@@ -17,9 +17,7 @@ mobility disc, marked ``method = "mc"``).
 
 from __future__ import annotations
 
-import importlib
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -27,12 +25,9 @@ import numpy as np
 
 from twin.errors import TwinError
 from twin.traffic.store import EMBB, URLLC
+from twin.viz.coverage_layer import CoverageLayer
 
 log = logging.getLogger(__name__)
-
-MIN_RADIUS_M = 0.5
-"""Mobility radius floor for users standing still [m] (the coverage config's default)."""
-
 
 # ---------------------------------------------------------------------- data
 @dataclass(frozen=True)
@@ -66,6 +61,7 @@ class Verification:
     p_fail: np.ndarray  # (u,) float64 estimated failure (NLoS) probability
     q_u: np.ndarray  # (u,) bool: verified covered (p_fail < epsilon)
     method: str
+    inside: np.ndarray  # (u, N) bool: sample inside the region (a Gaussian proposal may fall outside)
 
 
 @dataclass
@@ -196,56 +192,20 @@ class _Radio:
         return serving, los_s, rate
 
 
-# ---------------------------------------------------------------------- coverage layer
-def _coverage_estimator(method: str) -> Callable[..., Any] | None:
-    """twin.coverage's batched estimator for ``method``, or None when it is not installed."""
-    try:
-        mod = importlib.import_module("twin.coverage")
-    except ImportError:
-        return None
-    fn = getattr(mod, "viz_estimate", None)
-    return fn if callable(fn) else None
-
-
-def _verify(scenario: Any, t_s: float, users: np.ndarray, xy: np.ndarray, vel: np.ndarray,
-            serving: np.ndarray, uavs: np.ndarray, method: str, rng: np.random.Generator) -> Verification:
-    """Mobility discs of the URLLC users with uniform samples and their LoS to the serving UAV."""
-    cfg = scenario.config
-    n_samples = int(min(cfg.coverage.samples, 200))
-    h = float(cfg.radio.user_height_m)
-    u = len(users)
-    radius = np.maximum(np.linalg.norm(vel.astype(np.float64), axis=1) * cfg.uavs.decision_interval_s,
-                        float(cfg.coverage.min_radius_m))
-    # checked against the serving UAV, else the nearest one
-    near = ((xy[:, None, :].astype(np.float64) - uavs[None, :, :2]) ** 2).sum(-1).argmin(1) if u else np.zeros(0, int)
-    uav = np.where(serving >= 0, serving, near).astype(np.int64)
-    r = radius[:, None] * np.sqrt(rng.random((u, n_samples)))
-    th = 2.0 * np.pi * rng.random((u, n_samples))
-    samples = xy[:, None, :].astype(np.float64) + np.stack([r * np.cos(th), r * np.sin(th)], axis=-1)
-    vis = np.zeros((u, n_samples), dtype=bool)
-    for j in np.unique(uav):
-        sel = np.flatnonzero(uav == j)
-        pts = samples[sel].reshape(-1, 2)
-        pts3 = np.column_stack([pts, np.full(len(pts), h)])
-        vis[sel] = np.asarray(scenario.los.visible(pts3, uavs[j]), dtype=bool).reshape(len(sel), n_samples)
-    p_fail = 1.0 - vis.mean(axis=1) if n_samples else np.zeros(u)
-    return Verification(t_s, users.astype(np.int64), xy.astype(np.float64), radius, uav,
-                        samples.astype(np.float32), vis, p_fail, p_fail < cfg.coverage.epsilon, method)
-
-
 # ---------------------------------------------------------------------- building an episode
 def run_episode(scenario: Any, steps: int, *, pilot: Pilot | None = None, method: str = "pis",
-                seed: int = 0, frames_per_decision: int | None = None) -> Episode:
+                seed: int = 0, frames_per_decision: int | None = None, predictor: str | None = None) -> Episode:
     """Fly ``steps`` decision steps over the scenario's traffic and collect what the sinks draw.
 
     Args:
         scenario: a loaded :class:`twin.scenario.Scenario`.
         steps: decision steps (each ``uavs.decision_interval_s`` long); clipped to the traffic.
         pilot: moves the UAVs; :class:`CentroidPilot` by default.
-        method: coverage estimator for P_f (``twin.coverage``'s name); without twin.coverage a
-            uniform Monte Carlo estimate on the mobility disc is used and the method reads "mc".
+        method: coverage estimator for P_f: "pis" (Algorithm 1, needs twin.coverage and a trained
+            predictor) or "mc" (uniform Monte Carlo); see :mod:`twin.viz.coverage_layer`.
         seed: seeds the coverage samples.
         frames_per_decision: traffic samples drawn per decision step (default: all of them).
+        predictor: an LSTM-MDN checkpoint for PIS (default: the scenario's trained one, if any).
     """
     if steps <= 0:
         raise TwinError(f"--steps {steps}: give a positive number of decision steps")
@@ -260,10 +220,8 @@ def run_episode(scenario: Any, steps: int, *, pilot: Pilot | None = None, method
     sub = np.unique(np.linspace(0, stride, per, endpoint=False).astype(int))
     pilot = pilot or CentroidPilot()
     radio = _Radio(scenario)
-    estimator = _coverage_estimator(method)
-    used = method if estimator else ("mc" if radio.ok else "none")
-    if estimator is None and radio.ok and method != "mc":
-        log.warning("twin.coverage is not installed: P_f from uniform Monte Carlo on the mobility disc, not %r", method)
+    coverage = CoverageLayer(scenario, method, predictor) if radio.ok else None
+    used = coverage.method if coverage is not None else "none"
     rng = np.random.default_rng([seed, 6])
     ep = Episode(cfg.name, pilot.name, used, tr.dt, cfg.uavs.decision_interval_s, float(cfg.radio.user_height_m))
     uavs = np.asarray(pilot.reset(scenario), dtype=np.float64)
@@ -282,13 +240,13 @@ def run_episode(scenario: Any, steps: int, *, pilot: Pilot | None = None, method
             ep.frames.append(Frame(sn.time_s, k, d, sn.index, sn.xy, sn.kind, sn.user_class, pose,
                                    serving, los_s, rate))
         f0 = ep.frames[-len(sub)]
-        _decision_metrics(ep, f0, snap, scenario, uavs, method, estimator, radio, rng)
+        _decision_metrics(ep, f0, uavs, coverage, rng)
         uavs = nxt
     return ep
 
 
-def _decision_metrics(ep: Episode, f: Frame, snap: Any, scenario: Any, uavs: np.ndarray, method: str,
-                      estimator: Callable[..., Any] | None, radio: _Radio, rng: np.random.Generator) -> None:
+def _decision_metrics(ep: Episode, f: Frame, uavs: np.ndarray, coverage: CoverageLayer | None,
+                      rng: np.random.Generator) -> None:
     cls = f.user_class
     ur, em = cls == URLLC, cls == EMBB
     served = f.serving >= 0
@@ -298,14 +256,9 @@ def _decision_metrics(ep: Episode, f: Frame, snap: Any, scenario: Any, uavs: np.
     m["served_embb"].append(float(served[em].mean()) if em.any() else 0.0)
     m["los_share"].append(float(f.los[served].mean()) if served.any() else 0.0)
     ep.metric_times.append(f.t_s)
-    if radio.ok:
+    if coverage is not None:
         sel = np.flatnonzero(ur)
-        if estimator is not None:
-            chk = estimator(scenario, f.t_s, f.users[sel], snap.xy[sel], snap.velocity[sel], f.serving[sel],
-                            uavs, method=method, rng=rng, step=f.step)
-        else:
-            chk = _verify(scenario, f.t_s, f.users[sel], snap.xy[sel], snap.velocity[sel], f.serving[sel],
-                          uavs, "mc", rng)
+        chk = coverage.check(f.step, f.t_s, f.users[sel], f.xy[sel], f.serving[sel], uavs, rng)
         ep.checks.append(chk)
         m["verified_urllc"].append(float(chk.q_u.mean()) if len(chk.q_u) else 0.0)
         m["mean_pf_urllc"].append(float(chk.p_fail.mean()) if len(chk.p_fail) else 0.0)

@@ -211,7 +211,7 @@ def _log_coverage(rr: Any, rec: Any, ep: Episode) -> None:
         labels.extend(f"P_f={p:.3f}" for p in c.p_fail)
         ring_len.append(len(c.users))
         for want, (pts, lens) in samp.items():
-            sel = c.samples_los == want
+            sel = (c.samples_los == want) & c.inside
             xy = c.samples[sel]
             pts.append(np.column_stack([xy, np.full(len(xy), h, dtype=np.float32)]))
             lens.append(len(xy))

@@ -223,7 +223,7 @@ class Viewer:
             ring = layers.circles(chk.center, chk.radius, h + 0.3, n=24)
             self.regions.points = np.stack([ring[:, :-1], ring[:, 1:]], axis=2).reshape(-1, 2, 3)
             for los, handle in self.samples.items():
-                xy = chk.samples[chk.samples_los == los]
+                xy = chk.samples[(chk.samples_los == los) & chk.inside]
                 handle.points = np.column_stack([xy, np.full(len(xy), h)]).astype(np.float32)
         self._readouts(f, chk)
         self._draw_selection(f)
