@@ -1,0 +1,98 @@
+"""MADDPG-BO: MADDPG whose hyperparameters are tuned by Bayesian optimisation (after Kumar et al. 2025).
+
+Library: Optuna's ``GPSampler`` (Gaussian-process BO with a log-EI acquisition; Optuna >= 3.6),
+chosen because Optuna is actively maintained, runs in memory with no database or server,
+is seeded and deterministic, handles log-scaled and integer parameters natively, and its GP is
+built on torch and scipy, which twin already depends on (bayes_opt would add scikit-learn;
+BoTorch/Ax are heavier). Imported lazily: only MADDPG-BO needs it.
+
+Search space (the issue's list): actor_lr, critic_lr in [1e-4, 3e-3] (log), tau in
+[1e-3, 5e-2] (log), noise_start in [0.05, 0.5], batch_size in {64, 128, 256} (as an integer
+power of two). Budget: ``bo_trials`` trials, each a fresh MADDPG trained for ``bo_episodes``
+episodes on the training windows (snapshot coverage, as for MADDPG), scored by the mean reference
+utility of its last half of episodes. The best parameters then train the real run.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.errors import TwinError
+from twin.planning import PlanningConfig, replace_config
+
+BO_KEYS = ("actor_lr", "critic_lr", "tau", "noise_start", "batch_size")
+
+
+def _suggest(trial: Any, base: PlanningConfig) -> dict[str, Any]:
+    noise_start = trial.suggest_float("noise_start", 0.05, 0.5)
+    return {
+        "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
+        "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
+        "tau": trial.suggest_float("tau", 1e-3, 5e-2, log=True),
+        "noise_start": noise_start,
+        "noise_end": min(base.noise_end, noise_start),
+        "batch_size": 2 ** trial.suggest_int("log2_batch", 6, 8),
+    }
+
+
+def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
+    """Train a fresh MADDPG for ``config.bo_episodes`` episodes; mean utility of the last half."""
+    import torch
+
+    from twin.planning.buffer import ReplayBuffer
+    from twin.planning.maddpg import noise_std
+    from twin.planning.reward import AdaptiveWeights
+    from twin.planning.train import Learner, episode_rngs, make_agent, make_env, play_episode
+
+    env = make_env(scenario, "maddpg", config)
+    agent = make_agent("maddpg", env, config, seed)
+    weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
+    buffer = ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
+    learner = Learner(agent, buffer, config)
+    utilities = []
+    for episode in range(1, config.bo_episodes + 1):
+        env_seed, rng, sample_rng = episode_rngs(seed, episode)
+        record, _ = play_episode(env, agent, weights, env_seed=env_seed, explore=True,
+                                 noise=noise_std(config, episode), rng=rng, learner=learner, sample_rng=sample_rng)
+        weights.update(record["utility"])
+        utilities.append(record["utility"])
+    tail = utilities[len(utilities) // 2:]
+    return float(np.mean(tail))
+
+
+def search(scenario: Any, config: PlanningConfig, seed: int, *, trials_log: Path | None = None,
+           on_trial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run the BO search; returns the best config overrides (keys of :data:`BO_KEYS` + noise_end)."""
+    try:
+        import optuna
+    except ModuleNotFoundError:
+        raise TwinError("MADDPG-BO needs optuna; install it with 'pip install \"optuna>=3.6\"'") from None
+    from twin.planning.train import NanLoss
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=min(3, config.bo_trials))
+    study = optuna.create_study(direction="maximize", sampler=sampler)
+    if trials_log is not None:
+        Path(trials_log).write_text("")
+
+    def objective(trial: Any) -> float:
+        params = _suggest(trial, config)
+        try:
+            value = trial_utility(scenario, replace_config(config, **params), seed * 1000 + trial.number)
+        except NanLoss:
+            value = float("-inf")
+        row = {"trial": trial.number, "value": value, **params}
+        if trials_log is not None:
+            with open(trials_log, "a") as f:
+                f.write(json.dumps(row) + "\n")
+        if on_trial is not None:
+            on_trial(row)
+        return value if np.isfinite(value) else -1e9
+
+    study.optimize(objective, n_trials=config.bo_trials)
+    return _suggest(optuna.trial.FixedTrial(study.best_trial.params), config)

@@ -1,0 +1,82 @@
+"""Replay buffer of joint transitions (all agents' observations, the global state, the Phi vector).
+
+Stores the (5,) Phi terms and the episode's weights omega rather than one scalar reward, so that
+the vector critic of MADDPG learns each term's return and SAC can scalarise with the weights
+the transition was collected under. Saved and loaded as a plain ``.npz`` (no pickle).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from twin.errors import TwinError
+
+FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done")
+
+
+class ReplayBuffer:
+    """A ring buffer of ``capacity`` transitions for ``n_agents`` agents.
+
+    Shapes per transition: obs/next_obs (m, obs_dim), state/next_state (state_dim,), action
+    (m, 3), phi (5,), omega (5,), done () (1.0 only at a true terminal state; time limits
+    bootstrap).
+    """
+
+    def __init__(self, capacity: int, n_agents: int, obs_dim: int, state_dim: int, act_dim: int = 3) -> None:
+        self.capacity = int(capacity)
+        shapes = {"obs": (n_agents, obs_dim), "state": (state_dim,), "action": (n_agents, act_dim),
+                  "phi": (5,), "omega": (5,), "next_obs": (n_agents, obs_dim), "next_state": (state_dim,),
+                  "done": ()}
+        self.data = {k: np.zeros((self.capacity, *s), dtype=np.float32) for k, s in shapes.items()}
+        self.pos = 0
+        self.size = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, **transition: np.ndarray) -> None:
+        """Store one transition given as keyword arrays (every name of :data:`FIELDS`)."""
+        for k in FIELDS:
+            self.data[k][self.pos] = transition[k]
+        self.pos = (self.pos + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """A uniform minibatch (with replacement) as float32 tensors keyed by field name."""
+        idx = rng.integers(0, self.size, size=batch_size)
+        return {k: torch.from_numpy(v[idx]) for k, v in self.data.items()}
+
+    # ------------------------------------------------------------------ disk
+    def save(self, path: Path) -> None:
+        """Write the filled part atomically (temporary file, then rename)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        n = self.size
+        order = np.arange(n) if n < self.capacity else (np.arange(n) + self.pos) % n  # oldest first
+        with open(tmp, "wb") as f:
+            np.savez(f, **{k: v[order] for k, v in self.data.items()}, capacity=self.capacity)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+
+    def load(self, path: Path) -> None:
+        """Refill from :meth:`save` output; TwinError when the file is damaged or does not fit."""
+        try:
+            with np.load(Path(path), allow_pickle=False) as d:
+                arrays = {k: d[k] for k in FIELDS}
+        except (OSError, KeyError, ValueError) as e:
+            raise TwinError(f"{path}: damaged replay buffer ({e}); delete it to resume with an empty buffer") from None
+        n = len(arrays["obs"])
+        for k, v in arrays.items():
+            if v.shape[1:] != self.data[k].shape[1:] or len(v) != n:
+                raise TwinError(f"{path}: replay buffer field {k} has shape {v.shape}, expected "
+                                f"(n, {', '.join(map(str, self.data[k].shape[1:]))}); it belongs to another run")
+        keep = min(n, self.capacity)
+        for k, v in arrays.items():
+            self.data[k][:keep] = v[n - keep:]
+        self.size = keep
+        self.pos = keep % self.capacity

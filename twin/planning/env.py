@@ -1,0 +1,345 @@
+"""UavCoverageEnv: one agent per UAV over a replayed traffic window (PettingZoo ParallelEnv).
+
+Step semantics ("move, then serve"): the actions at decision step k fly every UAV its leg
+p_k -> p_{k+1}; the clock advances one decision interval; users are associated at t_{k+1}
+(best in-range SNR, bandwidth shared by load) and the URLLC users' coverage over the coming
+interval is verified from the UAVs' new waypoints (Algorithm 1 in ``coverage="pis"`` mode, a LoS
+check at the instant in ``"snapshot"`` mode). The reward R = omega . Phi of those terms is every
+agent's reward (a cooperative game); ``infos[agent]["phi"]`` carries the (5,) Phi vector.
+
+Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
+
+- own pose: x, y over the city size, altitude over [h_min, h_max]        (3)
+- every other UAV's pose relative to i, same scaling, in agent order      (3 (m - 1))
+- egocentric G x G grid (cell ``grid_cell_m``) centred on i: URLLC users, eMBB users and
+  URLLC users not covered at the last step, each as density relative to a uniform spread / 4  (3 G^2)
+- a global 4 x 4 grid over the city: all users and uncovered URLLC users, same scaling  (32)
+- the share of the users that i serves                                    (1)
+
+``state()`` (critics): all poses (3 m), global S x S grids of URLLC, eMBB and uncovered URLLC
+users (3 S^2), every UAV's load share (m) and the episode's elapsed fraction (1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from twin.planning import TERMS, PlanningConfig, planning_config
+from twin.planning import reward as rw
+from twin.planning.energy import step_energy_j
+from twin.planning.world import Move, UavWorld, Users
+from twin.radio.channel import Channel
+
+OBS_GLOBAL_CELLS = 4
+"""Cells per side of the coarse global grid in every agent's observation."""
+
+
+def segments_clear(los: Any, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+    """(n,) bool: segment points[i] (n, 3) -> uavs[i] (n, 3) [m] is clear of buildings.
+
+    On an Embree engine the rays go straight to its single ``occluded_raw`` call (stopping
+    ``eps_m`` short of the point, as ``visible_segments`` does) and skip the engine's input
+    checks and UAV-inside test: the world keeps every UAV above roofs and every user on the
+    ground, so both hold by construction. Other engines take their ``visible_segments``.
+    """
+    if len(points) == 0:
+        return np.ones(0, dtype=bool)
+    if hasattr(los, "occluded_raw") and hasattr(los, "origin") and hasattr(los, "eps_m"):
+        d = points - uavs
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        tfar = (1.0 - los.eps_m / np.maximum(length, 2.0 * los.eps_m)).astype(np.float32)
+        o = (uavs - los.origin).astype(np.float32)
+        return ~los.occluded_raw(o, d.astype(np.float32), tfar)
+    return los.visible_segments(points, uavs)
+
+
+@dataclass(frozen=True)
+class Service:
+    """The network at one decision instant (n served users, m UAVs)."""
+
+    users: Users
+    uav: np.ndarray  # (n,) int serving UAV, -1 = none
+    rate_bps: np.ndarray  # (n,) load-shared rate [bit/s]
+    snr_db: np.ndarray  # (n,) serving-link SNR [dB] (-inf unserved)
+    los: np.ndarray  # (n,) bool: LoS to the serving UAV at the instant
+    covered: np.ndarray  # (n,) bool: served, LoS and SNR >= snr_min_db
+    q_u: np.ndarray  # (k,) bool for the k URLLC users: Algorithm 1's Q_u (or snapshot)
+    load: np.ndarray  # (m,) int
+    rays: int  # LoS rays spent on coverage verification
+
+
+class CoverageCheck:
+    """Q_u for the URLLC users of a step, in one batched LoS call.
+
+    ``mode="pis"``: Algorithm 1 over each user's mobility disc C (radius |v| Delta t, at least
+    ``min_radius_m``) seen from its serving UAV's waypoint, with the defensive mixture
+    q = alpha q_pred + (1 - alpha) U(C); N samples per user, drawn as a deterministic mixture
+    (round(alpha N) from q_pred, the rest from U(C), all weighted by p / q: unbiased, and never
+    worse than drawing the component at random); samples outside C count as 0;
+    Q_u = served and P_f_hat < epsilon. q_pred here is a constant-velocity Gaussian
+    (mean u + v Delta t / 2, std r / 3): the planner's own kinematic stand-in for the LSTM-MDN.
+    ``mode="snapshot"``: Q_u = served with LoS at the decision instant (the baselines' check).
+    """
+
+    def __init__(self, los: Any, coverage_cfg: Any, dt_s: float, user_height: float, mode: str) -> None:
+        self.los, self.mode, self.dt_s, self.user_height = los, mode, float(dt_s), float(user_height)
+        self.alpha = float(coverage_cfg.alpha)
+        self.n = int(coverage_cfg.samples)
+        self.epsilon = float(coverage_cfg.epsilon)
+        self.min_radius = float(coverage_cfg.min_radius_m)
+
+    def __call__(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, served: np.ndarray,
+                 los_now: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+        """(Q_u (k,) bool, P_f_hat (k,), rays) for users at ``xy`` (k, 2) moving at ``vel`` (k, 2),
+        served (k,) by UAVs at ``uav_xyz`` (k, 3), with instant LoS ``los_now`` (k,)."""
+        k = len(xy)
+        if self.mode == "snapshot" or k == 0:
+            q = served & los_now
+            return q, (~q).astype(np.float64), 0
+        r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)  # (k,)
+        area = np.pi * r * r
+        n = self.n
+        ng = int(round(self.alpha * n))  # deterministic mixture: ng from q_pred, n - ng from U(C)
+        mean = xy + 0.5 * self.dt_s * vel
+        sigma = r / 3.0
+        u = rng.random((k, n - ng, 2))
+        rho = r[:, None] * np.sqrt(u[..., 0])
+        theta = 2.0 * np.pi * u[..., 1]
+        unif = xy[:, None, :] + np.stack([rho * np.cos(theta), rho * np.sin(theta)], axis=-1)
+        gauss = mean[:, None, :] + sigma[:, None, None] * rng.standard_normal((k, ng, 2))
+        z = np.concatenate([gauss, unif], axis=1)  # (k, n, 2)
+        dz = z - xy[:, None, :]
+        inside = ((dz * dz).sum(-1) <= (r * r)[:, None]) & served[:, None]
+        dm = z - mean[:, None, :]
+        s2 = (sigma * sigma)[:, None]
+        q = self.alpha * np.exp(-0.5 * (dm * dm).sum(-1) / s2) / (2.0 * np.pi * s2) + (1.0 - self.alpha) / area[:, None]
+        w = (1.0 / area[:, None]) / q
+        rows, cols = np.nonzero(inside)
+        blocked = np.zeros((k, n), dtype=bool)
+        if len(rows):
+            pts = np.empty((len(rows), 3))
+            pts[:, :2] = z[rows, cols]
+            pts[:, 2] = self.user_height
+            blocked[rows, cols] = ~segments_clear(self.los, pts, uav_xyz[rows])
+        p_fail = (w * blocked).sum(1) / n
+        p_fail[~served] = 1.0
+        return served & (p_fail < self.epsilon), p_fail, len(rows)
+
+
+class UavCoverageEnv(ParallelEnv):
+    """The multi-UAV coverage game on a scenario (module doc for spaces and semantics).
+
+    Args:
+        scenario: a loaded :class:`twin.scenario.Scenario`.
+        config: planning config (default: the defaults).
+        split: "train" or "eval" traffic windows.
+        coverage: override ``config.coverage`` ("pis" | "snapshot").
+    """
+
+    metadata = {"name": "uav_coverage_v0", "render_modes": [], "is_parallelizable": True}
+
+    def __init__(self, scenario: Any, config: PlanningConfig | None = None, split: str = "train",
+                 coverage: str | None = None, render_mode: str | None = None) -> None:
+        self.config = config or planning_config()
+        self.scenario = scenario
+        self.render_mode = render_mode
+        self.world = UavWorld(scenario, self.config, split)
+        self.channel = Channel(scenario.config.radio)
+        self.snr_max_db = self.channel.snr_max_db(self.world.h_min)
+        mode = coverage or self.config.coverage
+        self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.dt_s,
+                                      self.world.user_height, mode)
+        m = self.world.n_uavs
+        self.possible_agents = [f"uav_{i}" for i in range(m)]
+        self.agents: list[str] = []
+        G, S = self.config.grid_cells, self.config.state_cells
+        self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1
+        self.state_dim = 3 * m + 3 * S * S + m + 1
+        self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (self.state_dim,), np.float32)
+        self.observation_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
+                                   for a in self.possible_agents}
+        self.action_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents}
+        self.omega = np.asarray(self.config.fixed_weights, dtype=np.float64)
+        self._rng_window = self._rng_channel = self._rng_cover = np.random.default_rng()
+        self._service: Service | None = None
+        self._uncovered = np.zeros(0, dtype=bool)
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        """Box(-1, 1, (obs_dim,)) float32; the same object on every call."""
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        """Box(-1, 1, (3,)) float32: (dx, dy, dz) as a fraction of v_max * Delta t."""
+        return self.action_spaces[agent]
+
+    # ------------------------------------------------------------------ API
+    def set_weights(self, omega: np.ndarray) -> None:
+        """Reward weights (5,) on the simplex for the following steps (the WeightNet's output)."""
+        w = np.asarray(omega, dtype=np.float64).reshape(5)
+        self.omega = w / w.sum()
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """New window and poses. ``options={"start": sample}`` picks the window (evaluation)."""
+        if seed is not None:
+            streams = np.random.SeedSequence(seed).spawn(3)
+            self._rng_window, self._rng_channel, self._rng_cover = (np.random.default_rng(s) for s in streams)
+        self.world.reset(self._rng_window, start=(options or {}).get("start"))
+        self.agents = list(self.possible_agents)
+        self._service = self._serve()
+        info = {"throughput_mbps": float(self._service.rate_bps.sum() / 1e6)}
+        return self._observations(), {a: dict(info) for a in self.agents}
+
+    def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
+        a = np.stack([np.asarray(actions.get(ag, np.zeros(3)), dtype=np.float64) for ag in self.possible_agents])
+        move = self.world.move(a)
+        svc = self._serve()
+        self._service = svc
+        phi, metrics = self._terms(svc, move)
+        r = float(self.omega @ phi)
+        done = self.world.k >= self.config.episode_steps
+        obs = self._observations()
+        info = {"phi": phi, **metrics}
+        agents = self.agents
+        rewards = {ag: r for ag in agents}
+        terms = {ag: False for ag in agents}
+        truncs = {ag: done for ag in agents}
+        infos = {ag: dict(info) for ag in agents}
+        if done:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+    def state(self) -> np.ndarray:
+        """(state_dim,) float32 global state for the centralised critics."""
+        w, svc = self.world, self._service
+        S = self.config.state_cells
+        u = svc.users
+        cells = self._global_cells(u.xyz[:, :2], S)
+        uncovered = self._uncovered_mask()
+        grids = [self._density(cells[m], S * S, S * S) for m in (u.urllc, ~u.urllc, uncovered)]
+        load = svc.load / max(1, len(u.index))
+        out = np.concatenate([self._pose_features(w.pos).ravel(), *grids, load, [w.time_fraction]])
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+
+    @property
+    def service(self) -> Service:
+        """The network at the current decision instant (after the last reset or step)."""
+        return self._service
+
+    def render(self) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+    # ------------------------------------------------------------------ internals
+    def _serve(self) -> Service:
+        w = self.world
+        users = w.users()
+        n = len(users.index)
+        if n == 0:
+            e = np.zeros(0)
+            return Service(users, e.astype(int), e, e, e.astype(bool), e.astype(bool), e.astype(bool),
+                           np.zeros(w.n_uavs, dtype=int), 0)
+        m = w.n_uavs
+        los = segments_clear(w.los, np.repeat(users.xyz, m, axis=0), np.tile(w.pos, (n, 1))).reshape(n, m)
+        snr = self.channel.snr_db(users.xyz, w.pos, los, rng=self._rng_channel)
+        dist = np.sqrt(((users.xyz[:, None, :] - w.pos[None, :, :]) ** 2).sum(-1))
+        assoc = self.channel.associate(snr, dist <= self.channel.radio.range_m)
+        served = assoc.uav >= 0
+        serving = np.maximum(assoc.uav, 0)
+        los_now = served & los[np.arange(n), serving]
+        covered = los_now & (assoc.snr_db >= self.config.snr_min_db)
+        ur = np.flatnonzero(users.urllc)
+        order = ur[np.argsort(serving[ur], kind="stable")]  # group rays by UAV
+        q_sorted, _, rays = self.coverage(users.xyz[order, :2], users.velocity[order], w.pos[serving[order]],
+                                          served[order], los_now[order], self._rng_cover)
+        q_u = np.zeros(len(ur), dtype=bool)
+        q_u[np.searchsorted(ur, order)] = q_sorted
+        return Service(users, assoc.uav, assoc.rate_bps, assoc.snr_db, los_now, covered, q_u, assoc.load, rays)
+
+    def _terms(self, svc: Service, move: Move) -> tuple[np.ndarray, dict[str, Any]]:
+        w, c = self.world, self.config
+        dist = np.linalg.norm(move.dp, axis=1)
+        served = svc.uav >= 0
+        phi = np.array([
+            rw.phi_thr(svc.snr_db[served], len(svc.users.index), self.snr_max_db),
+            rw.phi_cov(svc.q_u),
+            rw.phi_bal(svc.load),
+            rw.phi_energy(dist, w.v_max, w.dt_s),
+            rw.phi_coll(w.pos, c.d_shift_m, c.k_scale_m),
+        ])
+        u = svc.users.urllc
+        metrics = {
+            "throughput_mbps": float(svc.rate_bps.sum() / 1e6),
+            "urllc_cr": float(svc.covered[u].mean() * 100.0) if u.any() else 100.0,
+            "embb_cr": float(svc.covered[~u].mean() * 100.0) if (~u).any() else 100.0,
+            "q_u_rate": float(svc.q_u.mean() * 100.0) if len(svc.q_u) else 100.0,
+            "energy_j": float(step_energy_j(move.dp, w.dt_s).sum()),
+            "jain": rw.jain(svc.rate_bps),
+            "blocked": int(move.blocked.sum()),
+            "rays": svc.rays,
+        }
+        return phi, metrics
+
+    def _pose_features(self, pos: np.ndarray) -> np.ndarray:
+        w = self.world
+        lo = np.array([w.bounds[0], w.bounds[1], w.h_min])
+        span = np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
+        return (pos - lo) / span
+
+    def _global_cells(self, xy: np.ndarray, S: int) -> np.ndarray:
+        w = self.world
+        f = (xy - np.array(w.bounds[:2])) / w.size
+        ij = np.clip((f * S).astype(np.int64), 0, S - 1)
+        return ij[:, 0] * S + ij[:, 1]
+
+    def _density(self, cells: np.ndarray, n_cells: int, area_cells: float) -> np.ndarray:
+        """Counts per cell over the count expected in a cell under a uniform spread, / 4, clipped."""
+        counts = np.bincount(cells, minlength=n_cells).astype(np.float64)
+        total = max(len(cells), 1)
+        return np.minimum(counts * area_cells / (4.0 * total), 1.0)
+
+    def _uncovered_mask(self) -> np.ndarray:
+        svc = self._service
+        mask = np.zeros(len(svc.users.index), dtype=bool)
+        mask[np.flatnonzero(svc.users.urllc)] = ~svc.q_u
+        return mask
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        w, c, svc = self.world, self.config, self._service
+        m, G = w.n_uavs, c.grid_cells
+        u = svc.users
+        pose = self._pose_features(w.pos)
+        rel = w.pos[None, :, :] - w.pos[:, None, :]  # (m, m, 3): j relative to i
+        rel /= np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
+        off = ~np.eye(m, dtype=bool)
+        rel = rel[off].reshape(m, m - 1, 3)
+        # egocentric grids, all UAVs at once: cell index per (UAV, user)
+        d = (u.xyz[None, :, :2] - w.pos[:, None, :2]) / c.grid_cell_m + G / 2.0
+        ij = np.floor(d).astype(np.int64)
+        ok = (ij >= 0).all(-1) & (ij < G).all(-1)
+        flat = np.where(ok, np.arange(m)[:, None] * G * G + ij[..., 0] * G + ij[..., 1], m * G * G)
+        area_cells = w.size[0] * w.size[1] / (c.grid_cell_m**2)
+        uncovered = self._uncovered_mask()
+        ego = []
+        for sel in (u.urllc, ~u.urllc, uncovered):
+            total = max(int(sel.sum()), 1)
+            counts = np.bincount(flat[:, sel].ravel(), minlength=m * G * G + 1)[:-1].reshape(m, G * G)
+            ego.append(np.minimum(counts * area_cells / (4.0 * total), 1.0))
+        cells = self._global_cells(u.xyz[:, :2], OBS_GLOBAL_CELLS)
+        n2 = OBS_GLOBAL_CELLS**2
+        glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
+        load = svc.load / max(1, len(u.index))
+        out = np.concatenate([pose, rel.reshape(m, -1), *ego, np.broadcast_to(glob, (m, len(glob))),
+                              load[:, None]], axis=1)
+        out = np.clip(out, -1.0, 1.0).astype(np.float32)
+        return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
+
+
+__all__ = ["TERMS", "UavCoverageEnv", "CoverageCheck", "Service"]

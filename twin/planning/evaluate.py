@@ -1,0 +1,127 @@
+"""Evaluate a trained run on held-out traffic: the Performance Comparison metrics and the coverage gap.
+
+The deterministic policy (no noise, the WeightNet's mean weights) plays K episodes whose windows
+are spread evenly over the evaluation part of the traffic (never used in training); episode k
+uses the channel seed ``SeedSequence(EVAL_SEED, spawn_key=(k,))`` for every run, so all
+planners face the same traffic and the same fading draws.
+
+Metrics (means over episodes; per-step values averaged over the episode's steps):
+
+- ``throughput_mbps``: sum of the served users' load-shared rates at a decision instant [Mbps];
+- ``urllc_cr`` / ``embb_cr``: share of user-steps covered (served, LoS to the serving UAV, SNR at
+  least ``snr_min_db``) at the decision instant [%];
+- ``energy_kj``: propulsion energy of the fleet over an episode (Zeng et al. 2019) [kJ];
+- ``jain``: Jain's index over all served-class users' rates (unserved users count as 0);
+- ``coverage_gap``: share of URLLC user-steps that the snapshot check calls covered (LoS at
+  the decision instant) but whose true SUMO path has an NLoS moment before the next decision,
+  checked densely: every trajectory sample plus ``dense_substeps`` interpolated points per
+  sample gap, each a LoS ray to the serving UAV's waypoint [%]. ``dense_urllc_cr`` is the share
+  covered at the instant *and* in LoS all through the interval [%].
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from twin.errors import TwinError
+from twin.planning import planning_config, replace_config
+from twin.planning.env import UavCoverageEnv, segments_clear
+from twin.planning.reward import AdaptiveWeights
+from twin.planning.train import RunDir, make_agent, make_env, play_episode
+
+EVAL_SEED = 20250101
+KEYS = ("throughput_mbps", "urllc_cr", "embb_cr", "energy_kj", "jain", "coverage_gap")
+
+
+class GapCounter:
+    """Counts, per decision step, URLLC users whose dense true path loses LoS (``on_step`` hook)."""
+
+    def __init__(self, substeps: int) -> None:
+        self.substeps = substeps
+        self.user_steps = 0
+        self.snapshot_ok = 0
+        self.missed = 0
+        self.dense_ok = 0
+        self.rays = 0
+
+    def __call__(self, env: UavCoverageEnv) -> None:
+        svc, w = env.service, env.world
+        urllc = svc.users.urllc
+        self.user_steps += int(urllc.sum())
+        sel = np.flatnonzero(urllc & svc.covered)
+        self.snapshot_ok += len(sel)
+        if len(sel) == 0:
+            return
+        path = w.path(svc.users.index[sel], self.substeps)  # (S, k, 2)
+        S, k = path.shape[:2]
+        uav = np.broadcast_to(w.pos[svc.uav[sel]], (S, k, 3)).reshape(-1, 3)
+        pts = np.empty((S * k, 3))
+        pts[:, :2] = path.reshape(-1, 2)
+        pts[:, 2] = w.user_height
+        valid = np.isfinite(pts[:, 0])
+        blocked = np.zeros(S * k, dtype=bool)
+        blocked[valid] = ~segments_clear(w.los, pts[valid], np.ascontiguousarray(uav[valid]))
+        self.rays += int(valid.sum())
+        lost = blocked.reshape(S, k).any(0)
+        self.missed += int(lost.sum())
+        self.dense_ok += int((~lost).sum())
+
+
+def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval") -> tuple[dict, UavCoverageEnv, Any,
+                                                                                   AdaptiveWeights, Path]:
+    """(run.json, env, agent, weights, checkpoint path) of the latest checkpoint of a run."""
+    rd = RunDir(run_dir)
+    run = rd.read_run()
+    scfg = scenario.config
+    if run.get("scenario") != scfg.name or run.get("scenario_hash") != scfg.build_hash():
+        raise TwinError(f"{rd.root} was trained on scenario {run.get('scenario')!r} ({run.get('scenario_hash')}), "
+                        f"not {scfg.name!r} ({scfg.build_hash()}); evaluate it on that scenario")
+    algo = run["algo"]
+    config = planning_config(run["config"], origin=f"{rd.run_json}: config")
+    bo = rd.root / "bo.json"
+    if algo == "maddpg-bo" and bo.is_file():
+        config = replace_config(config, **json.loads(bo.read_text())["best"])
+    latest = rd.latest()
+    if latest is None:
+        raise TwinError(f"{rd.root}: the run has no checkpoint yet; train it first (twin train ... --resume)")
+    payload = rd.load_checkpoint(latest[1])
+    env = make_env(scenario, algo, config, split=split)
+    agent = make_agent(algo, env, config, int(run.get("seed", 0)))
+    weights = AdaptiveWeights(env.state_dim, config if algo != "kmeans" else replace_config(config, weights="fixed"),
+                              torch.Generator().manual_seed(0))
+    try:
+        agent.load_state_dict(payload["agent"])
+        weights.load_state_dict(payload["weights"])
+    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        raise TwinError(f"{latest[1]}: checkpoint does not fit run {rd.root} ({str(e).splitlines()[0][:120]}); "
+                        "delete it to fall back to the previous one") from None
+    return run, env, agent, weights, latest[1]
+
+
+def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10) -> dict[str, Any]:
+    """The metrics (module doc) of a run's latest checkpoint over ``episodes`` held-out windows."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
+        raise TwinError(f"--episodes {episodes!r} must be a positive integer; evaluate at least 1 episode")
+    run, env, agent, weights, ckpt = load_policy(run_dir, scenario)
+    gap = GapCounter(env.config.dense_substeps)
+    records = []
+    for k, start in enumerate(env.world.eval_starts(episodes)):
+        ss = np.random.SeedSequence(EVAL_SEED, spawn_key=(k,))
+        rec, _ = play_episode(env, agent, weights, env_seed=int(ss.generate_state(1)[0]), explore=False, noise=0.0,
+                              rng=np.random.default_rng(ss), start=int(start), on_step=gap)
+        records.append(rec)
+    out: dict[str, Any] = {k: float(np.mean([r[k] for r in records])) for k in KEYS if k != "coverage_gap"}
+    n = max(gap.user_steps, 1)
+    out["coverage_gap"] = 100.0 * gap.missed / n
+    out["dense_urllc_cr"] = 100.0 * gap.dense_ok / n
+    out["reward"] = float(np.mean([r["reward"] for r in records]))
+    out.update({"algo": run["algo"], "episodes": len(records), "checkpoint": ckpt.name,
+                "episode_steps": env.config.episode_steps, "windows": [int(s) for s in env.world.eval_starts(episodes)],
+                "dense_rays": gap.rays})
+    (Path(run_dir) / "evaluation.json").write_text(json.dumps(out, indent=2))
+    return out

@@ -1,0 +1,447 @@
+"""Training runs: the episode loop, metrics.jsonl, atomic checkpoints, resume, signals, NaN guard.
+
+A run directory holds::
+
+    run.json                    what was asked: scenario (+ its build hash), algo, seed, config
+    metrics.jsonl               one JSON object per finished episode, in order, each exactly once
+    checkpoints/ckpt-NNNNNN.pt  networks, optimisers, WeightNet, counters (torch, weights only)
+    checkpoints/buffer-NNNNNN.npz  the replay buffer of the latest checkpoint (plain arrays)
+    bo.json, bo_trials.jsonl    MADDPG-BO's search result and trials
+
+Determinism: every random draw of episode e comes from ``SeedSequence(seed, spawn_key=(e,))``
+(the env's seed, the exploration noise, the minibatch indices), so a resumed run replays exactly
+what the uninterrupted one would have done.
+
+Checkpoints are written every ``checkpoint_every`` episodes, at the end, and on SIGINT/SIGTERM
+(the episode in progress is finished first; a second signal stops at once). Each file is
+written to a temporary name and renamed into place; the last ``KEEP_CHECKPOINTS`` are kept.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import pickle
+import signal
+import threading
+import time
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from twin.errors import TwinError
+from twin.planning import ALGOS, PlanningConfig, config_dict, planning_config, replace_config
+from twin.planning.buffer import ReplayBuffer
+from twin.planning.env import UavCoverageEnv
+from twin.planning.maddpg import noise_std
+from twin.planning.reward import AdaptiveWeights
+
+log = logging.getLogger(__name__)
+
+FORMAT = 1
+KEEP_CHECKPOINTS = 3
+METRIC_KEYS = ("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_kj", "jain")
+
+
+# ---------------------------------------------------------------------- pieces
+def episode_rngs(seed: int, episode: int) -> tuple[int, np.random.Generator, np.random.Generator]:
+    """(env seed, action-noise rng, minibatch rng) of ``episode`` in a run seeded ``seed``."""
+    ss = np.random.SeedSequence(seed, spawn_key=(episode,))
+    a, b = ss.spawn(2)
+    return int(ss.generate_state(1)[0]), np.random.default_rng(a), np.random.default_rng(b)
+
+
+def check_algo(algo: str) -> str:
+    if algo not in ALGOS:
+        raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
+    return algo
+
+
+def make_env(scenario: Any, algo: str, config: PlanningConfig, split: str = "train") -> UavCoverageEnv:
+    """The env for ``algo``: PIS coverage for maddpg-pis, snapshot LoS for the baselines."""
+    return UavCoverageEnv(scenario, config, split=split, coverage="pis" if algo == "maddpg-pis" else "snapshot")
+
+
+def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
+    """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
+    g = torch.Generator().manual_seed(int(seed))
+    m = len(env.possible_agents)
+    if algo in ("maddpg-pis", "maddpg", "maddpg-bo"):
+        from twin.planning.maddpg import Maddpg
+
+        return Maddpg(m, env.obs_dim, env.state_dim, config, g)
+    if algo == "sac":
+        from twin.planning.sac import Sac
+
+        return Sac(m, env.obs_dim, env.state_dim, config, g)
+    if algo == "kmeans":
+        from twin.planning.heuristic import KMeansPlanner
+
+        return KMeansPlanner(env)
+    raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
+
+
+class NanLoss(Exception):
+    """A loss became NaN or infinite."""
+
+
+@dataclass
+class Learner:
+    """The agent with its replay buffer; counts transitions for warm-up and update cadence."""
+
+    agent: Any
+    buffer: ReplayBuffer | None
+    config: PlanningConfig
+    total_steps: int = 0
+    last_losses: dict[str, float] = field(default_factory=dict)
+
+    def observe(self, rng: np.random.Generator, **transition: np.ndarray) -> None:
+        if self.buffer is None:
+            return
+        self.buffer.add(**transition)
+        self.total_steps += 1
+        c = self.config
+        if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
+                and self.total_steps % c.update_every == 0:
+            losses = self.agent.update(self.buffer.sample(c.batch_size, rng))
+            bad = [k for k, v in losses.items() if not math.isfinite(v)]
+            if bad:
+                raise NanLoss(bad[0])
+            self.last_losses = losses
+
+
+def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, env_seed: int,
+                 explore: bool, noise: float, rng: np.random.Generator, learner: Learner | None = None,
+                 sample_rng: np.random.Generator | None = None, start: int | None = None,
+                 on_step: Callable[[UavCoverageEnv], None] | None = None) -> tuple[dict[str, Any], np.ndarray]:
+    """One episode; returns (metrics record, (T, 5) Phi terms). Learns when ``learner`` is given.
+
+    ``explore`` samples the WeightNet's weights, uses uniform actions during the learner's warm-up
+    and Gaussian action noise of std ``noise`` (SAC: samples its policy); without it the
+    deterministic policy plays with the WeightNet's mean weights.
+    """
+    obs, _ = env.reset(seed=env_seed, options={"start": start} if start is not None else None)
+    state = env.state()
+    omega = weights.choose(state, rng if explore else None)
+    env.set_weights(omega)
+    agents = env.possible_agents
+    m = len(agents)
+    sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate"), 0.0)
+    phis = []
+    steps = 0
+    while env.agents:
+        o = np.stack([obs[a] for a in agents])
+        warm = learner is not None and learner.buffer is not None and learner.total_steps < learner.config.warmup_steps
+        if warm and explore:
+            action = rng.uniform(-1.0, 1.0, (m, 3))
+        else:
+            action = agent.act(o, state, noise=noise if explore else 0.0, rng=rng)
+        obs, rewards, terms, truncs, infos = env.step({a: action[i].astype(np.float32) for i, a in enumerate(agents)})
+        next_state = env.state()
+        info = infos[agents[0]]
+        if on_step is not None:
+            on_step(env)
+        if learner is not None:
+            learner.observe(sample_rng, obs=o, state=state, action=action, phi=info["phi"], omega=omega,
+                            next_obs=np.stack([obs[a] for a in agents]), next_state=next_state,
+                            done=float(terms[agents[0]]))
+        state = next_state
+        sums["reward"] += rewards[agents[0]]
+        for k in ("throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate"):
+            sums[k] += info[k]
+        phis.append(info["phi"])
+        steps += 1
+    phis_arr = np.asarray(phis)
+    record = {
+        "reward": sums["reward"],
+        "throughput_mbps": sums["throughput_mbps"] / steps,
+        "urllc_cr": sums["urllc_cr"] / steps,
+        "embb_cr": sums["embb_cr"] / steps,
+        "energy_kj": sums["energy_j"] / 1000.0,
+        "jain": sums["jain"] / steps,
+        "q_u_rate": sums["q_u_rate"] / steps,
+        "utility": weights.utility(phis_arr, env.config.gamma),
+        "phi": phis_arr.mean(0).round(6).tolist(),
+        "omega": np.round(omega, 6).tolist(),
+        "steps": steps,
+    }
+    return record, phis_arr
+
+
+# ---------------------------------------------------------------------- run directory
+class RunDir:
+    """The files of one run (module doc)."""
+
+    def __init__(self, out: str | Path) -> None:
+        self.root = Path(out)
+        self.run_json = self.root / "run.json"
+        self.metrics = self.root / "metrics.jsonl"
+        self.ckpts = self.root / "checkpoints"
+
+    def read_run(self) -> dict[str, Any]:
+        try:
+            return json.loads(self.run_json.read_text())
+        except FileNotFoundError:
+            raise TwinError(f"{self.root}: no run here (run.json is missing); train one with 'twin train'") from None
+        except (OSError, ValueError) as e:
+            raise TwinError(f"{self.run_json}: unreadable ({e}); restore it or start a new run") from None
+
+    def write_json(self, path: Path, obj: Any) -> None:
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(obj, indent=2))
+        os.replace(tmp, path)
+
+    def checkpoints(self) -> list[tuple[int, Path]]:
+        """(episode, path) of every checkpoint, oldest first."""
+        out = []
+        for p in self.ckpts.glob("ckpt-*.pt"):
+            try:
+                out.append((int(p.stem.split("-")[1]), p))
+            except (IndexError, ValueError):
+                continue
+        return sorted(out)
+
+    def read_metrics(self) -> list[dict[str, Any]]:
+        if not self.metrics.is_file():
+            return []
+        rows = []
+        for line in self.metrics.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except ValueError:
+                break  # a torn last line from a kill
+        return rows
+
+    def truncate_metrics(self, episodes: int) -> None:
+        """Keep the records of episodes 1..episodes (what the checkpoint has seen)."""
+        rows = [r for r in self.read_metrics() if r.get("episode", 0) <= episodes]
+        tmp = self.metrics.with_name(self.metrics.name + ".tmp")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        os.replace(tmp, self.metrics)
+
+    def append_metrics(self, record: dict[str, Any]) -> None:
+        with open(self.metrics, "a") as f:
+            f.write(json.dumps(record) + "\n")
+            f.flush()
+
+    def save_checkpoint(self, episode: int, payload: dict[str, Any], buffer: ReplayBuffer | None) -> Path:
+        self.ckpts.mkdir(parents=True, exist_ok=True)
+        if buffer is not None:
+            bpath = self.ckpts / f"buffer-{episode:06d}.npz"
+            buffer.save(bpath)
+            payload["buffer"] = bpath.name
+        path = self.ckpts / f"ckpt-{episode:06d}.pt"
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        keep = self.checkpoints()[-KEEP_CHECKPOINTS:]
+        for _, p in self.checkpoints()[:-KEEP_CHECKPOINTS]:
+            p.unlink(missing_ok=True)
+        wanted = {f"buffer-{e:06d}.npz" for e, _ in keep[-1:]}
+        for b in self.ckpts.glob("buffer-*.npz"):
+            if b.name not in wanted:
+                b.unlink(missing_ok=True)
+        return path
+
+    def load_checkpoint(self, path: Path) -> dict[str, Any]:
+        """A checkpoint's payload, loaded with ``weights_only=True``; TwinError when damaged."""
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except (OSError, RuntimeError, EOFError, ValueError, KeyError, TypeError, AttributeError,
+                pickle.UnpicklingError, zipfile.BadZipFile) as e:
+            first = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise TwinError(f"{path}: damaged or foreign checkpoint ({first[:120]}); delete it to resume "
+                            "from the previous one") from None
+        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+            raise TwinError(f"{path}: not a twin planning checkpoint; delete it to resume from the previous one")
+        return payload
+
+    def latest(self) -> tuple[int, Path] | None:
+        c = self.checkpoints()
+        return c[-1] if c else None
+
+
+# ---------------------------------------------------------------------- trainer
+@dataclass
+class TrainResult:
+    episodes_done: int
+    interrupted: bool
+    checkpoint: str | None
+    wall_s: float
+
+
+class Trainer:
+    """Train ``algo`` on ``scenario`` into ``out`` (see :func:`train`)."""
+
+    def __init__(self, scenario: Any, algo: str, *, episodes: int, seed: int, out: str | Path,
+                 resume: bool = False, config: PlanningConfig | None = None,
+                 on_episode: Callable[[dict[str, Any], int], None] | None = None,
+                 on_status: Callable[[str], None] | None = None) -> None:
+        self.algo = check_algo(algo)
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
+            raise TwinError(f"--episodes {episodes!r} must be a positive integer; ask for at least 1 episode")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise TwinError(f"--seed {seed!r} must be a non-negative integer")
+        self.scenario, self.episodes, self.seed = scenario, episodes, seed
+        self.dir = RunDir(out)
+        self.on_episode = on_episode or (lambda rec, total: None)
+        self.on_status = on_status or (lambda msg: None)
+        self.config = config or planning_config()
+        self._stop: int | None = None
+        self._prepare(resume)
+
+    # ------------------------------------------------------------------ setup
+    def _prepare(self, resume: bool) -> None:
+        root = self.dir.root
+        scfg = self.scenario.config
+        if resume:
+            run = self.dir.read_run()
+            if run.get("algo") != self.algo or run.get("seed") != self.seed:
+                raise TwinError(f"{root} holds a {run.get('algo')} run with seed {run.get('seed')}; resume it with "
+                                f"--algo {run.get('algo')} --seed {run.get('seed')}")
+            if run.get("scenario") != scfg.name or run.get("scenario_hash") != scfg.build_hash():
+                raise TwinError(f"{root} was trained on scenario {run.get('scenario')!r} "
+                                f"({run.get('scenario_hash')}); resume it on that scenario")
+            self.config = planning_config(run["config"], origin=f"{self.dir.run_json}: config")
+            run["episodes"] = self.episodes
+            self.dir.write_json(self.dir.run_json, run)
+        else:
+            if root.exists() and any(root.iterdir()):
+                what = "a run" if self.dir.run_json.exists() else "other files"
+                raise TwinError(f"{root} already holds {what}; pass --resume to continue it or choose another --out")
+            root.mkdir(parents=True, exist_ok=True)
+            self.dir.write_json(self.dir.run_json, {
+                "format": FORMAT, "scenario": scfg.name, "scenario_hash": scfg.build_hash(), "algo": self.algo,
+                "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.config),
+                "created_unix": time.time()})
+        if self.algo == "maddpg-bo":
+            self.config = self._bo_config()
+        self.env = make_env(self.scenario, self.algo, self.config)
+        self.agent = make_agent(self.algo, self.env, self.config, self.seed)
+        g = torch.Generator().manual_seed(self.seed + 1)
+        self.weights = AdaptiveWeights(self.env.state_dim, self.config if self.algo != "kmeans"
+                                       else replace_config(self.config, weights="fixed"), g)
+        m = len(self.env.possible_agents)
+        buffer = None if self.algo == "kmeans" else ReplayBuffer(self.config.buffer_size, m, self.env.obs_dim,
+                                                                 self.env.state_dim)
+        self.learner = Learner(self.agent, buffer, self.config)
+        self.done = 0
+        self.last_ckpt: Path | None = None
+        if resume:
+            self._restore()
+
+    def _bo_config(self) -> PlanningConfig:
+        from twin.planning.bo import BO_KEYS, search
+
+        path = self.dir.root / "bo.json"
+        if path.is_file():
+            best = json.loads(path.read_text())["best"]
+        else:
+            self.on_status(f"MADDPG-BO: {self.config.bo_trials} trials x {self.config.bo_episodes} episodes")
+            best = search(self.scenario, self.config, self.seed, trials_log=self.dir.root / "bo_trials.jsonl",
+                          on_trial=lambda t: self.on_status(f"BO trial {t['trial']}: utility {t['value']:.3f}"))
+            self.dir.write_json(path, {"best": best, "keys": list(BO_KEYS)})
+        return replace_config(self.config, **best)
+
+    def _payload(self) -> dict[str, Any]:
+        return {"format": FORMAT, "algo": self.algo, "seed": self.seed, "episode": self.done,
+                "total_steps": self.learner.total_steps, "n_agents": len(self.env.possible_agents),
+                "obs_dim": self.env.obs_dim, "state_dim": self.env.state_dim, "config": config_dict(self.config),
+                "agent": self.agent.state_dict(), "weights": self.weights.state_dict()}
+
+    def _restore(self) -> None:
+        latest = self.dir.latest()
+        if latest is None:
+            self.dir.truncate_metrics(0)
+            return
+        episode, path = latest
+        p = self.dir.load_checkpoint(path)
+        want = (self.algo, len(self.env.possible_agents), self.env.obs_dim, self.env.state_dim)
+        got = (p.get("algo"), p.get("n_agents"), p.get("obs_dim"), p.get("state_dim"))
+        if got != want:
+            raise TwinError(f"{path}: checkpoint of {got[0]} with {got[1]} UAVs, obs {got[2]}, state {got[3]} does "
+                            f"not fit this run ({want[0]}, {want[1]} UAVs, obs {want[2]}, state {want[3]}); "
+                            "resume on the scenario and algorithm it was trained with")
+        try:
+            self.agent.load_state_dict(p["agent"])
+            self.weights.load_state_dict(p["weights"])
+        except (KeyError, RuntimeError, ValueError, TypeError) as e:
+            raise TwinError(f"{path}: checkpoint does not fit this run ({str(e).splitlines()[0][:120]}); "
+                            "delete it to resume from the previous one") from None
+        if self.learner.buffer is not None:
+            bname = p.get("buffer")
+            bpath = self.dir.ckpts / bname if bname else None
+            if bpath is not None and bpath.is_file():
+                self.learner.buffer.load(bpath)
+            else:
+                log.warning("%s: its replay buffer is missing; resuming with an empty buffer", path)
+        self.learner.total_steps = int(p["total_steps"])
+        self.done = int(p["episode"])
+        self.last_ckpt = path
+        self.dir.truncate_metrics(self.done)
+
+    # ------------------------------------------------------------------ loop
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if self._stop is not None:
+            raise KeyboardInterrupt
+        self._stop = signum
+
+    def checkpoint(self) -> Path:
+        self.last_ckpt = self.dir.save_checkpoint(self.done, self._payload(), self.learner.buffer)
+        return self.last_ckpt
+
+    def run(self) -> TrainResult:
+        t0 = time.perf_counter()
+        main = threading.current_thread() is threading.main_thread()
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+        try:
+            while self.done < self.episodes:
+                self._episode(self.done + 1)
+                if self._stop is not None:
+                    self.checkpoint()
+                    return TrainResult(self.done, True, str(self.last_ckpt), time.perf_counter() - t0)
+                if self.done % self.config.checkpoint_every == 0:
+                    self.checkpoint()
+            if self.last_ckpt is None or self.dir.latest() is None or self.dir.latest()[0] != self.done:
+                self.checkpoint()
+            return TrainResult(self.done, False, str(self.last_ckpt), time.perf_counter() - t0)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def _episode(self, episode: int) -> None:
+        t = time.perf_counter()
+        env_seed, rng, sample_rng = episode_rngs(self.seed, episode)
+        noise = noise_std(self.config, episode) if self.algo != "kmeans" else 0.0
+        try:
+            record, _ = play_episode(self.env, self.agent, self.weights, env_seed=env_seed, explore=True, noise=noise,
+                                     rng=rng, learner=self.learner, sample_rng=sample_rng)
+        except NanLoss as e:
+            where = f"{self.last_ckpt.name} (episode {self.done})" if self.last_ckpt else "none yet"
+            raise TwinError(f"{e} became NaN in episode {episode}; training stopped, the last good checkpoint is "
+                            f"{where}; lower actor_lr/critic_lr and start again") from None
+        wloss = self.weights.update(record["utility"])
+        record = {"episode": episode, **record, "noise": round(noise, 6),
+                  **{k: round(v, 6) for k, v in self.learner.last_losses.items()},
+                  **({"weight_loss": round(wloss, 6)} if wloss is not None else {}),
+                  "wall_s": round(time.perf_counter() - t, 4)}
+        self.dir.append_metrics(record)
+        self.done = episode
+        self.on_episode(record, self.episodes)
+
+
+def train(scenario: Any, algo: str, *, episodes: int, seed: int, out: str | Path, resume: bool = False,
+          config: PlanningConfig | None = None, **callbacks: Any) -> TrainResult:
+    """Train ``algo`` for ``episodes`` episodes (in total, counting resumed ones) into ``out``."""
+    return Trainer(scenario, algo, episodes=episodes, seed=seed, out=out, resume=resume, config=config,
+                   **callbacks).run()
