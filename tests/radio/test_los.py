@@ -1,0 +1,244 @@
+"""LoS engines: the stated answers, the float32 frame, and agreement between engines."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import shapely
+import trimesh
+
+from twin.errors import TwinError
+from twin.radio.los import EPS_M, SPLIT_MIN_RAYS, EmbreeLos, make_los
+from twin.radio.shadows import ShadowLos
+
+
+def build_city(footprints, heights, bounds):
+    mesh = (trimesh.util.concatenate([trimesh.creation.extrude_polygon(p, h) for p, h in zip(footprints, heights)])
+            if footprints else trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)))
+    return SimpleNamespace(footprints=list(footprints), heights=np.asarray(heights, float), bounds=bounds, mesh=mesh)
+
+
+def engines(city):
+    return [make_los(city, "embree", threads=1), make_los(city, "exact")]
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A box, a tall box, an L-shaped and a courtyard building in 200 m x 200 m."""
+    L = shapely.Polygon([(120, 20), (180, 20), (180, 40), (140, 40), (140, 80), (120, 80)])
+    court = shapely.box(20, 120, 80, 180).difference(shapely.box(40, 140, 60, 160))
+    return build_city([shapely.box(40, 40, 60, 60), shapely.box(90, 90, 100, 100), L, court],
+                      [30.0, 120.0, 40.0, 25.0], (0.0, 0.0, 200.0, 200.0))
+
+
+@pytest.fixture(scope="module")
+def grid_city():
+    rng = np.random.default_rng(7)
+    fps, hs = [], []
+    for i in range(8):
+        for j in range(8):
+            x0, y0 = i * 187.5 + 12, j * 187.5 + 12
+            w, d = rng.uniform(60, 160, 2)
+            box = shapely.box(x0, y0, x0 + w, y0 + d)
+            if (i + j) % 3 == 0:  # every third lot is L-shaped (non-convex)
+                box = box.difference(shapely.box(x0 + w / 2, y0 + d / 2, x0 + w + 1, y0 + d + 1))
+            fps.append(box)
+            hs.append(rng.uniform(20, 80))
+    return build_city(fps, hs, (0.0, 0.0, 1500.0, 1500.0))
+
+
+def test_blocked_and_clear(small):
+    uav = np.array([50.0, 10.0, 20.0])
+    pts = np.array([[50.0, 90.0, 1.5],    # behind the 30 m box, UAV at 20 m: blocked
+                    [10.0, 10.0, 1.5],    # open street
+                    [50.0, 30.0, 1.5]])   # between UAV and box
+    for eng in engines(small):
+        assert eng.visible(pts, uav).tolist() == [False, True, True]
+
+
+def test_building_behind_uav_does_not_block(small):
+    # the 120 m tower lies beyond the UAV on the same line: whole-ray tests would call it blocked
+    uav = np.array([85.0, 85.0, 60.0])
+    pts = np.array([[70.0, 70.0, 1.5]])
+    for eng in engines(small):
+        assert eng.visible(pts, uav).tolist() == [True]
+    d = uav - pts[0]
+    assert small.mesh.ray.intersects_any(pts, d[None])[0]  # what the trimesh query would say
+
+
+def test_point_inside_building_is_nlos(small):
+    uav = np.array([10.0, 10.0, 100.0])
+    pts = np.array([[50.0, 50.0, 1.5], [50.0, 50.0, 29.0], [130.0, 70.0, 5.0]])
+    for eng in engines(small):
+        assert not eng.visible(pts, uav).any()
+
+
+def test_courtyard_and_roof(small):
+    uav = np.array([50.0, 150.0, 100.0])   # straight above the courtyard of the 25 m building
+    pts = np.array([[50.0, 150.0, 1.5],    # in the courtyard: clear
+                    [30.0, 130.0, 1.5],    # inside the ring building: NLoS
+                    [50.0, 50.0, 30.5]])   # just above the 30 m roof, line clear of the ring
+    for eng in engines(small):
+        assert eng.visible(pts, uav).tolist() == [True, False, True]
+
+
+def test_nonconvex_notch_is_visible(small):
+    # a point in the L's notch, UAV beyond it: inside the footprint's convex hull (so inside any
+    # hull-based shadow) yet the segment never meets the L
+    uav = np.array([200.0, 100.0, 60.0])
+    pts = np.array([[150.0, 55.0, 1.5]])
+    assert shapely.Point(150, 55).within(small.footprints[2].convex_hull)
+    for eng in engines(small):
+        assert eng.visible(pts, uav).tolist() == [True]
+
+
+def test_uav_inside_building_sees_nothing(small):
+    uav = np.array([50.0, 50.0, 20.0])
+    pts = np.array([[10.0, 10.0, 1.5], [50.0, 50.0, 5.0], [190.0, 190.0, 1.5]])
+    for eng in engines(small):
+        assert not eng.visible(pts, uav).any()
+        assert not eng.visible_pairs(pts, uav[None]).any()
+    assert make_los(small, "embree").uav_inside(uav)
+    assert not make_los(small, "embree").uav_inside(np.array([50.0, 50.0, 31.0]))
+
+
+def test_zero_length_segment_is_visible(small):
+    uav = np.array([10.0, 10.0, 50.0])
+    for eng in engines(small):
+        assert eng.visible(uav[None], uav).tolist() == [True]
+        assert eng.visible(np.array([[10.0, 10.0, 50.0 - EPS_M / 2]]), uav).tolist() == [True]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_nonfinite_points_raise(small, bad):
+    uav = np.array([10.0, 10.0, 50.0])
+    pts = np.array([[1.0, 2.0, 1.5], [bad, 2.0, 1.5]])
+    for eng in engines(small):
+        with pytest.raises(TwinError, match="not finite"):
+            eng.visible(pts, uav)
+        with pytest.raises(TwinError, match="not finite"):
+            eng.visible(pts[:1], np.array([bad, 0.0, 50.0]))
+
+
+def test_below_ground_and_bad_shapes_raise(small):
+    for eng in engines(small):
+        with pytest.raises(TwinError, match="below ground"):
+            eng.visible(np.array([[1.0, 2.0, -0.1]]), np.array([10.0, 10.0, 50.0]))
+        with pytest.raises(TwinError, match="below ground"):
+            eng.visible(np.array([[1.0, 2.0, 1.5]]), np.array([10.0, 10.0, -1.0]))
+        with pytest.raises(TwinError, match="shape"):
+            eng.visible(np.zeros((4, 2)), np.array([10.0, 10.0, 50.0]))
+        assert eng.visible(np.zeros((0, 3)), np.array([1.0, 1.0, 9.0])).shape == (0,)
+
+
+def test_empty_city_sees_everything():
+    city = build_city([], [], (0.0, 0.0, 100.0, 100.0))
+    pts = np.random.default_rng(0).uniform(0, 100, (50, 3))
+    for eng in engines(city):
+        assert eng.visible(pts, np.array([50.0, 50.0, 30.0])).all()
+    sh = ShadowLos([], [], city.bounds)
+    assert sh.nlos_fraction(shapely.Point(50, 50).buffer(15), np.array([50.0, 50.0, 30.0]), 1.5) == 0.0
+
+
+def test_unknown_engine(small):
+    with pytest.raises(TwinError, match="unknown LoS engine"):
+        make_los(small, "magic")
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (1400.0, 1400.0), (500_000.0, 5_400_000.0)])
+def test_float32_frame_grazing_segments(offset):
+    """Segments passing 5 mm from a corner stay right far from the world origin (UTM-like)."""
+    ox, oy = offset
+    fps = [shapely.box(ox, oy, ox + 10, oy + 10), shapely.box(ox + 1490, oy + 1490, ox + 1500, oy + 1500)]
+    city = build_city(fps, [50.0, 50.0], (ox, oy, ox + 1500, oy + 1500))
+    for side, expect in [(+0.005, True), (-0.005, False)]:
+        # a segment parallel to the wall x = ox + 10, 5 mm outside / inside it, below the roof
+        x = ox + 10.0 + side
+        uav = np.array([x, oy - 50.0, 40.0])
+        pt = np.array([[x, oy + 60.0, 1.5]])
+        for eng in engines(city):
+            assert eng.visible(pt, uav).tolist() == [expect], (type(eng).__name__, side)
+
+
+def test_engines_agree_on_random_segments(grid_city):
+    rng = np.random.default_rng(3)
+    embree, exact = make_los(grid_city, "embree", threads=1), make_los(grid_city, "exact")
+    n = 20_000
+    pts = np.c_[rng.uniform(0, 1500, (n, 2)), rng.choice([1.5, 1.5, 0.0, 10.0, 45.0], n)]
+    uavs = np.c_[pts[:, :2] + rng.uniform(-300, 300, (n, 2)), rng.uniform(22, 150, n)]
+    uavs[:, :2] = np.clip(uavs[:, :2], 0, 1500)
+    a = embree.visible_segments(pts, uavs)
+    b = exact.visible_segments(pts, uavs)
+    agree = np.mean(a == b)
+    assert agree >= 0.999
+    # every disagreement is a segment within a few EPS_M of a building surface: the answer of the
+    # exact engine changes when buildings grow or shrink by that much
+    bad = np.flatnonzero(a != b)
+    if len(bad):
+        tol = 3 * EPS_M
+        grow = ShadowLos([f.buffer(tol, join_style="mitre") for f in grid_city.footprints],
+                         grid_city.heights + tol, grid_city.bounds)
+        shrink = ShadowLos([f.buffer(-tol, join_style="mitre") for f in grid_city.footprints],
+                           grid_city.heights - tol, grid_city.bounds)
+        for i in bad:
+            g = grow.blocked_segments(pts[i:i + 1], uavs[i])[0]
+            s = shrink.blocked_segments(pts[i:i + 1], uavs[i])[0]
+            assert g != s, (pts[i], uavs[i])
+
+
+def test_shadow_lookup_equals_segment_test(grid_city):
+    exact = ShadowLos(grid_city.footprints, grid_city.heights, grid_city.bounds)
+    rng = np.random.default_rng(5)
+    for z in (22.0, 70.0, 150.0):
+        uav = np.array([rng.uniform(200, 1300), rng.uniform(200, 1300), z])
+        pts = np.c_[rng.uniform(0, 1500, (3000, 2)), np.full(3000, 1.5)]
+        assert np.array_equal(exact.visible(pts, uav), ~exact.blocked_segments(pts, uav))
+
+
+def test_nlos_fraction_matches_sampling(grid_city):
+    exact = ShadowLos(grid_city.footprints, grid_city.heights, grid_city.bounds)
+    rng = np.random.default_rng(11)
+    uav = np.array([700.0, 650.0, 60.0])
+    checked = 0
+    for c in rng.uniform(300, 1200, (40, 2)):
+        disc = shapely.Point(c).buffer(15.0, quad_segs=16)
+        f = exact.nlos_fraction(disc, uav, 1.5)
+        assert 0.0 <= f <= 1.0
+        if 0.0 < f < 1.0:
+            pts = shapely.get_coordinates(shapely.points(rng.uniform(c - 15, c + 15, (20_000, 2))))
+            pts = pts[shapely.contains_xy(disc, pts[:, 0], pts[:, 1])]
+            blocked = exact.blocked_segments(np.c_[pts, np.full(len(pts), 1.5)], uav)
+            assert abs(blocked.mean() - f) < 0.02
+            checked += 1
+    assert checked >= 3
+    with pytest.raises(TwinError, match="positive area"):
+        exact.nlos_fraction(shapely.Point(1, 1), uav, 1.5)
+    shadow = exact.shadow(uav, 1.5)
+    assert shadow.area > 0 and shapely.within(shadow, exact.clip_box)
+
+
+def test_pairs_and_segments_are_consistent(grid_city):
+    rng = np.random.default_rng(9)
+    pts = np.c_[rng.uniform(0, 1500, (300, 2)), np.full(300, 1.5)]
+    uavs = np.c_[rng.uniform(0, 1500, (4, 2)), rng.uniform(22, 150, 4)]
+    for eng in engines(grid_city):
+        pairs = eng.visible_pairs(pts, uavs)
+        assert pairs.shape == (300, 4)
+        for j in range(4):
+            assert np.array_equal(pairs[:, j], eng.visible(pts, uavs[j]))
+        seg = eng.visible_segments(np.repeat(pts, 4, axis=0), np.tile(uavs, (300, 1)))
+        assert np.array_equal(seg.reshape(300, 4), pairs)
+
+
+def test_worker_processes_give_the_same_answers(grid_city):
+    rng = np.random.default_rng(1)
+    n = SPLIT_MIN_RAYS + 5000
+    pts = np.c_[rng.uniform(0, 1500, (n, 2)), np.full(n, 1.5)]
+    uavs = np.repeat(np.c_[rng.uniform(0, 1500, (5, 2)), rng.uniform(22, 150, 5)], -(-n // 5), axis=0)[:n]
+    one = EmbreeLos(grid_city.mesh, threads=1).visible_segments(pts, uavs)
+    with EmbreeLos(grid_city.mesh, threads=2) as two:
+        assert np.array_equal(two.visible_segments(pts, uavs), one)
+        assert np.array_equal(two.visible(pts, uavs[0]), EmbreeLos(grid_city.mesh, threads=1).visible(pts, uavs[0]))
+    two.close()  # twice is fine

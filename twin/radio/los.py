@@ -1,0 +1,483 @@
+"""Line of sight between ground points and UAVs: one protocol, interchangeable engines.
+
+A query asks whether the straight segment from a point (a user, a coverage sample) to a UAV is
+clear of buildings. Every engine answers the same question:
+
+- ``visible(points (n, 3) [m], uav (3,) [m]) -> (n,) bool``, True where the segment is clear;
+- ``visible_pairs(points (n, 3), uavs (m, 3)) -> (n, m) bool``.
+
+Engines: :class:`EmbreeLos` (triangle mesh, float32 Embree occlusion rays, threaded) and
+:class:`twin.radio.shadows.ShadowLos` (exact, prism buildings, ground shadows as polygons).
+
+Stated answers for awkward input (the same in every engine, tested in tests/radio/test_los.py):
+
+- NaN or inf anywhere, a wrong shape, or any point / UAV below ground (z < 0): ``TwinError``.
+- A point inside a building: not visible (the segment leaves the building through a wall/roof).
+- A UAV inside a building (closed prism, roof included): nothing is visible from it.
+- A zero-length segment (point == UAV, UAV outside buildings): visible.
+- An empty city: everything is visible.
+- Segments passing within ``EPS_M`` of a building surface may go either way (float32 rounding).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import subprocess
+import sys
+import weakref
+from collections import OrderedDict
+from multiprocessing import shared_memory
+from typing import Any, Protocol
+
+import numpy as np
+
+from twin.errors import TwinError
+
+log = logging.getLogger(__name__)
+
+EPS_M = 1e-3
+"""Segments are tested from the UAV up to EPS_M [m] short of the point: a point on a wall is clear."""
+
+SPLIT_MIN_RAYS = 32768
+"""Batches at least this large are split over the engine's parallel lanes (processes)."""
+
+
+class LosEngine(Protocol):
+    """What every LoS engine offers."""
+
+    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
+        """(n,) bool: True where the segment from ``points[i]`` to ``uav`` is clear."""
+        ...
+
+    def visible_pairs(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        """(n, m) bool: True where the segment from ``points[i]`` to ``uavs[j]`` is clear."""
+        ...
+
+
+def check_points(points: Any, what: str = "points") -> np.ndarray:
+    """``points`` as a (n, 3) float64 array [m]; TwinError for a bad shape, NaN/inf or z < 0."""
+    a = np.asarray(points, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise TwinError(f"{what} must have shape (n, 3) [m], got {a.shape}; pass one x, y, z row per point")
+    if a.shape[0] == 0:
+        return a
+    # one reduction on the fast path: the sum is finite iff every entry is (barring overflow,
+    # which the exact check below then clears)
+    if not math.isfinite(a.sum()) and not np.isfinite(a).all():
+        row = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+        raise TwinError(f"{what} row {row} is not finite ({a[row].tolist()}); drop absent users before LoS queries")
+    if a[:, 2].min() < 0.0:
+        row = int(np.argmin(a[:, 2]))
+        raise TwinError(f"{what} row {row} is below ground (z = {a[row, 2]:.6g} m); heights must be >= 0")
+    return a
+
+
+def check_uav(uav: Any) -> np.ndarray:
+    """``uav`` as a (3,) float64 position [m]; TwinError for a bad shape, NaN/inf or z < 0."""
+    a = np.asarray(uav, dtype=np.float64)
+    if a.shape != (3,):
+        raise TwinError(f"a UAV position must have shape (3,) [m], got {a.shape}; pass x, y, z")
+    if not (math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2])):
+        raise TwinError(f"UAV position {a.tolist()} is not finite; check the planner's actions")
+    if a[2] < 0.0:
+        raise TwinError(f"UAV at z = {a[2]:.6g} m is below ground; clamp altitudes to [h_min, h_max]")
+    return a
+
+
+class _Pose:
+    """One UAV position: world xyz (3,) float64, scene-frame xyz (3,) float32, inside flag, and a
+    reusable (k, 3) float32 buffer of its scene-frame position (the rays' origins)."""
+
+    __slots__ = ("xyz", "xyz32", "inside", "eps2", "_buf")
+
+    def __init__(self, xyz: np.ndarray, xyz32: np.ndarray, inside: bool, eps2: float) -> None:
+        self.xyz, self.xyz32, self.inside, self.eps2 = xyz, xyz32, inside, eps2
+        self._buf = np.empty((0, 3), dtype=np.float32)
+
+    def origins(self, n: int) -> np.ndarray:
+        """(n, 3) float32 rows equal to ``xyz32`` (never written after it is filled)."""
+        if len(self._buf) < n:
+            buf = np.empty((max(n, 128), 3), dtype=np.float32)
+            buf[...] = self.xyz32
+            self._buf = buf
+        return self._buf[:n]
+
+
+class EmbreeLos:
+    """LoS on a triangle mesh with Embree occlusion rays (trimesh's embreex).
+
+    Embree works in float32. The scene is shifted so that the centre of the mesh's bounding box is
+    the origin: a 1.5 km city then has coordinates <= ~1.1 km, where float32 spacing is ~0.06 mm,
+    well below ``EPS_M`` = 1 mm. Each segment is cast from the UAV towards the point and stops
+    ``EPS_M`` short of it (``tfar``), so a building behind the UAV or beyond the point never
+    blocks (unlike trimesh's ``intersects_any``, which tests whole rays).
+
+    Batches of at least ``SPLIT_MIN_RAYS`` rays are split over ``threads`` parallel lanes: this
+    process plus ``threads - 1`` worker processes (started on first use, each with its own scene).
+    Threads would not help: embreex takes the GIL back for every ray, so two threads trace no
+    faster than one (measured, see docs/RADIO.md).
+
+    Args:
+        mesh: trimesh.Trimesh of closed building prisms [m] (any object with ``vertices`` (v, 3)
+            and ``faces`` (f, 3)). An empty mesh makes every segment visible.
+        threads: parallel lanes for big batches (1 = no worker processes); default: the CPUs.
+        eps_m: how far short of the point a ray stops [m].
+    """
+
+    def __init__(self, mesh: Any, threads: int | None = None, eps_m: float = EPS_M) -> None:
+        vertices = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
+        faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+        if not np.isfinite(vertices).all():
+            raise TwinError("the city mesh has NaN/inf vertices; rebuild the city")
+        self.eps_m = float(eps_m)
+        self.threads = max(1, int(threads if threads is not None else (os.cpu_count() or 1)))
+        self.origin = (
+            0.5 * (vertices.min(axis=0) + vertices.max(axis=0)) if len(vertices) else np.zeros(3)
+        )
+        self._scene = None
+        self._vertices32 = (vertices - self.origin).astype(np.float32)
+        self._faces32 = faces.astype(np.int32)
+        if len(faces):
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
+
+            self._scene = rtcore_scene.EmbreeScene()
+            TriangleMesh(scene=self._scene, vertices=self._vertices32, indices=self._faces32)
+        self._lanes: _Lanes | None = None
+        self._poses: OrderedDict[bytes, _Pose] = OrderedDict()
+
+    # ------------------------------------------------------------------ public
+    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
+        """(n,) bool: True where the segment from ``points`` (n, 3) [m] to ``uav`` (3,) is clear."""
+        p = np.asarray(points, dtype=np.float64)
+        n = len(p) if p.ndim == 2 else 0
+        if n == 0 or p.shape[1] != 3 or self._scene is None or n >= SPLIT_MIN_RAYS:
+            return self._visible_checked(p, uav)
+        pose = self._pose(uav)
+        # lean path for small batches (one user's samples): three reductions validate the input
+        # (NaN/inf reach the squared lengths; short segments and z < 0 need the slow path)
+        d = p - pose.xyz
+        length2 = np.einsum("ij,ij->i", d, d)
+        if not (length2.max() < np.inf and length2.min() > pose.eps2 and p[:, 2].min() >= 0.0):
+            return self._visible_checked(p, uav)
+        if pose.inside:
+            return np.zeros(n, dtype=bool)
+        tfar = (1.0 - self.eps_m / np.sqrt(length2)).astype(np.float32)
+        return self._scene.run(pose.origins(n), d.astype(np.float32), dists=tfar, query="OCCLUDED") != 0
+
+    def visible_pairs(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        """(n, m) bool: True where the segment from ``points[i]`` to ``uavs[j]`` is clear."""
+        p = check_points(points)
+        q = check_points(uavs, "UAV positions")
+        n, m = len(p), len(q)
+        if self._scene is None or n == 0 or m == 0:
+            return np.ones((n, m), dtype=bool)
+        out = self._clear(np.repeat(p, m, axis=0), np.tile(q, (n, 1))).reshape(n, m)
+        inside = np.array([self.uav_inside(u) for u in q], dtype=bool)
+        out[:, inside] = False
+        return out
+
+    def visible_segments(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        """(n,) bool: True where the segment from ``points[i]`` to ``uavs[i]`` (both (n, 3) [m])
+        is clear; one UAV per row (all users of a step, each to its own UAV)."""
+        p = check_points(points)
+        q = check_points(uavs, "UAV positions")
+        if p.shape != q.shape:
+            raise TwinError(f"points {p.shape} and uavs {q.shape} must match row for row")
+        if self._scene is None or len(p) == 0:
+            return np.ones(len(p), dtype=bool)
+        out = self._clear(p, q)
+        # runs of rows with the same UAV (callers list each UAV's segments together)
+        starts = np.flatnonzero(np.r_[True, np.any(q[1:] != q[:-1], axis=1)])
+        ends = np.r_[starts[1:], len(q)]
+        for a, b in zip(starts, ends):
+            if self.uav_inside(q[a]):
+                out[a:b] = False
+        return out
+
+    def uav_inside(self, uav: np.ndarray) -> bool:
+        """Whether ``uav`` (3,) [m] is inside a building (closed prism): the first face straight
+        above it faces up. Cached per pose."""
+        return self._pose(uav).inside
+
+    def _pose(self, uav: Any) -> _Pose:
+        """The validated, cached facts about one UAV position (the last 256 poses)."""
+        key = uav.tobytes() if isinstance(uav, np.ndarray) and uav.dtype == np.float64 else None
+        pose = self._poses.get(key) if key is not None else None
+        if pose is None:
+            c = check_uav(uav)
+            key = c.tobytes()
+            inside = False
+            if self._scene is not None:
+                o = (c - self.origin).astype(np.float32)[None]
+                r = self._scene.run(o, np.array([[0.0, 0.0, 1.0]], np.float32), query="INTERSECT", output=1)
+                inside = bool(r["primID"][0] >= 0 and r["Ng"][0, 2] > 0.0)
+            pose = _Pose(c, (c - self.origin).astype(np.float32), inside, self.eps_m**2)
+            self._poses[key] = pose
+            if len(self._poses) > 256:
+                self._poses.popitem(last=False)
+        return pose
+
+    def _visible_checked(self, points: np.ndarray, uav: Any) -> np.ndarray:
+        p = check_points(points)
+        pose = self._pose(uav)
+        if self._scene is None or len(p) == 0:
+            return np.ones(len(p), dtype=bool)
+        if pose.inside:
+            return np.zeros(len(p), dtype=bool)
+        return self._clear(p, pose.xyz)
+
+    def occluded_raw(self, origins: np.ndarray, directions: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+        """One single-threaded embreex OCCLUDED call on prepared float32 rays (scene frame).
+
+        The floor that :meth:`visible` stands on, for the benchmark. Returns (n,) bool blocked.
+        """
+        if self._scene is None:
+            return np.zeros(len(origins), dtype=bool)
+        return self._scene.run(origins, directions, dists=tfar, query="OCCLUDED") == 0
+
+    def prepare_rays(self, points: np.ndarray, uavs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The float32 rays :meth:`visible` traces for segments ``points`` (n, 3) -> ``uavs``
+        ((n, 3) or (3,)) [m]: (origins (n, 3), directions (n, 3), tfar (n,)), scene frame.
+
+        Each ray starts at the UAV and runs along point - UAV (not normalised) up to
+        ``tfar = 1 - eps/length``, i.e. it stops ``eps_m`` short of the point; segments shorter
+        than ``eps_m`` get tfar = 0 (clear).
+        """
+        p = np.asarray(points, dtype=np.float64)
+        q = np.broadcast_to(np.asarray(uavs, dtype=np.float64), p.shape)
+        n = len(p)
+        o, d, t = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.float32)
+        buf = _RayBuffers(_CHUNK, self.origin)
+        for a in range(0, n, _CHUNK):
+            b = min(a + _CHUNK, n)
+            k = _prepare_into(buf, self.eps_m, p[a:b], q[a:b])
+            o[a:b], d[a:b], t[a:b] = buf.o[:k], buf.d[:k], buf.t[:k]
+        return o, d, t
+
+    def close(self) -> None:
+        """Stop the worker processes (safe to call twice)."""
+        if self._lanes is not None:
+            self._lanes.close()
+            self._lanes = None
+
+    def __enter__(self) -> EmbreeLos:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+    def _clear(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """(n,) clear flags for segments points (n, 3) -> targets (n, 3) or (3,)."""
+        n = len(points)
+        out = np.empty(n, dtype=bool)
+        targets = np.broadcast_to(targets, points.shape)
+        if self.threads > 1 and n >= SPLIT_MIN_RAYS:
+            try:
+                if self._lanes is None:
+                    self._lanes = _Lanes(self._vertices32, self._faces32, self.origin, self.eps_m,
+                                         self.threads - 1)
+                self._lanes.run(self._scene, points, targets, out)
+                return out
+            except (OSError, EOFError, BrokenPipeError, RuntimeError) as exc:
+                log.warning("LoS worker processes failed (%s); tracing on one core", exc)
+                self.close()
+                self.threads = 1
+        _trace_into(self._scene, self.origin, self.eps_m, points, targets, out)
+        return out
+
+
+class _RayBuffers:
+    """Reused per-chunk work arrays for :func:`_prepare_into` (k rows)."""
+
+    def __init__(self, k: int, origin: np.ndarray) -> None:
+        self.origin_rows = np.tile(np.asarray(origin, dtype=np.float64), (k, 1))  # (k, 3)
+        self.d64 = np.empty((k, 3))
+        self.o64 = np.empty((k, 3))
+        self.sq = np.empty((k, 3))
+        self.o = np.empty((k, 3), dtype=np.float32)
+        self.d = np.empty((k, 3), dtype=np.float32)
+        self.t = np.empty(k, dtype=np.float32)
+        self.ones = np.ones(3)
+
+
+def _prepare_into(buf: _RayBuffers, eps: float, points: np.ndarray, uavs: np.ndarray) -> int:
+    """Fill ``buf``'s first k float32 rays (origins o, directions d (k, 3), tfar t (k,)) for
+    segments ``points`` (k, 3) -> ``uavs`` (k, 3) [m]: from the UAV (scene frame) along
+    point - UAV, stopping ``eps`` short of the point; segments shorter than ``eps`` get tfar = 0.
+
+    Only same-shape elementwise numpy operations: broadcasting a (3,) row or einsum over
+    3-wide rows is ~8x slower at these sizes.
+    """
+    k = len(points)
+    d64, o64, sq = buf.d64[:k], buf.o64[:k], buf.sq[:k]
+    o, d, t = buf.o[:k], buf.d[:k], buf.t[:k]
+    np.subtract(points, uavs, out=d64)
+    np.subtract(uavs, buf.origin_rows[:k], out=o64)
+    o[...] = o64
+    d[...] = d64
+    np.multiply(d64, d64, out=sq)
+    length = np.sqrt(sq @ buf.ones)
+    short = length <= eps
+    if short.any():
+        d[short] = (0.0, 0.0, 1.0)
+        length[short] = np.inf  # tfar = 1 - eps/inf = 1 ... replaced by 0 below
+        t[...] = 1.0 - eps / length
+        t[short] = 0.0
+    else:
+        t[...] = 1.0 - eps / length
+    return k
+
+
+_CHUNK = 8192
+
+
+def _trace_into(scene: Any, origin: np.ndarray, eps: float, points: np.ndarray, uavs: np.ndarray,
+                out: np.ndarray, buf: _RayBuffers | None = None) -> None:
+    """Write clear flags of segments ``points`` (n, 3) -> ``uavs`` (n, 3) [m] into ``out`` (n,).
+
+    Rays are prepared chunk by chunk in reused cache-sized buffers (several times faster than
+    whole-array numpy on 1e6 rays), then traced by one embreex call per chunk.
+    """
+    buf = buf if buf is not None else _RayBuffers(_CHUNK, origin)
+    for a in range(0, len(points), _CHUNK):
+        b = min(a + _CHUNK, len(points))
+        k = _prepare_into(buf, eps, points[a:b], uavs[a:b])
+        out[a:b] = scene.run(buf.o[:k], buf.d[:k], dists=buf.t[:k], query="OCCLUDED") != 0
+
+
+class _Lanes:
+    """Worker processes, each with its own Embree scene, for big batches.
+
+    embreex re-takes the GIL for every ray, so threads do not trace in parallel (measured: two
+    threads are no faster than one); processes do. The workers are plain ``python -c``
+    subprocesses (multiprocessing's spawn would re-import the caller's ``__main__``). The scene
+    and each batch travel through shared memory; a line on stdin / stdout starts / ends a slice.
+    Batch buffer layout for capacity C: points (C, 3) f64, uavs (C, 3) f64, flags (C,) bool.
+    """
+
+    def __init__(self, vertices32: np.ndarray, faces32: np.ndarray, origin: np.ndarray, eps: float,
+                 count: int) -> None:
+        self._origin, self._eps = origin, eps
+        nv, nf = len(vertices32), len(faces32)
+        self._mesh = shared_memory.SharedMemory(create=True, size=max(12 * nv + 12 * nf, 1))
+        np.ndarray((nv, 3), np.float32, self._mesh.buf, 0)[:] = vertices32
+        np.ndarray((nf, 3), np.int32, self._mesh.buf, 12 * nv)[:] = faces32
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        init = f"{self._mesh.name} {nv} {nf} " + " ".join(repr(float(v)) for v in (*origin, eps))
+        self._procs = [
+            subprocess.Popen([sys.executable, "-c", "from twin.radio.los import _lane_main; _lane_main()", init],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
+            for _ in range(count)
+        ]
+        self._shm: list[shared_memory.SharedMemory | None] = [None]
+        self._cap = 0
+        self._finalizer = weakref.finalize(self, _Lanes._shutdown, self._procs, self._shm, self._mesh)
+
+    def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if n > self._cap:
+            if self._shm[0] is not None:
+                self._shm[0].close()
+                self._shm[0].unlink()
+            self._cap = max(n, 2 * self._cap)
+            self._shm[0] = shared_memory.SharedMemory(create=True, size=self._cap * 49)
+        buf, c = self._shm[0].buf, self._cap
+        return (np.ndarray((c, 3), np.float64, buf, 0), np.ndarray((c, 3), np.float64, buf, 24 * c),
+                np.ndarray((c,), np.bool_, buf, 48 * c))
+
+    def run(self, scene: Any, points: np.ndarray, uavs: np.ndarray, out: np.ndarray) -> None:
+        n = len(points)
+        lanes = len(self._procs) + 1
+        mine = int(n / lanes * 0.92)  # this lane also copies the workers' inputs: a little less
+        rest = n - mine
+        P, Q, F = self._buffers(rest)
+        P[:rest] = points[mine:]
+        Q[:rest] = uavs[mine:]
+        cuts = np.linspace(0, rest, len(self._procs) + 1).astype(int)
+        for proc, a, b in zip(self._procs, cuts[:-1], cuts[1:]):
+            proc.stdin.write(f"{self._shm[0].name} {self._cap} {a} {b}\n")
+        _trace_into(scene, self._origin, self._eps, points[:mine], uavs[:mine], out[:mine])
+        for proc in self._procs:
+            reply = proc.stdout.readline().strip()
+            if reply != "ok":
+                raise RuntimeError(f"LoS worker: {reply or 'exited'}")
+        out[mine:] = F[:rest]
+        del P, Q, F
+
+    def close(self) -> None:
+        self._finalizer()
+
+    @staticmethod
+    def _shutdown(procs: list[Any], shm: list[Any], mesh: Any) -> None:
+        for proc in procs:
+            try:
+                proc.stdin.close()
+                proc.wait(timeout=5.0)
+            except (OSError, subprocess.TimeoutExpired):
+                proc.kill()
+            if proc.stdout is not None:
+                proc.stdout.close()
+        for s in [*shm, mesh]:
+            if s is not None:
+                s.close()
+                s.unlink()
+
+
+def _attach(name: str) -> shared_memory.SharedMemory:
+    """Attach to the parent's shared memory without letting this process's tracker unlink it."""
+    from multiprocessing import resource_tracker
+
+    shm = shared_memory.SharedMemory(name=name)
+    resource_tracker.unregister(shm._name, "shared_memory")
+    return shm
+
+
+def _lane_main() -> None:
+    """A worker process (see :class:`_Lanes`): build the scene, then trace the slices it is sent."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    mesh_name, nv, nf, ox, oy, oz, eps = sys.argv[1].split()
+    nv, nf = int(nv), int(nf)
+    mesh = _attach(mesh_name)
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene=scene, vertices=np.ndarray((nv, 3), np.float32, mesh.buf, 0).copy(),
+                 indices=np.ndarray((nf, 3), np.int32, mesh.buf, 12 * nv).copy())
+    origin, eps_m = np.array([float(ox), float(oy), float(oz)]), float(eps)
+    buf = _RayBuffers(_CHUNK, origin)
+    shm, name = None, None
+    for line in sys.stdin:
+        try:
+            new_name, cap, a, b = line.split()
+            cap, a, b = int(cap), int(a), int(b)
+            if new_name != name:
+                if shm is not None:
+                    shm.close()
+                shm, name = _attach(new_name), new_name
+            P = np.ndarray((cap, 3), np.float64, shm.buf, 0)
+            Q = np.ndarray((cap, 3), np.float64, shm.buf, 24 * cap)
+            F = np.ndarray((cap,), np.bool_, shm.buf, 48 * cap)
+            _trace_into(scene, origin, eps_m, P[a:b], Q[a:b], F[a:b], buf)
+            del P, Q, F
+            sys.stdout.write("ok\n")
+        except Exception as exc:  # noqa: BLE001 - reported to the parent, which falls back to one core
+            sys.stdout.write(f"{type(exc).__name__}: {exc}\n")
+        sys.stdout.flush()
+    if shm is not None:
+        shm.close()
+    mesh.close()
+
+
+def make_los(city: Any, engine: str = "embree", **kwargs: Any) -> LosEngine:
+    """The LoS engine ``engine`` ("embree" | "exact") for a City (or any object with ``mesh``,
+    ``footprints``, ``heights`` and ``bounds``); ``kwargs`` go to the engine's constructor."""
+    if engine == "embree":
+        return EmbreeLos(city.mesh, **kwargs)
+    if engine == "exact":
+        from twin.radio.shadows import ShadowLos
+
+        return ShadowLos(city.footprints, city.heights, city.bounds, **kwargs)
+    raise TwinError(f"unknown LoS engine {engine!r}; use 'embree' or 'exact'")
