@@ -128,13 +128,18 @@ def test_cli_bad_input_is_one_line_and_exit_2(tiny_scenario, cache_root: Path, t
     junk.write_bytes(b"not a recording")
     empty_run = tmp_path / "run"
     empty_run.mkdir()
+    no_policy = tmp_path / "run-no-policy"
+    no_policy.mkdir()
+    (no_policy / "run.json").write_text(json.dumps({"scenario": "tinytest", "algo": "maddpg"}))
     cache = ("--cache-dir", str(cache_root))
     cases = [
         (("view", str(tmp_path / "missing.rrd")), "no such recording"),
         (("view", str(junk)), "not a rerun recording"),
         (("record", str(scn), "--policy", str(tmp_path / "norun"), *cache), "no such run folder"),
-        (("record", str(scn), "--policy", str(empty_run), *cache), "holds no policy"),
-        (("view", str(empty_run)), "holds no policy"),
+        (("record", str(scn), "--policy", str(empty_run), *cache), "no run.json"),
+        (("record", str(scn), "--policy", str(no_policy), *cache), "holds no policy"),
+        (("view", str(no_policy)), "holds no policy"),
+        (("view", str(scn), "--policy", str(good)), "not a run folder"),
         (("view", str(scn), "--port", "0"), "out of range"),
         (("record", str(scn), "--out", str(tmp_path / "x.txt")), ".rrd suffix"),
         (("record", str(scn), "--out", str(tmp_path / "no" / "x.rrd")), "does not exist"),
@@ -144,3 +149,20 @@ def test_cli_bad_input_is_one_line_and_exit_2(tiny_scenario, cache_root: Path, t
         rc, _, err = cli(capsys, *args)
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1 and lines[0].startswith("twin: error:") and msg in lines[0], (args, err)
+
+
+def test_record_flies_a_trained_policy(tiny_scenario, tmp_path: Path) -> None:  # noqa: ANN001
+    planning = pytest.importorskip("twin.planning.train", reason="twin.planning is not part of this build")
+    from twin.planning import planning_config, replace_config
+    from twin.viz.recorder import record
+    from twin.viz.runs import PolicyPilot
+
+    run = tmp_path / "run"
+    cfg = replace_config(planning_config(), episode_steps=2)
+    planning.Trainer(tiny_scenario, "kmeans", episodes=1, seed=0, out=run, config=cfg).run()
+    pilot = PolicyPilot(run, tiny_scenario, steps=2)
+    ep = run_episode(tiny_scenario, 2, pilot=pilot)
+    assert ep.pilot.startswith("kmeans policy") and len(ep.metrics["reward"]) == len(ep.metric_times) == 2
+    assert np.allclose(ep.frames[0].uavs, pilot.poses[0])
+    facts = record(tiny_scenario, ep, tmp_path / "policy.rrd")
+    assert facts["decision_steps"] == 2

@@ -44,7 +44,7 @@ def _episode(args: argparse.Namespace, target: str, policy: str | None) -> tuple
     if policy:
         check_run_dir(policy)  # fail on a bad folder before building anything
     scn, _ = open_scenario(target, args.cache_dir)
-    pilot = PolicyPilot(policy, scn) if policy else None
+    pilot = PolicyPilot(policy, scn, args.steps) if policy else None
     return scn, run_episode(scn, args.steps, pilot=pilot, method=args.method, seed=args.seed)
 
 
@@ -64,25 +64,25 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from twin.viz.runs import check_rrd, rrd_hint, run_scenario_name
+    from twin.viz.runs import check_rrd, check_run_dir, rrd_hint, run_scenario_name
     from twin.viz.viewer import Viewer, check_port
 
     target = args.target
     if target.endswith(".rrd"):
         print(rrd_hint(check_rrd(target)))
         return 0
-    check_port(args.host, args.port)
     policy = args.policy
     p = Path(target)
     if p.is_dir():  # a run folder: its scenario, flown by its policy
         policy = target
-        from twin.viz.runs import check_run_dir
-
         check_run_dir(p)
         name = run_scenario_name(p)
         if name is None:
             raise TwinError(f"{p}: the run folder does not name its scenario (run.json); retrain with 'twin train'")
         target = name
+    elif policy:
+        check_run_dir(policy)
+    check_port(args.host, args.port)  # before the (slow) scenario load
     scn, ep = _episode(args, target, policy)
     viewer = Viewer(scn, ep, host=args.host, port=args.port)
     # SIGTERM (and SIGINT, also where a background shell ignores it) stops the server cleanly

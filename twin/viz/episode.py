@@ -211,14 +211,17 @@ def run_episode(scenario: Any, steps: int, *, pilot: Pilot | None = None, method
         raise TwinError(f"--steps {steps}: give a positive number of decision steps")
     tr = scenario.traffic
     cfg = scenario.config
+    pilot = pilot or CentroidPilot()
     stride = max(1, int(round(cfg.uavs.decision_interval_s / tr.dt)))
-    max_steps = max(1, (tr.n_steps - 1) // stride)
+    start = int(getattr(pilot, "start_step", 0) or 0)
+    max_steps = max(1, (tr.n_steps - 1 - start) // stride)
+    if hasattr(pilot, "steps"):
+        max_steps = min(max_steps, int(pilot.steps))
     if steps > max_steps:
-        log.warning("the traffic holds %d decision steps; recording %d instead of %d", max_steps, max_steps, steps)
+        log.warning("the run holds %d decision steps; recording %d instead of %d", max_steps, max_steps, steps)
         steps = max_steps
     per = stride if frames_per_decision is None else max(1, min(stride, int(frames_per_decision)))
     sub = np.unique(np.linspace(0, stride, per, endpoint=False).astype(int))
-    pilot = pilot or CentroidPilot()
     radio = _Radio(scenario)
     coverage = CoverageLayer(scenario, method, predictor) if radio.ok else None
     used = coverage.method if coverage is not None else "none"
@@ -228,7 +231,7 @@ def run_episode(scenario: Any, steps: int, *, pilot: Pilot | None = None, method
     names = ("throughput_mbps", "served_urllc", "served_embb", "los_share", "verified_urllc", "mean_pf_urllc")
     ep.metrics = {k: [] for k in names}
     for d in range(steps):
-        k0 = d * stride
+        k0 = start + d * stride
         snap = tr.snapshot(k0)
         nxt = np.asarray(pilot.act(snap.time_s, uavs, snap.xy, snap.user_class), dtype=np.float64)
         for s in sub:
@@ -241,6 +244,9 @@ def run_episode(scenario: Any, steps: int, *, pilot: Pilot | None = None, method
                                    serving, los_s, rate))
         f0 = ep.frames[-len(sub)]
         _decision_metrics(ep, f0, uavs, coverage, rng)
+        rewards = getattr(pilot, "rewards", None)
+        if rewards is not None and d < len(rewards):
+            ep.metrics.setdefault("reward", []).append(float(rewards[d]))
         uavs = nxt
     return ep
 
