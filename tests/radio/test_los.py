@@ -242,3 +242,13 @@ def test_worker_processes_give_the_same_answers(grid_city):
         assert np.array_equal(two.visible_segments(pts, uavs), one)
         assert np.array_equal(two.visible(pts, uavs[0]), EmbreeLos(grid_city.mesh, threads=1).visible(pts, uavs[0]))
     two.close()  # twice is fine
+
+
+def test_bench_smoke():
+    from twin.bench.los import run, synthetic_scenario
+
+    res = run(synthetic_scenario(blocks=4, size_m=400.0, users=300, steps=2), json=False, rays=40_000)
+    for key in ("rays", "engine_mrays_s", "embree_raw_mrays_s", "ratio_vs_raw", "threads", "agreement"):
+        assert key in res
+    assert res["rays"] >= 40_000 and res["agreement"] >= 0.999 and res["agreement_raw"] == 1.0
+    assert "Mrays/s" in res["report"]
