@@ -93,14 +93,14 @@ class CoverageCheck:
         self.epsilon = float(coverage_cfg.epsilon)
         self.min_radius = float(coverage_cfg.min_radius_m)
 
-    def __call__(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, served: np.ndarray,
-                 los_now: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
-        """(Q_u (k,) bool, P_f_hat (k,), rays) for users at ``xy`` (k, 2) moving at ``vel`` (k, 2),
-        served (k,) by UAVs at ``uav_xyz`` (k, 3), with instant LoS ``los_now`` (k,)."""
+    def __call__(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, los_now: np.ndarray,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+        """(Q_u (k,) bool, P_f_hat (k,), rays) for k *served* users at ``xy`` (k, 2) moving at
+        ``vel`` (k, 2), served by UAVs at ``uav_xyz`` (k, 3), with instant LoS ``los_now`` (k,).
+        (An unserved user has Q_u = 0 and needs no rays.)"""
         k = len(xy)
         if self.mode == "snapshot" or k == 0:
-            q = served & los_now
-            return q, (~q).astype(np.float64), 0
+            return los_now.copy(), (~los_now).astype(np.float64), 0
         r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)  # (k,)
         area = np.pi * r * r
         n = self.n
@@ -114,7 +114,7 @@ class CoverageCheck:
         gauss = mean[:, None, :] + sigma[:, None, None] * rng.standard_normal((k, ng, 2))
         z = np.concatenate([gauss, unif], axis=1)  # (k, n, 2)
         dz = z - xy[:, None, :]
-        inside = ((dz * dz).sum(-1) <= (r * r)[:, None]) & served[:, None]
+        inside = (dz * dz).sum(-1) <= (r * r)[:, None]
         dm = z - mean[:, None, :]
         s2 = (sigma * sigma)[:, None]
         q = self.alpha * np.exp(-0.5 * (dm * dm).sum(-1) / s2) / (2.0 * np.pi * s2) + (1.0 - self.alpha) / area[:, None]
@@ -127,8 +127,7 @@ class CoverageCheck:
             pts[:, 2] = self.user_height
             blocked[rows, cols] = ~segments_clear(self.los, pts, uav_xyz[rows])
         p_fail = (w * blocked).sum(1) / n
-        p_fail[~served] = 1.0
-        return served & (p_fail < self.epsilon), p_fail, len(rows)
+        return p_fail < self.epsilon, p_fail, len(rows)
 
 
 class UavCoverageEnv(ParallelEnv):
@@ -255,12 +254,13 @@ class UavCoverageEnv(ParallelEnv):
         serving = np.maximum(assoc.uav, 0)
         los_now = served & los[np.arange(n), serving]
         covered = los_now & (assoc.snr_db >= self.config.snr_min_db)
-        ur = np.flatnonzero(users.urllc)
+        ur = np.flatnonzero(users.urllc & served)
         order = ur[np.argsort(serving[ur], kind="stable")]  # group rays by UAV
         q_sorted, _, rays = self.coverage(users.xyz[order, :2], users.velocity[order], w.pos[serving[order]],
-                                          served[order], los_now[order], self._rng_cover)
-        q_u = np.zeros(len(ur), dtype=bool)
-        q_u[np.searchsorted(ur, order)] = q_sorted
+                                          los_now[order], self._rng_cover)
+        q_all = np.zeros(n, dtype=bool)
+        q_all[order] = q_sorted
+        q_u = q_all[users.urllc]
         return Service(users, assoc.uav, assoc.rate_bps, assoc.snr_db, los_now, covered, q_u, assoc.load, rays)
 
     def _terms(self, svc: Service, move: Move) -> tuple[np.ndarray, dict[str, Any]]:

@@ -82,7 +82,7 @@ def jain(x: np.ndarray) -> float:
     """Jain's fairness index (sum x)^2 / (n sum x^2) in [1/n, 1] (1 for an all-zero vector)."""
     x = np.asarray(x, dtype=np.float64)
     s2 = float((x * x).sum())
-    return 1.0 if x.size == 0 or s2 <= 0 else float(x.sum() ** 2 / (x.size * s2))
+    return 1.0 if x.size == 0 or s2 <= 0 else float(min(1.0, x.sum() ** 2 / (x.size * s2)))
 
 
 # ---------------------------------------------------------------------- WeightNet
@@ -131,7 +131,7 @@ class AdaptiveWeights:
         if rng is not None:
             logits = mean + torch.as_tensor(rng.standard_normal(5) * self.sigma, dtype=torch.float32)
             self._episode = (s, logits)
-        return torch.softmax(logits, dim=-1).double().numpy()
+        return torch.softmax(logits.double(), dim=-1).numpy()
 
     def utility(self, phis: np.ndarray, gamma: float) -> float:
         """Discounted reference utility sum_t gamma^t (w_ref . Phi_t) of an episode's (T, 5) terms."""

@@ -49,7 +49,7 @@ class Heightmap:
         self.res = float(res_m)
         self.nx = max(1, int(np.ceil((x1 - self.x0) / self.res)))
         self.ny = max(1, int(np.ceil((y1 - self.y0) / self.res)))
-        self.h = np.zeros((self.nx, self.ny), dtype=np.float32)
+        self.h = np.zeros((self.nx, self.ny))
         for poly, height in zip(footprints, np.asarray(heights, dtype=np.float64)):
             grown = poly.buffer(1.5 * self.res)
             bx0, by0, bx1, by1 = grown.bounds
@@ -84,7 +84,7 @@ class Heightmap:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         i = np.clip(((xy[:, 0] - self.x0) // self.res).astype(np.int64), 0, self.nx - 1)
         j = np.clip(((xy[:, 1] - self.y0) // self.res).astype(np.int64), 0, self.ny - 1)
-        return self.h[i, j].astype(np.float64)
+        return self.h[i, j]
 
 
 @dataclass(frozen=True)

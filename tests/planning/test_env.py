@@ -1,0 +1,131 @@
+"""UavCoverageEnv: the PettingZoo contract, determinism, flight rules, disjoint train/eval windows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test
+
+from tests.conftest import tiny_config
+from twin.errors import TwinError
+from twin.planning import planning_config
+from twin.planning.env import UavCoverageEnv
+from twin.planning.world import UavWorld
+from twin.scenario import Scenario
+
+CFG = planning_config(episode_steps=5)
+
+
+@pytest.fixture(scope="module")
+def scn(tiny_scenario: Scenario) -> Scenario:
+    """The tiny scenario with a 2 s decision interval (UAV settings do not change the bundle)."""
+    return Scenario(tiny_config(uavs={"count": 3, "decision_interval_s": 2.0}), tiny_scenario.folder)
+
+
+def rollout(env: UavCoverageEnv, seed: int, steps: int = 5) -> list:
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [np.stack(list(obs.values())), env.state()]
+    for _ in range(steps):
+        acts = {a: rng.uniform(-1, 1, 3).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, info = env.step(acts)
+        out += [np.stack(list(obs.values())), env.state(), rew["uav_0"], info["uav_0"]["phi"], env.world.pos.copy()]
+        if not env.agents:
+            break
+    return out
+
+
+def test_parallel_api(scn: Scenario) -> None:
+    parallel_api_test(UavCoverageEnv(scn, CFG), num_cycles=12)
+
+
+def test_same_seed_same_rollout_and_other_seed_differs(scn: Scenario) -> None:
+    a, b = UavCoverageEnv(scn, CFG), UavCoverageEnv(scn, CFG)
+    ra, rb = rollout(a, 7), rollout(b, 7)
+    assert len(ra) == len(rb)
+    for x, y in zip(ra, rb):
+        np.testing.assert_array_equal(x, y)
+    rc = rollout(UavCoverageEnv(scn, CFG), 8)
+    assert not all(np.array_equal(x, y) for x, y in zip(ra, rc))
+
+
+def test_spaces_and_episode_length(scn: Scenario) -> None:
+    env = UavCoverageEnv(scn, CFG)
+    obs, infos = env.reset(seed=0)
+    assert set(obs) == set(env.possible_agents) == set(infos)
+    for a, o in obs.items():
+        assert env.observation_space(a).contains(o)
+        assert env.observation_space(a) is env.observation_space(a)
+    assert env.state_space.contains(env.state())
+    steps = 0
+    while env.agents:
+        _, rew, term, trunc, info = env.step({a: env.action_space(a).sample() for a in env.agents})
+        steps += 1
+        phi = info["uav_0"]["phi"]
+        assert phi.shape == (5,) and (phi >= 0).all() and (phi <= 1).all()
+        assert np.isclose(rew["uav_0"], env.omega @ phi)
+    assert steps == CFG.episode_steps and all(trunc.values()) and not any(term.values())
+
+
+def test_flight_rules_bounds_altitude_buildings(scn: Scenario) -> None:
+    env = UavCoverageEnv(scn, CFG)
+    w = env.world
+    rng = np.random.default_rng(1)
+    for ep in range(4):
+        env.reset(seed=ep)
+        while env.agents:
+            before = w.pos.copy()
+            acts = {a: rng.choice([-1.0, 1.0], 3).astype(np.float32) for a in env.agents}
+            env.step(acts)
+            p = w.pos
+            x0, y0, x1, y1 = w.bounds
+            assert (p[:, 0] >= x0).all() and (p[:, 0] <= x1).all() and (p[:, 1] >= y0).all() and (p[:, 1] <= y1).all()
+            assert (p[:, 2] >= w.h_min - 1e-9).all() and (p[:, 2] <= w.h_max + 1e-9).all()
+            assert (np.linalg.norm(p - before, axis=1) <= w.v_max * w.dt_s + 1e-6).all()
+            assert (p[:, 2] >= w.heightmap.roof(p[:, :2]) + w.config.building_clearance_m - 1e-9).all()
+            assert not any(w.los.uav_inside(u) for u in p)
+
+
+def test_push_up_over_a_roof(scn: Scenario) -> None:
+    w = UavWorld(scn, CFG)
+    w.reset(np.random.default_rng(0))
+    poly, h = scn.city.footprints[0], float(scn.city.heights[0])
+    c = np.array(poly.representative_point().coords[0])
+    out = w._push_up(np.array([[c[0], c[1], w.h_min]]))
+    assert out[0, 2] >= h + CFG.building_clearance_m
+
+
+def test_train_and_eval_windows_are_disjoint(scn: Scenario) -> None:
+    tr, ev = UavWorld(scn, CFG, "train"), UavWorld(scn, CFG, "eval")
+    need = (CFG.episode_steps + 1) * tr.stride
+    assert tr.window_hi + need <= ev.window_lo
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        tr.reset(rng)
+        assert tr.window_lo <= tr.start <= tr.window_hi
+    assert all(ev.window_lo <= s <= ev.window_hi for s in ev.eval_starts(5))
+
+
+def test_bad_input(scn: Scenario) -> None:
+    with pytest.raises(TwinError, match="split"):
+        UavWorld(scn, CFG, "test")
+    with pytest.raises(TwinError, match="episode_steps"):
+        UavCoverageEnv(scn, planning_config(episode_steps=500))
+    with pytest.raises(TwinError, match="episode_steps"):
+        planning_config(episode_steps=0)
+    with pytest.raises(TwinError, match="unknown key"):
+        planning_config(nope=1)
+    env = UavCoverageEnv(scn, CFG)
+    env.reset(seed=0)
+    with pytest.raises(TwinError, match="outside"):
+        env.reset(options={"start": 10**6})
+
+
+def test_pis_stricter_than_snapshot(scn: Scenario) -> None:
+    """PIS checks the whole mobility disc, so it never verifies a user the instant check fails."""
+    env = UavCoverageEnv(scn, CFG, coverage="pis")
+    env.reset(seed=3)
+    for _ in range(CFG.episode_steps):
+        env.step({a: np.zeros(3, np.float32) for a in env.agents})
+        svc = env.service
+        assert not (svc.q_u & ~svc.los[svc.users.urllc]).any()

@@ -1,0 +1,71 @@
+"""The five Phi terms (each in [0, 1]), Jain's index, and the WeightNet's simplex and REINFORCE step."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from twin.planning import planning_config
+from twin.planning import reward as rw
+
+finite = st.floats(-1e4, 1e4, allow_nan=False)
+
+
+def test_known_values() -> None:
+    assert rw.phi_thr(np.array([20.0]), 1, 20.0) == 1.0
+    assert math.isclose(rw.phi_thr(np.array([20.0, 20.0]), 4, 20.0), 0.5)
+    assert rw.phi_thr(np.array([40.0]), 1, 20.0) == 1.0  # fading above SNR_max is clipped
+    assert rw.phi_cov(np.array([1, 0, 1, 1])) == 0.75
+    assert rw.phi_cov(np.array([1, 0]), np.array([3.0, 1.0])) == 0.75
+    assert rw.phi_cov(np.array([])) == 1.0
+    assert math.isclose(rw.phi_bal(np.array([4, 4, 4])), 1.0, abs_tol=1e-5)
+    assert rw.phi_bal(np.array([12, 0, 0])) == 0.0
+    assert rw.phi_energy(np.zeros(5), 30.0, 10.0) == 1.0
+    assert math.isclose(rw.phi_energy(np.full(5, 300.0), 30.0, 10.0), 0.0)
+    p = np.array([[0.0, 0, 100], [350.0, 0, 100]])
+    assert math.isclose(rw.phi_coll(p, 350.0, 150.0), 1.0)
+    assert math.isclose(rw.phi_coll(np.array([[0.0, 0, 100], [500.0, 0, 100]]), 350.0, 150.0), math.exp(-1))
+    assert rw.jain(np.array([1.0, 1.0, 1.0])) == 1.0
+    assert math.isclose(rw.jain(np.array([1.0, 0.0, 0.0, 0.0])), 0.25)
+
+
+@settings(max_examples=60, deadline=None)
+@given(snr=arrays(np.float64, st.integers(0, 30), elements=st.floats(-50, 80)),
+       load=arrays(np.int64, st.integers(1, 8), elements=st.integers(0, 300)),
+       dist=arrays(np.float64, st.integers(1, 8), elements=st.floats(0, 300)),
+       pos=arrays(np.float64, st.tuples(st.integers(1, 6), st.just(3)), elements=st.floats(0, 2000)))
+def test_every_term_in_unit_interval(snr: np.ndarray, load: np.ndarray, dist: np.ndarray, pos: np.ndarray) -> None:
+    vals = [rw.phi_thr(snr, max(len(snr), 1), 40.0), rw.phi_cov(snr > 0), rw.phi_bal(load),
+            rw.phi_energy(dist, 30.0, 10.0), rw.phi_coll(pos, 350.0, 150.0), rw.jain(np.abs(snr))]
+    assert all(0.0 <= v <= 1.0 for v in vals), vals
+
+
+def test_weightnet_simplex_reference_start_and_update() -> None:
+    cfg = planning_config()
+    w = rw.AdaptiveWeights(20, cfg, torch.Generator().manual_seed(0))
+    s = np.zeros(20, dtype=np.float32)
+    mean = w.choose(s, None)
+    assert mean.shape == (5,) and math.isclose(mean.sum(), 1.0) and (mean > 0).all()
+    np.testing.assert_allclose(mean, cfg.fixed_weights, atol=0.01)  # starts at the reference weights
+    rng = np.random.default_rng(0)
+    before = [p.detach().clone() for p in w.net.parameters()]
+    for u in (1.0, 2.0, 0.5):
+        omega = w.choose(s, rng)
+        assert math.isclose(omega.sum(), 1.0)
+        loss = w.update(u)
+        assert loss is not None and math.isfinite(loss)
+    assert any(not torch.equal(a, b) for a, b in zip(before, w.net.parameters()))
+    phis = np.tile([1.0, 0, 0, 0, 0], (3, 1))
+    assert math.isclose(w.utility(phis, 0.5), cfg.fixed_weights[0] * 1.75)
+
+
+def test_fixed_weights_never_change() -> None:
+    cfg = planning_config(weights="fixed", w_thr=1, w_cov=1, w_bal=0, w_energy=0, w_coll=0)
+    w = rw.AdaptiveWeights(4, cfg, torch.Generator().manual_seed(0))
+    np.testing.assert_allclose(w.choose(np.zeros(4), np.random.default_rng(0)), [0.5, 0.5, 0, 0, 0])
+    assert w.update(3.0) is None

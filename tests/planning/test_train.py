@@ -1,0 +1,140 @@
+"""Training runs: metrics.jsonl, resume with no episode lost or repeated, refusals, damaged checkpoints,
+NaN losses, signals; every algorithm runs a couple of tiny episodes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import tiny_config
+from twin.errors import TwinError
+from twin.planning import planning_config
+from twin.planning.train import METRIC_KEYS, RunDir, Trainer, train
+from twin.scenario import Scenario
+
+torch.set_num_threads(1)
+CFG = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4, buffer_size=1000,
+                      checkpoint_every=2, noise_decay_episodes=4)
+
+
+@pytest.fixture(scope="module")
+def scn(tiny_scenario: Scenario) -> Scenario:
+    return Scenario(tiny_config(uavs={"count": 2, "decision_interval_s": 2.0}), tiny_scenario.folder)
+
+
+def strip(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+@pytest.mark.parametrize("algo", ["maddpg-pis", "maddpg", "sac", "kmeans"])
+def test_every_algorithm_trains_and_logs(scn: Scenario, tmp_path: Path, algo: str) -> None:
+    r = train(scn, algo, episodes=3, seed=1, out=tmp_path / "run", config=CFG)
+    assert r.episodes_done == 3 and not r.interrupted
+    rows = RunDir(tmp_path / "run").read_metrics()
+    assert [x["episode"] for x in rows] == [1, 2, 3]
+    for x in rows:
+        assert all(np.isfinite(x[k]) for k in METRIC_KEYS)
+        assert 0 <= x["urllc_cr"] <= 100 and 0 <= x["jain"] <= 1 and x["energy_kj"] > 0
+    if algo != "kmeans":
+        assert "critic_loss" in rows[-1]
+
+
+def test_same_seed_same_metrics(scn: Scenario, tmp_path: Path) -> None:
+    train(scn, "maddpg-pis", episodes=3, seed=5, out=tmp_path / "a", config=CFG)
+    train(scn, "maddpg-pis", episodes=3, seed=5, out=tmp_path / "b", config=CFG)
+    assert strip(RunDir(tmp_path / "a").read_metrics()) == strip(RunDir(tmp_path / "b").read_metrics())
+
+
+def test_resume_continues_exactly(scn: Scenario, tmp_path: Path) -> None:
+    train(scn, "maddpg", episodes=4, seed=2, out=tmp_path / "full", config=CFG)
+    train(scn, "maddpg", episodes=2, seed=2, out=tmp_path / "part", config=CFG)
+    # a killed process leaves an episode after the checkpoint in metrics.jsonl: it is dropped and redone
+    with open(tmp_path / "part" / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"episode": 3, "reward": 0.0}) + "\n" + '{"episode": 4, "rew')
+    train(scn, "maddpg", episodes=4, seed=2, out=tmp_path / "part", resume=True)
+    full, part = RunDir(tmp_path / "full").read_metrics(), RunDir(tmp_path / "part").read_metrics()
+    assert [x["episode"] for x in part] == [1, 2, 3, 4]
+    assert strip(full) == strip(part)
+
+
+def test_refusals(scn: Scenario, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    with pytest.raises(TwinError, match="unknown algorithm"):
+        train(scn, "dqn", episodes=1, seed=0, out=out, config=CFG)
+    for bad in (0, -3):
+        with pytest.raises(TwinError, match="episodes"):
+            train(scn, "maddpg", episodes=bad, seed=0, out=out, config=CFG)
+    with pytest.raises(TwinError, match="nothing|no run"):
+        train(scn, "maddpg", episodes=1, seed=0, out=tmp_path / "empty", resume=True)
+    train(scn, "kmeans", episodes=1, seed=0, out=out, config=CFG)
+    with pytest.raises(TwinError, match="already holds a run.*--resume"):
+        train(scn, "kmeans", episodes=1, seed=0, out=out, config=CFG)
+    with pytest.raises(TwinError, match="kmeans run"):
+        train(scn, "maddpg", episodes=2, seed=0, out=out, resume=True)
+
+
+def test_corrupt_and_mismatched_checkpoints(scn: Scenario, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    train(scn, "maddpg", episodes=4, seed=0, out=out, config=CFG)
+    rd = RunDir(out)
+    (e2, p2), (e4, p4) = rd.checkpoints()
+    before = p2.read_bytes()
+    p4.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(TwinError, match=r"ckpt-000004.pt: damaged.*delete it"):
+        train(scn, "maddpg", episodes=6, seed=0, out=out, resume=True)
+    assert p2.read_bytes() == before and p4.read_bytes() == b"not a checkpoint at all"
+    # a checkpoint that would run code on load is refused by weights_only=True
+    class Evil:
+        def __reduce__(self):  # noqa: ANN204
+            return (os.system, ("echo pwned",))
+    torch.save({"format": 1, "x": Evil()}, p4)
+    with pytest.raises(TwinError, match="damaged or foreign"):
+        train(scn, "maddpg", episodes=6, seed=0, out=out, resume=True)
+    # a checkpoint of another fleet size does not fit
+    good = torch.load(p2, weights_only=True)
+    good["n_agents"] = 7
+    torch.save(good, p4)
+    with pytest.raises(TwinError, match="does not fit"):
+        train(scn, "maddpg", episodes=6, seed=0, out=out, resume=True)
+    p4.unlink()  # the documented fix: fall back to the previous checkpoint
+    r = train(scn, "maddpg", episodes=5, seed=0, out=out, resume=True)
+    assert r.episodes_done == 5 and [x["episode"] for x in rd.read_metrics()] == [1, 2, 3, 4, 5]
+
+
+def test_nan_loss_stops_and_keeps_last_good_checkpoint(scn: Scenario, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    t = Trainer(scn, "maddpg", episodes=6, seed=0, out=out, config=CFG)
+    real = t.agent.update
+    calls = {"n": 0}
+
+    def poisoned(batch: dict) -> dict:
+        calls["n"] += 1
+        losses = real(batch)
+        return {**losses, "critic_loss": float("nan")} if t.done >= 2 else losses
+
+    t.agent.update = poisoned
+    with pytest.raises(TwinError, match=r"critic_loss became NaN in episode 3.*ckpt-000002.pt"):
+        t.run()
+    assert [e for e, _ in RunDir(out).checkpoints()] == [2]
+    assert [x["episode"] for x in RunDir(out).read_metrics()] == [1, 2]
+
+
+def test_sigint_checkpoints_and_exits_cleanly(scn: Scenario, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+
+    def on_episode(rec: dict, total: int) -> None:
+        if rec["episode"] == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    r = train(scn, "maddpg", episodes=5, seed=0, out=out, config=CFG, on_episode=on_episode)
+    assert r.interrupted and r.episodes_done == 1
+    assert [e for e, _ in RunDir(out).checkpoints()] == [1]
+    r = train(scn, "maddpg", episodes=3, seed=0, out=out, resume=True)
+    assert not r.interrupted and [x["episode"] for x in RunDir(out).read_metrics()] == [1, 2, 3]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -1,0 +1,126 @@
+"""twin train | evaluate | report: the planning command line."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from twin.commands.common import add_cache_arg, emit_json, emit_table, open_scenario
+from twin.errors import TwinError
+from twin.planning import ALGOS
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a multi-UAV planner on a scenario (maddpg-pis, maddpg, sac, maddpg-bo)")
+    p.add_argument("scenario", help="a scenario name (see 'twin scenarios') or a .toml path")
+    p.add_argument("--algo", required=True, help="one of " + ", ".join(ALGOS))
+    p.add_argument("--episodes", type=int, required=True, help="episodes in total (a resumed run counts its own)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="run folder (metrics.jsonl, checkpoints/)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="planning config override, e.g. --set episode_steps=20 (repeatable; new runs only)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_cache_arg(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="evaluate a trained run on held-out traffic windows")
+    p.add_argument("run", help="a run folder written by 'twin train'")
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes (windows)")
+    p.add_argument("--json", action="store_true")
+    add_cache_arg(p)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("report", help="Performance Comparison table and Fig. 3 from run folders")
+    p.add_argument("runs", nargs="+", help="run folders")
+    p.add_argument("--out", required=True, help="folder for the table (md, csv) and the PNGs")
+    p.set_defaults(func=cmd_report)
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["a=1", "b=x"]`` -> {"a": 1, "b": "x"} (values read as TOML, bare words as strings)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise TwinError(f"--set {item!r}: expected KEY=VALUE, e.g. --set episode_steps=20")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from twin.planning import planning_config
+    from twin.planning.train import Trainer, check_algo
+
+    check_algo(args.algo)
+    if args.episodes <= 0:
+        raise TwinError(f"--episodes {args.episodes} must be a positive integer; ask for at least 1 episode")
+    if args.threads <= 0:
+        raise TwinError(f"--threads {args.threads} must be at least 1")
+    if args.set and args.resume:
+        raise TwinError("--set applies to new runs only; a resumed run keeps its run.json config")
+    torch.set_num_threads(args.threads)
+    config = planning_config(parse_overrides(args.set), origin="--set")
+    scn, _ = open_scenario(args.scenario, args.cache_dir)
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TimeRemainingColumn(), TextColumn("{task.fields[live]}"), console=console) as bar:
+        task = bar.add_task(f"{args.algo}", total=args.episodes, live="")
+
+        def on_episode(rec: dict[str, Any], total: int) -> None:
+            live = (f"R {rec['reward']:.2f}  thr {rec['throughput_mbps']:.0f} Mbps  URLLC {rec['urllc_cr']:.1f}%  "
+                    f"eMBB {rec['embb_cr']:.1f}%  E {rec['energy_kj']:.0f} kJ  J {rec['jain']:.2f}")
+            bar.update(task, completed=rec["episode"], live=live)
+
+        trainer = Trainer(scn, args.algo, episodes=args.episodes, seed=args.seed, out=args.out, resume=args.resume,
+                          config=config, on_episode=on_episode, on_status=lambda m: console.log(m))
+        bar.update(task, completed=trainer.done)
+        result = trainer.run()
+    if result.interrupted:
+        print(f"interrupted: checkpoint written at episode {result.episodes_done} ({result.checkpoint}); "
+              f"continue with --resume", flush=True)
+        return 128 + signal.SIGINT
+    print(f"trained {args.algo}: {result.episodes_done} episodes in {result.wall_s:.1f} s; "
+          f"last checkpoint {result.checkpoint}; metrics in {Path(args.out) / 'metrics.jsonl'}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from twin.planning.evaluate import evaluate
+    from twin.planning.train import RunDir
+
+    run = RunDir(args.run).read_run()
+    scn, _ = open_scenario(run["scenario"], args.cache_dir, quiet=args.json)
+    result = evaluate(args.run, scn, episodes=args.episodes)
+    if args.json:
+        emit_json(result)
+    else:
+        emit_table({k: v for k, v in result.items() if not isinstance(v, (list, dict))})
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from twin.planning.report import report
+
+    files = report(args.runs, args.out)
+    for f in files:
+        print(f)
+    return 0

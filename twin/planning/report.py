@@ -1,0 +1,163 @@
+"""The Performance Comparison table (markdown + CSV) and Fig. 3 (PNGs) from run folders.
+
+Per run: the table row comes from ``evaluation.json`` when ``twin evaluate`` wrote one (held-out
+windows), else from the final 10 % of the training episodes in ``metrics.jsonl`` (the ``source``
+column says which). Fig. 3: (a) episode-wise throughput, raw (faint) and smoothed (moving
+average over 5 % of the episodes); (b) box plots of the throughput over the final 200 episodes
+or the final 10 %, whichever is fewer, with each run's IQR in its label; (c) a radar chart of
+throughput, URLLC CR, eMBB CR, Jain's index and energy efficiency, each divided by the best run
+(energy: best = lowest, scored min / value).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.errors import TwinError
+
+COLUMNS = (("throughput_mbps", "Throughput (Mbps)"), ("urllc_cr", "URLLC CR (%)"), ("embb_cr", "eMBB CR (%)"),
+           ("energy_kj", "Energy (kJ)"), ("jain", "Jain's index"), ("coverage_gap", "Coverage gap (%)"))
+NAMES = {"maddpg-pis": "MADDPG-PIS (proposed)", "maddpg-bo": "MADDPG+BO", "sac": "SAC", "maddpg": "MADDPG",
+         "kmeans": "k-means centroids"}
+
+
+def _load(run: Path) -> dict[str, Any]:
+    from twin.planning.train import RunDir
+
+    rd = RunDir(run)
+    info = rd.read_run()
+    rows = rd.read_metrics()
+    if not rows:
+        raise TwinError(f"{run}: metrics.jsonl has no episode yet; train the run first")
+    ev = run / "evaluation.json"
+    if ev.is_file():
+        try:
+            summary, source = json.loads(ev.read_text()), "evaluation"
+        except ValueError:
+            raise TwinError(f"{ev}: damaged; run 'twin evaluate {run}' again") from None
+    else:
+        tail = rows[-max(1, len(rows) // 10):]
+        summary = {k: float(np.mean([r[k] for r in tail])) for k, _ in COLUMNS if k in tail[0]}
+        source = f"training, last {len(tail)} episodes"
+    label = NAMES.get(info.get("algo", ""), info.get("algo", run.name))
+    return {"run": run, "label": f"{label} [{run.name}]", "rows": rows, "summary": summary, "source": source}
+
+
+def tail_count(n: int) -> int:
+    """Episodes in the box plots: the final 200 or the final 10 %, whichever is fewer (at least 1)."""
+    return max(1, min(200, n // 10))
+
+
+def report(runs: list[str | Path], out: str | Path) -> list[Path]:
+    """Write performance.md, performance.csv and the three Fig. 3 PNGs into ``out``; returns the paths."""
+    if not runs:
+        raise TwinError("give at least one run folder to report on")
+    data = [_load(Path(r)) for r in runs]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [_table(data, out), out / "performance.csv", *_figures(data, out)]
+    return files
+
+
+def _table(data: list[dict[str, Any]], out: Path) -> Path:
+    head = ["Method", *(t for _, t in COLUMNS), "IQR (Mbps)", "Episodes", "Source"]
+    body = []
+    for d in data:
+        thr = np.array([r["throughput_mbps"] for r in d["rows"]][-tail_count(len(d["rows"])):])
+        iqr = float(np.percentile(thr, 75) - np.percentile(thr, 25))
+        vals = [d["summary"].get(k) for k, _ in COLUMNS]
+        body.append([d["label"], *("" if v is None else f"{v:.4g}" if k != "jain" else f"{v:.3f}"
+                                   for (k, _), v in zip(COLUMNS, vals)), f"{iqr:.4g}", str(len(d["rows"])),
+                     d["source"]])
+    with open(out / "performance.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(head)
+        w.writerows(body)
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(row) + " |" for row in body]
+    md = out / "performance.md"
+    md.write_text("# Performance Comparison\n\n" + "\n".join(lines) + "\n")
+    return md
+
+
+def _smooth(x: np.ndarray, window: int) -> np.ndarray:
+    if window <= 1 or len(x) < window:
+        return x
+    c = np.cumsum(np.r_[0.0, x])
+    head = c[1:window] / np.arange(1, window)
+    return np.r_[head, (c[window:] - c[:-window]) / window]
+
+
+def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    paths = []
+    # (a) episode-wise throughput
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for i, d in enumerate(data):
+        thr = np.array([r["throughput_mbps"] for r in d["rows"]])
+        ep = np.array([r["episode"] for r in d["rows"]])
+        c = colors[i % len(colors)]
+        ax.plot(ep, thr, color=c, alpha=0.25, linewidth=0.8)
+        ax.plot(ep, _smooth(thr, max(1, len(thr) // 20)), color=c, linewidth=1.8, label=d["label"])
+    ax.set(xlabel="episode", ylabel="throughput (Mbps)", title="(a) Episode-wise throughput")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(out / "fig3a_throughput.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    # (b) box plots of the final episodes
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    tails, labels = [], []
+    for d in data:
+        thr = np.array([r["throughput_mbps"] for r in d["rows"]])
+        t = thr[-tail_count(len(thr)):]
+        iqr = float(np.percentile(t, 75) - np.percentile(t, 25))
+        tails.append(t)
+        labels.append(f"{d['label']}\nIQR {iqr:.1f}")
+    ax.boxplot(tails, tick_labels=labels)
+    ax.tick_params(axis="x", labelsize=6)
+    n_tail = tail_count(min(len(d["rows"]) for d in data))
+    ax.set(ylabel="throughput (Mbps)", title=f"(b) Throughput, final {n_tail} episodes")
+    fig.tight_layout()
+    paths.append(out / "fig3b_boxplot.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    # (c) normalised radar chart
+    keys = ["throughput_mbps", "urllc_cr", "embb_cr", "jain", "energy_kj"]
+    names = ["throughput", "URLLC CR", "eMBB CR", "Jain", "energy eff."]
+    vals = np.array([[float(d["summary"].get(k, 0.0)) for k in keys] for d in data])
+    norm = np.zeros_like(vals)
+    for j, k in enumerate(keys):
+        col = vals[:, j]
+        if k == "energy_kj":
+            pos = col[col > 0]
+            norm[:, j] = pos.min() / np.where(col > 0, col, np.inf) if len(pos) else 0.0
+        else:
+            norm[:, j] = col / col.max() if col.max() > 0 else 0.0
+    angles = np.linspace(0, 2 * np.pi, len(keys), endpoint=False)
+    fig = plt.figure(figsize=(5.0, 5.0))
+    ax = fig.add_subplot(polar=True)
+    for i, d in enumerate(data):
+        r = np.r_[norm[i], norm[i][:1]]
+        a = np.r_[angles, angles[:1]]
+        ax.plot(a, r, color=colors[i % len(colors)], label=d["label"])
+        ax.fill(a, r, color=colors[i % len(colors)], alpha=0.1)
+    ax.set_xticks(angles, names)
+    ax.set_ylim(0, 1.0)
+    ax.set_title("(c) Normalised performance")
+    ax.legend(fontsize=6, loc="lower right", bbox_to_anchor=(1.15, -0.1))
+    fig.tight_layout()
+    paths.append(out / "fig3c_radar.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths
