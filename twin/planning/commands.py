@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run", help="a run folder written by 'twin train'")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes (windows)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--scenario", default=None, help="the scenario (default: the one recorded in run.json)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -90,8 +91,10 @@ def cmd_train(args: argparse.Namespace) -> int:
                     f"eMBB {rec['embb_cr']:.1f}%  E {rec['energy_kj']:.0f} kJ  J {rec['jain']:.2f}")
             bar.update(task, completed=rec["episode"], live=live)
 
+        ref = str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
         trainer = Trainer(scn, args.algo, episodes=args.episodes, seed=args.seed, out=args.out, resume=args.resume,
-                          config=config, on_episode=on_episode, on_status=lambda m: console.log(m))
+                          config=config, on_episode=on_episode, on_status=lambda m: console.log(m),
+                          scenario_ref=ref)
         bar.update(task, completed=trainer.done)
         result = trainer.run()
     if result.interrupted:
@@ -108,7 +111,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from twin.planning.train import RunDir
 
     run = RunDir(args.run).read_run()
-    scn, _ = open_scenario(run["scenario"], args.cache_dir, quiet=args.json)
+    ref = args.scenario or run.get("scenario_ref") or run["scenario"]
+    scn, _ = open_scenario(ref, args.cache_dir, quiet=args.json)
     result = evaluate(args.run, scn, episodes=args.episodes)
     if args.json:
         emit_json(result)

@@ -2,7 +2,8 @@
 
 A run directory holds::
 
-    run.json                    what was asked: scenario (+ its build hash), algo, seed, config
+    run.json                    what was asked: scenario (name, how to open it, build hash), algo, seed,
+                                config
     metrics.jsonl               one JSON object per finished episode, in order, each exactly once
     checkpoints/ckpt-NNNNNN.pt  networks, optimisers, WeightNet, counters (torch, weights only)
     checkpoints/buffer-NNNNNN.npz  the replay buffer of the latest checkpoint (plain arrays)
@@ -286,8 +287,9 @@ class Trainer:
     def __init__(self, scenario: Any, algo: str, *, episodes: int, seed: int, out: str | Path,
                  resume: bool = False, config: PlanningConfig | None = None,
                  on_episode: Callable[[dict[str, Any], int], None] | None = None,
-                 on_status: Callable[[str], None] | None = None) -> None:
+                 on_status: Callable[[str], None] | None = None, scenario_ref: str | None = None) -> None:
         self.algo = check_algo(algo)
+        self.scenario_ref = scenario_ref or scenario.config.name
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
             raise TwinError(f"--episodes {episodes!r} must be a positive integer; ask for at least 1 episode")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -321,7 +323,8 @@ class Trainer:
                 raise TwinError(f"{root} already holds {what}; pass --resume to continue it or choose another --out")
             root.mkdir(parents=True, exist_ok=True)
             self.dir.write_json(self.dir.run_json, {
-                "format": FORMAT, "scenario": scfg.name, "scenario_hash": scfg.build_hash(), "algo": self.algo,
+                "format": FORMAT, "scenario": scfg.name, "scenario_ref": self.scenario_ref,
+                "scenario_hash": scfg.build_hash(), "algo": self.algo,
                 "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.config),
                 "created_unix": time.time()})
         if self.algo == "maddpg-bo":

@@ -1,0 +1,124 @@
+"""twin train | evaluate | report as a user runs them (in process), plus MADDPG-BO and the demo stage."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import TINY, tiny_config
+from twin.cli import main
+from twin.planning import planning_config
+from twin.planning.evaluate import KEYS, evaluate
+from twin.planning.heuristic import kmeans
+from twin.planning.report import report
+from twin.planning.train import train
+from twin.scenario import Scenario
+
+torch.set_num_threads(1)
+SMALL = ["--set", "episode_steps=3", "--set", "hidden=16", "--set", "batch_size=8", "--set", "warmup_steps=4"]
+
+
+@pytest.fixture(scope="module")
+def scn(tiny_scenario: Scenario) -> Scenario:
+    return Scenario(tiny_config(uavs={"count": 2, "decision_interval_s": 2.0}), tiny_scenario.folder)
+
+
+@pytest.fixture()
+def toml(tmp_path: Path) -> Path:
+    """The tiny scenario as a file (2 s decisions; same bundle as the session fixture)."""
+    lines = [f'name = "{TINY["name"]}"', f"seed = {TINY['seed']}"]
+    for sec, vals in {**TINY, "uavs": {"count": 2, "decision_interval_s": 2.0}}.items():
+        if isinstance(vals, dict):
+            lines.append(f"[{sec}]")
+            lines += [f"{k} = {json.dumps(v)}" for k, v in vals.items()]
+    p = tmp_path / "tinytest.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def test_train_evaluate_report_cli(toml: Path, cache_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    run = tmp_path / "run"
+    args = ["train", str(toml), "--algo", "maddpg-pis", "--episodes", "2", "--seed", "3", "--out", str(run),
+            "--cache-dir", str(cache_root), *SMALL]
+    assert main(args) == 0
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["episode"] for r in rows] == [1, 2]
+    assert {"episode", "reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_kj", "jain"} <= set(rows[0])
+    assert main(args) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert main(["train", str(toml), "--algo", "maddpg-pis", "--episodes", "3", "--seed", "3", "--out", str(run),
+                 "--resume", "--cache-dir", str(cache_root)]) == 0
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == 3
+    capsys.readouterr()
+    assert main(["evaluate", str(run), "--episodes", "2", "--json", "--cache-dir", str(cache_root)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(KEYS) <= set(out) and 0 <= out["coverage_gap"] <= 100
+    assert main(["report", str(run), "--out", str(tmp_path / "rep")]) == 0
+    for name in ("performance.md", "performance.csv", "fig3a_throughput.png", "fig3b_boxplot.png", "fig3c_radar.png"):
+        assert (tmp_path / "rep" / name).stat().st_size > 0
+
+
+@pytest.mark.parametrize("bad, message", [
+    (["--algo", "dqn", "--episodes", "2"], "unknown algorithm 'dqn'"),
+    (["--algo", "maddpg", "--episodes", "0"], "--episodes 0 must be a positive integer"),
+    (["--algo", "maddpg", "--episodes", "two"], "invalid int value"),
+    (["--algo", "maddpg", "--episodes", "1", "--set", "gamma=7"], "gamma = 7.0 is out of range"),
+    (["--algo", "maddpg", "--episodes", "1", "--set", "nonsense"], "expected KEY=VALUE"),
+])
+def test_bad_train_input_is_one_line(toml: Path, cache_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
+                                     bad: list[str], message: str) -> None:
+    assert main(["train", str(toml), "--out", str(tmp_path / "r"), "--cache-dir", str(cache_root), *bad]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_evaluate_is_deterministic_and_needs_a_run(scn: Scenario, tmp_path: Path) -> None:
+    from twin.errors import TwinError
+
+    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4)
+    train(scn, "sac", episodes=2, seed=0, out=tmp_path / "run", config=cfg)
+    a, b = evaluate(tmp_path / "run", scn, episodes=2), evaluate(tmp_path / "run", scn, episodes=2)
+    assert a == b
+    with pytest.raises(TwinError, match="no run here"):
+        evaluate(tmp_path / "nothing", scn)
+    with pytest.raises(TwinError, match="episodes"):
+        evaluate(tmp_path / "run", scn, episodes=0)
+
+
+def test_report_compares_runs(scn: Scenario, tmp_path: Path) -> None:
+    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4)
+    runs = []
+    for algo in ("maddpg", "kmeans"):
+        train(scn, algo, episodes=3, seed=0, out=tmp_path / algo, config=cfg)
+        runs.append(tmp_path / algo)
+    files = report(runs, tmp_path / "rep")
+    table = (tmp_path / "rep" / "performance.md").read_text()
+    assert "MADDPG" in table and "k-means" in table and "training, last" in table
+    assert len(files) == 5
+
+
+def test_maddpg_bo_search(scn: Scenario, tmp_path: Path) -> None:
+    pytest.importorskip("optuna")
+    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4, bo_trials=2, bo_episodes=1)
+    r = train(scn, "maddpg-bo", episodes=1, seed=0, out=tmp_path / "bo", config=cfg)
+    assert r.episodes_done == 1
+    best = json.loads((tmp_path / "bo" / "bo.json").read_text())["best"]
+    assert 1e-4 <= best["actor_lr"] <= 3e-3 and best["batch_size"] in (64, 128, 256)
+    assert len((tmp_path / "bo" / "bo_trials.jsonl").read_text().splitlines()) == 2
+
+
+def test_kmeans_centroids() -> None:
+    pts = np.array([[0.0, 0.0], [2.0, 0.0], [100.0, 100.0], [102.0, 100.0]])
+    c = kmeans(pts, np.ones(4), np.array([[10.0, 0.0], [90.0, 90.0]]))
+    np.testing.assert_allclose(c, [[1.0, 0.0], [101.0, 100.0]])
+
+
+def test_demo_stage(scn: Scenario, tmp_path: Path) -> None:
+    from twin.planning.demo import demo_stage
+
+    out = demo_stage(scn, tmp_path, quick=True)
+    assert out["episodes"] == 3 and Path(out["report"]).is_file()
