@@ -174,9 +174,18 @@ class ScenarioConfig:
         d["file_sha"] = {}
         for ref in refs:
             p = resolve_path(ref, self.source_dir)
-            d["file_sha"][ref] = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else ""
+            d["file_sha"][ref] = _sha256_file(p) if p.is_file() else ""
         blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _sha256_file(p: Path) -> str:
+    """SHA-256 of a file read in 1 MiB chunks (OSM extracts can be hundreds of MB)."""
+    h = hashlib.sha256()
+    with open(p, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def resolve_path(ref: str, source_dir: str) -> Path:
