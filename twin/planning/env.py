@@ -245,11 +245,14 @@ class UavCoverageEnv(ParallelEnv):
             e = np.zeros(0)
             return Service(users, e.astype(int), e, e, e.astype(bool), e.astype(bool), e.astype(bool),
                            np.zeros(w.n_uavs, dtype=int), 0)
-        m = w.n_uavs
-        los = segments_clear(w.los, np.repeat(users.xyz, m, axis=0), np.tile(w.pos, (n, 1))).reshape(n, m)
-        snr = self.channel.snr_db(users.xyz, w.pos, los, rng=self._rng_channel)
+        # LoS only where it matters: links within range (the others cannot be associated)
         dist = np.sqrt(((users.xyz[:, None, :] - w.pos[None, :, :]) ** 2).sum(-1))
-        assoc = self.channel.associate(snr, dist <= self.channel.radio.range_m)
+        in_range = dist <= self.channel.radio.range_m
+        ui, uj = np.nonzero(in_range)
+        los = np.zeros_like(in_range)
+        los[ui, uj] = segments_clear(w.los, users.xyz[ui], w.pos[uj])
+        snr = self.channel.snr_db(users.xyz, w.pos, los, rng=self._rng_channel)
+        assoc = self.channel.associate(snr, in_range)
         served = assoc.uav >= 0
         serving = np.maximum(assoc.uav, 0)
         los_now = served & los[np.arange(n), serving]
