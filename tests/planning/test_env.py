@@ -129,3 +129,24 @@ def test_pis_stricter_than_snapshot(scn: Scenario) -> None:
         env.step({a: np.zeros(3, np.float32) for a in env.agents})
         svc = env.service
         assert not (svc.q_u & ~svc.los[svc.users.urllc]).any()
+
+
+def test_builtin_pis_agrees_with_the_coverage_package(scn: Scenario) -> None:
+    """Both estimators are unbiased for the same P_f: their means over many seeds agree."""
+    pytest.importorskip("twin.coverage.estimators")
+    env = UavCoverageEnv(scn, CFG, coverage="pis")
+    for seed in range(20):
+        env.reset(seed=seed)
+        svc, w = env.service, env.world
+        sel = np.flatnonzero(svc.users.urllc & (svc.uav >= 0))
+        if len(sel):
+            break
+    assert len(sel), "no served URLLC user in 20 resets"
+    args = (svc.users.xyz[sel, :2], svc.users.velocity[sel], w.pos[svc.uav[sel]], svc.los[sel])
+    runs = {}
+    for engine in ("builtin", "coverage"):
+        env.coverage.engine = engine
+        runs[engine] = np.array([env.coverage(*args, np.random.default_rng(k))[1] for k in range(60)])
+    a, b = runs["builtin"], runs["coverage"]
+    se = np.sqrt(a.var(0) / len(a) + b.var(0) / len(b))
+    assert (np.abs(a.mean(0) - b.mean(0)) <= 4 * se + 0.02).all()

@@ -29,6 +29,7 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
+from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig, planning_config
 from twin.planning import reward as rw
 from twin.planning.energy import step_energy_j
@@ -86,8 +87,10 @@ class CoverageCheck:
     ``mode="snapshot"``: Q_u = served with LoS at the decision instant (the baselines' check).
     """
 
-    def __init__(self, los: Any, coverage_cfg: Any, dt_s: float, user_height: float, mode: str) -> None:
+    def __init__(self, los: Any, coverage_cfg: Any, dt_s: float, user_height: float, mode: str,
+                 engine: str = "builtin") -> None:
         self.los, self.mode, self.dt_s, self.user_height = los, mode, float(dt_s), float(user_height)
+        self.engine = engine
         self.alpha = float(coverage_cfg.alpha)
         self.n = int(coverage_cfg.samples)
         self.epsilon = float(coverage_cfg.epsilon)
@@ -101,6 +104,8 @@ class CoverageCheck:
         k = len(xy)
         if self.mode == "snapshot" or k == 0:
             return los_now.copy(), (~los_now).astype(np.float64), 0
+        if self.engine == "coverage":
+            return self._coverage_package(xy, vel, uav_xyz, rng)
         r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)  # (k,)
         area = np.pi * r * r
         n = self.n
@@ -130,6 +135,23 @@ class CoverageCheck:
         return p_fail < self.epsilon, p_fail, len(rows)
 
 
+    def _coverage_package(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray,
+                          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+        """The same proposal through ``twin.coverage.estimators.pis`` (one Gaussian component)."""
+        try:
+            from twin.coverage.estimators import pis
+            from twin.coverage.proposals import GaussianMixture
+            from twin.coverage.region import Discs
+        except ModuleNotFoundError:
+            raise TwinError("planning.pis_estimator = 'coverage' needs twin.coverage; use 'builtin'") from None
+        r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)
+        mean = (xy + 0.5 * self.dt_s * vel)[:, None, :]
+        sig = np.repeat((r / 3.0)[:, None, None], 2, axis=2)
+        est = pis(self.los, Discs(xy, r), GaussianMixture(np.ones((len(xy), 1)), mean, sig), self.alpha, self.n,
+                  rng, uav_xyz, self.user_height, epsilon=self.epsilon)
+        return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
+
+
 class UavCoverageEnv(ParallelEnv):
     """The multi-UAV coverage game on a scenario (module doc for spaces and semantics).
 
@@ -152,7 +174,7 @@ class UavCoverageEnv(ParallelEnv):
         self.snr_max_db = self.channel.snr_max_db(self.world.h_min)
         mode = coverage or self.config.coverage
         self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.dt_s,
-                                      self.world.user_height, mode)
+                                      self.world.user_height, mode, self.config.pis_estimator)
         m = self.world.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
