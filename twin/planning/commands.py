@@ -58,7 +58,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
-    from twin.planning import planning_config
+    from twin.planning import config_dict, planning_config
     from twin.planning.train import Trainer, check_algo
 
     check_algo(args.algo)
@@ -69,8 +69,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.set and args.resume:
         raise TwinError("--set applies to new runs only; a resumed run keeps its run.json config")
     torch.set_num_threads(args.threads)
-    config = planning_config(parse_overrides(args.set), origin="--set")
     scn, _ = open_scenario(args.scenario, args.cache_dir)
+    # the scenario's [planning] section, then --set overrides
+    config = planning_config({**config_dict(scn.config.planning), **parse_overrides(args.set)}, origin="--set")
     from rich.console import Console
     from rich.progress import (
         BarColumn,

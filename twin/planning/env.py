@@ -30,7 +30,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from twin.errors import TwinError
-from twin.planning import TERMS, PlanningConfig, planning_config
+from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
 from twin.planning.energy import step_energy_j
 from twin.planning.world import Move, UavWorld, Users
@@ -166,7 +166,7 @@ class UavCoverageEnv(ParallelEnv):
 
     def __init__(self, scenario: Any, config: PlanningConfig | None = None, split: str = "train",
                  coverage: str | None = None, render_mode: str | None = None) -> None:
-        self.config = config or planning_config()
+        self.config = config or scenario.config.planning
         self.scenario = scenario
         self.render_mode = render_mode
         self.world = UavWorld(scenario, self.config, split)

@@ -298,7 +298,7 @@ class Trainer:
         self.dir = RunDir(out)
         self.on_episode = on_episode or (lambda rec, total: None)
         self.on_status = on_status or (lambda msg: None)
-        self.config = config or planning_config()
+        self.config = config or scenario.config.planning
         self._stop: int | None = None
         self._prepare(resume)
 
