@@ -1,0 +1,1 @@
+"""Experiments: the paper's comparison and ablation as a grid of runs, run in parallel, written up."""

@@ -1,0 +1,136 @@
+"""twin experiment paper: the paper's comparison and ablation as one parallel grid, written up."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+from twin.commands.common import add_cache_arg
+from twin.errors import TwinError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="run an experiment grid (the paper's comparison and ablation)")
+    p.add_argument("name", help="which experiment: paper")
+    p.add_argument("--scenario", default="manhattan", help="main scenario (comparison + ablation)")
+    p.add_argument("--second", default="braunschweig", help="second scenario, real street traffic ('' for none)")
+    p.add_argument("--budget", default="small", help="small | full")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--out", required=True)
+    p.add_argument("--resume", action="store_true", help="continue a grid in --out (finished runs are kept)")
+    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: one per core)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help="run as tasks on a Ray cluster ('local' starts one)")
+    p.add_argument("--no-estimator-bench", action="store_true", help="skip the Var(P_f)/latency measurement")
+    add_cache_arg(p)
+    p.set_defaults(func=cmd_experiment)
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from twin.experiments.grid import paper_grid
+    from twin.experiments.runner import prepare_out, run_local, run_ray
+    from twin.scenario import resolve
+
+    if args.name != "paper":
+        raise TwinError(f"unknown experiment {args.name!r}; the one defined is 'paper'")
+    if args.workers is not None and args.workers < 1:
+        raise TwinError(f"--workers {args.workers}: give at least 1")
+    for name in [args.scenario] + ([args.second] if args.second else []):
+        resolve(name)  # an unknown scenario fails before anything is written
+    jobs = paper_grid(args.scenario, args.second or None, args.budget, args.seeds)
+    out = Path(args.out)
+    prepare_out(out, jobs, args.resume)
+    # build the bundles once, here, before the workers start
+    from twin.commands.common import open_scenario
+
+    for name in sorted({j.scenario for j in jobs}):
+        open_scenario(name, args.cache_dir)
+    done = [0]
+    t0 = time.perf_counter()
+
+    def say(o: Any) -> None:
+        done[0] += 1
+        extra = f" ({o.error})" if o.error else ""
+        print(f"[{done[0]}/{len(jobs)}] {o.status:<7} {o.job.id} {o.seconds:.0f} s{extra}", flush=True)
+
+    if args.ray:
+        outcomes = run_ray(jobs, out, args.ray, cache=args.cache_dir, on_event=say)
+    else:
+        outcomes = run_local(jobs, out, workers=args.workers, cache=args.cache_dir, on_event=say)
+    wall = time.perf_counter() - t0
+    path = write_report(out, args, jobs, outcomes, wall)
+    failed = [o for o in outcomes if o.status == "failed"]
+    print(f"{len(outcomes) - len(failed)} of {len(jobs)} runs finished in {wall:.0f} s; report: {path}")
+    return 1 if failed else 0
+
+
+def _estimator_rows(scenario: str, cache: str | None, seed: int = 0) -> dict[str, dict]:
+    """Var(P_f) and latency per user for each ablation configuration, from `twin bench verify`."""
+    try:
+        from twin.bench.verify import run
+    except ImportError:
+        return {}
+    from twin.scenario import load_scenario
+
+    res = run(load_scenario(scenario, cache=cache), quick=True, seed=seed)
+    out: dict[str, dict] = {}
+    for row in res.get("rows", []):
+        if row.get("stratum", "all") != "all":
+            continue
+        if row["method"] == "uniform" and row["n"] == 1000:
+            out["Uniform N=1000"] = row
+        elif row["method"] == "pis" and row["n"] == 100:
+            out[f"PIS alpha={row['alpha']:.1f}, N=100"] = row
+    return out
+
+
+def write_report(out: Path, args: argparse.Namespace, jobs: list, outcomes: list, wall_s: float) -> Path:
+    from twin.experiments.grid import BUDGETS
+    from twin.experiments.writeup import ablation_table, comparison_table, load_results, paper_rows
+
+    results = load_results(out)
+    scenarios = [args.scenario] + ([args.second] if args.second else [])
+    b = BUDGETS[args.budget]
+    lines = [f"# Experiments: the paper's comparison and ablation on twin ({args.budget} budget)", "",
+             f"- grid: {len(jobs)} runs, {args.seeds} seeds (0..{args.seeds - 1}), {b.episodes} training episodes "
+             f"per learning run, {b.eval_episodes} held-out evaluation windows per run",
+             f"- budget overrides of [planning]: `{json.dumps(b.planning)}`",
+             f"- machine: {platform.machine()}, {os.cpu_count()} cores; wall time {wall_s / 60:.1f} min "
+             f"(runs skipped as already done count 0)",
+             f"- command: `twin experiment paper --scenario {args.scenario} --second '{args.second}' "
+             f"--budget {args.budget} --seeds {args.seeds} --out {args.out}`", "",
+             "Metrics are means over seeds with 95% Student-t confidence intervals, each seed's value being the "
+             "mean over its held-out evaluation windows (`twin evaluate`). Coverage gap: the share of URLLC "
+             "user-steps with a real NLoS moment inside the decision interval, checked densely along the true "
+             "SUMO path.", ""]
+    for scn in scenarios:
+        table, _ = comparison_table(results, scn)
+        lines += [f"## Performance comparison on `{scn}`", "", table, ""]
+    lines += ["The paper's Table II, for reference:", "", paper_rows(), ""]
+    est = {} if args.no_estimator_bench else _estimator_rows(args.scenario, args.cache_dir)
+    lines += [f"## Effect of PIS parameters on `{args.scenario}`", "",
+              "Throughput and URLLC CR: MADDPG-PIS trained with each configuration. Var(P_f) and latency: the "
+              "estimator alone on real (user, UAV) cases from `twin bench verify --quick` (all cases).", "",
+              ablation_table(results, args.scenario, est), ""]
+    failed = [o for o in outcomes if o.status == "failed"]
+    if failed:
+        lines += ["## Failed runs", ""] + [f"- {o.job.id}: {o.error}" for o in failed] + [""]
+    try:
+        from twin.planning.report import report
+
+        runs = sorted(p.parent / "train" for p in (out / "runs").glob("comparison-*-s0-*/result.json")
+                      if f"-{args.scenario}-" in p.parent.name)
+        figs = report(runs, out / "figures") if runs else []
+        if figs:
+            lines += ["## Fig. 3 (seed 0)", ""] + [f"![{f.stem}](figures/{f.name})" for f in figs if f.suffix == ".png"]
+    except ImportError:
+        pass
+    path = out / "EXPERIMENTS.md"
+    tmp = out / "EXPERIMENTS.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+    return path

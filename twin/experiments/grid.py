@@ -1,0 +1,100 @@
+"""The grid of runs behind `twin experiment paper`: one Job per (scenario, method, config, seed)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from twin.errors import TwinError
+
+METHODS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo", "kmeans")
+"""The comparison: the paper's method, its three baselines and the non-learning floor."""
+
+ABLATION = (  # (label, coverage alpha, samples N): the paper's Effect of PIS Parameters table
+    ("PIS alpha=0.6, N=100", 0.6, 100),
+    ("PIS alpha=0.9, N=100", 0.9, 100),
+    ("PIS alpha=0.3, N=100", 0.3, 100),
+    ("Uniform N=1000", 0.0, 1000),
+)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much each run trains and is evaluated."""
+
+    name: str
+    episodes: int  # training episodes per learning run
+    eval_episodes: int  # held-out evaluation windows per run
+    planning: dict[str, Any] = field(default_factory=dict)  # [planning] overrides for every run
+
+
+BUDGETS = {
+    # smoke: seconds per run, for tests and a first look at the pipeline (numbers mean nothing)
+    "smoke": Budget("smoke", episodes=2, eval_episodes=1,
+                    planning={"episode_steps": 2, "warmup_steps": 4, "batch_size": 8, "bo_trials": 2,
+                              "bo_episodes": 1, "checkpoint_every": 1}),
+    # small: the whole grid in <= 30 min on a 2-core machine (measured in docs/EXPERIMENTS.md)
+    "small": Budget("small", episodes=60, eval_episodes=4,
+                    planning={"warmup_steps": 250, "noise_decay_episodes": 40, "bo_trials": 3, "bo_episodes": 10,
+                              "checkpoint_every": 20}),
+    # full: the paper's 2000 episodes
+    "full": Budget("full", episodes=2000, eval_episodes=20, planning={"checkpoint_every": 100}),
+}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run: train ``algo`` on ``scenario`` with ``seed`` and evaluate it."""
+
+    group: str  # "comparison" | "ablation"
+    scenario: str
+    algo: str
+    seed: int
+    episodes: int
+    eval_episodes: int
+    label: str = ""
+    coverage: dict[str, Any] = field(default_factory=dict)  # [coverage] overrides (alpha, samples)
+    planning: dict[str, Any] = field(default_factory=dict)  # [planning] overrides
+
+    @property
+    def id(self) -> str:
+        """A stable, file-name-safe id: group, scenario, label/algo, seed and a short hash."""
+        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        tag = (self.label or self.algo).lower().replace(" ", "").replace(",", "_").replace("=", "")
+        scn = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
+        return f"{self.group}-{scn}-{tag}-s{self.seed}-{hashlib.sha256(blob).hexdigest()[:8]}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Job:
+        return cls(**d)
+
+
+def paper_grid(scenario: str, second: str | None, budget: str, seeds: int) -> list[Job]:
+    """The comparison on ``scenario`` (and ``second``) and the PIS ablation on ``scenario``."""
+    if budget not in BUDGETS:
+        raise TwinError(f"unknown budget {budget!r}; use one of {', '.join(BUDGETS)}")
+    if seeds < 1:
+        raise TwinError(f"--seeds {seeds}: give at least 1 seed")
+    b = BUDGETS[budget]
+    jobs: list[Job] = []
+    for scn in [scenario] + ([second] if second and second != scenario else []):
+        for algo in METHODS:
+            for s in range(seeds):
+                jobs.append(Job("comparison", scn, algo, s, 1 if algo == "kmeans" else b.episodes,
+                                b.eval_episodes, planning=dict(b.planning)))
+    for label, alpha, n in ABLATION[1:]:  # alpha = 0.6, N = 100 is the comparison's maddpg-pis run
+        for s in range(seeds):
+            jobs.append(Job("ablation", scenario, "maddpg-pis", s, b.episodes, b.eval_episodes, label=label,
+                            coverage={"alpha": alpha, "samples": n}, planning=dict(b.planning)))
+    return jobs
+
+
+def grid_digest(jobs: list[Job]) -> str:
+    """A hash of the whole grid: an output folder belongs to exactly one grid."""
+    return hashlib.sha256(json.dumps([j.to_dict() for j in jobs], sort_keys=True).encode()).hexdigest()[:16]
