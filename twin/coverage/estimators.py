@@ -1,0 +1,269 @@
+"""Failure-probability estimators (paper Sec. III-A..D, Algorithm 1), batched over m users.
+
+P_f = E_p[I_F(Z)], Z ~ p = U(C): the NLoS share of the mobility region C of a user for the UAV
+checked. Every estimator is a pure function of (LoS engine, region, [proposal], N, Generator,
+UAV positions, user height) and returns an :class:`Estimate` of (m,) arrays.
+
+All LoS rays of one call go to the engine together, one ``visible`` call per distinct UAV
+position (typically the 5 UAVs of a decision step).
+
+Truncation to C (a Gaussian proposal puts mass outside C):
+
+- ``truncation="zero"`` (default, Algorithm 1 as written): z ~ q untruncated; a draw outside C
+  costs no ray, counts as zero and still counts in N; w = p(z) / q(z) with q untruncated.
+- ``truncation="renormalise"``: draws outside C are redrawn (rejection), so all N draws lie in C
+  and follow q_C = q 1_C / Q(C); w = p(z) Q(C) / q(z), with Q(C) by quadrature.
+
+Both are unbiased (tests/coverage/test_estimators.py measures it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import shapely
+
+from twin.coverage.proposals import GaussianMixture, UniformProposal, check_alpha, defensive_mixture
+from twin.coverage.region import Discs, Region
+from twin.errors import TwinError
+
+TRUNCATIONS = ("zero", "renormalise")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Per-user results, all (m,).
+
+    p_fail: P_f estimate; std_err: its standard error (sample std of the N terms / sqrt(N));
+    rays: LoS rays cast; q_u: 1[p_fail < epsilon]; p_pred: the predictive P_f (P_f under the
+    predicted mobility density within C, self-normalised from the same rays), NaN if not asked.
+    """
+
+    p_fail: np.ndarray
+    std_err: np.ndarray
+    rays: np.ndarray
+    q_u: np.ndarray
+    p_pred: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.p_fail)
+
+
+def check_samples(n: Any) -> int:
+    """N as a positive int; TwinError otherwise."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
+        raise TwinError(f"N = {n}: give a positive whole number of samples per user (for example --samples 100)")
+    return int(n)
+
+
+def _uav_rows(uavs: Any, m: int) -> np.ndarray:
+    u = np.asarray(uavs, dtype=np.float64)
+    if u.shape == (3,):
+        u = np.broadcast_to(u, (m, 3))
+    if u.shape != (m, 3):
+        raise TwinError(f"UAV positions must be (3,) or ({m}, 3) [m], got {u.shape}; give one UAV per user")
+    return u
+
+
+def blocked(los: Any, xy: np.ndarray, user_height: float, uavs: np.ndarray) -> np.ndarray:
+    """(k,) bool NLoS flags for points xy (k, 2) at height ``user_height`` [m] seen from the UAVs
+    uavs (k, 3) or (3,) [m]: one ``los.visible`` call per distinct UAV position."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    u = np.asarray(uavs, dtype=np.float64)
+    if u.ndim == 1:
+        u = np.broadcast_to(u, (len(xy), 3))
+    mask = np.ones((len(xy), 1), dtype=bool)
+    return _blocked_grid(los, xy[:, None, :], mask, u, user_height)[:, 0]
+
+
+def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, user_height: float) -> np.ndarray:
+    """(m, n) bool NLoS flags at z (m, n, 2) where ``mask`` (m, n), user i seen from uavs[i]:
+    users are grouped by UAV (a few distinct positions per step), one ``visible`` call each."""
+    out = np.zeros(mask.shape, dtype=bool)
+    if not mask.any():
+        return out
+    if (uavs == uavs[0]).all():
+        perm, keys, per_user = None, uavs[:1], np.zeros(len(uavs), np.int64)
+    else:
+        keys, inv = np.unique(uavs, axis=0, return_inverse=True)  # over users, not samples
+        per_user = inv.reshape(-1)
+        perm = np.argsort(per_user, kind="stable")
+    zs, ms = (z, mask) if perm is None else (z[perm], mask[perm])
+    xy = zs[ms]  # every masked draw, users grouped by UAV
+    pts = np.empty((len(xy), 3))
+    pts[:, :2] = xy
+    pts[:, 2] = user_height
+    group = per_user if perm is None else per_user[perm]
+    ends = np.cumsum(np.bincount(group, weights=ms.sum(1), minlength=len(keys)).astype(np.int64))
+    hit = np.zeros(len(xy), dtype=bool)
+    start = 0
+    for j, end in enumerate(ends):
+        if end > start:
+            hit[start:end] = ~np.asarray(los.visible(pts[start:end], np.ascontiguousarray(keys[j])), dtype=bool)
+        start = end
+    grid = np.zeros(mask.shape, dtype=bool)
+    grid[ms] = hit
+    if perm is None:
+        return grid
+    out[perm] = grid
+    return out
+
+
+def _failures(los: Any, region: Region, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray,
+              user_height: float, path_points: int) -> np.ndarray:
+    """(m, n) bool: I_F at z where ``mask``; with ``path_points`` = L > 0, I_F anywhere on the
+    straight path from the user's position to z, checked at L evenly spaced points (end included)."""
+    if path_points <= 0:
+        return _blocked_grid(los, z, mask, uavs, user_height)
+    c = region.centers[:, None, None, :]
+    s = (np.arange(1, path_points + 1) / path_points)[None, None, :, None]
+    m, n = mask.shape
+    xy = (c + s * (z[:, :, None, :] - c)).reshape(m, n * path_points, 2)
+    hit = _blocked_grid(los, xy, np.repeat(mask, path_points, axis=1), uavs, user_height)
+    return hit.reshape(m, n, path_points).any(2)
+
+
+def _result(y: np.ndarray, rays: np.ndarray, epsilon: float, p_pred: np.ndarray | None = None) -> Estimate:
+    n = y.shape[1]
+    p = y.mean(1)
+    se = y.std(1, ddof=1) / np.sqrt(n) if n > 1 else np.full(len(p), np.inf)
+    pp = np.full(len(p), np.nan) if p_pred is None else p_pred
+    return Estimate(p, se, rays.astype(np.int64), p < epsilon, pp)
+
+
+def uniform_mc(los: Any, region: Region, n: int, rng: np.random.Generator, uavs: Any, user_height: float,
+               *, epsilon: float = 0.01, path_points: int = 0) -> Estimate:
+    """Standard Monte Carlo: mean of I_F over N uniform draws in each region."""
+    n = check_samples(n)
+    u = _uav_rows(uavs, len(region))
+    z = region.sample_uniform(n, rng)
+    f = _failures(los, region, z, np.ones(z.shape[:2], dtype=bool), u, user_height, path_points)
+    return _result(f.astype(np.float64), np.full(len(region), n * max(1, path_points)), epsilon)
+
+
+def _draw(proposal: Any, region: Region, n: int, rng: np.random.Generator,
+          truncation: str) -> tuple[np.ndarray, np.ndarray]:
+    """(z (m, n, 2), inside (m, n)); with renormalisation every draw is redrawn until inside."""
+    z = proposal.sample(n, rng)
+    inside = region.contains(z)
+    if truncation == "zero":
+        return z, inside
+    for _ in range(100_000):
+        rows = np.flatnonzero(~inside.all(1))
+        if len(rows) == 0:
+            return z, inside
+        sub = proposal if len(rows) == len(inside) else proposal.take(rows)
+        znew = sub.sample(n, rng)
+        inew = region.take(rows).contains(znew) if len(rows) < len(inside) else region.contains(znew)
+        fill = ~inside[rows] & inew
+        zr, ir = z[rows], inside[rows]
+        zr[fill], ir[fill] = znew[fill], True
+        z[rows], inside[rows] = zr, ir
+    raise TwinError("the proposal puts (almost) no mass inside the region; lower alpha")
+
+
+def importance_sampling(los: Any, region: Region, proposal: Any, n: int, rng: np.random.Generator, uavs: Any,
+                        user_height: float, *, epsilon: float = 0.01, truncation: str = "zero",
+                        target: GaussianMixture | None = None, path_points: int = 0) -> Estimate:
+    """IS: (1/N) sum I_F(Z_i) p(Z_i) / q(Z_i), Z_i ~ q (see the module docstring for truncation).
+
+    ``target``: a mobility density whose truncation to C gives the predictive P_f, estimated
+    self-normalised from the same draws (no extra rays).
+    """
+    n = check_samples(n)
+    if truncation not in TRUNCATIONS:
+        raise TwinError(f"truncation {truncation!r}: use one of {', '.join(TRUNCATIONS)}")
+    if proposal.m != len(region):
+        raise TwinError(f"the proposal has {proposal.m} users but the region {len(region)}; build them together")
+    u = _uav_rows(uavs, len(region))
+    z, inside = _draw(proposal, region, n, rng, truncation)
+    q = proposal.pdf(z, inside)
+    f = _failures(los, region, z, inside, u, user_height, path_points)
+    scale = proposal.mass(region)[:, None] if truncation == "renormalise" else 1.0
+    w = np.zeros(z.shape[:2])
+    ok = inside & (q > 0)
+    w[ok] = (scale / region.area[:, None] / np.where(ok, q, 1.0))[ok]
+    y = np.where(f, w, 0.0)
+    p_pred = None
+    if target is not None:
+        wt = np.where(ok, target.pdf(z) / np.where(ok, q, 1.0), 0.0)
+        den = wt.sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p_pred = np.where(den > 0, (wt * f).sum(1) / den, np.nan)
+    rays = inside.sum(1) * max(1, path_points)
+    return _result(y, rays, epsilon, p_pred)
+
+
+def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, rng: np.random.Generator,
+        uavs: Any, user_height: float, *, epsilon: float = 0.01, truncation: str = "zero",
+        path_points: int = 0) -> Estimate:
+    """Algorithm 1: IS with q_pis = alpha q_pred + (1 - alpha) U(C); also the predictive P_f.
+
+    The same draws and weights as ``importance_sampling(..., defensive_mixture(pred, region,
+    alpha), target=pred)``, with q_pred evaluated once per draw.
+    """
+    a = check_alpha(alpha)
+    n = check_samples(n)
+    if truncation not in TRUNCATIONS:
+        raise TwinError(f"truncation {truncation!r}: use one of {', '.join(TRUNCATIONS)}")
+    u = _uav_rows(uavs, len(region))
+    mix = defensive_mixture(pred, region, a)
+    z, inside = _draw(mix, region, n, rng, truncation)
+    g = pred.pdf(z)
+    q = a * g + (1.0 - a) * inside / region.area[:, None]
+    f = _failures(los, region, z, inside, u, user_height, path_points)
+    scale = mix.mass(region)[:, None] if truncation == "renormalise" else 1.0
+    inv_q = np.where(inside, 1.0 / np.where(inside, q, 1.0), 0.0)
+    y = np.where(f, scale / region.area[:, None] * inv_q, 0.0)
+    wt = g * inv_q
+    den = wt.sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p_pred = np.where(den > 0, (wt * f).sum(1) / den, np.nan)
+    return _result(y, inside.sum(1) * max(1, path_points), epsilon, p_pred)
+
+
+def failure_probability(los: Any, region: Region, proposal: Any, n: int, rng: np.random.Generator, uav: Any,
+                        user_height: float, *, epsilon: float = 0.01, truncation: str = "zero") -> Estimate:
+    """The one-call form of docs/INTERFACES.md: IS with any proposal (uniform: plain MC)."""
+    if isinstance(proposal, UniformProposal) and proposal.region is region:
+        return uniform_mc(los, region, n, rng, uav, user_height, epsilon=epsilon)
+    return importance_sampling(los, region, proposal, n, rng, uav, user_height, epsilon=epsilon,
+                               truncation=truncation)
+
+
+def exact(shadow_los: Any, region: Region, uavs: Any, user_height: float, *, epsilon: float = 0.01) -> Estimate:
+    """The region's exact NLoS share from the exact engine's shadow polygons (no rays)."""
+    u = _uav_rows(uavs, len(region))
+    polys = region.polygons()
+    p = np.array([shadow_los.nlos_fraction(polys[i], u[i], user_height) for i in range(len(region))])
+    return Estimate(p, np.zeros(len(p)), np.zeros(len(p), np.int64), p < epsilon, np.full(len(p), np.nan))
+
+
+def exact_path(shadow_los: Any, region: Discs, uavs: Any, user_height: float, *, angles: int = 1440) -> np.ndarray:
+    """(m,) continuous-time P_f: the chance that the straight path from the disc centre to
+    Z ~ U(C) meets NLoS, = (1 / 2 pi) int (1 - (rho_min(theta) / r)^2)_+ dtheta, rho_min the
+    distance to the first NLoS point along direction theta (midpoint rule over ``angles``)."""
+    if not isinstance(region, Discs):
+        raise TwinError("the exact continuous-time P_f is computed on disc regions only; use coverage.region = 'disc'")
+    u = _uav_rows(uavs, len(region))
+    polys = region.polygons()
+    th = (np.arange(angles) + 0.5) * 2 * np.pi / angles
+    ring = np.stack([np.cos(th), np.sin(th)], 1)
+    out = np.zeros(len(region))
+    for i in range(len(region)):
+        c, r = region.centers[i], region.radii[i]
+        fail = shapely.intersection(shadow_los.shadow(u[i], user_height), polys[i])
+        if fail.is_empty or fail.area == 0:
+            continue
+        centre = shapely.Point(c)
+        if shapely.intersects(fail, centre):
+            out[i] = 1.0
+            continue
+        ends = c + 1.01 * r * ring
+        lines = shapely.linestrings(np.stack([np.broadcast_to(c, ends.shape), ends], 1))
+        hit = shapely.intersection(lines, fail)
+        rho = np.where(shapely.is_empty(hit), np.inf, shapely.distance(centre, hit))
+        out[i] = float(np.clip(1.0 - (rho / r) ** 2, 0.0, 1.0).mean())
+    return out

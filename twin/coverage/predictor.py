@@ -1,0 +1,261 @@
+"""LSTM-MDN mobility predictor (paper Sec. III-E) with streaming inference.
+
+Input at each decision step: the user's last H velocity samples (the store's SUMO samples, oldest
+first, H = ``coverage.history``), flattened to 2H numbers and divided by ``VEL_SCALE``. A 2-layer
+LSTM (hidden 128) carries the user's longer past in its state from one decision step to the next;
+an MDN head gives K components (softmax weights, linear means, exp-positive diagonal standard
+deviations plus a floor) for the displacement over the decision interval Delta t. Means are
+offsets from the constant-velocity guess v_t Delta t.
+
+Streaming: :class:`StreamingPredictor` keeps every user's (h, c) and advances it once per
+decision step, all users of the step in one call (numpy float32, the same arithmetic as
+``torch.nn.LSTM``; tested against it). A user seen for the first time starts from the zero
+state, exactly as in training, where each sequence starts at the user's first decision step.
+
+Short history (a user present for fewer than H samples): the missing oldest samples are filled
+with the user's first velocity sample (it is assumed to have moved that way before it appeared);
+training sees the same padding, and :func:`features` reports which users were padded.
+
+Checkpoints (``torch.save`` of plain dicts/lists/tensors, read back with ``weights_only=True``)
+hold the model's sizes, the scenario's config hash and name, the train/validation/test split by
+user id and the training metrics; a checkpoint for another H, K or scenario is refused.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from twin.coverage.proposals import GaussianMixture
+from twin.errors import TwinError
+
+VEL_SCALE = 10.0
+"""Input velocities are divided by this [m/s]."""
+SIGMA_MIN_M = 0.1
+"""Floor on every component's standard deviation [m] (SUMO users stand exactly still)."""
+FORMAT = "twin-lstm-mdn-1"
+
+
+class MDN(nn.Module):
+    """2-layer LSTM + MDN head.
+
+    Args:
+        history: H, velocity samples per input (input size 2H).
+        components: K mixture components.
+        hidden: LSTM hidden size.
+        layers: LSTM layers.
+        disp_scale: displacement unit [m] (outputs are in units of disp_scale).
+    """
+
+    def __init__(self, history: int, components: int, hidden: int = 128, layers: int = 2,
+                 disp_scale: float = 10.0) -> None:
+        super().__init__()
+        self.history, self.components, self.hidden, self.layers = history, components, hidden, layers
+        self.disp_scale = float(disp_scale)
+        self.lstm = nn.LSTM(2 * history, hidden, layers, batch_first=True)
+        self.head = nn.Linear(hidden, 5 * components)
+        with torch.no_grad():  # start near constant velocity: spreads 3..10 m, means 3 m apart on a circle
+            self.head.weight.mul_(0.1)
+            self.head.bias.zero_()
+            k = components
+            spread = torch.full((1,), 5.0) if k == 1 else torch.logspace(math.log10(3.0), 1.0, k)
+            self.head.bias[3 * k:] = torch.log(spread / self.disp_scale).repeat_interleave(2)
+            if k > 1:
+                ang = 2 * math.pi * torch.arange(k) / k + math.pi / 4
+                self.head.bias[k:3 * k] = (3.0 / self.disp_scale * torch.stack([ang.cos(), ang.sin()], 1)).flatten()
+
+    def forward(self, x: torch.Tensor, interval_s: float,
+                state: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, ...]:
+        """x (B, T, 2H) scaled velocities -> logits (B, T, K), mu (B, T, K, 2), sigma (B, T, K, 2)
+        in units of ``disp_scale``, and the LSTM state."""
+        y, st = self.lstm(x, state)
+        return (*self.split(self.head(y), x, interval_s), st)
+
+    def split(self, out: torch.Tensor, x: torch.Tensor, interval_s: float) -> tuple[torch.Tensor, ...]:
+        k = self.components
+        logits = out[..., :k]
+        cv = x[..., -2:] * (VEL_SCALE * interval_s / self.disp_scale)
+        mu = out[..., k:3 * k].unflatten(-1, (k, 2)) + cv[..., None, :]
+        sigma = torch.exp(out[..., 3 * k:].unflatten(-1, (k, 2)).clamp(-12.0, 8.0)) + SIGMA_MIN_M / self.disp_scale
+        return logits, mu, sigma
+
+
+def mdn_nll(logits: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(...) negative log density of target (..., 2) under the mixture (same units as the inputs)."""
+    d = (target[..., None, :] - mu) / sigma
+    logn = -0.5 * (d * d).sum(-1) - torch.log(sigma).sum(-1) - math.log(2 * math.pi)
+    return -torch.logsumexp(torch.log_softmax(logits, -1) + logn, -1)
+
+
+@dataclass(frozen=True)
+class MixtureParams:
+    """Predicted displacement mixtures over Delta t, world frame: weights (m, K), means (m, K, 2)
+    [m], sigmas (m, K, 2) [m]."""
+
+    weights: np.ndarray
+    means: np.ndarray
+    sigmas: np.ndarray
+
+    def proposal(self, centers: np.ndarray) -> GaussianMixture:
+        """The mixture of end positions centers (m, 2) + displacement, as a proposal."""
+        return GaussianMixture(self.weights, np.asarray(centers, np.float64)[:, None, :] + self.means, self.sigmas)
+
+
+def features(store: Any, users: np.ndarray, step: int, history: int) -> tuple[np.ndarray, np.ndarray]:
+    """(m, 2H) float32 scaled inputs at store step ``step`` and (m,) bool "history was padded"."""
+    hist, count = store.velocity_history(users, step, history)
+    short = count < history
+    if short.any():
+        first = np.clip(history - count, 0, history - 1)
+        fill = hist[np.arange(len(users)), first]  # the earliest real sample
+        pad = np.arange(history)[None, :] < (history - count)[:, None]
+        hist = np.where(pad[..., None], fill[:, None, :], hist)
+    return (hist.reshape(len(users), -1) / VEL_SCALE).astype(np.float32), short
+
+
+class Predictor:
+    """A trained MDN with its metadata (sizes, scenario, split, metrics)."""
+
+    def __init__(self, model: MDN, meta: dict) -> None:
+        self.model = model.eval()
+        self.meta = meta
+        self.history, self.components = model.history, model.components
+        self.interval_s = float(meta["interval_s"])
+        sd = {k: v.detach().numpy().astype(np.float32) for k, v in model.state_dict().items()}
+        # fused per-layer weights for the numpy step: gates = [x, h] @ W + b (torch order i, f, g, o)
+        self._w = [np.ascontiguousarray(np.concatenate([sd[f"lstm.weight_ih_l{k}"], sd[f"lstm.weight_hh_l{k}"]], 1).T)
+                   for k in range(model.layers)]
+        self._b = [sd[f"lstm.bias_ih_l{k}"] + sd[f"lstm.bias_hh_l{k}"] for k in range(model.layers)]
+        self._hw, self._hb = np.ascontiguousarray(sd["head.weight"].T), sd["head.bias"]
+
+    # ------------------------------------------------------------------ inference
+    def step_numpy(self, x: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[MixtureParams, np.ndarray, np.ndarray]:
+        """One LSTM step for m users: x (m, 2H) float32, h and c (layers, m, hidden) -> the
+        mixtures and the new (h, c)."""
+        hid = self.model.hidden
+        inp = x
+        h2, c2 = np.empty_like(h), np.empty_like(c)
+        for k in range(self.model.layers):
+            g = np.concatenate([inp, h[k]], 1) @ self._w[k] + self._b[k]
+            t = np.tanh(g[:, :2 * hid] * np.float32(0.5)) * np.float32(0.5) + np.float32(0.5)
+            o = np.tanh(g[:, 3 * hid:] * np.float32(0.5)) * np.float32(0.5) + np.float32(0.5)
+            c2[k] = t[:, hid:] * c[k] + t[:, :hid] * np.tanh(g[:, 2 * hid:3 * hid])
+            h2[k] = inp = o * np.tanh(c2[k])
+        return self._params(inp @ self._hw + self._hb, x), h2, c2
+
+    def _params(self, out: np.ndarray, x: np.ndarray) -> MixtureParams:
+        k, s = self.components, self.model.disp_scale
+        lg = out[:, :k].astype(np.float64)
+        w = np.exp(lg - lg.max(1, keepdims=True))
+        w /= w.sum(1, keepdims=True)
+        cv = x[:, -2:].astype(np.float64) * VEL_SCALE * self.interval_s
+        mu = out[:, k:3 * k].reshape(-1, k, 2) * s + cv[:, None, :]
+        sig = np.exp(np.clip(out[:, 3 * k:].reshape(-1, k, 2), -12.0, 8.0)) * s + SIGMA_MIN_M
+        return MixtureParams(w, mu.astype(np.float64), sig.astype(np.float64))
+
+    @torch.no_grad()
+    def sequence(self, x: np.ndarray) -> list[MixtureParams]:
+        """Torch reference: x (m, T, 2H) from the zero state -> one MixtureParams per step."""
+        lg, mu, sg, _ = self.model(torch.as_tensor(x), self.interval_s)
+        s = self.model.disp_scale
+        w = torch.softmax(lg, -1).double().numpy()
+        return [MixtureParams(w[:, t], mu[:, t].double().numpy() * s, sg[:, t].double().numpy() * s)
+                for t in range(x.shape[1])]
+
+    # ------------------------------------------------------------------ disk
+    def save(self, path: Path) -> None:
+        """Write atomically (a temporary file renamed into place)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        blob = {"format": FORMAT, "meta": self.meta,
+                "sizes": {"history": self.history, "components": self.components, "hidden": self.model.hidden,
+                          "layers": self.model.layers, "disp_scale": self.model.disp_scale},
+                "state_dict": {k: v.detach().clone() for k, v in self.model.state_dict().items()}}
+        try:
+            torch.save(blob, tmp)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+def load_predictor(path: str | Path, *, scenario: Any = None, hint: str = "NAME") -> Predictor:
+    """Read a checkpoint; with ``scenario``, refuse one for another scenario bundle, H or K."""
+    p = Path(path)
+    fix = f"run 'twin train-predictor {hint}'"
+    if not p.is_file():
+        raise TwinError(f"no predictor checkpoint at {p}; {fix} first (or pass --checkpoint PATH)")
+    try:
+        blob = torch.load(p, weights_only=True, map_location="cpu")
+        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+            raise ValueError("not a twin LSTM-MDN checkpoint")
+        sz, meta = blob["sizes"], blob["meta"]
+        model = MDN(int(sz["history"]), int(sz["components"]), int(sz["hidden"]), int(sz["layers"]),
+                    float(sz["disp_scale"]))
+        model.load_state_dict(blob["state_dict"])
+    except Exception as e:  # noqa: BLE001 - any unreadable file is the same user-facing problem
+        msg = str(e).splitlines()[0][:120] if str(e) else type(e).__name__
+        raise TwinError(f"{p}: unreadable predictor checkpoint ({msg}); {fix} --force") from None
+    if scenario is not None:
+        cov = scenario.config.coverage
+        want = scenario.manifest.get("config_hash")
+        if meta.get("config_hash") != want:
+            raise TwinError(f"{p} was trained on scenario {meta.get('scenario')!r} (bundle {meta.get('config_hash')}), "
+                            f"not {scenario.config.name!r} ({want}); {fix} --force")
+        if model.history != cov.history or model.components != cov.components:
+            raise TwinError(f"{p} has H={model.history}, K={model.components} but the config says "
+                            f"coverage.history={cov.history}, coverage.components={cov.components}; {fix} --force")
+        if abs(float(meta.get("interval_s", -1)) - scenario.config.uavs.decision_interval_s) > 1e-9:
+            raise TwinError(f"{p} predicts over {meta.get('interval_s')} s but uavs.decision_interval_s = "
+                            f"{scenario.config.uavs.decision_interval_s}; {fix} --force")
+    return Predictor(model, meta)
+
+
+class StreamingPredictor:
+    """Per-user LSTM state for a whole store, advanced once per decision step.
+
+    Args:
+        predictor: the trained model.
+        n_users: U, the store's user count (state is indexed by store column).
+        stride: store steps per decision step.
+    """
+
+    def __init__(self, predictor: Predictor, n_users: int, stride: int) -> None:
+        self.predictor, self.stride = predictor, int(stride)
+        shape = (predictor.model.layers, n_users, predictor.model.hidden)
+        self.h = np.zeros(shape, np.float32)
+        self.c = np.zeros(shape, np.float32)
+        self.last = np.full(n_users, -(10**9), np.int64)
+
+    def advance(self, store: Any, step: int, users: np.ndarray) -> tuple[MixtureParams, np.ndarray]:
+        """Advance ``users`` (m,) store columns to store step ``step``; returns their mixtures and
+        the (m,) "history padded" flags. A user not advanced at the previous decision step starts
+        from the zero state."""
+        users = np.asarray(users, np.int64)
+        x, short = features(store, users, step, self.predictor.history)
+        fresh = self.last[users] != step - self.stride
+        h, c = self.h[:, users], self.c[:, users]
+        h[:, fresh] = 0.0
+        c[:, fresh] = 0.0
+        params, h, c = self.predictor.step_numpy(x, h, c)
+        self.h[:, users], self.c[:, users], self.last[users] = h, c, step
+        return params, short
+
+    def warm(self, store: Any, step: int, users: np.ndarray) -> tuple[MixtureParams, np.ndarray]:
+        """Replay every decision step of ``users`` from their first one up to ``step`` (one
+        batched call per decision step) and return the mixtures at ``step``."""
+        users = np.asarray(users, np.int64)
+        first = store.first_step[users]
+        start = step - self.stride * ((step - first) // self.stride)  # first decision step of each user
+        out = None
+        for k in range(int(start.min()) if len(users) else step, step + 1, self.stride):
+            sel = users[start <= k]
+            out = self.advance(store, k, sel)
+        return out if out is not None else self.advance(store, step, users)

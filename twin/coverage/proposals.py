@@ -1,0 +1,289 @@
+"""Proposal densities q over the ground plane, batched over m users.
+
+Every proposal offers
+
+- ``sample(n, rng) -> (m, n, 2)`` float64 points [m], consuming ``rng`` in a fixed order;
+- ``pdf(z, inside=None) -> (m, n)`` float64 density [1/m^2] at z (m, n, 2), *not* truncated to
+  the region (``inside``, the (m, n) mask of z in the region a uniform component lives on, saves
+  recomputing it);
+- ``mass(region) -> (m,)`` the probability the proposal puts inside each user's region (1 for
+  densities that live inside it; Gauss-Legendre quadrature for Gaussian mixtures on discs);
+- ``take(index)``: the rows at ``index`` (repeats allowed, nothing recomputed).
+
+The paper's defensive mixture q_pis = alpha q_pred + (1 - alpha) U(C) is :func:`defensive_mixture`;
+the failure-aware proposal of docs/COVERAGE.md is :func:`failure_aware`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import shapely
+from scipy.special import ndtr
+
+from twin.coverage.region import Discs, Region
+from twin.errors import TwinError
+
+_GL_T, _GL_W = np.polynomial.legendre.leggauss(96)
+
+
+def check_alpha(alpha: float, what: str = "alpha") -> float:
+    """alpha as a float in [0, 1); TwinError otherwise."""
+    a = float(alpha)
+    if not (0.0 <= a < 1.0):
+        raise TwinError(f"{what} = {alpha} is outside [0, 1); give a mixture weight such as 0.6 "
+                        "(1 would drop the uniform fallback and unbound the importance weights)")
+    return a
+
+
+class UniformProposal:
+    """U(C): uniform over each user's region; density 1 / area inside, 0 outside."""
+
+    def __init__(self, region: Region) -> None:
+        self.region = region
+        self.m = len(region)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return self.region.sample_uniform(n, rng)
+
+    def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
+        ins = self.region.contains(z) if inside is None else inside
+        return ins / self.region.area[:, None]
+
+    def mass(self, region: Region) -> np.ndarray:
+        if region is not self.region:
+            raise TwinError("the uniform proposal's mass is known only on its own region")
+        return np.ones(self.m)
+
+    def take(self, index: Any) -> UniformProposal:
+        return UniformProposal(self.region.take(index))
+
+
+class GaussianMixture:
+    """Per-user Gaussian mixtures with diagonal covariances, in world coordinates.
+
+    Args:
+        weights: (m, K) mixture weights (rows sum to 1).
+        means: (m, K, 2) component means [m] (world frame).
+        sigmas: (m, K, 2) component standard deviations along x and y [m], > 0.
+    """
+
+    def __init__(self, weights: Any, means: Any, sigmas: Any) -> None:
+        self.weights = np.asarray(weights, dtype=np.float64)
+        self.means = np.asarray(means, dtype=np.float64)
+        self.sigmas = np.asarray(sigmas, dtype=np.float64)
+        m, k = self.weights.shape
+        if self.means.shape != (m, k, 2) or self.sigmas.shape != (m, k, 2):
+            raise TwinError(f"mixture shapes disagree: weights {self.weights.shape}, means {self.means.shape}, "
+                            f"sigmas {self.sigmas.shape}; expected (m, K), (m, K, 2), (m, K, 2)")
+        if not (np.isfinite(self.means).all() and (self.sigmas > 0).all() and np.isfinite(self.sigmas).all()):
+            raise TwinError("a mixture has non-finite means or non-positive sigmas; check the predictor output")
+        self.m = m
+        self._cum = np.cumsum(self.weights, axis=1)
+        self._cum /= self._cum[:, -1:]
+        self._lognorm = np.log(self.weights + 1e-300) - np.log(2 * np.pi) - np.log(self.sigmas).sum(-1)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        u = rng.random((self.m, n))
+        eps = rng.standard_normal((self.m, n, 2))
+        k = (u[:, :, None] > self._cum[:, None, :-1]).sum(-1)
+        flat = k + self.weights.shape[1] * np.arange(self.m)[:, None]
+        return self.means.reshape(-1, 2)[flat] + self.sigmas.reshape(-1, 2)[flat] * eps
+
+    def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
+        d = (z[:, :, None, :] - self.means[:, None]) / self.sigmas[:, None]
+        e = self._lognorm[:, None, :] - 0.5 * np.einsum("mnkc,mnkc->mnk", d, d)
+        return np.exp(e).sum(-1)
+
+    def mass(self, region: Region) -> np.ndarray:
+        """(m,) mixture mass inside each disc (quadrature, |error| < 1e-6 in the tests)."""
+        if not isinstance(region, Discs):
+            raise TwinError("truncation = 'renormalise' needs disc regions (a Gaussian's mass over a street "
+                            "polygon is not computed); use truncation = 'zero'")
+        per = gaussian_disc_mass(self.means, self.sigmas, region.centers[:, None, :], region.radii[:, None])
+        return (self.weights * per).sum(1)
+
+    def take(self, index: Any) -> GaussianMixture:
+        i = np.asarray(index, dtype=np.int64)
+        return GaussianMixture(self.weights[i], self.means[i], self.sigmas[i])
+
+
+def gaussian_disc_mass(mu: np.ndarray, sigma: np.ndarray, center: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Mass of N(mu, diag(sigma^2)) inside the disc |z - center| <= radius (broadcast shapes).
+
+    mu, sigma, center: (..., 2) [m]; radius (...) [m]. The x-integral of
+    phi_x(x) [Phi_y(y_hi(x)) - Phi_y(y_lo(x))] is taken with x = cx + r sin(theta) (smooth at the
+    disc's edge) over the part of the disc within 9 sigma_x of mu_x, by 96-point Gauss-Legendre.
+    """
+    mu, sigma, center = np.broadcast_arrays(mu, sigma, center)
+    r = np.broadcast_to(radius, mu.shape[:-1])
+    mx, my, sx, sy = mu[..., 0], mu[..., 1], sigma[..., 0], sigma[..., 1]
+    cx, cy = center[..., 0], center[..., 1]
+    lo = np.clip((np.maximum(cx - r, mx - 9 * sx) - cx) / r, -1, 1)
+    hi = np.clip((np.minimum(cx + r, mx + 9 * sx) - cx) / r, -1, 1)
+    a, b = np.arcsin(lo), np.arcsin(hi)
+    half, mid = 0.5 * np.maximum(b - a, 0.0), 0.5 * (a + b)
+    th = mid[..., None] + half[..., None] * _GL_T
+    x = cx[..., None] + r[..., None] * np.sin(th)
+    h = r[..., None] * np.cos(th)
+    px = np.exp(-0.5 * ((x - mx[..., None]) / sx[..., None]) ** 2) / (np.sqrt(2 * np.pi) * sx[..., None])
+    py = ndtr((cy[..., None] + h - my[..., None]) / sy[..., None]) - ndtr((cy[..., None] - h - my[..., None]) / sy[..., None])
+    return np.clip(half * (px * py * h * _GL_W).sum(-1), 0.0, 1.0)
+
+
+class PolygonUniform:
+    """Uniform over one polygon per user (an empty polygon gives an all-zero row).
+
+    Sampling picks a triangle of a constrained Delaunay triangulation by area, then a uniform
+    point in it; the density is 1[z in polygon] / area.
+
+    Args:
+        polys: (m,) shapely Polygons/MultiPolygons (empty allowed) [m].
+    """
+
+    def __init__(self, polys: Any, _tri: tuple | None = None) -> None:
+        self.polys = np.asarray(polys, dtype=object).reshape(-1)
+        self.m = len(self.polys)
+        self.area = shapely.area(self.polys).astype(np.float64)
+        self.valid = self.area > 0
+        shapely.prepare(self.polys)
+        if _tri is None:
+            tris, owner = [], []
+            for i in np.flatnonzero(self.valid):
+                t = shapely.get_parts(shapely.constrained_delaunay_triangles(self.polys[i]))
+                xy = shapely.get_coordinates(shapely.get_exterior_ring(t)).reshape(-1, 4, 2)[:, :3]
+                tris.append(xy)
+                owner.append(np.full(len(xy), i))
+            _tri = (np.concatenate(tris) if tris else np.zeros((0, 3, 2)),
+                    np.concatenate(owner) if owner else np.zeros(0, np.int64))
+        self._tri, self._owner = _tri
+        e1, e2 = self._tri[:, 1] - self._tri[:, 0], self._tri[:, 2] - self._tri[:, 0]
+        ta = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        self._cum = np.cumsum(ta)
+        tot = np.bincount(self._owner, weights=ta, minlength=self.m)
+        self._row_end = np.cumsum(tot)
+        self._row_start = self._row_end - tot
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        u = rng.random((3, self.m, n))
+        out = np.full((self.m, n, 2), np.nan)
+        rows = np.flatnonzero(self.valid)
+        if len(rows) == 0:
+            return out
+        s, e = self._row_start[rows, None], self._row_end[rows, None]
+        t = np.searchsorted(self._cum, s + u[0, rows] * (e - s), side="right")
+        t = np.minimum(t, len(self._cum) - 1)
+        a, b = u[1, rows], u[2, rows]
+        flip = a + b > 1
+        a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+        tri = self._tri[t]
+        out[rows] = tri[..., 0, :] + a[..., None] * (tri[..., 1, :] - tri[..., 0, :]) + b[..., None] * (
+            tri[..., 2, :] - tri[..., 0, :])
+        return out
+
+    def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
+        out = np.zeros(z.shape[:2])
+        rows = np.flatnonzero(self.valid)
+        if len(rows):
+            ins = shapely.contains_xy(self.polys[rows, None], z[rows, :, 0], z[rows, :, 1])
+            out[rows] = ins / self.area[rows, None]
+        return out
+
+    def mass(self, region: Region) -> np.ndarray:
+        """1 where the polygon lies inside the region (guides are cut from inscribed discs)."""
+        return self.valid.astype(np.float64)
+
+    def take(self, index: Any) -> PolygonUniform:
+        i = np.asarray(index, dtype=np.int64)
+        # the selected rows' triangles (rows own consecutive runs of the table): no re-triangulation
+        counts = np.bincount(self._owner, minlength=self.m)
+        starts = np.cumsum(counts) - counts
+        c = counts[i]
+        tri_idx = np.repeat(starts[i] - np.cumsum(c) + c, c) + np.arange(int(c.sum()))
+        own = np.repeat(np.arange(len(i)), c)
+        return PolygonUniform(self.polys[i], (self._tri[tri_idx], own.astype(np.int64)))
+
+
+class Mixture:
+    """sum_j w_j q_j, with per-user weights.
+
+    Args:
+        components: proposals with the same m.
+        weights: (J,) or (m, J) non-negative weights (rows are normalised to sum to 1).
+    """
+
+    def __init__(self, components: list, weights: Any) -> None:
+        self.components = list(components)
+        self.m = self.components[0].m
+        w = np.broadcast_to(np.asarray(weights, dtype=np.float64), (self.m, len(self.components))).copy()
+        if (w < 0).any() or not (w.sum(1) > 0).all():
+            raise TwinError("mixture weights must be >= 0 with a positive sum per user")
+        self.weights = w / w.sum(1, keepdims=True)
+        self._cum = np.cumsum(self.weights, axis=1)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        u = rng.random((self.m, n))
+        j = (u[:, :, None] > self._cum[:, None, :-1]).sum(-1)
+        out = self.components[0].sample(n, rng)
+        for jj, comp in enumerate(self.components[1:], start=1):
+            out = np.where((j == jj)[..., None], comp.sample(n, rng), out)
+        return out
+
+    def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
+        out = np.zeros(z.shape[:2])
+        for jj, comp in enumerate(self.components):
+            out += self.weights[:, jj, None] * comp.pdf(z, inside)
+        return out
+
+    def mass(self, region: Region) -> np.ndarray:
+        return sum(self.weights[:, jj] * comp.mass(region) for jj, comp in enumerate(self.components))
+
+    def take(self, index: Any) -> Mixture:
+        i = np.asarray(index, dtype=np.int64)
+        return Mixture([c.take(i) for c in self.components], self.weights[i])
+
+
+def defensive_mixture(pred: Any, region: Region, alpha: float) -> Mixture:
+    """The paper's q_pis = alpha q_pred + (1 - alpha) U(C), alpha in [0, 1)."""
+    a = check_alpha(alpha)
+    return Mixture([pred, UniformProposal(region)], [a, 1.0 - a])
+
+
+def guide_regions(coarse_los: Any, region: Region, uavs: np.ndarray, user_height: float) -> np.ndarray:
+    """(m,) the coarse model's NLoS area inside each user's region (inscribed disc polygons).
+
+    ``coarse_los`` is a ShadowLos on a coarsened city (see :func:`coarse_city`): its shadow
+    covers the true one when the coarse buildings contain the real ones, but the estimate stays
+    unbiased whatever it covers (the uniform fallback keeps every weight bounded).
+    """
+    polys = region.polygons(inscribed=True)
+    uavs = np.broadcast_to(np.asarray(uavs, dtype=np.float64), (len(region), 3))
+    keys, inv = np.unique(uavs, axis=0, return_inverse=True)
+    out = np.empty(len(region), dtype=object)
+    for k, uav in enumerate(keys):
+        rows = np.flatnonzero(inv.reshape(-1) == k)
+        sh = coarse_los.shadow(uav, user_height)
+        out[rows] = shapely.intersection(sh, polys[rows])
+    return out
+
+
+def coarse_city(footprints: list, heights: np.ndarray, grow_m: float = 0.5,
+                raise_m: float = 0.5) -> tuple[list, np.ndarray]:
+    """A cheap, conservative stand-in for the city: each footprint's oriented bounding box grown
+    by ``grow_m`` [m] and each height raised by ``raise_m`` [m] (a box city, 4 vertices a building)."""
+    boxes = [shapely.buffer(shapely.oriented_envelope(p), grow_m, join_style="mitre") for p in footprints]
+    return boxes, np.asarray(heights, dtype=np.float64) + raise_m
+
+
+def failure_aware(region: Region, guides: Any, beta: float = 0.9, pred: Any = None,
+                  alpha: float = 0.0) -> Mixture:
+    """q_fa = beta U(G) + (1 - beta) q_base, G = the coarse NLoS area in C (rows without one: q_base).
+
+    q_base is U(C), or the defensive mixture alpha q_pred + (1 - alpha) U(C) when ``pred`` is given.
+    """
+    b = check_alpha(beta, "beta")
+    base = UniformProposal(region) if pred is None else defensive_mixture(pred, region, alpha)
+    g = guides if isinstance(guides, PolygonUniform) else PolygonUniform(guides)
+    w = np.stack([np.where(g.valid, b, 0.0), np.where(g.valid, 1.0 - b, 1.0)], axis=1)
+    return Mixture([g, base], w)

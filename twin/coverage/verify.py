@@ -1,0 +1,143 @@
+"""One decision step's coverage verification, as `twin verify` and the demo run it."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.coverage.cases import Cases, decision_steps, step_cases, store_step, stride
+from twin.coverage.estimators import (
+    check_samples,
+    exact,
+    exact_path,
+    importance_sampling,
+    pis,
+    uniform_mc,
+)
+from twin.coverage.predictor import Predictor, StreamingPredictor, load_predictor
+from twin.coverage.proposals import check_alpha, coarse_city, failure_aware, guide_regions
+from twin.coverage.region import Region, street_regions
+from twin.errors import TwinError
+
+METHODS = ("uniform", "is", "pis", "fa", "exact")
+CHECKPOINT_NAME = "predictor.pt"
+
+
+def checkpoint_path(scn: Any, explicit: str | Path | None = None) -> Path:
+    """The predictor checkpoint: ``explicit``, else ``<bundle>/predictor.pt``."""
+    return Path(explicit) if explicit else Path(scn.folder) / CHECKPOINT_NAME
+
+
+def make_region(scn: Any, cases: Cases, kind: str | None = None) -> Region:
+    """The cases' mobility regions: discs, or discs within the street area (coverage.region)."""
+    kind = kind or scn.config.coverage.region
+    discs = cases.discs()
+    if kind == "disc":
+        return discs
+    if kind == "street":
+        return street_regions(discs, cases.kind, scn.city.walkable, scn.city.drivable)
+    raise TwinError(f"region {kind!r}: use 'disc' or 'street'")
+
+
+def predicted_mixtures(scn: Any, predictor: Predictor, cases: Cases) -> tuple[Any, np.ndarray]:
+    """The LSTM-MDN's end-position mixtures for the cases (state replayed up to their step)."""
+    sp = StreamingPredictor(predictor, scn.traffic.n_users, stride(scn))
+    users, inv = np.unique(cases.users, return_inverse=True)
+    params, short = sp.warm(scn.traffic, cases.step, users)
+    prop = params.proposal(scn.traffic.xy[cases.step, users].astype(np.float64))
+    return prop.take(inv.reshape(-1)), short[inv.reshape(-1)]
+
+
+def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alpha: float | None = None,
+               users: int | None = None, step: int | None = None, seed: int = 0, region: str | None = None,
+               truncation: str = "zero", checkpoint: str | Path | None = None, compare: bool = False,
+               path_points: int = 0, uavs: str = "fleet", hint: str = "NAME") -> dict:
+    """Verify the URLLC users of decision step ``step``: {"users": [...], "summary": {...}}."""
+    cov = scn.config.coverage
+    if method not in METHODS:
+        raise TwinError(f"--method {method!r}: use one of {', '.join(METHODS)}")
+    n = check_samples(cov.samples if samples is None else samples)
+    a = check_alpha(cov.alpha if alpha is None else alpha)
+    if path_points < 0:
+        raise TwinError(f"--continuous {path_points}: give the number of points along the path (>= 1), or 0")
+    if step is None:  # decision step 10 (100 s into the default traffic), or the last one
+        step = min(10, len(decision_steps(scn)) - 1)
+    k = store_step(scn, step)
+    pred = None
+    if method in ("is", "pis"):
+        pred = load_predictor(checkpoint_path(scn, checkpoint), scenario=scn, hint=hint)
+    cases = step_cases(scn, k, users=users, uavs=uavs)
+    if len(cases) == 0:
+        raise TwinError(f"no URLLC user is present at decision step {step}; pick another --step")
+    reg = make_region(scn, cases, region)
+    rng = np.random.default_rng(seed)
+    h = cases.user_height
+    los = scn.los  # engines are built before the clock starts
+    exact_los = scn.los_engine("exact") if (compare or method == "exact") else None
+    coarse = _coarse_los(scn) if method == "fa" else None
+    short = np.zeros(len(cases), bool)
+    t0 = time.perf_counter()
+    if method == "uniform":
+        est = uniform_mc(los, reg, n, rng, cases.uavs, h, epsilon=cov.epsilon, path_points=path_points)
+    elif method in ("is", "pis"):
+        mix, short = predicted_mixtures(scn, pred, cases)
+        if method == "pis":
+            est = pis(los, reg, mix, a, n, rng, cases.uavs, h, epsilon=cov.epsilon, truncation=truncation,
+                      path_points=path_points)
+        else:
+            est = importance_sampling(los, reg, mix, n, rng, cases.uavs, h, epsilon=cov.epsilon,
+                                      truncation=truncation, target=mix, path_points=path_points)
+    elif method == "fa":
+        q = failure_aware(reg, guide_regions(coarse, reg, cases.uavs, h))
+        est = importance_sampling(los, reg, q, n, rng, cases.uavs, h, epsilon=cov.epsilon,
+                                  truncation=truncation, path_points=path_points)
+    else:
+        est = exact(exact_los, reg, cases.uavs, h, epsilon=cov.epsilon)
+    elapsed = time.perf_counter() - t0
+    ex = exact(exact_los, reg, cases.uavs, h, epsilon=cov.epsilon) if compare else None
+    ex_path = None
+    if method == "exact" and path_points > 0:
+        ex_path = exact_path(exact_los, reg, cases.uavs, h)
+    rows = []
+    for i in range(len(cases)):
+        row = {"user": str(cases.ids[i]), "kind": ("pedestrian", "vehicle")[int(cases.kind[i])],
+               "center_m": [float(v) for v in cases.centers[i]], "radius_m": float(cases.radii[i]),
+               "user_height_m": float(h), "uav_m": [float(v) for v in cases.uavs[i]],
+               "uav": int(cases.uav_index[i]), "p_fail": float(ex_path[i] if ex_path is not None else est.p_fail[i]),
+               "std_err": float(est.std_err[i]), "rays": int(est.rays[i]), "q_u": int(est.q_u[i])}
+        if ex_path is not None:
+            row["q_u"] = int(ex_path[i] < cov.epsilon)
+        if not np.isnan(est.p_pred[i]):
+            row["p_fail_predictive"] = float(est.p_pred[i])
+        if method in ("is", "pis"):
+            row["short_history"] = bool(short[i])
+        if ex is not None:
+            row["p_fail_exact"] = float(ex.p_fail[i])
+        rows.append(row)
+    summary = {"scenario": scn.config.name, "method": method, "samples": n if method != "exact" else 0,
+               "alpha": a if method == "pis" else None, "step": int(step), "store_step": int(cases.step),
+               "time_s": float(scn.traffic.times[cases.step]), "users": len(cases), "seed": int(seed),
+               "epsilon": cov.epsilon, "region": region or cov.region, "truncation": truncation,
+               "continuous_points": int(path_points),
+               "rays": int(est.rays.sum()), "covered": int(sum(r["q_u"] for r in rows)),
+               "mean_p_fail": float(np.mean([r["p_fail"] for r in rows])),
+               "elapsed_ms": 1e3 * elapsed, "latency_us_per_user": 1e6 * elapsed / len(cases),
+               "uavs_m": cases.fleet.tolist()}
+    if pred is not None:
+        summary["checkpoint"] = str(checkpoint_path(scn, checkpoint))
+        summary["short_history"] = int(short.sum())
+    if ex is not None:
+        summary["qu_agreement"] = float(np.mean(ex.q_u == est.q_u))
+        summary["mean_abs_error"] = float(np.mean(np.abs(ex.p_fail - est.p_fail)))
+    return {"users": rows, "summary": summary}
+
+
+def _coarse_los(scn: Any) -> Any:
+    """A ShadowLos on the coarse (box, grown) city that guides the failure-aware proposal."""
+    from twin.radio.shadows import ShadowLos
+
+    boxes, heights = coarse_city(scn.city.footprints, scn.city.heights)
+    return ShadowLos(boxes, heights, scn.city.bounds)
