@@ -75,3 +75,11 @@ def test_bad_toml_one_line(tmp_path: Path) -> None:
     bad.write_text("[uavs]\naltitude_min_m = 300.0\n")
     r = twin("info", str(bad))
     assert r.returncode == 2 and "altitude_min_m" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_json_stdout_stays_clean_while_building(tmp_path: Path) -> None:
+    """Logs and progress go to stderr: a first `info --json` (which builds) prints only JSON."""
+    scn = tiny_toml(tmp_path)
+    r = twin("-v", "info", str(scn), "--json", env={"TWIN_CACHE_DIR": str(tmp_path / "fresh")})
+    assert r.returncode == 0, r.stderr
+    json.loads(r.stdout)

@@ -48,10 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _setup_logging(verbose: bool) -> None:
+    from rich.console import Console
     from rich.logging import RichHandler
 
+    # logs go to stderr: stdout carries the results (--json output must stay parseable)
+    handler = RichHandler(console=Console(stderr=True), show_time=False, show_path=False, markup=False)
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING, format="%(message)s",
-                        handlers=[RichHandler(show_time=False, show_path=False, markup=False)])
+                        handlers=[handler])
     logging.getLogger("twin").setLevel(logging.INFO if not verbose else logging.DEBUG)
     for noisy in ("trimesh", "websockets", "viser", "httpx", "asyncio"):
         logging.getLogger(noisy).setLevel(logging.ERROR)
