@@ -91,7 +91,8 @@ def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, u
         per_user = inv.reshape(-1)
         perm = np.argsort(per_user, kind="stable")
     zs, ms = (z, mask) if perm is None else (z[perm], mask[perm])
-    xy = zs[ms]  # every masked draw, users grouped by UAV
+    full = bool(ms.all())
+    xy = zs.reshape(-1, 2) if full else zs[ms]  # every masked draw, users grouped by UAV
     pts = np.empty((len(xy), 3))
     pts[:, :2] = xy
     pts[:, 2] = user_height
@@ -103,8 +104,11 @@ def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, u
         if end > start:
             hit[start:end] = ~np.asarray(los.visible(pts[start:end], np.ascontiguousarray(keys[j])), dtype=bool)
         start = end
-    grid = np.zeros(mask.shape, dtype=bool)
-    grid[ms] = hit
+    if full:
+        grid = hit.reshape(mask.shape)
+    else:
+        grid = np.zeros(mask.shape, dtype=bool)
+        grid[ms] = hit
     if perm is None:
         return grid
     out[perm] = grid
@@ -140,7 +144,10 @@ def uniform_mc(los: Any, region: Region, n: int, rng: np.random.Generator, uavs:
     u = _uav_rows(uavs, len(region))
     z = region.sample_uniform(n, rng)
     f = _failures(los, region, z, np.ones(z.shape[:2], dtype=bool), u, user_height, path_points)
-    return _result(f.astype(np.float64), np.full(len(region), n * max(1, path_points)), epsilon)
+    p = f.mean(1)
+    se = np.sqrt(p * (1.0 - p) / (n - 1)) if n > 1 else np.full(len(p), np.inf)  # the sample std of 0/1 terms
+    rays = np.full(len(region), n * max(1, path_points), np.int64)
+    return Estimate(p, se, rays, p < epsilon, np.full(len(p), np.nan))
 
 
 def _draw(proposal: Any, region: Region, n: int, rng: np.random.Generator,

@@ -75,13 +75,18 @@ class Discs:
         return np.einsum("mnk,mnk->mn", d, d) <= (self.radii**2)[:, None]
 
     def sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """(m, n, 2) points uniform over each disc [m]: radius r sqrt(U), angle 2 pi U."""
-        u = rng.random((2, len(self), n))
-        rho = self.radii[:, None] * np.sqrt(u[0])
-        ang = 2.0 * np.pi * u[1]
+        """(m, n, 2) points uniform over each disc [m]: radius r sqrt(U), angle 2 pi U.
+
+        The unit-disc offsets are float32 (twice as fast), shrunk by 1e-6 so that every point
+        passes ``contains`` (the density's area is off by 2e-6 relative); the points are float64.
+        """
+        u = rng.random((2, len(self), n), dtype=np.float32)
+        rho = np.sqrt(u[0]) * np.float32(1.0 - 1e-6)  # strictly inside despite float32 trig rounding
+        ang = np.float32(2.0 * np.pi) * u[1]
+        r = self.radii[:, None]
         out = np.empty((len(self), n, 2))
-        out[..., 0] = self.centers[:, None, 0] + rho * np.cos(ang)
-        out[..., 1] = self.centers[:, None, 1] + rho * np.sin(ang)
+        out[..., 0] = self.centers[:, None, 0] + r * (rho * np.cos(ang))
+        out[..., 1] = self.centers[:, None, 1] + r * (rho * np.sin(ang))
         return out
 
     def polygons(self, *, inscribed: bool = False) -> np.ndarray:
