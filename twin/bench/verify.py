@@ -42,6 +42,9 @@ NEEDS_SCENARIO = True
 STRATA = ((-1.0, 0.0), (0.0, 1e-3), (1e-3, 1e-2), (1e-2, 0.1), (0.1, 1.0))
 STRATUM_NAMES = ("0", "(0,1e-3]", "(1e-3,1e-2]", "(1e-2,0.1]", ">0.1")
 PER_STRATUM = 100
+EXACT_TOL = 2e-5
+"""|error| of the exact share itself: the 512-vertex polygon that stands in for the disc differs
+from it by ~2e-5 of its area, so |mean - exact| <= 3 SE + EXACT_TOL counts as unbiased."""
 
 
 def _stratum(p: np.ndarray) -> np.ndarray:
@@ -228,8 +231,8 @@ def _row(label: str, n: int, a: Any, stratum: str, e: dict, th: dict, p: np.ndar
     se_t = np.sqrt(th["var1"][sel] / n / r)
     se_s = est.std(1, ddof=1) / np.sqrt(r)
     bias = mean - pe
-    ok_t = np.abs(bias) <= 3 * se_t + 1e-12
-    ok_s = np.abs(bias) <= 3 * se_s + 1e-12
+    ok_t = np.abs(bias) <= 3 * se_t + EXACT_TOL
+    ok_s = np.abs(bias) <= 3 * se_s + EXACT_TOL
     pooled_se = np.sqrt((se_t**2).sum()) / sel.sum()
     mse = ((est - pe[:, None]) ** 2).mean(1)
     pos = pe > 0
@@ -276,11 +279,11 @@ def _extras(scn: Any, discs: Discs, uavs: np.ndarray, mix: GaussianMixture, fail
     idx = np.repeat(sub, max(10, repeats // 4))
     e = uniform_mc(scn.los, discs.take(idx), 100, rng, uavs[idx], h, path_points=10)
     pm = e.p_fail.reshape(k, -1)
-    se = np.sqrt(np.maximum(path * (1 - path), 1e-300) / 100 / pm.shape[1])
+    se = np.sqrt(np.maximum(path * (1 - path), 1e-300) / 100 / pm.shape[1]) + EXACT_TOL / 3
     cont = {"cases": int(k), "mean_p_fail_end": float(p[sub].mean()), "mean_p_fail_path_exact": float(path.mean()),
             "share_path_above_end": float((path > p[sub] + 1e-9).mean()),
             "share_end_zero_path_positive": float(((p[sub] == 0) & (path > 0)).mean()),
-            "uniform_path_L10_within_3se": float((np.abs(pm.mean(1) - path) <= 3 * se + 1e-12).mean()),
+            "uniform_path_L10_within_3se": float((np.abs(pm.mean(1) - path) <= 3 * se).mean()),
             "uniform_path_L10_rays": 1000}
     return {"theorem2": thm, "predictive": pred, "continuous_time": cont}
 

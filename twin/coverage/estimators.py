@@ -87,9 +87,12 @@ def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, u
     if (uavs == uavs[0]).all():
         perm, keys, per_user = None, uavs[:1], np.zeros(len(uavs), np.int64)
     else:
-        keys, inv = np.unique(uavs, axis=0, return_inverse=True)  # over users, not samples
-        per_user = inv.reshape(-1)
-        perm = np.argsort(per_user, kind="stable")
+        perm = np.lexsort(uavs.T[::-1])  # users sorted by UAV position (over users, not samples)
+        srt = uavs[perm]
+        new = np.r_[True, np.any(srt[1:] != srt[:-1], axis=1)]
+        keys = srt[new]
+        per_user = np.empty(len(uavs), np.int64)
+        per_user[perm] = np.cumsum(new) - 1
     zs, ms = (z, mask) if perm is None else (z[perm], mask[perm])
     full = bool(ms.all())
     xy = zs.reshape(-1, 2) if full else zs[ms]  # every masked draw, users grouped by UAV

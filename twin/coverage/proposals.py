@@ -2,7 +2,9 @@
 
 Every proposal offers
 
-- ``sample(n, rng) -> (m, n, 2)`` float64 points [m], consuming ``rng`` in a fixed order;
+- ``sample(n, rng) -> (m, n, 2)`` float64 points [m], consuming ``rng`` in a fixed order, and
+  ``sample_at(rows, rng) -> (k, 2)``, one point for each listed row (what mixtures use, so that
+  each draw costs one component's sampling only);
 - ``pdf(z, inside=None) -> (m, n)`` float64 density [1/m^2] at z (m, n, 2), *not* truncated to
   the region (``inside``, the (m, n) mask of z in the region a uniform component lives on, saves
   recomputing it);
@@ -47,6 +49,9 @@ class UniformProposal:
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return self.region.sample_uniform(n, rng)
 
+    def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return self.region.sample_at(rows, rng)
+
     def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
         ins = self.region.contains(z) if inside is None else inside
         return ins / self.region.area[:, None]
@@ -83,18 +88,23 @@ class GaussianMixture:
         self._cum = np.cumsum(self.weights, axis=1)
         self._cum /= self._cum[:, -1:]
         self._lognorm = np.log(self.weights + 1e-300) - np.log(2 * np.pi) - np.log(self.sigmas).sum(-1)
+        self._inv_sigma = 1.0 / self.sigmas
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        u = rng.random((self.m, n))
-        eps = rng.standard_normal((self.m, n, 2))
-        k = (u[:, :, None] > self._cum[:, None, :-1]).sum(-1)
-        flat = k + self.weights.shape[1] * np.arange(self.m)[:, None]
+        return self.sample_at(np.repeat(np.arange(self.m), n), rng).reshape(self.m, n, 2)
+
+    def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        u = rng.random(len(rows), dtype=np.float32)
+        eps = rng.standard_normal((len(rows), 2), dtype=np.float32)
+        k = (u[:, None] > self._cum[rows, :-1]).sum(-1)
+        flat = k + self.weights.shape[1] * rows
         return self.means.reshape(-1, 2)[flat] + self.sigmas.reshape(-1, 2)[flat] * eps
 
     def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
-        d = (z[:, :, None, :] - self.means[:, None]) / self.sigmas[:, None]
-        e = self._lognorm[:, None, :] - 0.5 * np.einsum("mnkc,mnkc->mnk", d, d)
-        return np.exp(e).sum(-1)
+        inv = self._inv_sigma
+        dx = (z[:, :, None, 0] - self.means[:, None, :, 0]) * inv[:, None, :, 0]
+        dy = (z[:, :, None, 1] - self.means[:, None, :, 1]) * inv[:, None, :, 1]
+        return np.exp(self._lognorm[:, None, :] - 0.5 * (dx * dx + dy * dy)).sum(-1)
 
     def mass(self, region: Region) -> np.ndarray:
         """(m,) mixture mass inside each disc (quadrature, |error| < 1e-6 in the tests)."""
@@ -166,20 +176,22 @@ class PolygonUniform:
         self._row_start = self._row_end - tot
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        u = rng.random((3, self.m, n))
-        out = np.full((self.m, n, 2), np.nan)
-        rows = np.flatnonzero(self.valid)
-        if len(rows) == 0:
+        return self.sample_at(np.repeat(np.arange(self.m), n), rng).reshape(self.m, n, 2)
+
+    def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        u = rng.random((3, len(rows)))
+        out = np.full((len(rows), 2), np.nan)
+        ok = np.flatnonzero(self.valid[rows])
+        if len(ok) == 0:
             return out
-        s, e = self._row_start[rows, None], self._row_end[rows, None]
-        t = np.searchsorted(self._cum, s + u[0, rows] * (e - s), side="right")
-        t = np.minimum(t, len(self._cum) - 1)
-        a, b = u[1, rows], u[2, rows]
+        r = rows[ok]
+        s, e = self._row_start[r], self._row_end[r]
+        t = np.minimum(np.searchsorted(self._cum, s + u[0, ok] * (e - s), side="right"), len(self._cum) - 1)
+        a, b = u[1, ok], u[2, ok]
         flip = a + b > 1
         a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
         tri = self._tri[t]
-        out[rows] = tri[..., 0, :] + a[..., None] * (tri[..., 1, :] - tri[..., 0, :]) + b[..., None] * (
-            tri[..., 2, :] - tri[..., 0, :])
+        out[ok] = tri[:, 0] + a[:, None] * (tri[:, 1] - tri[:, 0]) + b[:, None] * (tri[:, 2] - tri[:, 0])
         return out
 
     def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
@@ -223,11 +235,17 @@ class Mixture:
         self._cum = np.cumsum(self.weights, axis=1)
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        u = rng.random((self.m, n))
-        j = (u[:, :, None] > self._cum[:, None, :-1]).sum(-1)
-        out = self.components[0].sample(n, rng)
-        for jj, comp in enumerate(self.components[1:], start=1):
-            out = np.where((j == jj)[..., None], comp.sample(n, rng), out)
+        return self.sample_at(np.repeat(np.arange(self.m), n), rng).reshape(self.m, n, 2)
+
+    def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Pick each draw's component, then draw from each component only its own draws."""
+        u = rng.random(len(rows))
+        j = (u[:, None] > self._cum[rows, :-1]).sum(-1)
+        out = np.empty((len(rows), 2))
+        for jj, comp in enumerate(self.components):
+            sel = np.flatnonzero(j == jj)
+            if len(sel):
+                out[sel] = comp.sample_at(rows[sel], rng)
         return out
 
     def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
@@ -276,14 +294,22 @@ def coarse_city(footprints: list, heights: np.ndarray, grow_m: float = 0.5,
     return boxes, np.asarray(heights, dtype=np.float64) + raise_m
 
 
+FULL_GUIDE_SHARE = 0.98
+"""A guide with at least this share of the region's area is dropped (the row samples U(C))."""
+
+
 def failure_aware(region: Region, guides: Any, beta: float = 0.9, pred: Any = None,
                   alpha: float = 0.0) -> Mixture:
-    """q_fa = beta U(G) + (1 - beta) q_base, G = the coarse NLoS area in C (rows without one: q_base).
+    """q_fa = beta U(G) + (1 - beta) q_base, G = the coarse NLoS area in C (rows without one, or
+    with G covering >= FULL_GUIDE_SHARE of C: q_base).
 
     q_base is U(C), or the defensive mixture alpha q_pred + (1 - alpha) U(C) when ``pred`` is given.
     """
     b = check_alpha(beta, "beta")
     base = UniformProposal(region) if pred is None else defensive_mixture(pred, region, alpha)
     g = guides if isinstance(guides, PolygonUniform) else PolygonUniform(guides)
-    w = np.stack([np.where(g.valid, b, 0.0), np.where(g.valid, 1.0 - b, 1.0)], axis=1)
+    # a guide covering (almost) all of C adds nothing but a thin ring of weight 1 / (1 - beta)
+    # between the inscribed polygon and the circle, hit once in ~1e5 draws: use U(C) alone there
+    use = g.valid & (g.area < FULL_GUIDE_SHARE * region.area)
+    w = np.stack([np.where(use, b, 0.0), np.where(use, 1.0 - b, 1.0)], axis=1)
     return Mixture([g, base], w)

@@ -75,18 +75,22 @@ class Discs:
         return np.einsum("mnk,mnk->mn", d, d) <= (self.radii**2)[:, None]
 
     def sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """(m, n, 2) points uniform over each disc [m]: radius r sqrt(U), angle 2 pi U.
+        """(m, n, 2) points uniform over each disc [m]: radius r sqrt(U), angle 2 pi U."""
+        return self.sample_at(np.repeat(np.arange(len(self)), n), rng).reshape(len(self), n, 2)
+
+    def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(k, 2) one uniform point in disc ``rows[i]`` for each i.
 
         The unit-disc offsets are float32 (twice as fast), shrunk by 1e-6 so that every point
         passes ``contains`` (the density's area is off by 2e-6 relative); the points are float64.
         """
-        u = rng.random((2, len(self), n), dtype=np.float32)
+        u = rng.random((2, len(rows)), dtype=np.float32)
         rho = np.sqrt(u[0]) * np.float32(1.0 - 1e-6)  # strictly inside despite float32 trig rounding
         ang = np.float32(2.0 * np.pi) * u[1]
-        r = self.radii[:, None]
-        out = np.empty((len(self), n, 2))
-        out[..., 0] = self.centers[:, None, 0] + r * (rho * np.cos(ang))
-        out[..., 1] = self.centers[:, None, 1] + r * (rho * np.sin(ang))
+        r = self.radii[rows]
+        out = np.empty((len(rows), 2))
+        out[:, 0] = self.centers[rows, 0] + r * (rho * np.cos(ang))
+        out[:, 1] = self.centers[rows, 1] + r * (rho * np.sin(ang))
         return out
 
     def polygons(self, *, inscribed: bool = False) -> np.ndarray:
@@ -152,24 +156,36 @@ class PolygonRegions:
         """(m, n) bool: z (m, n, 2) inside polygon i."""
         return shapely.contains_xy(self.polys[:, None], z[..., 0], z[..., 1])
 
+    def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(k, 2) one uniform point in polygon ``rows[i]`` for each i."""
+        rows = np.asarray(rows, np.int64)
+        out = np.empty((len(rows), 2))
+        for i in np.unique(rows):
+            sel = np.flatnonzero(rows == i)
+            out[sel] = self._draw(int(i), len(sel), rng)
+        return out
+
     def sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """(m, n, 2) points uniform over each polygon, by rejection in its bounding box."""
         out = np.empty((len(self), n, 2))
-        for i, poly in enumerate(self.polys):
-            lo, hi = self.bbox[i, :2], self.bbox[i, 2:]
-            share = self.area[i] / max(float(np.prod(hi - lo)), 1e-300)
-            got = 0
-            for _ in range(10_000):
-                k = int(1.2 * (n - got) / share) + 8
-                z = lo + (hi - lo) * rng.random((k, 2))
-                z = z[shapely.contains_xy(poly, z[:, 0], z[:, 1])][: n - got]
-                out[i, got:got + len(z)] = z
-                got += len(z)
-                if got == n:
-                    break
-            else:
-                raise TwinError("a street region is too thin to sample; use coverage.region = 'disc'")
+        for i in range(len(self)):
+            out[i] = self._draw(i, n, rng)
         return out
+
+    def _draw(self, i: int, n: int, rng: np.random.Generator) -> np.ndarray:
+        out = np.empty((n, 2))
+        poly, lo, hi = self.polys[i], self.bbox[i, :2], self.bbox[i, 2:]
+        share = self.area[i] / max(float(np.prod(hi - lo)), 1e-300)
+        got = 0
+        for _ in range(10_000):
+            if got == n:
+                return out
+            k = int(1.2 * (n - got) / share) + 8
+            z = lo + (hi - lo) * rng.random((k, 2))
+            z = z[shapely.contains_xy(poly, z[:, 0], z[:, 1])][: n - got]
+            out[got:got + len(z)] = z
+            got += len(z)
+        raise TwinError("a street region is too thin to sample; use coverage.region = 'disc'")
 
     def polygons(self, *, inscribed: bool = False) -> np.ndarray:
         """(m,) the polygons themselves (they are the region: no approximation)."""
