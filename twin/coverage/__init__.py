@@ -1,0 +1,9 @@
+"""Coverage verification (paper Sec. III): failure probability of a URLLC user's mobility region.
+
+Modules: ``region`` (mobility discs, street regions), ``proposals`` (uniform, LSTM-MDN mixture,
+defensive mixture, failure-aware), ``estimators`` (uniform MC, IS, PIS = Algorithm 1, exact,
+continuous-time), ``predictor`` (LSTM-MDN, streaming state, checkpoints), ``train`` (dataset from
+the TrajectoryStore, split by user, baselines), ``cases`` (which users and UAVs a step checks),
+``verify`` / ``commands`` (``twin verify``, ``twin train-predictor``), ``demo``. See
+docs/COVERAGE.md.
+"""
