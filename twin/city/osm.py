@@ -12,7 +12,6 @@ scenario folder, builds the bundle, and only then writes the scenario file.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import math
@@ -30,7 +29,7 @@ from shapely.geometry import Polygon
 
 from twin.city.network import NetworkGeometry
 from twin.city.osm_extract import OsmInput, check_input, write_extract
-from twin.config import BuildingsConfig, DemandConfig, NetworkConfig, ScenarioConfig, from_dict
+from twin.config import BuildingsConfig, DemandConfig, NetworkConfig, ScenarioConfig, _sha256_file, from_dict
 from twin.errors import TwinError
 from twin.traffic.tools import run_tool, sumo_home
 
@@ -221,14 +220,6 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, cache: str | Path | None = None,
                force: bool = False, overrides: dict[str, dict[str, Any]] | None = None,
                progress: Any = None) -> ImportResult:
@@ -258,7 +249,7 @@ def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, 
     data_dir = folder / "osm"
     data_dir.mkdir(parents=True, exist_ok=True)
     suffix = {"pbf": ".osm.pbf", "osm": ".osm", "osm.gz": ".osm.gz", "osm.bz2": ".osm.bz2"}[src.format]
-    copy = data_dir / f"{name}-{_sha256(src.path)[:12]}{suffix}"
+    copy = data_dir / f"{name}-{_sha256_file(src.path)[:12]}{suffix}"
     copied_now = not copy.is_file()
     if copied_now:
         tmp = copy.with_name(f".{copy.name}.{os.getpid()}.tmp")

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from typing import Any
 
+from twin.commands.common import stage_progress
 from twin.errors import TwinError
 
 
@@ -46,21 +46,9 @@ def cmd_import_osm(args: argparse.Namespace) -> int:
     bbox = parse_bbox(args.bbox)
     overrides = {"demand": {"duration_s": args.duration_s}} if args.duration_s is not None else None
     t0 = time.perf_counter()
-    show = not args.json and sys.stderr.isatty()
-    if show:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
-                      transient=True) as bar:
-            task = bar.add_task(f"importing {args.name}", total=1.0)
-
-            def say(stage: str, frac: float) -> None:
-                bar.update(task, completed=frac, description=f"importing {args.name}: {stage}")
-
-            res = import_osm(args.file, args.name, bbox=bbox, cache=args.cache_dir, force=args.force, overrides=overrides,
-                             progress=say)
-    else:
-        res = import_osm(args.file, args.name, bbox=bbox, cache=args.cache_dir, force=args.force, overrides=overrides)
+    with stage_progress(f"importing {args.name}", quiet=args.json) as say:
+        res = import_osm(args.file, args.name, bbox=bbox, cache=args.cache_dir, force=args.force, overrides=overrides,
+                         progress=say)
     dt = time.perf_counter() - t0
     m = res.manifest
     out: dict[str, Any] = {

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from twin.config import load_config
@@ -14,23 +16,31 @@ def add_cache_arg(p: Any) -> None:
     p.add_argument("--cache-dir", default=None, help="bundle cache (default $TWIN_CACHE_DIR or ~/.cache/twin)")
 
 
+@contextlib.contextmanager
+def stage_progress(title: str, *, quiet: bool = False) -> Iterator[Callable[[str, float], None] | None]:
+    """A transient progress bar on stderr for work reporting (stage, fraction done); yields the
+    callback, or None when quiet or stderr is not a terminal."""
+    if quiet or not sys.stderr.isatty():
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
+                  transient=True, console=Console(stderr=True)) as bar:
+        task = bar.add_task(title, total=1.0)
+
+        def say(stage: str, frac: float) -> None:
+            bar.update(task, completed=frac, description=f"{title}: {stage}")
+
+        yield say
+
+
 def open_scenario(name: str, cache: str | None, *, force: bool = False, quiet: bool = False) -> tuple[Scenario, bool]:
     """Load (building when needed, with a progress bar on a terminal) a scenario."""
     cfg = load_config(resolve(name))
-    show = not quiet and sys.stderr.isatty()
-    if show:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
-                      transient=True) as bar:
-            task = bar.add_task(f"building {cfg.name}", total=1.0)
-
-            def say(stage: str, frac: float) -> None:
-                bar.update(task, completed=frac, description=f"building {cfg.name}: {stage}")
-
-            folder, built = build_bundle(cfg, cache=cache, force=force, progress=say)
-    else:
-        folder, built = build_bundle(cfg, cache=cache, force=force)
+    with stage_progress(f"building {cfg.name}", quiet=quiet) as say:
+        folder, built = build_bundle(cfg, cache=cache, force=force, progress=say)
     return Scenario(cfg, folder), built
 
 
