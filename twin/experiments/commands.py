@@ -48,7 +48,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from twin.commands.common import open_scenario
 
     for name in sorted({j.scenario for j in jobs}):
-        open_scenario(name, args.cache_dir)
+        scn, _ = open_scenario(name, args.cache_dir)
+        if not (scn.folder / "predictor.pt").is_file():  # MADDPG-PIS's q_pred: the LSTM-MDN
+            print(f"training the LSTM-MDN predictor of {name} (twin train-predictor {name})", flush=True)
+            _train_predictor(name, args.cache_dir)
     done = [0]
     t0 = time.perf_counter()
 
@@ -66,6 +69,18 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     failed = [o for o in outcomes if o.status == "failed"]
     print(f"{len(outcomes) - len(failed)} of {len(jobs)} runs finished in {wall:.0f} s; report: {path}")
     return 1 if failed else 0
+
+
+def _train_predictor(name: str, cache: str | None) -> None:
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "twin.cli", "train-predictor", name, "--json"]
+    if cache:
+        cmd += ["--cache-dir", cache]
+    r = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if r.returncode != 0:
+        raise TwinError(f"training the predictor of {name} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
 
 
 def _estimator_rows(scenario: str, cache: str | None, seed: int = 0) -> dict[str, dict]:
