@@ -156,8 +156,11 @@ class PlanningConfig:
                                "evaluation windows lie in the rest [0-1]", lo=0.0, lo_open=True, hi=0.95)
     coverage: str = _f("pis", "Phi_cov source: pis (Algorithm 1 over the decision interval) | snapshot "
                        "(LoS at the decision instant only)", choices=("pis", "snapshot"))
-    pis_estimator: str = _f("builtin", "PIS engine: builtin (this package's batched estimator) | coverage "
-                            "(twin.coverage.estimators.pis with the same proposal)", choices=("builtin", "coverage"))
+    pis_estimator: str = _f("auto", "PIS q_pred: auto (mdn when <bundle>/predictor.pt loads for the scenario, "
+                            "else builtin) | mdn (the trained LSTM-MDN through twin.coverage.estimators.pis) | "
+                            "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "
+                            "(the same Gaussian through twin.coverage.estimators.pis)",
+                            choices=("auto", "mdn", "builtin", "coverage"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
     grid_cell_m: float = _f(120.0, "egocentric observation grid cell size [m]", lo=1.0)
     state_cells: int = _f(6, "global-state density grid: cells per side (over the whole area)", lo=1, hi=64)

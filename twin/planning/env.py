@@ -33,6 +33,7 @@ from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
 from twin.planning.energy import step_energy_j
+from twin.planning.pis import MdnTracker, resolve_estimator
 from twin.planning.world import Move, UavWorld, Users
 from twin.radio.channel import Channel
 
@@ -83,7 +84,12 @@ class CoverageCheck:
     (round(alpha N) from q_pred, the rest from U(C), all weighted by p / q: unbiased, and never
     worse than drawing the component at random); samples outside C count as 0;
     Q_u = served and P_f_hat < epsilon. q_pred here is a constant-velocity Gaussian
-    (mean u + v Delta t / 2, std r / 3): the planner's own kinematic stand-in for the LSTM-MDN.
+    (mean u + v Delta t / 2, std r / 3): the planner's own kinematic stand-in for the LSTM-MDN
+    (``engine="builtin"`` or ``"coverage"``).
+    ``engine="mdn"``: q_pred is the LSTM-MDN's predicted mixture of end positions (the user's
+    position plus the predicted displacement over Delta t, ``mixture`` in ``__call__``), through
+    ``twin.coverage.estimators.pis`` over the disc of ``twin.coverage.region.mobility_radius`` (max
+    speed over the last H samples, ``speeds``), all users of the step in one call (twin.planning.pis).
     ``mode="snapshot"``: Q_u = served with LoS at the decision instant (the baselines' check).
     """
 
@@ -97,13 +103,17 @@ class CoverageCheck:
         self.min_radius = float(coverage_cfg.min_radius_m)
 
     def __call__(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, los_now: np.ndarray,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+                 rng: np.random.Generator, mixture: Any = None,
+                 speeds: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
         """(Q_u (k,) bool, P_f_hat (k,), rays) for k *served* users at ``xy`` (k, 2) moving at
         ``vel`` (k, 2), served by UAVs at ``uav_xyz`` (k, 3), with instant LoS ``los_now`` (k,).
-        (An unserved user has Q_u = 0 and needs no rays.)"""
+        (An unserved user has Q_u = 0 and needs no rays.) ``engine="mdn"`` also takes the users'
+        predicted ``mixture`` (MixtureParams, k rows) and ``speeds`` (k, H) [m/s]."""
         k = len(xy)
         if self.mode == "snapshot" or k == 0:
             return los_now.copy(), (~los_now).astype(np.float64), 0
+        if self.engine == "mdn":
+            return self._mdn(xy, mixture, speeds, uav_xyz, rng)
         if self.engine == "coverage":
             return self._coverage_package(xy, vel, uav_xyz, rng)
         r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)  # (k,)
@@ -151,6 +161,17 @@ class CoverageCheck:
                   rng, uav_xyz, self.user_height, epsilon=self.epsilon)
         return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
 
+    def _mdn(self, xy: np.ndarray, mixture: Any, speeds: np.ndarray, uav_xyz: np.ndarray,
+             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+        """Algorithm 1 with q_pred = the LSTM-MDN's mixture, one batched ``pis`` call."""
+        from twin.coverage.estimators import pis
+        from twin.coverage.region import Discs, mobility_radius
+
+        r = mobility_radius(speeds, self.dt_s, self.min_radius)
+        est = pis(self.los, Discs(xy, r), mixture.proposal(xy), self.alpha, self.n, rng, uav_xyz,
+                  self.user_height, epsilon=self.epsilon)
+        return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
+
 
 class UavCoverageEnv(ParallelEnv):
     """The multi-UAV coverage game on a scenario (module doc for spaces and semantics).
@@ -173,8 +194,11 @@ class UavCoverageEnv(ParallelEnv):
         self.channel = Channel(scenario.config.radio)
         self.snr_max_db = self.channel.snr_max_db(self.world.h_min)
         mode = coverage or self.config.coverage
+        self.pis_estimator, predictor = resolve_estimator(scenario, self.config.pis_estimator, mode)
+        """The PIS engine that runs: mdn | builtin | coverage (none in snapshot mode)."""
         self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.dt_s,
-                                      self.world.user_height, mode, self.config.pis_estimator)
+                                      self.world.user_height, mode, self.pis_estimator)
+        self._mdn = MdnTracker(predictor, self.world.traffic, self.world.stride) if predictor is not None else None
         m = self.world.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
@@ -211,9 +235,11 @@ class UavCoverageEnv(ParallelEnv):
             streams = np.random.SeedSequence(seed).spawn(3)
             self._rng_window, self._rng_channel, self._rng_cover = (np.random.default_rng(s) for s in streams)
         self.world.reset(self._rng_window, start=(options or {}).get("start"))
+        if self._mdn is not None:
+            self._mdn.reset()
         self.agents = list(self.possible_agents)
         self._service = self._serve()
-        info = {"throughput_mbps": float(self._service.rate_bps.sum() / 1e6)}
+        info = {"throughput_mbps": float(self._service.rate_bps.sum() / 1e6), "pis_estimator": self.pis_estimator}
         return self._observations(), {a: dict(info) for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
@@ -263,6 +289,8 @@ class UavCoverageEnv(ParallelEnv):
         w = self.world
         users = w.users()
         n = len(users.index)
+        # LSTM-MDN: every URLLC user present moves on one decision step (served or not)
+        mix = self._mdn.advance(w.sample, users.index[users.urllc]) if self._mdn is not None else None
         if n == 0:
             e = np.zeros(0)
             return Service(users, e.astype(int), e, e, e.astype(bool), e.astype(bool), e.astype(bool),
@@ -281,8 +309,13 @@ class UavCoverageEnv(ParallelEnv):
         covered = los_now & (assoc.snr_db >= self.config.snr_min_db)
         ur = np.flatnonzero(users.urllc & served)
         order = ur[np.argsort(serving[ur], kind="stable")]  # group rays by UAV
+        mixture = speeds = None
+        if mix is not None and len(order):
+            sel = (np.cumsum(users.urllc) - 1)[order]  # user -> row of the URLLC mixtures
+            p, sp = mix
+            mixture, speeds = type(p)(p.weights[sel], p.means[sel], p.sigmas[sel]), sp[sel]
         q_sorted, _, rays = self.coverage(users.xyz[order, :2], users.velocity[order], w.pos[serving[order]],
-                                          los_now[order], self._rng_cover)
+                                          los_now[order], self._rng_cover, mixture, speeds)
         q_all = np.zeros(n, dtype=bool)
         q_all[order] = q_sorted
         q_u = q_all[users.urllc]
@@ -309,6 +342,7 @@ class UavCoverageEnv(ParallelEnv):
             "jain": rw.jain(svc.rate_bps),
             "blocked": int(move.blocked.sum()),
             "rays": svc.rays,
+            "pis_estimator": self.pis_estimator,
         }
         return phi, metrics
 

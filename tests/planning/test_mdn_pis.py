@@ -1,0 +1,157 @@
+"""MADDPG-PIS with the LSTM-MDN q_pred: planning.pis_estimator = mdn | auto (twin.planning.pis)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import tiny_config
+from twin.errors import TwinError
+from twin.planning import planning_config
+from twin.planning.env import UavCoverageEnv
+from twin.scenario import Scenario
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("twin.coverage.train")
+
+CFG = planning_config(episode_steps=5)
+UAVS = {"count": 3, "decision_interval_s": 2.0}
+
+
+@pytest.fixture(scope="module")
+def bare(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Scenario:
+    """A private copy of the tiny bundle without a predictor (2 s decisions)."""
+    folder = tmp_path_factory.mktemp("bare") / Path(tiny_scenario.folder).name
+    shutil.copytree(tiny_scenario.folder, folder)
+    (folder / "predictor.pt").unlink(missing_ok=True)
+    return Scenario(tiny_config(uavs=UAVS), folder)
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Scenario:
+    """A private copy of the tiny bundle with a tiny predictor (1 epoch, hidden 8) at predictor.pt."""
+    from twin.coverage.train import train_predictor
+
+    torch.set_num_threads(1)
+    folder = tmp_path_factory.mktemp("trained") / Path(tiny_scenario.folder).name
+    shutil.copytree(tiny_scenario.folder, folder)
+    scn = Scenario(tiny_config(uavs=UAVS), folder)
+    pred, _ = train_predictor(scn, epochs=1, hidden=8, max_seconds=20.0)
+    pred.save(folder / "predictor.pt")
+    return scn
+
+
+def rollout(env: UavCoverageEnv, seed: int, episodes: int = 2) -> list:
+    rng = np.random.default_rng(seed)
+    out = []
+    for e in range(episodes):
+        obs, info = env.reset(seed=seed + e)
+        out.append(np.stack(list(obs.values())))
+        while env.agents:
+            acts = {a: rng.uniform(-1, 1, 3).astype(np.float32) for a in env.agents}
+            obs, rew, _, _, infos = env.step(acts)
+            out += [np.stack(list(obs.values())), env.state(), rew["uav_0"], infos["uav_0"]["phi"],
+                    env.service.q_u.copy(), infos["uav_0"]["rays"]]
+    return out
+
+
+def test_mdn_env_runs_and_q_u_is_binary(trained: Scenario) -> None:
+    env = UavCoverageEnv(trained, planning_config(episode_steps=5, pis_estimator="mdn"), coverage="pis")
+    assert env.pis_estimator == "mdn"
+    _, info = env.reset(seed=0)
+    assert info["uav_0"]["pis_estimator"] == "mdn"
+    seen = rays = 0
+    while env.agents:
+        _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})
+        q = env.service.q_u
+        assert q.dtype == bool and set(np.unique(q.astype(int))) <= {0, 1}
+        assert infos["uav_0"]["pis_estimator"] == "mdn"
+        assert 0.0 <= infos["uav_0"]["phi"][1] <= 1.0
+        seen += len(q)
+        rays += infos["uav_0"]["rays"]
+    assert seen > 0 and rays > 0  # Algorithm 1 ran on served URLLC users
+    # one streaming state per URLLC user present, advanced to the current step
+    mdn = env._mdn
+    users = env.world.users()
+    assert set(mdn.tracked.tolist()) == set(users.index[users.urllc].tolist())
+    assert (mdn.stream.last[mdn.tracked] == env.world.sample).all()
+
+
+def test_mdn_rollouts_are_deterministic_for_a_seed(trained: Scenario) -> None:
+    cfg = planning_config(episode_steps=5, pis_estimator="mdn")
+    a = rollout(UavCoverageEnv(trained, cfg, coverage="pis"), 7)
+    b = rollout(UavCoverageEnv(trained, cfg, coverage="pis"), 7)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_auto_uses_the_checkpoint_when_there_is_one(trained: Scenario) -> None:
+    assert planning_config().pis_estimator == "auto"
+    env = UavCoverageEnv(trained, CFG, coverage="pis")
+    assert env.pis_estimator == "mdn"
+    assert UavCoverageEnv(trained, CFG, coverage="snapshot").pis_estimator == "none"
+
+
+def test_auto_falls_back_to_builtin_without_a_checkpoint(bare: Scenario) -> None:
+    env = UavCoverageEnv(bare, CFG, coverage="pis")
+    assert env.pis_estimator == "builtin" and env._mdn is None
+    _, info = env.reset(seed=0)
+    assert info["uav_0"]["pis_estimator"] == "builtin"
+    _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})
+    assert infos["uav_0"]["pis_estimator"] == "builtin"
+
+
+def test_mdn_without_a_checkpoint_says_how_to_train_one(bare: Scenario) -> None:
+    with pytest.raises(TwinError, match=r"no trained predictor for scenario tinytest; run 'twin train-predictor "
+                                         r"tinytest' first"):
+        UavCoverageEnv(bare, planning_config(episode_steps=5, pis_estimator="mdn"), coverage="pis")
+
+
+def test_auto_refuses_a_mismatched_checkpoint_quietly_but_mdn_loudly(trained: Scenario) -> None:
+    other = Scenario(tiny_config(uavs={"count": 3, "decision_interval_s": 4.0}), trained.folder)
+    assert UavCoverageEnv(other, CFG, coverage="pis").pis_estimator == "builtin"
+    with pytest.raises(TwinError, match="decision_interval_s"):
+        UavCoverageEnv(other, planning_config(episode_steps=5, pis_estimator="mdn"), coverage="pis")
+
+
+def test_streaming_tracker_equals_a_full_replay(trained: Scenario, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Advancing once per decision step (users entering and leaving) gives the mixtures a fresh
+    StreamingPredictor.warm replay gives at every step (with the replay uncapped)."""
+    from twin.coverage.predictor import StreamingPredictor, load_predictor
+    from twin.planning import pis
+
+    monkeypatch.setattr(pis, "WARM_STEPS", None)
+    pred = load_predictor(Path(trained.folder) / "predictor.pt", scenario=trained)
+    env = UavCoverageEnv(trained, CFG, coverage="pis")
+    tr, s = trained.traffic, env.world.stride
+    tracker = pis.MdnTracker(pred, tr, s)
+    start = env.world.window_lo + 3 * s
+    changed = 0
+    prev: set = set()
+    for k in range(6):
+        step = start + k * s
+        users = env.world.users(step)
+        cols = users.index[users.urllc]
+        changed += len(prev ^ set(cols.tolist()))
+        prev = set(cols.tolist())
+        got, speeds = tracker.advance(step, cols)
+        want, _ = StreamingPredictor(pred, tr.n_users, s).warm(tr, step, cols)
+        np.testing.assert_allclose(got.means, want.means, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got.sigmas, want.sigmas, rtol=1e-5, atol=1e-5)
+        hist, _ = tr.velocity_history(cols, step, pred.history)
+        np.testing.assert_allclose(speeds.max(1), np.linalg.norm(hist, axis=-1).max(1), rtol=1e-5, atol=1e-6)
+    assert changed > 0  # users entered or left along the way
+
+
+def test_tracker_with_no_urllc_user_present(trained: Scenario) -> None:
+    from twin.coverage.predictor import load_predictor
+    from twin.planning import pis
+
+    pred = load_predictor(Path(trained.folder) / "predictor.pt", scenario=trained)
+    tracker = pis.MdnTracker(pred, trained.traffic, 2)
+    params, speeds = tracker.advance(10, np.zeros(0, np.int64))
+    assert params.means.shape == (0, pred.components, 2) and speeds.shape == (0, pred.history)
