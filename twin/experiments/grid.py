@@ -37,9 +37,9 @@ BUDGETS = {
                     planning={"episode_steps": 2, "warmup_steps": 4, "batch_size": 8, "bo_trials": 2,
                               "bo_episodes": 1, "checkpoint_every": 1}),
     # small: the whole grid in <= 30 min on a 2-core machine (measured in docs/EXPERIMENTS.md)
-    "small": Budget("small", episodes=100, eval_episodes=5,
-                    planning={"warmup_steps": 250, "noise_decay_episodes": 70, "bo_trials": 3, "bo_episodes": 12,
-                              "checkpoint_every": 25}),
+    "small": Budget("small", episodes=250, eval_episodes=5,
+                    planning={"warmup_steps": 500, "noise_decay_episodes": 175, "bo_trials": 3, "bo_episodes": 25,
+                              "checkpoint_every": 50}),
     # full: the paper's 2000 episodes
     "full": Budget("full", episodes=2000, eval_episodes=20, planning={"checkpoint_every": 100}),
 }
