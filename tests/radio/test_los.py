@@ -252,3 +252,63 @@ def test_bench_smoke():
         assert key in res
     assert res["rays"] >= 40_000 and res["agreement"] >= 0.999 and res["agreement_raw"] == 1.0
     assert "Mrays/s" in res["report"]
+
+
+def _random_segments(rng, n, size, zmax=150.0):
+    pts = np.c_[rng.uniform(0, size, (n, 2)), rng.choice([0.0, 1.5, 1.5, 10.0, 45.0], n)]
+    uavs = np.c_[np.clip(pts[:, :2] + rng.uniform(-300, 300, (n, 2)), 0, size), rng.uniform(0.0, zmax, n)]
+    return pts, uavs
+
+
+@pytest.mark.parametrize("city_name", ["grid_city", "small"])
+def test_culled_and_unculled_answers_are_identical(city_name, request):
+    """The samples that prove a segment blocked before tracing never change an answer: on a built
+    city, tracing with and without culling gives the same flags for every segment (points inside
+    buildings, on roofs, UAVs inside buildings and below roofs included)."""
+    city = request.getfixturevalue(city_name)
+    size = city.bounds[2]
+    eng = EmbreeLos(city.mesh, threads=1)
+    assert eng._grid is not None  # closed prisms: culling is on
+    rng = np.random.default_rng(13)
+    pts, uavs = _random_segments(rng, 60_000, size)
+    # points and UAVs inside buildings, and segments along the roofs and walls
+    inside = np.c_[rng.uniform(0, size, (5000, 2)), rng.uniform(0, 80, 5000)]
+    pts = np.r_[pts, inside, inside[::-1]]
+    uavs = np.r_[uavs, uavs[:5000], inside]
+    culled, plain = np.empty(len(pts), bool), np.empty(len(pts), bool)
+    eng._tracer.trace(pts, uavs, culled)
+    eng._tracer.trace(pts, uavs, plain, cull=False)
+    # the raw traces differ only where the UAV is inside a building (which then sees nothing)
+    differ = np.flatnonzero(culled != plain)
+    assert all(eng.uav_inside(uavs[i]) for i in differ)
+    # the public answers are identical
+    unculled = EmbreeLos(city.mesh, threads=1)
+    unculled._tracer.grid = None
+    assert np.array_equal(eng.visible_segments(pts, uavs), unculled.visible_segments(pts, uavs))
+    assert np.array_equal(eng.visible_pairs(pts[:3000], uavs[:7]), unculled.visible_pairs(pts[:3000], uavs[:7]))
+    proven = 0
+    for a in range(0, len(pts), 8192):
+        k = eng._tracer.prepare(pts[a:a + 8192], uavs[a:a + 8192])
+        proven += int(eng._tracer.proven_blocked(k).sum())
+    assert proven > 0.05 * len(pts)  # the test exercises the culling
+    outside = ~np.array([eng.uav_inside(u) for u in uavs])
+    o, d, t = eng.prepare_rays(pts, uavs)
+    assert np.array_equal(culled[outside], ~eng.occluded_raw(o, d, t)[outside])
+
+
+def test_courtyard_is_not_solid(small):
+    eng = EmbreeLos(small.mesh, threads=1)
+    g = eng._grid
+    for x, y, solid in [(50.0, 150.0, False), (30.0, 130.0, True), (50.0, 50.0, True), (10.0, 10.0, False),
+                        (150.0, 55.0, False)]:
+        xs, ys = (x - eng.origin[0] - g.x0) * g.ig, (y - eng.origin[1] - g.y0) * g.ig
+        assert np.isfinite(g.top[int(xs) * g.ny + int(ys)]) == solid, (x, y)
+
+
+def test_open_mesh_is_not_culled(small):
+    mesh = small.mesh.copy()
+    mesh.update_faces(np.arange(1, len(mesh.faces)))  # one triangle missing: not watertight
+    eng = EmbreeLos(mesh, threads=1)
+    assert eng._grid is None
+    pts = np.array([[50.0, 90.0, 1.5], [10.0, 10.0, 1.5]])
+    assert eng.visible(pts, np.array([50.0, 10.0, 20.0])).tolist() == [False, True]

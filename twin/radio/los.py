@@ -26,6 +26,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 import weakref
 from collections import OrderedDict
 from multiprocessing import shared_memory
@@ -42,6 +43,13 @@ EPS_M = 1e-3
 
 SPLIT_MIN_RAYS = 32768
 """Batches at least this large are split over the engine's parallel lanes (processes)."""
+
+CULL_SAMPLES = (0.2, 0.4)
+"""Where along each segment (fraction of its length, from the point) a sample inside a building
+proves the segment blocked before it is traced (see ``_SolidGrid``)."""
+
+CULL_CELLS = 160_000
+"""About how many cells the culling grid has (a 1.5 km city: 3.75 m cells, 0.6 MB)."""
 
 
 class LosEngine(Protocol):
@@ -145,6 +153,8 @@ class EmbreeLos:
 
             self._scene = rtcore_scene.EmbreeScene()
             TriangleMesh(scene=self._scene, vertices=self._vertices32, indices=self._faces32)
+        self._grid = _SolidGrid.build(self._scene, self._vertices32, self._faces32) if self._scene else None
+        self._tracer = _Tracer(self._scene, self.origin, self.eps_m, self._grid)
         self._lanes: _Lanes | None = None
         self._poses: OrderedDict[bytes, _Pose] = OrderedDict()
 
@@ -250,11 +260,11 @@ class EmbreeLos:
         q = np.broadcast_to(np.asarray(uavs, dtype=np.float64), p.shape)
         n = len(p)
         o, d, t = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.float32)
-        buf = _RayBuffers(_CHUNK, self.origin)
+        tr = self._tracer
         for a in range(0, n, _CHUNK):
             b = min(a + _CHUNK, n)
-            k = _prepare_into(buf, self.eps_m, p[a:b], q[a:b])
-            o[a:b], d[a:b], t[a:b] = buf.o[:k], buf.d[:k], buf.t[:k]
+            k = tr.prepare(p[a:b], q[a:b])
+            o[a:b], d[a:b], t[a:b] = tr.oc[:, :k].T, tr.dc[:, :k].T, tr.t[:k]
         return o, d, t
 
     def close(self) -> None:
@@ -278,75 +288,240 @@ class EmbreeLos:
         if self.threads > 1 and n >= SPLIT_MIN_RAYS:
             try:
                 if self._lanes is None:
-                    self._lanes = _Lanes(self._vertices32, self._faces32, self.origin, self.eps_m,
+                    self._lanes = _Lanes(self._vertices32, self._faces32, self._grid, self.origin, self.eps_m,
                                          self.threads - 1)
-                self._lanes.run(self._scene, points, targets, out)
+                self._lanes.run(self._tracer, points, targets, out)
                 return out
             except (OSError, EOFError, BrokenPipeError, RuntimeError) as exc:
                 log.warning("LoS worker processes failed (%s); tracing on one core", exc)
                 self.close()
                 self.threads = 1
-        _trace_into(self._scene, self.origin, self.eps_m, points, targets, out)
+        self._tracer.trace(points, targets, out)
         return out
-
-
-class _RayBuffers:
-    """Reused per-chunk work arrays for :func:`_prepare_into` (k rows)."""
-
-    def __init__(self, k: int, origin: np.ndarray) -> None:
-        self.origin_rows = np.tile(np.asarray(origin, dtype=np.float64), (k, 1))  # (k, 3)
-        self.d64 = np.empty((k, 3))
-        self.o64 = np.empty((k, 3))
-        self.sq = np.empty((k, 3))
-        self.o = np.empty((k, 3), dtype=np.float32)
-        self.d = np.empty((k, 3), dtype=np.float32)
-        self.t = np.empty(k, dtype=np.float32)
-        self.ones = np.ones(3)
-
-
-def _prepare_into(buf: _RayBuffers, eps: float, points: np.ndarray, uavs: np.ndarray) -> int:
-    """Fill ``buf``'s first k float32 rays (origins o, directions d (k, 3), tfar t (k,)) for
-    segments ``points`` (k, 3) -> ``uavs`` (k, 3) [m]: from the UAV (scene frame) along
-    point - UAV, stopping ``eps`` short of the point; segments shorter than ``eps`` get tfar = 0.
-
-    Only same-shape elementwise numpy operations: broadcasting a (3,) row or einsum over
-    3-wide rows is ~8x slower at these sizes.
-    """
-    k = len(points)
-    d64, o64, sq = buf.d64[:k], buf.o64[:k], buf.sq[:k]
-    o, d, t = buf.o[:k], buf.d[:k], buf.t[:k]
-    np.subtract(points, uavs, out=d64)
-    np.subtract(uavs, buf.origin_rows[:k], out=o64)
-    o[...] = o64
-    d[...] = d64
-    np.multiply(d64, d64, out=sq)
-    length = np.sqrt(sq @ buf.ones)
-    short = length <= eps
-    if short.any():
-        d[short] = (0.0, 0.0, 1.0)
-        length[short] = np.inf  # tfar = 1 - eps/inf = 1 ... replaced by 0 below
-        t[...] = 1.0 - eps / length
-        t[short] = 0.0
-    else:
-        t[...] = 1.0 - eps / length
-    return k
 
 
 _CHUNK = 8192
 
 
-def _trace_into(scene: Any, origin: np.ndarray, eps: float, points: np.ndarray, uavs: np.ndarray,
-                out: np.ndarray, buf: _RayBuffers | None = None) -> None:
-    """Write clear flags of segments ``points`` (n, 3) -> ``uavs`` (n, 3) [m] into ``out`` (n,).
+class _SolidGrid:
+    """Cells of a 2D grid (scene frame) whose columns are provably inside a building, for culling.
 
-    Rays are prepared chunk by chunk in reused cache-sized buffers (several times faster than
-    whole-array numpy on 1e6 rays), then traced by one embreex call per chunk.
+    ``top`` (nx * ny,) float32: for a solid cell, the z [m, scene frame] below which (down to
+    ``zlo``) every point of the cell's column lies at least ``delta`` inside the closed mesh; -inf
+    elsewhere. A ray sample that falls below ``top`` and above ``zlo`` is inside a building, so
+    the segment through it is blocked: Embree must cross the surface before reaching it (the
+    UAV, where it starts, is outside, or the UAV is inside and nothing is visible anyway).
+
+    Built only for a watertight, consistently wound mesh. A cell is solid when no non-horizontal
+    triangle's 2D bounding box comes within ``delta`` of it (so only horizontal faces, spanning
+    the whole cell, cross its column) and, at its centre, the first face from above faces up,
+    the first face from below faces down, and nothing lies between them. The outer ring of cells
+    is never solid (samples outside the grid are clipped onto it).
     """
-    buf = buf if buf is not None else _RayBuffers(_CHUNK, origin)
-    for a in range(0, len(points), _CHUNK):
-        b = min(a + _CHUNK, len(points))
-        k = _prepare_into(buf, eps, points[a:b], uavs[a:b])
-        out[a:b] = scene.run(buf.o[:k], buf.d[:k], dists=buf.t[:k], query="OCCLUDED") != 0
+
+    __slots__ = ("x0", "y0", "ig", "nx", "ny", "zlo", "top")
+
+    def __init__(self, x0: float, y0: float, ig: float, nx: int, ny: int, zlo: float, top: np.ndarray) -> None:
+        self.x0, self.y0, self.ig, self.nx, self.ny, self.zlo = x0, y0, ig, nx, ny, zlo
+        self.top = top
+
+    def params(self) -> str:
+        return " ".join(repr(float(v)) for v in (self.x0, self.y0, self.ig, self.nx, self.ny, self.zlo))
+
+    @classmethod
+    def from_params(cls, text: str, top: np.ndarray) -> _SolidGrid:
+        x0, y0, ig, nx, ny, zlo = (float(v) for v in text.split())
+        return cls(x0, y0, ig, int(nx), int(ny), zlo, top)
+
+    @classmethod
+    def build(cls, scene: Any, vertices: np.ndarray, faces: np.ndarray, cells: int = CULL_CELLS) -> _SolidGrid | None:
+        """From the scene-frame float32 ``vertices`` (v, 3) and ``faces`` (f, 3); None when the mesh
+        is not watertight or nothing is solid."""
+        if len(faces) == 0 or not _watertight(vertices, faces):
+            return None
+        v = vertices.astype(np.float64)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        extent = float(max(hi[0] - lo[0], hi[1] - lo[1], 1.0))
+        delta = 0.01 + 1e-5 * extent  # >> float32 rounding of scene coordinates (<= ~1e-4 m)
+        g = max(0.25, math.sqrt(max(hi[0] - lo[0], 1.0) * max(hi[1] - lo[1], 1.0) / cells))
+        x0, y0 = lo[0] - 2 * g, lo[1] - 2 * g
+        nx = int((hi[0] - x0) / g) + 3
+        ny = int((hi[1] - y0) / g) + 3
+        # cells near a non-horizontal triangle (2D bounding box grown by delta): a difference array
+        tri = v[faces]  # (f, 3, 3)
+        wall = tri[:, :, 2].max(axis=1) > tri[:, :, 2].min(axis=1)
+        t = tri[wall]
+        i0 = np.clip(np.floor((t[:, :, 0].min(axis=1) - delta - x0) / g).astype(np.int64), 0, nx - 1)
+        i1 = np.clip(np.floor((t[:, :, 0].max(axis=1) + delta - x0) / g).astype(np.int64), 0, nx - 1)
+        j0 = np.clip(np.floor((t[:, :, 1].min(axis=1) - delta - y0) / g).astype(np.int64), 0, ny - 1)
+        j1 = np.clip(np.floor((t[:, :, 1].max(axis=1) + delta - y0) / g).astype(np.int64), 0, ny - 1)
+        diff = np.zeros((nx + 1, ny + 1), np.int64)
+        np.add.at(diff, (i0, j0), 1)
+        np.add.at(diff, (i1 + 1, j0), -1)
+        np.add.at(diff, (i0, j1 + 1), -1)
+        np.add.at(diff, (i1 + 1, j1 + 1), 1)
+        free = np.cumsum(np.cumsum(diff, axis=0), axis=1)[:nx, :ny] == 0
+        free[[0, -1], :] = False
+        free[:, [0, -1]] = False
+        ci, cj = np.nonzero(free)
+        top = np.full(nx * ny, -np.inf, np.float32)
+        if len(ci) == 0:
+            return None
+        # column structure at each free cell's centre (a hair off-centre, off any grid-aligned edge)
+        cx = x0 + (ci + 0.5 + 1e-4) * g
+        cy = y0 + (cj + 0.5 + 2e-4) * g
+        ztop, zbot = hi[2] + 1.0, lo[2] - 1.0
+        m = len(ci)
+
+        def cast(z: np.ndarray, up: bool, query: str, tfar: np.ndarray | None = None) -> Any:
+            o = np.c_[cx, cy, z].astype(np.float32)
+            d = np.tile(np.array([0.0, 0.0, 1.0 if up else -1.0], np.float32), (len(o), 1))
+            if query == "OCCLUDED":
+                return scene.run(o, d, dists=tfar.astype(np.float32), query="OCCLUDED") == 0
+            return scene.run(o, d, query="INTERSECT", output=1)
+
+        a = cast(np.full(m, ztop), False, "INTERSECT")
+        b = cast(np.full(m, zbot), True, "INTERSECT")
+        za = ztop - a["tfar"].astype(np.float64)
+        zb = zbot + b["tfar"].astype(np.float64)
+        ok = (a["primID"] >= 0) & (a["Ng"][:, 2] > 0) & (b["primID"] >= 0) & (b["Ng"][:, 2] < 0) & (za - zb > 4 * delta)
+        # nothing strictly between the two faces: (zb + delta, za - delta) clear, and the first
+        # face up from za - delta / down from zb + delta is the top / bottom face itself
+        ok &= ~cast(zb + delta, True, "OCCLUDED", tfar=za - zb - 2 * delta)
+        up = cast(za - delta, True, "INTERSECT")
+        dn = cast(zb + delta, False, "INTERSECT")
+        ok &= (up["primID"] >= 0) & (za - delta + up["tfar"] >= za - 0.1 * delta)
+        ok &= (dn["primID"] >= 0) & (zb + delta - dn["tfar"] <= zb + 0.1 * delta)
+        if not ok.any():
+            return None
+        # one floor for all solid cells: those standing within delta / 2 of the lowest bottom
+        zfloor = float(zb[ok].min())
+        ok &= zb <= zfloor + 0.5 * delta
+        top[ci[ok] * ny + cj[ok]] = (za[ok] - delta).astype(np.float32)
+        return cls(x0, y0, 1.0 / g, nx, ny, zfloor + delta, top)
+
+
+def _watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether the mesh (vertices merged by position) is closed and consistently wound: every
+    directed edge appears exactly once and so does its reverse."""
+    _, inv = np.unique(vertices, axis=0, return_inverse=True)
+    f = inv.reshape(-1)[faces]
+    if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])):
+        return False
+    n = int(f.max()) + 1
+    a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
+    fwd = np.sort(a * n + b)
+    if np.any(fwd[1:] == fwd[:-1]):
+        return False
+    return bool(np.array_equal(fwd, np.sort(b * n + a)))
+
+
+class _Tracer:
+    """Prepares and traces rays chunk by chunk in reused cache-sized buffers (structure of
+    arrays: contiguous columns; embreex takes the transposed views as they are), and skips the
+    rays that a sample proves blocked (see :class:`_SolidGrid`)."""
+
+    def __init__(self, scene: Any, origin: np.ndarray, eps: float, grid: _SolidGrid | None,
+                 k: int = _CHUNK) -> None:
+        self.scene, self.eps, self.grid = scene, float(eps), grid
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.d64 = np.empty((3, k))
+        self.len64 = np.empty(k)
+        self.oc = np.empty((3, k), np.float32)
+        self.dc = np.empty((3, k), np.float32)
+        self.t = np.empty(k, np.float32)
+        self.f = [np.empty(k, np.float32) for _ in range(6)]
+        self.idx = [np.empty(k, np.intp) for _ in range(2)]
+        self.b = [np.empty(k, np.bool_) for _ in range(3)]
+        self.res = np.empty(k, np.bool_)
+        self.s = [np.float32(1.0 - u) for u in CULL_SAMPLES]  # ray parameters of the samples
+        self.s_max = max(self.s)
+
+    def prepare(self, points: np.ndarray, uavs: np.ndarray) -> int:
+        """Fill the first k rays (columns ``oc``, ``dc`` (3, k), ``t`` (k,)) for segments
+        ``points`` (k, 3) -> ``uavs`` (k, 3) [m]: from the UAV (scene frame) along point - UAV,
+        stopping ``eps`` short of the point; segments shorter than ``eps`` get tfar = 0."""
+        k = len(points)
+        d64, ln, o, d, t = self.d64[:, :k], self.len64[:k], self.oc[:, :k], self.dc[:, :k], self.t[:k]
+        for i in range(3):
+            np.subtract(points[:, i], uavs[:, i], out=d64[i])
+            np.subtract(uavs[:, i], self.origin[i], out=o[i])
+        d[...] = d64
+        np.multiply(d64[0], d64[0], out=ln)
+        for i in (1, 2):
+            ln += d64[i] * d64[i]
+        np.sqrt(ln, out=ln)
+        short = ln <= self.eps
+        if short.any():
+            d[0, short], d[1, short], d[2, short] = 0.0, 0.0, 1.0
+            ln[short] = np.inf
+            np.divide(self.eps, ln, out=ln)
+            np.subtract(1.0, ln, out=t)
+            t[short] = 0.0
+        else:
+            np.divide(self.eps, ln, out=ln)
+            np.subtract(1.0, ln, out=t)
+        return k
+
+    def proven_blocked(self, k: int) -> np.ndarray | None:
+        """(k,) bool: rays with a sample (at the fractions CULL_SAMPLES of the segment from its
+        point) inside a building, i.e. blocked for certain; None without a grid."""
+        g = self.grid
+        if g is None:
+            return None
+        o, d, t = self.oc[:, :k], self.dc[:, :k], self.t[:k]
+        X, Y, DX, DY, x, y = (a[:k] for a in self.f)
+        ix, iy = (a[:k] for a in self.idx)
+        hit, tmp, below = (a[:k] for a in self.b)
+        # cell coordinates of origin and direction
+        np.subtract(o[0], g.x0, out=X)
+        X *= g.ig
+        np.subtract(o[1], g.y0, out=Y)
+        Y *= g.ig
+        np.multiply(d[0], g.ig, out=DX)
+        np.multiply(d[1], g.ig, out=DY)
+        hit[...] = False
+        for s in self.s:
+            np.multiply(DX, s, out=x)
+            x += X
+            np.clip(x, 0.0, g.nx - 1, out=x)
+            np.multiply(DY, s, out=y)
+            y += Y
+            np.clip(y, 0.0, g.ny - 1, out=y)
+            np.copyto(ix, x, casting="unsafe")
+            np.copyto(iy, y, casting="unsafe")
+            ix *= g.ny
+            ix += iy
+            np.take(g.top, ix, out=x)  # x: the cell's solid top
+            np.multiply(d[2], s, out=y)
+            y += o[2]  # y: the sample's z
+            np.less(y, x, out=below)
+            np.greater(y, g.zlo, out=tmp)
+            below &= tmp
+            hit |= below
+        # the samples lie on the traced ray (s <= tfar) except on segments shorter than eps / u
+        np.greater_equal(t, self.s_max, out=tmp)
+        hit &= tmp
+        return hit
+
+    def trace(self, points: np.ndarray, uavs: np.ndarray, out: np.ndarray, cull: bool = True) -> None:
+        """Write clear flags of segments ``points`` (n, 3) -> ``uavs`` (n, 3) [m] into ``out`` (n,)."""
+        run = self.scene.run
+        for a in range(0, len(points), _CHUNK):
+            b = min(a + _CHUNK, len(points))
+            k = self.prepare(points[a:b], uavs[a:b])
+            o, d, t = self.oc[:, :k].T, self.dc[:, :k].T, self.t[:k]
+            hit = self.proven_blocked(k) if cull else None
+            if hit is None:
+                out[a:b] = run(o, d, dists=t, query="OCCLUDED") != 0
+                continue
+            keep = np.flatnonzero(~hit)
+            res = out[a:b]
+            res[...] = False
+            if len(keep):
+                # gather along the contiguous columns (5x faster than rows of the transposed views)
+                res[keep] = run(np.take(self.oc[:, :k], keep, axis=1).T, np.take(self.dc[:, :k], keep, axis=1).T,
+                                dists=np.take(t, keep), query="OCCLUDED") != 0
 
 
 class _Lanes:
@@ -354,20 +529,25 @@ class _Lanes:
 
     embreex re-takes the GIL for every ray, so threads do not trace in parallel (measured: two
     threads are no faster than one); processes do. The workers are plain ``python -c``
-    subprocesses (multiprocessing's spawn would re-import the caller's ``__main__``). The scene
-    and each batch travel through shared memory; a line on stdin / stdout starts / ends a slice.
+    subprocesses (multiprocessing's spawn would re-import the caller's ``__main__``). The scene,
+    the culling grid and each batch travel through shared memory; a line on stdin / stdout starts
+    / ends a slice (the reply carries the worker's tracing time). The split follows the measured
+    speed of each lane: this process's share also pays for copying the workers' inputs.
     Batch buffer layout for capacity C: points (C, 3) f64, uavs (C, 3) f64, flags (C,) bool.
     """
 
-    def __init__(self, vertices32: np.ndarray, faces32: np.ndarray, origin: np.ndarray, eps: float,
-                 count: int) -> None:
-        self._origin, self._eps = origin, eps
+    def __init__(self, vertices32: np.ndarray, faces32: np.ndarray, grid: _SolidGrid | None,
+                 origin: np.ndarray, eps: float, count: int) -> None:
         nv, nf = len(vertices32), len(faces32)
-        self._mesh = shared_memory.SharedMemory(create=True, size=max(12 * nv + 12 * nf, 1))
+        ng = len(grid.top) if grid is not None else 0
+        self._mesh = shared_memory.SharedMemory(create=True, size=max(12 * nv + 12 * nf + 4 * ng, 1))
         np.ndarray((nv, 3), np.float32, self._mesh.buf, 0)[:] = vertices32
         np.ndarray((nf, 3), np.int32, self._mesh.buf, 12 * nv)[:] = faces32
+        if grid is not None:
+            np.ndarray((ng,), np.float32, self._mesh.buf, 12 * nv + 12 * nf)[:] = grid.top
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
         init = f"{self._mesh.name} {nv} {nf} " + " ".join(repr(float(v)) for v in (*origin, eps))
+        init += f" {ng} " + (grid.params() if grid is not None else "")
         self._procs = [
             subprocess.Popen([sys.executable, "-c", "from twin.radio.los import _lane_main; _lane_main()", init],
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
@@ -375,6 +555,7 @@ class _Lanes:
         ]
         self._shm: list[shared_memory.SharedMemory | None] = [None]
         self._cap = 0
+        self._share = 0.92 / (count + 1)  # this lane's fraction of a batch, then as measured
         self._finalizer = weakref.finalize(self, _Lanes._shutdown, self._procs, self._shm, self._mesh)
 
     def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -388,24 +569,36 @@ class _Lanes:
         return (np.ndarray((c, 3), np.float64, buf, 0), np.ndarray((c, 3), np.float64, buf, 24 * c),
                 np.ndarray((c,), np.bool_, buf, 48 * c))
 
-    def run(self, scene: Any, points: np.ndarray, uavs: np.ndarray, out: np.ndarray) -> None:
+    def run(self, tracer: _Tracer, points: np.ndarray, uavs: np.ndarray, out: np.ndarray) -> None:
         n = len(points)
-        lanes = len(self._procs) + 1
-        mine = int(n / lanes * 0.92)  # this lane also copies the workers' inputs: a little less
+        workers = len(self._procs)
+        mine = min(max(int(n * self._share), 0), n - workers)
         rest = n - mine
+        t0 = time.perf_counter()
         P, Q, F = self._buffers(rest)
         P[:rest] = points[mine:]
         Q[:rest] = uavs[mine:]
-        cuts = np.linspace(0, rest, len(self._procs) + 1).astype(int)
+        cuts = np.linspace(0, rest, workers + 1).astype(int)
         for proc, a, b in zip(self._procs, cuts[:-1], cuts[1:]):
             proc.stdin.write(f"{self._shm[0].name} {self._cap} {a} {b}\n")
-        _trace_into(scene, self._origin, self._eps, points[:mine], uavs[:mine], out[:mine])
+        t1 = time.perf_counter()
+        tracer.trace(points[:mine], uavs[:mine], out[:mine])
+        t2 = time.perf_counter()
+        worker_s = []
         for proc in self._procs:
-            reply = proc.stdout.readline().strip()
-            if reply != "ok":
-                raise RuntimeError(f"LoS worker: {reply or 'exited'}")
+            reply = proc.stdout.readline().split()
+            if not reply or reply[0] != "ok":
+                raise RuntimeError(f"LoS worker: {' '.join(reply) or 'exited'}")
+            worker_s.append(float(reply[1]))
         out[mine:] = F[:rest]
         del P, Q, F
+        # next split: this lane's time per ray (tracing) and per copied ray against the workers'
+        if mine > 0 and rest > 0 and min(worker_s) > 0:
+            mine_s, copy_s = (t2 - t1) / mine, (t1 - t0) / rest
+            lane_s = max(worker_s) / max(np.diff(cuts).max(), 1)  # the slowest worker per ray
+            a = max(lane_s / workers - copy_s, 1e-12)  # seconds per ray taken off this lane
+            share = a / (mine_s + a)
+            self._share = min(max(0.5 * self._share + 0.5 * share, 0.05), 0.95)
 
     def close(self) -> None:
         self._finalizer()
@@ -440,14 +633,18 @@ def _lane_main() -> None:
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
-    mesh_name, nv, nf, ox, oy, oz, eps = sys.argv[1].split()
-    nv, nf = int(nv), int(nf)
+    args = sys.argv[1].split()
+    mesh_name, nv, nf, ng = args[0], int(args[1]), int(args[2]), int(args[7])
     mesh = _attach(mesh_name)
     scene = rtcore_scene.EmbreeScene()
     TriangleMesh(scene=scene, vertices=np.ndarray((nv, 3), np.float32, mesh.buf, 0).copy(),
                  indices=np.ndarray((nf, 3), np.int32, mesh.buf, 12 * nv).copy())
-    origin, eps_m = np.array([float(ox), float(oy), float(oz)]), float(eps)
-    buf = _RayBuffers(_CHUNK, origin)
+    grid = None
+    if ng:
+        top = np.ndarray((ng,), np.float32, mesh.buf, 12 * nv + 12 * nf).copy()
+        grid = _SolidGrid.from_params(" ".join(args[8:]), top)
+    origin, eps_m = np.array([float(v) for v in args[3:6]]), float(args[6])
+    tracer = _Tracer(scene, origin, eps_m, grid)
     shm, name = None, None
     for line in sys.stdin:
         try:
@@ -457,12 +654,13 @@ def _lane_main() -> None:
                 if shm is not None:
                     shm.close()
                 shm, name = _attach(new_name), new_name
+            t0 = time.perf_counter()
             P = np.ndarray((cap, 3), np.float64, shm.buf, 0)
             Q = np.ndarray((cap, 3), np.float64, shm.buf, 24 * cap)
             F = np.ndarray((cap,), np.bool_, shm.buf, 48 * cap)
-            _trace_into(scene, origin, eps_m, P[a:b], Q[a:b], F[a:b], buf)
+            tracer.trace(P[a:b], Q[a:b], F[a:b])
             del P, Q, F
-            sys.stdout.write("ok\n")
+            sys.stdout.write(f"ok {time.perf_counter() - t0!r}\n")
         except Exception as exc:  # noqa: BLE001 - reported to the parent, which falls back to one core
             sys.stdout.write(f"{type(exc).__name__}: {exc}\n")
         sys.stdout.flush()
