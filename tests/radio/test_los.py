@@ -312,3 +312,18 @@ def test_open_mesh_is_not_culled(small):
     assert eng._grid is None
     pts = np.array([[50.0, 90.0, 1.5], [10.0, 10.0, 1.5]])
     assert eng.visible(pts, np.array([50.0, 10.0, 20.0])).tolist() == [False, True]
+
+
+def test_two_sided_sheets_are_not_solid():
+    # two horizontal two-sided squares (closed as a surface, but enclosing nothing): no culling,
+    # and a segment between them is clear
+    sq = np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0]], float)
+    verts = np.r_[sq, sq + [0, 0, 10]]
+    faces = []
+    for o in (0, 4):
+        for tri in ([0, 1, 2], [0, 2, 3]):
+            faces += [[o + i for i in tri], [o + i for i in tri[::-1]]]
+    mesh = trimesh.Trimesh(verts, np.array(faces), process=False)
+    eng = EmbreeLos(mesh, threads=1)
+    assert eng._grid is None
+    assert eng.visible(np.array([[5.0, 5.0, 4.0]]), np.array([-20.0, 5.0, 6.0])).tolist() == [True]

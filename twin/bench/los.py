@@ -9,6 +9,7 @@ OCCLUDED call (the floor), trimesh's ``intersects_any`` (whole rays, on a subsam
 
 from __future__ import annotations
 
+import os
 import time
 from types import SimpleNamespace
 from typing import Any
@@ -67,6 +68,18 @@ def make_segments(scenario: Any, rays: int, seed: int = 0) -> tuple[np.ndarray, 
     return np.concatenate(pts), np.concatenate(uvs), poses
 
 
+def _culled_share(engine: Any, points: np.ndarray, uavs: np.ndarray) -> float | None:
+    """The fraction of segments that the engine proves blocked without tracing them."""
+    tracer = getattr(engine, "_tracer", None)
+    if tracer is None or tracer.grid is None:
+        return None if tracer is None else 0.0
+    proven = 0
+    for a in range(0, len(points), 8192):
+        k = tracer.prepare(points[a:a + 8192], uavs[a:a + 8192])
+        proven += int(tracer.proven_blocked(k).sum())
+    return proven / max(len(points), 1)
+
+
 def _rate(fn: Any, n: int, repeat: int = 3) -> tuple[float, Any]:
     """(best Mrays/s over ``repeat`` runs, the last result)."""
     best, out = np.inf, None
@@ -94,11 +107,18 @@ def run(scenario: Any, json: bool = True, *, quick: bool = False, seed: int = 0,
     res: dict[str, Any] = {"rays": int(n), "threads": engine.threads, "poses": len(poses)}
 
     engine.visible_segments(points[:1000], uavs[:1000])  # warm up the pool
+    res["loadavg_1m"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     res["engine_mrays_s"], vis = _rate(lambda: engine.visible_segments(points, uavs), n)
     o, d, t = engine.prepare_rays(points, uavs)
     res["embree_raw_mrays_s"], raw_blocked = _rate(lambda: engine.occluded_raw(o, d, t), n)
     res["ratio_vs_raw"] = res["engine_mrays_s"] / res["embree_raw_mrays_s"]
     res["agreement_raw"] = float(np.mean(vis == ~raw_blocked))
+    # where the engine's time goes: one lane, and the share of rays culled before tracing
+    one = EmbreeLos(city.mesh, threads=1)
+    res["engine_1lane_mrays_s"], _ = _rate(lambda: one.visible_segments(points, uavs), n)
+    res["culled_share"] = _culled_share(one, points, uavs)
+    lanes = getattr(engine, "_lanes", None)
+    res["lane_share"] = getattr(lanes, "_share", None)  # this process's fraction of a split batch
 
     # one user's 100 samples in a 15 m disc around a user, to its UAV
     rng = np.random.default_rng(seed + 1)
@@ -165,6 +185,7 @@ def run(scenario: Any, json: bool = True, *, quick: bool = False, seed: int = 0,
     res["nlos_fraction_disc15_us"] = float(np.median(fractions) * 1e6)
     res["agreement"] = agree / max(ex_rows, 1)
     res["visible_share"] = float(np.mean(vis))
+    res["loadavg_1m_end"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     engine.close()
     if not json:
         res["report"] = format_report(res)
@@ -181,6 +202,8 @@ def format_report(res: dict) -> str:
         f"rays {res['rays']:,} from {res['poses']} UAV poses; {f('visible_share', '{:.1%}')} clear",
         f"embree engine   {f('engine_mrays_s')} Mrays/s on {res['threads']} threads "
         f"({f('ratio_vs_raw')}x raw single-thread embreex {f('embree_raw_mrays_s')} Mrays/s)",
+        f"                one lane {f('engine_1lane_mrays_s')} Mrays/s; {f('culled_share', '{:.1%}')} of rays proven "
+        f"blocked before tracing; load average {f('loadavg_1m')} -> {f('loadavg_1m_end')}",
         f"100-ray batch   {f('batch100_us', '{:.1f}')} us (median)",
         f"intersects_any  {f('trimesh_intersects_any_mrays_s')} Mrays/s, agrees on "
         f"{f('trimesh_intersects_any_agreement', '{:.2%}')} (whole rays: blocks behind the UAV)",

@@ -312,7 +312,7 @@ class _SolidGrid:
     the segment through it is blocked: Embree must cross the surface before reaching it (the
     UAV, where it starts, is outside, or the UAV is inside and nothing is visible anyway).
 
-    Built only for a watertight, consistently wound mesh. A cell is solid when no non-horizontal
+    Built only for a closed, consistently wound mesh (see :func:`_closed_faces`). A cell is solid when no non-horizontal
     triangle's 2D bounding box comes within ``delta`` of it (so only horizontal faces, spanning
     the whole cell, cross its column) and, at its centre, the first face from above faces up,
     the first face from below faces down, and nothing lies between them. The outer ring of cells
@@ -336,8 +336,9 @@ class _SolidGrid:
     @classmethod
     def build(cls, scene: Any, vertices: np.ndarray, faces: np.ndarray, cells: int = CULL_CELLS) -> _SolidGrid | None:
         """From the scene-frame float32 ``vertices`` (v, 3) and ``faces`` (f, 3); None when the mesh
-        is not watertight or nothing is solid."""
-        if len(faces) == 0 or not _watertight(vertices, faces):
+        is not closed or nothing is solid."""
+        paired = _closed_faces(vertices, faces) if len(faces) else None
+        if paired is None:
             return None
         v = vertices.astype(np.float64)
         lo, hi = v.min(axis=0), v.max(axis=0)
@@ -385,6 +386,7 @@ class _SolidGrid:
         za = ztop - a["tfar"].astype(np.float64)
         zb = zbot + b["tfar"].astype(np.float64)
         ok = (a["primID"] >= 0) & (a["Ng"][:, 2] > 0) & (b["primID"] >= 0) & (b["Ng"][:, 2] < 0) & (za - zb > 4 * delta)
+        ok &= ~paired[np.maximum(a["primID"], 0)] & ~paired[np.maximum(b["primID"], 0)]
         # nothing strictly between the two faces: (zb + delta, za - delta) clear, and the first
         # face up from za - delta / down from zb + delta is the top / bottom face itself
         ok &= ~cast(zb + delta, True, "OCCLUDED", tfar=za - zb - 2 * delta)
@@ -401,19 +403,23 @@ class _SolidGrid:
         return cls(x0, y0, 1.0 / g, nx, ny, zfloor + delta, top)
 
 
-def _watertight(vertices: np.ndarray, faces: np.ndarray) -> bool:
-    """Whether the mesh (vertices merged by position) is closed and consistently wound: every
-    directed edge appears exactly once and so does its reverse."""
+def _closed_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """For a closed, consistently wound mesh (vertices merged by position; degenerate triangles,
+    which nothing can hit, left out): every directed edge a -> b is matched by as many b -> a,
+    i.e. the surface has no boundary. Returns (f,) bool, True for a face that shares its three
+    vertices with another face (a two-sided sheet: not a wall of a solid), or None when the mesh
+    is not closed."""
     _, inv = np.unique(vertices, axis=0, return_inverse=True)
-    f = inv.reshape(-1)[faces]
-    if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])):
-        return False
+    f = inv.reshape(-1)[faces].astype(np.int64)
+    good = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    g = f[good]
     n = int(f.max()) + 1
-    a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
-    fwd = np.sort(a * n + b)
-    if np.any(fwd[1:] == fwd[:-1]):
-        return False
-    return bool(np.array_equal(fwd, np.sort(b * n + a)))
+    a, b = g.reshape(-1), g[:, [1, 2, 0]].reshape(-1)
+    if not np.array_equal(np.sort(a * n + b), np.sort(b * n + a)):
+        return None
+    s = np.sort(f, axis=1)
+    _, first, counts = np.unique(s[:, 0] * n * n + s[:, 1] * n + s[:, 2], return_inverse=True, return_counts=True)
+    return counts[first.reshape(-1)] > 1
 
 
 class _Tracer:
