@@ -327,3 +327,16 @@ def test_two_sided_sheets_are_not_solid():
     eng = EmbreeLos(mesh, threads=1)
     assert eng._grid is None
     assert eng.visible(np.array([[5.0, 5.0, 4.0]]), np.array([-20.0, 5.0, 6.0])).tolist() == [True]
+
+
+def test_concurrent_calls_from_threads(grid_city):
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(21)
+    pts, uavs = _random_segments(rng, 20_000, 1500.0)
+    eng = EmbreeLos(grid_city.mesh, threads=1)
+    expect = eng.visible_segments(pts, uavs)
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(lambda i: eng.visible_segments(pts[i:], uavs[i:]), range(0, 8000, 1000)))
+    for i, r in zip(range(0, 8000, 1000), results):
+        assert np.array_equal(r, expect[i:])

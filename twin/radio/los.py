@@ -26,6 +26,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 import weakref
 from collections import OrderedDict
@@ -155,6 +156,7 @@ class EmbreeLos:
             TriangleMesh(scene=self._scene, vertices=self._vertices32, indices=self._faces32)
         self._grid = _SolidGrid.build(self._scene, self._vertices32, self._faces32) if self._scene else None
         self._tracer = _Tracer(self._scene, self.origin, self.eps_m, self._grid)
+        self._busy = threading.Lock()
         self._lanes: _Lanes | None = None
         self._poses: OrderedDict[bytes, _Pose] = OrderedDict()
 
@@ -260,7 +262,7 @@ class EmbreeLos:
         q = np.broadcast_to(np.asarray(uavs, dtype=np.float64), p.shape)
         n = len(p)
         o, d, t = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.float32)
-        tr = self._tracer
+        tr = _Tracer(self._scene, self.origin, self.eps_m, None)
         for a in range(0, n, _CHUNK):
             b = min(a + _CHUNK, n)
             k = tr.prepare(p[a:b], q[a:b])
@@ -285,19 +287,27 @@ class EmbreeLos:
         n = len(points)
         out = np.empty(n, dtype=bool)
         targets = np.broadcast_to(targets, points.shape)
-        if self.threads > 1 and n >= SPLIT_MIN_RAYS:
-            try:
-                if self._lanes is None:
-                    self._lanes = _Lanes(self._vertices32, self._faces32, self._grid, self.origin, self.eps_m,
-                                         self.threads - 1)
-                self._lanes.run(self._tracer, points, targets, out)
-                return out
-            except (OSError, EOFError, BrokenPipeError, RuntimeError) as exc:
-                log.warning("LoS worker processes failed (%s); tracing on one core", exc)
-                self.close()
-                self.threads = 1
-        self._tracer.trace(points, targets, out)
-        return out
+        # the engine's buffers and lanes serve one call at a time; a concurrent call (another
+        # thread) traces here with its own buffers
+        if not self._busy.acquire(blocking=False):
+            _Tracer(self._scene, self.origin, self.eps_m, self._grid).trace(points, targets, out)
+            return out
+        try:
+            if self.threads > 1 and n >= SPLIT_MIN_RAYS:
+                try:
+                    if self._lanes is None:
+                        self._lanes = _Lanes(self._vertices32, self._faces32, self._grid, self.origin,
+                                             self.eps_m, self.threads - 1)
+                    self._lanes.run(self._tracer, points, targets, out)
+                    return out
+                except (OSError, EOFError, BrokenPipeError, RuntimeError) as exc:
+                    log.warning("LoS worker processes failed (%s); tracing on one core", exc)
+                    self.close()
+                    self.threads = 1
+            self._tracer.trace(points, targets, out)
+            return out
+        finally:
+            self._busy.release()
 
 
 _CHUNK = 8192
