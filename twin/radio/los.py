@@ -322,11 +322,11 @@ class _SolidGrid:
     the segment through it is blocked: Embree must cross the surface before reaching it (the
     UAV, where it starts, is outside, or the UAV is inside and nothing is visible anyway).
 
-    Built only for a closed, consistently wound mesh (see :func:`_closed_faces`). A cell is solid when no non-horizontal
-    triangle's 2D bounding box comes within ``delta`` of it (so only horizontal faces, spanning
-    the whole cell, cross its column) and, at its centre, the first face from above faces up,
-    the first face from below faces down, and nothing lies between them. The outer ring of cells
-    is never solid (samples outside the grid are clipped onto it).
+    Built only for a closed, consistently wound mesh (see :func:`_closed_faces`). A cell is solid
+    when no non-horizontal triangle's 2D bounding box comes within ``delta`` of it (so only
+    horizontal faces, spanning the whole cell, cross its column) and, at its centre, the first
+    face from above faces up, the first face from below faces down, and nothing lies between
+    them. The outer ring of cells is never solid (samples outside the grid are clipped onto it).
     """
 
     __slots__ = ("x0", "y0", "ig", "nx", "ny", "zlo", "top")
@@ -398,12 +398,13 @@ class _SolidGrid:
         ok = (a["primID"] >= 0) & (a["Ng"][:, 2] > 0) & (b["primID"] >= 0) & (b["Ng"][:, 2] < 0) & (za - zb > 4 * delta)
         ok &= ~paired[np.maximum(a["primID"], 0)] & ~paired[np.maximum(b["primID"], 0)]
         # nothing strictly between the two faces: (zb + delta, za - delta) clear, and the first
-        # face up from za - delta / down from zb + delta is the top / bottom face itself
+        # face up from za - delta / down from zb + delta is the top / bottom face itself (same
+        # height, same orientation: not the far side of a slab thinner than delta)
         ok &= ~cast(zb + delta, True, "OCCLUDED", tfar=za - zb - 2 * delta)
         up = cast(za - delta, True, "INTERSECT")
         dn = cast(zb + delta, False, "INTERSECT")
-        ok &= (up["primID"] >= 0) & (za - delta + up["tfar"] >= za - 0.1 * delta)
-        ok &= (dn["primID"] >= 0) & (zb + delta - dn["tfar"] <= zb + 0.1 * delta)
+        ok &= (up["primID"] >= 0) & (up["Ng"][:, 2] > 0) & (za - delta + up["tfar"] >= za - 0.1 * delta)
+        ok &= (dn["primID"] >= 0) & (dn["Ng"][:, 2] < 0) & (zb + delta - dn["tfar"] <= zb + 0.1 * delta)
         if not ok.any():
             return None
         # one floor for all solid cells: those standing within delta / 2 of the lowest bottom
