@@ -191,3 +191,62 @@ def test_bad_input_one_line(scene: tuple, call, fragment: str) -> None:  # noqa:
 def test_standing_user_gets_floor_radius() -> None:
     r = mobility_radius(np.array([[0.0, 0.0, 0.0], [0.0, 1.2, 0.3]]), 10.0, 0.5)
     assert np.allclose(r, [0.5, 12.0])
+
+
+def _pdf_reference(g: GaussianMixture, z: np.ndarray) -> np.ndarray:
+    """The (m, n, K) broadcast form the vectorised pdf replaced (the same arithmetic)."""
+    inv = 1.0 / g.sigmas
+    dx = (z[:, :, None, 0] - g.means[:, None, :, 0]) * inv[:, None, :, 0]
+    dy = (z[:, :, None, 1] - g.means[:, None, :, 1]) * inv[:, None, :, 1]
+    return np.exp(g._lognorm[:, None, :] - 0.5 * (dx * dx + dy * dy)).sum(-1)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), alpha=st.sampled_from([0.0, 0.3, 0.6, 0.9]), k=st.integers(1, 4))
+def test_fast_pis_draws_and_density_are_the_mixtures(seed: int, alpha: float, k: int) -> None:
+    """pis draws its samples without building the defensive mixture; the points (and the
+    generator's state after them) are those of ``defensive_mixture(...).sample``, which the viz
+    coverage layer replays, and the pdf is the plain broadcast formula, bit for bit."""
+    from twin.coverage.estimators import _defensive_draw
+
+    rng = np.random.default_rng(seed)
+    d = Discs(CENTERS, RADII)
+    w = rng.dirichlet(np.ones(k), len(d))
+    g = GaussianMixture(w, d.centers[:, None, :] + rng.normal(0, 4, (len(d), k, 2)),
+                        rng.uniform(0.1, 6.0, (len(d), k, 2)))
+    a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+    z = _defensive_draw(g, d, alpha, 64, a)
+    ref = defensive_mixture(g, d, alpha)
+    assert np.array_equal(z, ref.sample(64, b))
+    assert a.random() == b.random()
+    rows = np.repeat(np.arange(len(d)), 64)
+    assert np.array_equal(ref.sample(64, np.random.default_rng(seed)),
+                          ref.sample_at(rows, np.random.default_rng(seed)).reshape(len(d), 64, 2))
+    assert np.array_equal(g.pdf(z), _pdf_reference(g, z))
+
+
+class _RowsLos:
+    """An engine offering ``segments_blocked`` (one call, a UAV per ray), as the env's adapter."""
+
+    def __init__(self, los: EmbreeLos) -> None:
+        self.los, self.calls = los, 0
+
+    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
+        raise AssertionError("segments_blocked should have been used")
+
+    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        return ~self.los.visible_segments(points, uavs)
+
+
+def test_segments_blocked_engine_gives_the_same_estimate(scene: tuple) -> None:
+    emb, _ = scene
+    d = Discs(CENTERS, RADII)
+    uavs = np.array([UAV, UAV + [5.0, 0.0, 0.0], UAV, [60.0, 10.0, 50.0], UAV + [0.0, 3.0, 0.0]])
+    rows = _RowsLos(emb)
+    for path_points in (0, 4):
+        a = pis(emb, d, _mixture(d), 0.6, 80, np.random.default_rng(3), uavs, H, path_points=path_points)
+        b = pis(rows, d, _mixture(d), 0.6, 80, np.random.default_rng(3), uavs, H, path_points=path_points)
+        for f in ("p_fail", "std_err", "rays", "q_u", "p_pred"):
+            assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+    assert rows.calls == 2

@@ -129,3 +129,35 @@ def test_checkpoint_roundtrip_and_mismatches(tmp_path: Path) -> None:
     with pytest.raises(TwinError, match="unreadable predictor checkpoint"):
         load_predictor(tmp_path / "bad.pt")
     assert not list(tmp_path.glob(".*.tmp"))  # the atomic write left nothing behind
+
+
+def test_fused_step_is_the_plain_lstm_step_bit_for_bit() -> None:
+    """The half-scaled sigmoid-gate weights and the reused buffers give exactly the plain
+    concatenate-and-matmul step, for any batch size, and the BLAS thread count is restored."""
+    from twin.coverage import predictor as pm
+
+    p = _predictor()
+    sd = {k: v.detach().numpy().astype(np.float32) for k, v in p.model.state_dict().items()}
+    rng = np.random.default_rng(2)
+    for m in (3, 70, 5, 1, 30):  # growing and shrinking the buffers
+        x = rng.normal(0, 0.1, (m, 8)).astype(np.float32)
+        h = rng.normal(0, 0.5, (2, m, 16)).astype(np.float32)
+        c = rng.normal(0, 0.5, (2, m, 16)).astype(np.float32)
+        got, h2, c2 = p.step_numpy(x, h, c)
+        inp, hid = x, 16
+        for k in range(2):
+            w = np.ascontiguousarray(np.concatenate([sd[f"lstm.weight_ih_l{k}"], sd[f"lstm.weight_hh_l{k}"]], 1).T)
+            g = np.concatenate([inp, h[k]], 1) @ w + (sd[f"lstm.bias_ih_l{k}"] + sd[f"lstm.bias_hh_l{k}"])
+            t = np.tanh(g[:, :2 * hid] * np.float32(0.5)) * np.float32(0.5) + np.float32(0.5)
+            o = np.tanh(g[:, 3 * hid:] * np.float32(0.5)) * np.float32(0.5) + np.float32(0.5)
+            ck = t[:, hid:] * c[k] + t[:, :hid] * np.tanh(g[:, 2 * hid:3 * hid])
+            inp = o * np.tanh(ck)
+            assert np.array_equal(c2[k], ck) and np.array_equal(h2[k], inp)
+        want = p._params(inp @ np.ascontiguousarray(sd["head.weight"].T) + sd["head.bias"], x)
+        assert np.array_equal(got.means, want.means) and np.array_equal(got.sigmas, want.sigmas)
+    blas = pm._BLAS[0] if pm._BLAS else None
+    if blas is not None:
+        before = blas[0]()
+        with pm._one_blas_thread():
+            assert blas[0]() == 1
+        assert blas[0]() == before

@@ -5,7 +5,13 @@ checked. Every estimator is a pure function of (LoS engine, region, [proposal], 
 UAV positions, user height) and returns an :class:`Estimate` of (m,) arrays.
 
 All LoS rays of one call go to the engine together, one ``visible`` call per distinct UAV
-position (typically the 5 UAVs of a decision step).
+position (typically the 5 UAVs of a decision step); an engine object that also offers
+``segments_blocked(points (k, 3), uavs (k, 3)) -> (k,) bool`` gets every ray in one call instead,
+each with its own UAV (the planning env passes such an adapter: twin.planning.env._StepRays).
+
+``pis`` with ``truncation="zero"`` draws from q_pis without building the mixture objects
+(``_defensive_draw``): the same random numbers in the same order and the same points as
+``defensive_mixture(pred, region, alpha).sample(n, rng)``, which twin.viz replays for display.
 
 Truncation to C (a Gaussian proposal puts mass outside C):
 
@@ -84,6 +90,15 @@ def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, u
     out = np.zeros(mask.shape, dtype=bool)
     if not mask.any():
         return out
+    rows_fn = getattr(los, "segments_blocked", None)
+    if rows_fn is not None:  # every ray in one call, each with its own UAV (no grouping)
+        flat = np.flatnonzero(mask)
+        pts = np.empty((len(flat), 3))
+        pts[:, :2] = z.reshape(-1, 2).take(flat, axis=0)
+        pts[:, 2] = user_height
+        hit = np.asarray(rows_fn(pts, uavs.take(flat // mask.shape[1], axis=0)), dtype=bool)
+        out.reshape(-1)[flat] = hit
+        return out
     if (uavs == uavs[0]).all():
         perm, keys, per_user = None, uavs[:1], np.zeros(len(uavs), np.int64)
     else:
@@ -134,8 +149,13 @@ def _failures(los: Any, region: Region, z: np.ndarray, mask: np.ndarray, uavs: n
 
 def _result(y: np.ndarray, rays: np.ndarray, epsilon: float, p_pred: np.ndarray | None = None) -> Estimate:
     n = y.shape[1]
-    p = y.mean(1)
-    se = y.std(1, ddof=1) / np.sqrt(n) if n > 1 else np.full(len(p), np.inf)
+    p = y.sum(1) / n
+    if n > 1:  # y.std(1, ddof=1) / sqrt(n), the same operations in the same order
+        d = y - p[:, None]
+        d *= d
+        se = np.sqrt(d.sum(1) / (n - 1)) / np.sqrt(n)
+    else:
+        se = np.full(len(p), np.inf)
     pp = np.full(len(p), np.nan) if p_pred is None else p_pred
     return Estimate(p, se, rays.astype(np.int64), p < epsilon, pp)
 
@@ -219,19 +239,44 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
     if truncation not in TRUNCATIONS:
         raise TwinError(f"truncation {truncation!r}: use one of {', '.join(TRUNCATIONS)}")
     u = _uav_rows(uavs, len(region))
-    mix = defensive_mixture(pred, region, a)
-    z, inside = _draw(mix, region, n, rng, truncation)
+    if truncation == "zero":
+        z = _defensive_draw(pred, region, a, n, rng)
+        inside = region.contains(z)
+        scale = 1.0
+    else:
+        mix = defensive_mixture(pred, region, a)
+        z, inside = _draw(mix, region, n, rng, truncation)
+        scale = mix.mass(region)[:, None]
     g = pred.pdf(z)
+    inv_area = 1.0 / region.area[:, None]
     q = a * g + (1.0 - a) * inside / region.area[:, None]
     f = _failures(los, region, z, inside, u, user_height, path_points)
-    scale = mix.mass(region)[:, None] if truncation == "renormalise" else 1.0
-    inv_q = np.where(inside, 1.0 / np.where(inside, q, 1.0), 0.0)
-    y = np.where(f, scale / region.area[:, None] * inv_q, 0.0)
+    inv_q = np.divide(1.0, q, out=np.zeros_like(q), where=inside)
+    if truncation == "zero":
+        y = np.multiply(inv_area, inv_q, out=np.zeros_like(q), where=f)
+    else:
+        y = np.where(f, scale / region.area[:, None] * inv_q, 0.0)
     wt = g * inv_q
     den = wt.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        p_pred = np.where(den > 0, (wt * f).sum(1) / den, np.nan)
+        p_pred = np.where(den > 0, np.where(f, wt, 0.0).sum(1) / den, np.nan)
     return _result(y, inside.sum(1) * max(1, path_points), epsilon, p_pred)
+
+
+def _defensive_draw(pred: Any, region: Region, alpha: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(m, n, 2): the draws of ``defensive_mixture(pred, region, alpha).sample(n, rng)`` (the same
+    random numbers in the same order, the same points), without building the mixture."""
+    m = len(region)
+    c0 = alpha / (alpha + (1.0 - alpha))  # the mixture's normalised first weight, as it computes it
+    from_pred = rng.random(m * n) <= c0
+    out = np.empty((m * n, 2))
+    sel = np.flatnonzero(from_pred)
+    if len(sel):
+        out[sel] = pred.sample_at(sel // n, rng)
+    sel = np.flatnonzero(~from_pred)
+    if len(sel):
+        out[sel] = region.sample_at(sel // n, rng)
+    return out.reshape(m, n, 2)
 
 
 def failure_probability(los: Any, region: Region, proposal: Any, n: int, rng: np.random.Generator, uav: Any,

@@ -120,6 +120,54 @@ def features(store: Any, users: np.ndarray, step: int, history: int) -> tuple[np
     return (hist.reshape(len(users), -1) / VEL_SCALE).astype(np.float32), short
 
 
+def _openblas() -> tuple[Any, Any] | None:
+    """(get_num_threads, set_num_threads) of the OpenBLAS that numpy has loaded, or None."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as f:
+            libs = {line.split()[-1] for line in f if "openblas" in line.lower() and ".so" in line}
+    except OSError:
+        return None
+    for path in sorted(libs, key=lambda p: ("numpy" not in p, p)):  # numpy's own first (scipy brings another)
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for pre, suf in (("scipy_openblas", "64_"), ("scipy_openblas", ""), ("openblas", "64_"), ("openblas", "")):
+            get = getattr(lib, f"{pre}_get_num_threads{suf}", None)
+            put = getattr(lib, f"{pre}_set_num_threads{suf}", None)
+            if get is not None and put is not None:
+                get.restype, get.argtypes = ctypes.c_int, []
+                put.restype, put.argtypes = None, [ctypes.c_int]
+                return get, put
+    return None
+
+
+_BLAS: list = []
+
+
+class _one_blas_thread:  # noqa: N801 - used as a context manager
+    """Run the block on one OpenBLAS thread, then restore the thread count (a no-op where
+    numpy's BLAS is not an OpenBLAS found at run time)."""
+
+    __slots__ = ("prev",)
+
+    def __enter__(self) -> None:
+        if not _BLAS:
+            _BLAS.append(_openblas())
+        fns = _BLAS[0]
+        self.prev = 1
+        if fns is not None:
+            self.prev = fns[0]()
+            if self.prev != 1:
+                fns[1](1)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.prev != 1:
+            _BLAS[0][1](self.prev)
+
+
 class Predictor:
     """A trained MDN with its metadata (sizes, scenario, split, metrics)."""
 
@@ -129,26 +177,71 @@ class Predictor:
         self.history, self.components = model.history, model.components
         self.interval_s = float(meta["interval_s"])
         sd = {k: v.detach().numpy().astype(np.float32) for k, v in model.state_dict().items()}
-        # fused per-layer weights for the numpy step: gates = [x, h] @ W + b (torch order i, f, g, o)
-        self._w = [np.ascontiguousarray(np.concatenate([sd[f"lstm.weight_ih_l{k}"], sd[f"lstm.weight_hh_l{k}"]], 1).T)
-                   for k in range(model.layers)]
-        self._b = [sd[f"lstm.bias_ih_l{k}"] + sd[f"lstm.bias_hh_l{k}"] for k in range(model.layers)]
+        # fused per-layer weights for the numpy step: gates = [x, h] @ W + b (torch order i, f, g, o),
+        # the sigmoid gates' columns (i, f, o) halved, exactly (a power of two): sigmoid(v) =
+        # tanh(v / 2) / 2 + 1 / 2 then needs no pass for the v / 2, and the matmul is the same call
+        hid = model.hidden
+        half = np.where((np.arange(4 * hid) < 2 * hid) | (np.arange(4 * hid) >= 3 * hid), 0.5, 1.0).astype(np.float32)
+        self._w = [np.ascontiguousarray(np.concatenate([sd[f"lstm.weight_ih_l{k}"], sd[f"lstm.weight_hh_l{k}"]], 1).T
+                                        * half) for k in range(model.layers)]
+        self._b = [(sd[f"lstm.bias_ih_l{k}"] + sd[f"lstm.bias_hh_l{k}"]) * half for k in range(model.layers)]
         self._hw, self._hb = np.ascontiguousarray(sd["head.weight"].T), sd["head.bias"]
 
     # ------------------------------------------------------------------ inference
-    def step_numpy(self, x: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[MixtureParams, np.ndarray, np.ndarray]:
+    def step_numpy(self, x: np.ndarray, h: np.ndarray, c: np.ndarray, *,
+                   head: bool = True) -> tuple[MixtureParams | None, np.ndarray, np.ndarray]:
         """One LSTM step for m users: x (m, 2H) float32, h and c (layers, m, hidden) -> the
-        mixtures and the new (h, c)."""
-        hid = self.model.hidden
-        inp = x
+        mixtures (None with ``head=False``: the state alone, for replays) and the new (h, c).
+
+        One fused [x, h] @ W matmul per layer into reused buffers, on one BLAS thread (at a
+        batch of ~30 users, handing the matmul to OpenBLAS's thread pool costs more than it
+        saves, and far more when the cores are shared: see docs/PLANNING.md). The buffers belong
+        to the Predictor: one thread at a time per Predictor."""
+        hid, m = self.model.hidden, len(x)
+        xh, gates = self._buffers(m)
         h2, c2 = np.empty_like(h), np.empty_like(c)
-        for k in range(self.model.layers):
-            g = np.concatenate([inp, h[k]], 1) @ self._w[k] + self._b[k]
-            t = np.tanh(g[:, :2 * hid] * np.float32(0.5)) * np.float32(0.5) + np.float32(0.5)
-            o = np.tanh(g[:, 3 * hid:] * np.float32(0.5)) * np.float32(0.5) + np.float32(0.5)
-            c2[k] = t[:, hid:] * c[k] + t[:, :hid] * np.tanh(g[:, 2 * hid:3 * hid])
-            h2[k] = inp = o * np.tanh(c2[k])
-        return self._params(inp @ self._hw + self._hb, x), h2, c2
+        xh[0][:, :x.shape[1]] = x
+        with _one_blas_thread():
+            for k in range(self.model.layers):
+                a = xh[k]
+                a[:, -hid:] = h[k]
+                g = np.matmul(a, self._w[k], out=gates)
+                g += self._b[k]
+                t = g[:, :2 * hid]  # i, f (already v / 2)
+                np.tanh(t, out=t)
+                t *= np.float32(0.5)
+                t += np.float32(0.5)
+                o = g[:, 3 * hid:]  # o (already v / 2)
+                np.tanh(o, out=o)
+                o *= np.float32(0.5)
+                o += np.float32(0.5)
+                gg = g[:, 2 * hid:3 * hid]
+                np.tanh(gg, out=gg)
+                ck = c2[k]
+                np.multiply(t[:, hid:], c[k], out=ck)
+                gg *= t[:, :hid]
+                ck += gg
+                hk = h2[k]
+                np.tanh(ck, out=hk)
+                hk *= o
+                if k + 1 < self.model.layers:
+                    xh[k + 1][:, :hid] = hk
+            if not head:
+                return None, h2, c2
+            out = h2[-1] @ self._hw
+        out += self._hb
+        return self._params(out, x), h2, c2
+
+    def _buffers(self, m: int) -> tuple[list[np.ndarray], np.ndarray]:
+        """([x, h] inputs per layer (m, in + hidden), gates (m, 4 hidden)) float32, reused."""
+        cap = self.__dict__.get("_cap", 0)
+        if cap < m:
+            cap = max(m, 64, 2 * cap)
+            hid = self.model.hidden
+            self._xh_all = [np.empty((cap, w.shape[0]), np.float32) for w in self._w]
+            self._g_all = np.empty((cap, 4 * hid), np.float32)
+            self._cap = cap
+        return [b[:m] for b in self._xh_all], self._g_all[:m]
 
     def _params(self, out: np.ndarray, x: np.ndarray) -> MixtureParams:
         k, s = self.components, self.model.disp_scale
@@ -234,17 +327,18 @@ class StreamingPredictor:
         self.c = np.zeros(shape, np.float32)
         self.last = np.full(n_users, -(10**9), np.int64)
 
-    def advance(self, store: Any, step: int, users: np.ndarray) -> tuple[MixtureParams, np.ndarray]:
-        """Advance ``users`` (m,) store columns to store step ``step``; returns their mixtures and
-        the (m,) "history padded" flags. A user not advanced at the previous decision step starts
-        from the zero state."""
+    def advance(self, store: Any, step: int, users: np.ndarray, *,
+                head: bool = True) -> tuple[MixtureParams | None, np.ndarray]:
+        """Advance ``users`` (m,) store columns to store step ``step``; returns their mixtures (None
+        with ``head=False``) and the (m,) "history padded" flags. A user not advanced at the
+        previous decision step starts from the zero state."""
         users = np.asarray(users, np.int64)
         x, short = features(store, users, step, self.predictor.history)
         fresh = self.last[users] != step - self.stride
         h, c = self.h[:, users], self.c[:, users]
         h[:, fresh] = 0.0
         c[:, fresh] = 0.0
-        params, h, c = self.predictor.step_numpy(x, h, c)
+        params, h, c = self.predictor.step_numpy(x, h, c, head=head)
         self.h[:, users], self.c[:, users], self.last[users] = h, c, step
         return params, short
 
@@ -257,5 +351,5 @@ class StreamingPredictor:
         out = None
         for k in range(int(start.min()) if len(users) else step, step + 1, self.stride):
             sel = users[start <= k]
-            out = self.advance(store, k, sel)
+            out = self.advance(store, k, sel, head=k == step)  # mixtures at ``step`` only
         return out if out is not None else self.advance(store, step, users)

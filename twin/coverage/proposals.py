@@ -82,13 +82,21 @@ class GaussianMixture:
         if self.means.shape != (m, k, 2) or self.sigmas.shape != (m, k, 2):
             raise TwinError(f"mixture shapes disagree: weights {self.weights.shape}, means {self.means.shape}, "
                             f"sigmas {self.sigmas.shape}; expected (m, K), (m, K, 2), (m, K, 2)")
-        if not (np.isfinite(self.means).all() and (self.sigmas > 0).all() and np.isfinite(self.sigmas).all()):
+        # one reduction each on the fast path: a NaN/inf mean makes the sum non-finite (an overflowing
+        # sum of finite means falls back to the exact check); min/max propagate NaN
+        s = self.sigmas
+        finite_mu = bool(np.isfinite(self.means.sum())) or bool(np.isfinite(self.means).all())
+        if not (finite_mu and (s.size == 0 or (s.min() > 0 and s.max() < np.inf))):
             raise TwinError("a mixture has non-finite means or non-positive sigmas; check the predictor output")
         self.m = m
         self._cum = np.cumsum(self.weights, axis=1)
         self._cum /= self._cum[:, -1:]
         self._lognorm = np.log(self.weights + 1e-300) - np.log(2 * np.pi) - np.log(self.sigmas).sum(-1)
         self._inv_sigma = 1.0 / self.sigmas
+        self._cum_t = np.ascontiguousarray(self._cum[:, :-1].T)  # (K - 1, m)
+        self._means2, self._sigmas2 = self.means.reshape(-1, 2), self.sigmas.reshape(-1, 2)
+        self._pdf_terms = (self.means[:, :, 0, None], self.means[:, :, 1, None],
+                           self._inv_sigma[:, :, 0, None], self._inv_sigma[:, :, 1, None])
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return self.sample_at(np.repeat(np.arange(self.m), n), rng).reshape(self.m, n, 2)
@@ -96,15 +104,29 @@ class GaussianMixture:
     def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         u = rng.random(len(rows), dtype=np.float32)
         eps = rng.standard_normal((len(rows), 2), dtype=np.float32)
-        k = (u[:, None] > self._cum[rows, :-1]).sum(-1)
-        flat = k + self.weights.shape[1] * rows
-        return self.means.reshape(-1, 2)[flat] + self.sigmas.reshape(-1, 2)[flat] * eps
+        kk = self.weights.shape[1]
+        flat = rows * kk  # + the component: the count of cumulative weights below u
+        for j in range(kk - 1):
+            flat += u > self._cum_t[j].take(rows)
+        out = self._means2.take(flat, axis=0)
+        out += self._sigmas2.take(flat, axis=0) * eps
+        return out
 
     def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
-        inv = self._inv_sigma
-        dx = (z[:, :, None, 0] - self.means[:, None, :, 0]) * inv[:, None, :, 0]
-        dy = (z[:, :, None, 1] - self.means[:, None, :, 1]) * inv[:, None, :, 1]
-        return np.exp(self._lognorm[:, None, :] - 0.5 * (dx * dx + dy * dy)).sum(-1)
+        # (m, K, n): components outside, draws innermost (contiguous inner loops)
+        zx, zy = z[:, None, :, 0], z[:, None, :, 1]
+        mx, my, ix, iy = self._pdf_terms
+        dx = zx - mx
+        dx *= ix
+        dy = zy - my
+        dy *= iy
+        dx *= dx
+        dy *= dy
+        dx += dy
+        dx *= -0.5
+        dx += self._lognorm[:, :, None]
+        np.exp(dx, out=dx)
+        return dx.sum(1)
 
     def mass(self, region: Region) -> np.ndarray:
         """(m,) mixture mass inside each disc (quadrature, |error| < 1e-6 in the tests)."""
@@ -235,7 +257,19 @@ class Mixture:
         self._cum = np.cumsum(self.weights, axis=1)
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        return self.sample_at(np.repeat(np.arange(self.m), n), rng).reshape(self.m, n, 2)
+        """The draws of ``sample_at(np.repeat(np.arange(m), n), rng)``, without the per-draw
+        gathers (draw i of row r is flat index r n + i)."""
+        u = rng.random(self.m * n).reshape(self.m, n)
+        j = np.zeros((self.m, n), dtype=np.intp)
+        for jj in range(len(self.components) - 1):
+            j += u > self._cum[:, jj, None]
+        j = j.reshape(-1)
+        out = np.empty((self.m * n, 2))
+        for jj, comp in enumerate(self.components):
+            sel = np.flatnonzero(j == jj)
+            if len(sel):
+                out[sel] = comp.sample_at(sel // n, rng)
+        return out.reshape(self.m, n, 2)
 
     def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Pick each draw's component, then draw from each component only its own draws."""

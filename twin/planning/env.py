@@ -60,6 +60,21 @@ def segments_clear(los: Any, points: np.ndarray, uavs: np.ndarray) -> np.ndarray
     return los.visible_segments(points, uavs)
 
 
+class _StepRays:
+    """The world's LoS engine as ``estimators.pis`` sees it in the env: ``segments_blocked``
+    traces all rays of a check in one ``segments_clear`` call (each sample to its own serving
+    UAV), instead of one ``visible`` call per UAV; the same rays, so the same flags."""
+
+    def __init__(self, los: Any) -> None:
+        self.los = los
+
+    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
+        return self.los.visible(points, uav)
+
+    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        return ~segments_clear(self.los, points, uavs)
+
+
 @dataclass(frozen=True)
 class Service:
     """The network at one decision instant (n served users, m UAVs)."""
@@ -101,6 +116,7 @@ class CoverageCheck:
         self.n = int(coverage_cfg.samples)
         self.epsilon = float(coverage_cfg.epsilon)
         self.min_radius = float(coverage_cfg.min_radius_m)
+        self._rays = _StepRays(los)
 
     def __call__(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, los_now: np.ndarray,
                  rng: np.random.Generator, mixture: Any = None,
@@ -168,7 +184,7 @@ class CoverageCheck:
         from twin.coverage.region import Discs, mobility_radius
 
         r = mobility_radius(speeds, self.dt_s, self.min_radius)
-        est = pis(self.los, Discs(xy, r), mixture.proposal(xy), self.alpha, self.n, rng, uav_xyz,
+        est = pis(self._rays, Discs(xy, r), mixture.proposal(xy), self.alpha, self.n, rng, uav_xyz,
                   self.user_height, epsilon=self.epsilon)
         return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
 

@@ -89,6 +89,7 @@ class MdnTracker:
         self.predictor, self.store, self.stride = predictor, store, int(stride)
         self.stream = StreamingPredictor(predictor, store.n_users, stride)
         self.tracked = np.zeros(0, np.int64)
+        self._present = np.zeros(store.n_users, dtype=bool)  # scratch, all False between calls
 
     def reset(self) -> None:
         """Forget every user (a new window)."""
@@ -104,8 +105,10 @@ class MdnTracker:
 
         users = np.asarray(users, np.int64)
         st, s = self.stream, self.stride
-        gone = np.setdiff1d(self.tracked, users)
-        st.last[gone] = -(10**9)  # drop users that left
+        flag = self._present
+        flag[users] = True
+        st.last[self.tracked[~flag[self.tracked]]] = -(10**9)  # drop users that left
+        flag[users] = False
         self.tracked = users
         if len(users) == 0:
             k, hh = self.predictor.components, self.predictor.history
@@ -136,7 +139,7 @@ class MdnTracker:
         if WARM_STEPS is not None:
             start = np.maximum(start, step - s * WARM_STEPS)
         for k in range(int(start.min()), step, s):
-            self.stream.advance(self.store, k, users[start <= k])
+            self.stream.advance(self.store, k, users[start <= k], head=False)  # the state only
 
 
 __all__ = ["ENGINES", "MdnTracker", "checkpoint_file", "resolve_estimator"]
