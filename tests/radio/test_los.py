@@ -239,7 +239,9 @@ def test_worker_processes_give_the_same_answers(grid_city):
     uavs = np.repeat(np.c_[rng.uniform(0, 1500, (5, 2)), rng.uniform(22, 150, 5)], -(-n // 5), axis=0)[:n]
     one = EmbreeLos(grid_city.mesh, threads=1).visible_segments(pts, uavs)
     with EmbreeLos(grid_city.mesh, threads=2) as two:
-        assert np.array_equal(two.visible_segments(pts, uavs), one)
+        for _ in range(4):  # the first batch runs here while the workers start, then they split
+            assert np.array_equal(two.visible_segments(pts, uavs), one)
+        assert two._lanes._warm and two._lanes._split_s is not None and two._lanes._alone_s is not None
         assert np.array_equal(two.visible(pts, uavs[0]), EmbreeLos(grid_city.mesh, threads=1).visible(pts, uavs[0]))
     two.close()  # twice is fine
 

@@ -45,6 +45,9 @@ EPS_M = 1e-3
 SPLIT_MIN_RAYS = 32768
 """Batches at least this large are split over the engine's parallel lanes (processes)."""
 
+PROBE_BATCHES = 16
+"""Every this many big batches, the way (split or one lane) measured slower is timed again."""
+
 CULL_SAMPLES = (0.2, 0.4)
 """Where along each segment (fraction of its length, from the point) a sample inside a building
 proves the segment blocked before it is traced (see ``_SolidGrid``)."""
@@ -293,18 +296,26 @@ class EmbreeLos:
             _Tracer(self._scene, self.origin, self.eps_m, self._grid).trace(points, targets, out)
             return out
         try:
-            if self.threads > 1 and n >= SPLIT_MIN_RAYS:
+            big = self.threads > 1 and n >= SPLIT_MIN_RAYS
+            if big:
                 try:
-                    if self._lanes is None:
+                    if self._lanes is None:  # the workers start while this batch is traced here
                         self._lanes = _Lanes(self._vertices32, self._faces32, self._grid, self.origin,
                                              self.eps_m, self.threads - 1)
-                    self._lanes.run(self._tracer, points, targets, out)
-                    return out
+                    elif self._lanes.split_next():
+                        t0 = time.perf_counter()
+                        self._lanes.run(self._tracer, points, targets, out)
+                        self._lanes.timed(True, (time.perf_counter() - t0) / n)
+                        return out
                 except (OSError, EOFError, BrokenPipeError, RuntimeError) as exc:
                     log.warning("LoS worker processes failed (%s); tracing on one core", exc)
                     self.close()
                     self.threads = 1
+                    big = False
+            t0 = time.perf_counter()
             self._tracer.trace(points, targets, out)
+            if big and self._lanes is not None:
+                self._lanes.timed(False, (time.perf_counter() - t0) / n)
             return out
         finally:
             self._busy.release()
@@ -573,6 +584,9 @@ class _Lanes:
         self._shm: list[shared_memory.SharedMemory | None] = [None]
         self._cap = 0
         self._share = 0.92 / (count + 1)  # this lane's fraction of a batch, then as measured
+        self._batches, self._warm = 0, False
+        self._split_s: float | None = None  # wall time per ray of split batches [s], smoothed
+        self._alone_s: float | None = None  # ... and of big batches traced in this process alone
         self._finalizer = weakref.finalize(self, _Lanes._shutdown, self._procs, self._shm, self._mesh)
 
     def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -616,6 +630,30 @@ class _Lanes:
             a = max(lane_s / workers - copy_s, 1e-12)  # seconds per ray taken off this lane
             share = a / (mine_s + a)
             self._share = min(max(0.5 * self._share + 0.5 * share, 0.05), 0.95)
+
+    def split_next(self) -> bool:
+        """Whether to split the next big batch: while both ways have been timed, the faster one
+        (a busy or throttled machine can make splitting slower than one lane), trying the other
+        every PROBE_BATCHES batches; the first batch runs here (the workers are starting), the
+        next ones split until a split has been timed."""
+        self._batches += 1
+        if self._split_s is None or self._alone_s is None:
+            return self._alone_s is not None
+        faster = self._split_s < self._alone_s
+        return faster != (self._batches % PROBE_BATCHES == 0)
+
+    def timed(self, split: bool, per_ray_s: float) -> None:
+        """Record a big batch's wall time per ray (the first split, which waits for the workers
+        to start, is not counted)."""
+        if split and not self._warm:
+            self._warm = True
+            return
+        old = self._split_s if split else self._alone_s
+        new = per_ray_s if old is None else 0.5 * (old + per_ray_s)
+        if split:
+            self._split_s = new
+        else:
+            self._alone_s = new
 
     def close(self) -> None:
         self._finalizer()
