@@ -297,12 +297,12 @@ class EmbreeLos:
             return out
         try:
             big = self.threads > 1 and n >= SPLIT_MIN_RAYS
-            if big:
+            if self.threads > 1:
                 try:
-                    if self._lanes is None:  # the workers start while this batch is traced here
+                    if self._lanes is None:  # started by the first batch of any size, not waited for
                         self._lanes = _Lanes(self._vertices32, self._faces32, self._grid, self.origin,
                                              self.eps_m, self.threads - 1)
-                    elif self._lanes.split_next():
+                    if big and self._lanes.split_next():
                         t0 = time.perf_counter()
                         self._lanes.run(self._tracer, points, targets, out)
                         self._lanes.timed(True, (time.perf_counter() - t0) / n)
@@ -634,11 +634,11 @@ class _Lanes:
     def split_next(self) -> bool:
         """Whether to split the next big batch: while both ways have been timed, the faster one
         (a busy or throttled machine can make splitting slower than one lane), trying the other
-        every PROBE_BATCHES batches; the first batch runs here (the workers are starting), the
-        next ones split until a split has been timed."""
+        every PROBE_BATCHES batches. Before that: split (waiting for the workers to be up, not
+        timed), one lane (timed), split (timed)."""
         self._batches += 1
-        if self._split_s is None or self._alone_s is None:
-            return self._alone_s is not None
+        if not self._warm or self._alone_s is None or self._split_s is None:
+            return not self._warm or self._alone_s is not None
         faster = self._split_s < self._alone_s
         return faster != (self._batches % PROBE_BATCHES == 0)
 
