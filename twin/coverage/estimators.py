@@ -99,37 +99,33 @@ def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, u
         hit = np.asarray(rows_fn(pts, uavs.take(flat // mask.shape[1], axis=0)), dtype=bool)
         out.reshape(-1)[flat] = hit
         return out
+    m, n = mask.shape
     if (uavs == uavs[0]).all():
-        perm, keys, per_user = None, uavs[:1], np.zeros(len(uavs), np.int64)
+        perm, first = None, np.zeros(1, np.int64)
     else:
         perm = np.lexsort(uavs.T[::-1])  # users sorted by UAV position (over users, not samples)
         srt = uavs[perm]
-        new = np.r_[True, np.any(srt[1:] != srt[:-1], axis=1)]
-        keys = srt[new]
-        per_user = np.empty(len(uavs), np.int64)
-        per_user[perm] = np.cumsum(new) - 1
-    zs, ms = (z, mask) if perm is None else (z[perm], mask[perm])
-    full = bool(ms.all())
-    xy = zs.reshape(-1, 2) if full else zs[ms]  # every masked draw, users grouped by UAV
-    pts = np.empty((len(xy), 3))
-    pts[:, :2] = xy
+        new = np.empty(m, dtype=bool)
+        new[0] = True
+        np.any(srt[1:] != srt[:-1], axis=1, out=new[1:])
+        first = np.flatnonzero(new)  # each UAV's first user in the sorted order
+    # every masked draw, users grouped by UAV: flat indices into z (m * n) in that order
+    flat = np.flatnonzero(mask if perm is None else mask[perm])
+    srow = flat // n  # row in the sorted order
+    if perm is not None:
+        flat = perm[srow] * n + (flat - srow * n)
+    pts = np.empty((len(flat), 3))
+    pts[:, :2] = z.reshape(-1, 2).take(flat, axis=0)
     pts[:, 2] = user_height
-    group = per_user if perm is None else per_user[perm]
-    ends = np.cumsum(np.bincount(group, weights=ms.sum(1), minlength=len(keys)).astype(np.int64))
-    hit = np.zeros(len(xy), dtype=bool)
+    ends = np.append(np.searchsorted(srow, first[1:]), len(flat))
+    hit = np.empty(len(flat), dtype=bool)
     start = 0
     for j, end in enumerate(ends):
         if end > start:
-            hit[start:end] = ~np.asarray(los.visible(pts[start:end], np.ascontiguousarray(keys[j])), dtype=bool)
+            key = uavs[0] if perm is None else uavs[perm[first[j]]]
+            hit[start:end] = ~np.asarray(los.visible(pts[start:end], np.ascontiguousarray(key)), dtype=bool)
         start = end
-    if full:
-        grid = hit.reshape(mask.shape)
-    else:
-        grid = np.zeros(mask.shape, dtype=bool)
-        grid[ms] = hit
-    if perm is None:
-        return grid
-    out[perm] = grid
+    out.reshape(-1)[flat] = hit
     return out
 
 
