@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-from twin.commands.common import add_cache_arg, emit_json, emit_table, open_scenario
+from twin.commands.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 
 # name -> module with run(scenario, **options) -> dict
@@ -32,19 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.name not in BENCHES:
         raise TwinError(f"unknown benchmark {args.name!r}; choose one of {', '.join(BENCHES)}")
-    try:
-        mod = importlib.import_module(BENCHES[args.name])
-    except ModuleNotFoundError as e:
-        if e.name and BENCHES[args.name].startswith(e.name):
-            raise TwinError(f"benchmark {args.name!r} is not part of this build") from None
-        raise
+    mod = importlib.import_module(BENCHES[args.name])
     if getattr(mod, "NEEDS_SCENARIO", True):
         scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     else:
         scn = args.scenario
     result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir)
-    if args.json:
-        emit_json(result)
-    else:
-        emit_table({k: v for k, v in result.items() if not isinstance(v, (list, dict))})
+    emit_result(result, args.json)
     return 0

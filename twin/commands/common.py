@@ -58,6 +58,19 @@ def _default(o: Any) -> Any:
     return str(o)
 
 
+def emit_result(result: dict[str, Any], as_json: bool) -> None:
+    """A command's result: the whole dict as one JSON line, or its scalar fields as a table."""
+    if as_json:
+        emit_json(result)
+    else:
+        emit_table(scalars(result))
+
+
+def scalars(rows: dict[str, Any]) -> dict[str, Any]:
+    """The entries of rows that are not lists or dicts (what a terminal table can show)."""
+    return {k: v for k, v in rows.items() if not isinstance(v, (list, dict))}
+
+
 def emit_table(rows: dict[str, Any]) -> None:
     width = max((len(k) for k in rows), default=0)
     for k, v in rows.items():

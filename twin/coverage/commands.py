@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from twin.commands.common import add_cache_arg, emit_json, emit_table, open_scenario
+from twin.commands.common import add_cache_arg, emit_json, emit_result, emit_table, open_scenario, scalars
 from twin.errors import TwinError
 
 log = logging.getLogger(__name__)
@@ -61,10 +61,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     path = checkpoint_path(scn, args.checkpoint)
     pred.save(path)
     report["checkpoint"] = str(path)
-    if args.json:
-        emit_json(report)
-    else:
-        emit_table({k: v for k, v in report.items() if not isinstance(v, (dict, list))})
+    emit_result(report, args.json)
     return 0
 
 
@@ -103,5 +100,5 @@ def cmd_verify(args: argparse.Namespace) -> int:
     for r in out["users"]:
         vals = [r.get(c, "") for c in head]
         print("  ".join(f"{v:>12.4g}" if isinstance(v, float) else f"{v!s:>12}" for v in vals))
-    emit_table({k: v for k, v in out["summary"].items() if not isinstance(v, (list, dict))})
+    emit_table(scalars(out["summary"]))
     return 0

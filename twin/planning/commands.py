@@ -8,7 +8,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from twin.commands.common import add_cache_arg, emit_json, emit_table, open_scenario
+from twin.commands.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 from twin.planning import ALGOS
 
@@ -115,10 +115,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     ref = args.scenario or run.get("scenario_ref") or run["scenario"]
     scn, _ = open_scenario(ref, args.cache_dir, quiet=args.json)
     result = evaluate(args.run, scn, episodes=args.episodes)
-    if args.json:
-        emit_json(result)
-    else:
-        emit_table({k: v for k, v in result.items() if not isinstance(v, (list, dict))})
+    emit_result(result, args.json)
     return 0
 
 
