@@ -11,7 +11,7 @@ from twin.commands.common import emit_table, open_scenario
 from twin.scenario import summary
 
 # Each later stage is a module with ``demo_stage(scenario, out_dir, quick) -> dict``, run in order
-# when installed. The core stage (build + traffic summary) always runs.
+# after the core stage (build + traffic summary).
 STAGES = (
     ("coverage verification", "twin.coverage.demo"),
     ("training", "twin.planning.demo"),
@@ -29,12 +29,7 @@ def run_demo(args: argparse.Namespace) -> int:
     emit_table({k: info[k] for k in ("area_m", "buildings", "triangles", "height_range_m", "persons",
                                      "vehicles", "urllc", "embb", "duration_s", "dt_s")})
     for title, modname in STAGES:
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as e:
-            if e.name and modname.startswith(e.name):
-                continue
-            raise
+        mod = importlib.import_module(modname)
         t1 = time.perf_counter()
         print(f"== {title}")
         result = mod.demo_stage(scn, out, args.quick)
