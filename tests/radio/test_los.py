@@ -232,18 +232,38 @@ def test_pairs_and_segments_are_consistent(grid_city):
         assert np.array_equal(seg.reshape(300, 4), pairs)
 
 
-def test_worker_processes_give_the_same_answers(grid_city):
+def test_threads_give_the_same_answers(grid_city):
     rng = np.random.default_rng(1)
-    n = SPLIT_MIN_RAYS + 5000
+    n = 4 * SPLIT_MIN_RAYS + 5000
     pts = np.c_[rng.uniform(0, 1500, (n, 2)), np.full(n, 1.5)]
     uavs = np.repeat(np.c_[rng.uniform(0, 1500, (5, 2)), rng.uniform(22, 150, 5)], -(-n // 5), axis=0)[:n]
-    one = EmbreeLos(grid_city.mesh, threads=1).visible_segments(pts, uavs)
-    with EmbreeLos(grid_city.mesh, threads=2) as two:
-        for _ in range(4):  # the first batch runs here while the workers start, then they split
-            assert np.array_equal(two.visible_segments(pts, uavs), one)
-        assert two._lanes._warm and two._lanes._split_s is not None and two._lanes._alone_s is not None
-        assert np.array_equal(two.visible(pts, uavs[0]), EmbreeLos(grid_city.mesh, threads=1).visible(pts, uavs[0]))
-    two.close()  # twice is fine
+    one = EmbreeLos(grid_city.mesh, threads=1)
+    expect = one.visible_segments(pts, uavs)
+    with EmbreeLos(grid_city.mesh, threads=3) as three:
+        assert three.kernel == "direct"
+        for _ in range(3):
+            assert np.array_equal(three.visible_segments(pts, uavs), expect)
+        assert three._pool is not None  # the batch was shared
+        assert np.array_equal(three.visible(pts, uavs[0]), one.visible(pts, uavs[0]))
+    three.close()  # twice is fine
+    assert np.array_equal(three.visible_segments(pts, uavs), expect)  # and it still answers
+
+
+def test_direct_kernel_and_embreex_agree(grid_city):
+    """The compiled loop over Embree's C API (cast from the point, culled in the loop) and
+    embreex's own calls (cast from the UAV, culled in numpy) give the same flags."""
+    rng = np.random.default_rng(5)
+    pts, uavs = _random_segments(rng, 50_000, 1500.0)
+    uavs[:, 2] = np.maximum(uavs[:, 2], 1.0)
+    direct = EmbreeLos(grid_city.mesh, threads=1)
+    fallback = EmbreeLos(grid_city.mesh, threads=1, direct=False)
+    assert direct.kernel == "direct" and fallback.kernel == "embreex"
+    a, b = direct.visible_segments(pts, uavs), fallback.visible_segments(pts, uavs)
+    assert np.mean(a == b) >= 0.9999  # float32 rounding within EPS_M of a surface may differ
+    assert 0.05 < direct.culled / direct.traced < 0.95
+    fast = direct.visible_segments_unchecked(pts, uavs)
+    outside = ~np.array([direct.uav_inside(u) for u in uavs])
+    assert np.array_equal(fast[outside], a[outside])
 
 
 def test_bench_smoke():
@@ -286,6 +306,7 @@ def test_culled_and_unculled_answers_are_identical(city_name, request):
     # the public answers are identical
     unculled = EmbreeLos(city.mesh, threads=1)
     unculled._tracer.grid = None
+    unculled._grid_args = (*unculled._grid_args[:7], np.zeros(0))  # the direct kernel: no samples
     assert np.array_equal(eng.visible_segments(pts, uavs), unculled.visible_segments(pts, uavs))
     assert np.array_equal(eng.visible_pairs(pts[:3000], uavs[:7]), unculled.visible_pairs(pts[:3000], uavs[:7]))
     proven = 0

@@ -70,9 +70,13 @@ def make_segments(scenario: Any, rays: int, seed: int = 0) -> tuple[np.ndarray, 
 
 def _culled_share(engine: Any, points: np.ndarray, uavs: np.ndarray) -> float | None:
     """The fraction of segments that the engine proves blocked without tracing them."""
-    tracer = getattr(engine, "_tracer", None)
-    if tracer is None or tracer.grid is None:
-        return None if tracer is None else 0.0
+    if engine.kernel == "direct":
+        before_c, before_t = engine.culled, engine.traced
+        engine.visible_segments(points, uavs)
+        return (engine.culled - before_c) / max(engine.traced - before_t, 1)
+    tracer = engine._tracer
+    if tracer.grid is None:
+        return 0.0
     proven = 0
     for a in range(0, len(points), 8192):
         k = tracer.prepare(points[a:a + 8192], uavs[a:a + 8192])
@@ -106,7 +110,7 @@ def run(scenario: Any, json: bool = True, *, quick: bool = False, seed: int = 0,
     exact = ShadowLos(city.footprints, city.heights, city.bounds)
     res: dict[str, Any] = {"rays": int(n), "threads": engine.threads, "poses": len(poses)}
 
-    engine.visible_segments(points[:1000], uavs[:1000])  # warm up the pool
+    engine.visible_segments(points[:50_000], uavs[:50_000])  # compile the kernel, start the threads
     res["loadavg_1m"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     res["engine_mrays_s"], vis = _rate(lambda: engine.visible_segments(points, uavs), n)
     o, d, t = engine.prepare_rays(points, uavs)
@@ -117,8 +121,9 @@ def run(scenario: Any, json: bool = True, *, quick: bool = False, seed: int = 0,
     one = EmbreeLos(city.mesh, threads=1)
     res["engine_1lane_mrays_s"], _ = _rate(lambda: one.visible_segments(points, uavs), n)
     res["culled_share"] = _culled_share(one, points, uavs)
-    lanes = getattr(engine, "_lanes", None)
-    res["lane_share"] = getattr(lanes, "_share", None)  # this process's fraction of a split batch
+    res["kernel"] = engine.kernel  # "direct" (compiled loop over Embree's C API) or "embreex"
+    fallback = EmbreeLos(city.mesh, threads=1, direct=False)
+    res["embreex_engine_1lane_mrays_s"], _ = _rate(lambda: fallback.visible_segments(points, uavs), n, repeat=2)
 
     # one user's 100 samples in a 15 m disc around a user, to its UAV
     rng = np.random.default_rng(seed + 1)
@@ -202,7 +207,8 @@ def format_report(res: dict) -> str:
         f"rays {res['rays']:,} from {res['poses']} UAV poses; {f('visible_share', '{:.1%}')} clear",
         f"embree engine   {f('engine_mrays_s')} Mrays/s on {res['threads']} threads "
         f"({f('ratio_vs_raw')}x raw single-thread embreex {f('embree_raw_mrays_s')} Mrays/s)",
-        f"                one lane {f('engine_1lane_mrays_s')} Mrays/s; {f('culled_share', '{:.1%}')} of rays proven "
+        f"                kernel {res.get('kernel')}; one thread {f('engine_1lane_mrays_s')} Mrays/s "
+        f"(embreex calls, one thread: {f('embreex_engine_1lane_mrays_s')}); {f('culled_share', '{:.1%}')} of rays proven "
         f"blocked before tracing; load average {f('loadavg_1m')} -> {f('loadavg_1m_end')}",
         f"100-ray batch   {f('batch100_us', '{:.1f}')} us (median)",
         f"intersects_any  {f('trimesh_intersects_any_mrays_s')} Mrays/s, agrees on "

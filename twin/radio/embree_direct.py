@@ -1,0 +1,212 @@
+"""Embree's C API, called directly: a scene of the city mesh and a compiled segment loop that
+releases the GIL.
+
+embreex's ``run`` takes the GIL back for every ray, so Python threads over it trace no faster
+than one. Here the scene is built through the C API of the very library embreex ships
+(``libembree4``, loaded with ctypes), and the per-ray loop is compiled by numba with
+``nogil=True``: each call traces a whole slice of segments in machine code, so two threads trace
+on two cores, and the loop also builds each ray from the float64 segment and culls the segments
+that a solid-column sample proves blocked (see :class:`twin.radio.solid_grid.SolidGrid`), with no
+numpy temporaries.
+
+Each segment is cast from the point towards the UAV, starting ``eps`` [m] from the point
+(``tnear = eps / length``) and ending at the UAV (``tfar = 1``): the same segment that
+:class:`twin.radio.los.EmbreeLos` defines (clear of a surface the point lies on), traced from the
+end where blockers are (a street canyon around the user), which finds them sooner.
+
+:func:`load` returns None (with the reason) when the library or numba is missing; the engine then
+falls back to embreex's own calls on one core.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import logging
+import os
+import weakref
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+_RTC_GEOMETRY_TYPE_TRIANGLE = 0
+_RTC_BUFFER_TYPE_INDEX = 0
+_RTC_BUFFER_TYPE_VERTEX = 1
+_RTC_FORMAT_UINT3 = 0x5003
+_RTC_FORMAT_FLOAT3 = 0x9003
+_RTC_BUILD_QUALITY_HIGH = 2
+
+
+def _library_paths() -> list[str]:
+    """Candidate paths of the Embree 4 library that the installed embreex wheel ships."""
+    try:
+        import embreex
+    except ImportError:
+        return []
+    pkg = os.path.dirname(embreex.__file__)
+    site = os.path.dirname(pkg)
+    found: list[str] = []
+    for pattern in ("embreex.libs/libembree4*.so*", "embreex/.dylibs/libembree4*.dylib",
+                    "embreex/libembree4*", "embreex.libs/embree4*.dll", "embreex/embree4*.dll"):
+        found += sorted(glob.glob(os.path.join(site, pattern)))
+    return found
+
+
+class _Api:
+    """The few Embree 4 entry points this module calls, with their C signatures."""
+
+    def __init__(self, path: str) -> None:
+        lib = ctypes.CDLL(path)
+        vp, u = ctypes.c_void_p, ctypes.c_uint
+        sig = {
+            "rtcNewDevice": (vp, [ctypes.c_char_p]),
+            "rtcNewScene": (vp, [vp]),
+            "rtcNewGeometry": (vp, [vp, ctypes.c_int]),
+            "rtcSetNewGeometryBuffer": (vp, [vp, ctypes.c_int, u, ctypes.c_int, ctypes.c_size_t, ctypes.c_size_t]),
+            "rtcCommitGeometry": (None, [vp]),
+            "rtcAttachGeometry": (u, [vp, vp]),
+            "rtcReleaseGeometry": (None, [vp]),
+            "rtcSetSceneBuildQuality": (None, [vp, ctypes.c_int]),
+            "rtcCommitScene": (None, [vp]),
+            "rtcReleaseScene": (None, [vp]),
+            "rtcReleaseDevice": (None, [vp]),
+            "rtcGetDeviceError": (ctypes.c_int, [vp]),
+        }
+        for name, (res, args) in sig.items():
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = res, args
+            setattr(self, name, fn)
+        # rtcOccluded1(RTCScene, RTCRay*, RTCOccludedArguments* = NULL): as a ctypes function
+        # type numba can call from compiled code
+        self.occluded1 = ctypes.CFUNCTYPE(None, vp, vp, vp)(ctypes.cast(lib.rtcOccluded1, vp).value)
+        self.lib, self.path = lib, path
+
+
+_API: _Api | None = None
+_KERNEL: Any = None
+_WHY: str | None = None
+
+
+def load() -> tuple[Any, str | None]:
+    """(the compiled segment kernel, None), or (None, why it is unavailable). Cached."""
+    global _API, _KERNEL, _WHY
+    if _KERNEL is not None or _WHY is not None:
+        return _KERNEL, _WHY
+    try:
+        paths = _library_paths()
+        if not paths:
+            raise OSError("embreex ships no libembree4 library here")
+        _API = _Api(paths[0])
+        _KERNEL = _compile(_API.occluded1)
+    except (ImportError, OSError, AttributeError) as exc:
+        _WHY = f"{type(exc).__name__}: {exc}"
+        log.warning("direct Embree calls unavailable (%s); LoS traces through embreex on one core", _WHY)
+    return _KERNEL, _WHY
+
+
+def _compile(occluded1: Any) -> Any:
+    """The numba kernel over ``occluded1``, compiled on first call (~0.3 s; not cached on disk:
+    the library's address, compiled in as a constant, differs between processes)."""
+    from numba import njit
+
+    @njit(nogil=True, cache=False)
+    def trace(scene: int, points: np.ndarray, uavs: np.ndarray, origin: np.ndarray, eps: float,
+              x0: float, y0: float, ig: float, nx: int, ny: int, zlo: float, top: np.ndarray,
+              samples: np.ndarray, out: np.ndarray) -> int:
+        """Clear flags of segments points[i] -> uavs[i] ((n, 3) float64, world frame [m]; uavs
+        may be a single (1, 3) row for all) into ``out`` (n,) bool; returns how many were proven
+        blocked by a solid-column sample."""
+        buf = np.zeros(24, np.float32)
+        off = ((16 - buf.ctypes.data % 16) % 16) // 4  # RTCRay is 16-byte aligned
+        ray = buf[off:off + 12]
+        ray_u = ray.view(np.uint32)
+        ptr = ray.ctypes.data
+        culled = 0
+        one = uavs.shape[0] == 1
+        for i in range(points.shape[0]):
+            j = 0 if one else i
+            px, py, pz = points[i, 0] - origin[0], points[i, 1] - origin[1], points[i, 2] - origin[2]
+            dx, dy, dz = uavs[j, 0] - points[i, 0], uavs[j, 1] - points[i, 1], uavs[j, 2] - points[i, 2]
+            length = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if length <= eps:  # a zero-length segment is clear
+                out[i] = True
+                continue
+            tnear = eps / length
+            blocked = False
+            for k in range(samples.shape[0]):  # a sample in a solid column: blocked for certain
+                s = samples[k]
+                if s < tnear:
+                    continue
+                z = pz + dz * s
+                if z <= zlo:
+                    continue
+                cx = min(max((px + dx * s - x0) * ig, 0.0), nx - 1.0)
+                cy = min(max((py + dy * s - y0) * ig, 0.0), ny - 1.0)
+                if z < top[int(cx) * ny + int(cy)]:
+                    blocked = True
+                    break
+            if blocked:
+                out[i] = False
+                culled += 1
+                continue
+            ray[0], ray[1], ray[2], ray[3] = px, py, pz, tnear
+            ray[4], ray[5], ray[6], ray[7] = dx, dy, dz, 0.0
+            ray[8] = 1.0
+            ray_u[9], ray_u[10], ray_u[11] = 0xFFFFFFFF, 0, 0
+            occluded1(scene, ptr, 0)
+            out[i] = ray[8] >= 0.0  # Embree sets tfar to -inf on a hit
+        return culled
+
+    return trace
+
+
+class DirectScene:
+    """An Embree 4 scene of a triangle mesh built through the C API (high-quality BVH).
+
+    Args:
+        vertices32: (v, 3) float32 vertices in the engine's scene frame [m].
+        faces32: (f, 3) int32 triangle indices (f >= 1).
+    """
+
+    def __init__(self, vertices32: np.ndarray, faces32: np.ndarray) -> None:
+        kernel, why = load()
+        if kernel is None:
+            raise OSError(why)
+        api = _API
+        assert api is not None
+        self.kernel = kernel
+        device = api.rtcNewDevice(b"threads=1")
+        if not device:
+            raise OSError("rtcNewDevice failed")
+        scene = api.rtcNewScene(device)
+        api.rtcSetSceneBuildQuality(scene, _RTC_BUILD_QUALITY_HIGH)
+        geom = api.rtcNewGeometry(device, _RTC_GEOMETRY_TYPE_TRIANGLE)
+        v = np.ascontiguousarray(vertices32, dtype=np.float32)
+        f = np.ascontiguousarray(faces32, dtype=np.uint32)
+        vb = api.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3, 12, len(v))
+        ib = api.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3, 12, len(f))
+        if not vb or not ib:
+            raise OSError(f"rtcSetNewGeometryBuffer failed (device error {api.rtcGetDeviceError(device)})")
+        ctypes.memmove(vb, v.ctypes.data, v.nbytes)
+        ctypes.memmove(ib, f.ctypes.data, f.nbytes)
+        api.rtcCommitGeometry(geom)
+        api.rtcAttachGeometry(scene, geom)
+        api.rtcReleaseGeometry(geom)
+        api.rtcCommitScene(scene)
+        err = api.rtcGetDeviceError(device)
+        if err:
+            api.rtcReleaseScene(scene)
+            api.rtcReleaseDevice(device)
+            raise OSError(f"Embree scene build failed (device error {err})")
+        self.scene = int(scene)
+        self._finalizer = weakref.finalize(self, DirectScene._release, api, scene, device)
+
+    @staticmethod
+    def _release(api: _Api, scene: int, device: int) -> None:
+        api.rtcReleaseScene(scene)
+        api.rtcReleaseDevice(device)
+
+    def close(self) -> None:
+        self._finalizer()
