@@ -85,18 +85,21 @@ def blocked(los: Any, xy: np.ndarray, user_height: float, uavs: np.ndarray) -> n
 
 
 def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, user_height: float) -> np.ndarray:
-    """(m, n) bool NLoS flags at z (m, n, 2) where ``mask`` (m, n), user i seen from uavs[i]:
-    users are grouped by UAV (a few distinct positions per step), one ``visible`` call each."""
+    """(m, n) bool NLoS flags at z (m, n, 2) where ``mask`` (m, n), user i seen from uavs[i]: one
+    ``segments_blocked`` or ``visible_segments`` call for all draws when the engine has one, else
+    users grouped by UAV (a few distinct positions per step), one ``visible`` call each."""
     out = np.zeros(mask.shape, dtype=bool)
     if not mask.any():
         return out
     rows_fn = getattr(los, "segments_blocked", None)
-    if rows_fn is not None:  # every ray in one call, each with its own UAV (no grouping)
+    seg_fn = getattr(los, "visible_segments", None)
+    if rows_fn is not None or seg_fn is not None:  # every ray in one call, each with its own UAV
         flat = np.flatnonzero(mask)
         pts = np.empty((len(flat), 3))
         pts[:, :2] = z.reshape(-1, 2).take(flat, axis=0)
         pts[:, 2] = user_height
-        hit = np.asarray(rows_fn(pts, uavs.take(flat // mask.shape[1], axis=0)), dtype=bool)
+        rows = uavs.take(flat // mask.shape[1], axis=0)
+        hit = np.asarray(rows_fn(pts, rows) if rows_fn is not None else ~np.asarray(seg_fn(pts, rows)), dtype=bool)
         out.reshape(-1)[flat] = hit
         return out
     m, n = mask.shape

@@ -226,6 +226,7 @@ def mobility_radius(speed_history: np.ndarray, interval_s: float, min_radius_m: 
     """
     if not min_radius_m > 0:
         raise TwinError(f"coverage.min_radius_m = {min_radius_m}: give a radius floor > 0 m")
-    s = np.nan_to_num(np.asarray(speed_history, dtype=np.float64), nan=0.0)
+    s = np.array(speed_history, dtype=np.float64)
+    s[np.isnan(s)] = 0.0  # (np.nan_to_num, without its overhead: +inf stays +inf, as it should)
     vmax = s.max(axis=1) if s.ndim == 2 and s.shape[1] else np.zeros(len(s))
     return np.maximum(interval_s * vmax, float(min_radius_m))

@@ -44,19 +44,15 @@ OBS_GLOBAL_CELLS = 4
 def segments_clear(los: Any, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
     """(n,) bool: segment points[i] (n, 3) -> uavs[i] (n, 3) [m] is clear of buildings.
 
-    On an Embree engine the rays go straight to its single ``occluded_raw`` call (stopping
-    ``eps_m`` short of the point, as ``visible_segments`` does) and skip the engine's input
-    checks and UAV-inside test: the world keeps every UAV above roofs and every user on the
-    ground, so both hold by construction. Other engines take their ``visible_segments``.
+    On an Embree engine the rays go to ``visible_segments_unchecked`` (no input checks, no
+    UAV-inside test): the world keeps every UAV above roofs and every user on the ground, so both
+    hold by construction. Other engines take their ``visible_segments``.
     """
     if len(points) == 0:
         return np.ones(0, dtype=bool)
-    if hasattr(los, "occluded_raw") and hasattr(los, "origin") and hasattr(los, "eps_m"):
-        d = points - uavs
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        tfar = (1.0 - los.eps_m / np.maximum(length, 2.0 * los.eps_m)).astype(np.float32)
-        o = (uavs - los.origin).astype(np.float32)
-        return ~los.occluded_raw(o, d.astype(np.float32), tfar)
+    fast = getattr(los, "visible_segments_unchecked", None)
+    if fast is not None:
+        return fast(points, uavs)
     return los.visible_segments(points, uavs)
 
 
@@ -287,7 +283,7 @@ class UavCoverageEnv(ParallelEnv):
         grids = [self._density(cells[m], S * S, S * S) for m in (u.urllc, ~u.urllc, uncovered)]
         load = svc.load / max(1, len(u.index))
         out = np.concatenate([self._pose_features(w.pos).ravel(), *grids, load, [w.time_fraction]])
-        return np.clip(out, -1.0, 1.0).astype(np.float32)
+        return np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
 
     @property
     def service(self) -> Service:
@@ -371,7 +367,7 @@ class UavCoverageEnv(ParallelEnv):
     def _global_cells(self, xy: np.ndarray, S: int) -> np.ndarray:
         w = self.world
         f = (xy - np.array(w.bounds[:2])) / w.size
-        ij = np.clip((f * S).astype(np.int64), 0, S - 1)
+        ij = np.minimum(np.maximum((f * S).astype(np.int64), 0), S - 1)
         return ij[:, 0] * S + ij[:, 1]
 
     def _density(self, cells: np.ndarray, n_cells: int, area_cells: float) -> np.ndarray:
@@ -413,7 +409,7 @@ class UavCoverageEnv(ParallelEnv):
         load = svc.load / max(1, len(u.index))
         out = np.concatenate([pose, rel.reshape(m, -1), *ego, np.broadcast_to(glob, (m, len(glob))),
                               load[:, None]], axis=1)
-        out = np.clip(out, -1.0, 1.0).astype(np.float32)
+        out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
         return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
 
 

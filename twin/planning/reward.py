@@ -28,6 +28,11 @@ from twin.planning import PlanningConfig
 EPS = 1e-9
 
 
+def _unit(v: float) -> float:
+    """v clipped to [0, 1] (NaN stays NaN, as with np.clip)."""
+    return v if 0.0 <= v <= 1.0 or v != v else (0.0 if v < 0.0 else 1.0)
+
+
 def phi_thr(snr_db: np.ndarray, n_users: int, snr_max_db: float) -> float:
     """Normalised throughput: sum_u log2(1 + SNR_u) / (N_users log2(1 + SNR_max)), clipped to [0, 1].
 
@@ -37,7 +42,7 @@ def phi_thr(snr_db: np.ndarray, n_users: int, snr_max_db: float) -> float:
     if n_users <= 0:
         return 0.0
     se = np.log2(1.0 + np.power(10.0, np.asarray(snr_db, dtype=np.float64) / 10.0))
-    return float(np.clip(se.sum() / (n_users * math.log2(1.0 + 10.0 ** (snr_max_db / 10.0))), 0.0, 1.0))
+    return _unit(float(se.sum()) / (n_users * math.log2(1.0 + 10.0 ** (snr_max_db / 10.0))))
 
 
 def phi_cov(q_u: np.ndarray, w_u: np.ndarray | None = None) -> float:
@@ -54,13 +59,14 @@ def phi_bal(load: np.ndarray) -> float:
     n = np.asarray(load, dtype=np.float64)
     if n.size == 0:
         return 0.0
-    return float(np.clip((n.mean() - n.std()) / (n.mean() + 1e-6), 0.0, 1.0))
+    mean = float(n.mean())
+    return _unit((mean - float(n.std())) / (mean + 1e-6))
 
 
 def phi_energy(distance_m: np.ndarray, v_max_mps: float, dt_s: float) -> float:
     """1 - sum_i |dp_i| / (N_UAV v_max dt): 1 when hovering, 0 when all fly at full speed."""
     d = np.asarray(distance_m, dtype=np.float64)
-    return float(np.clip(1.0 - d.sum() / (max(d.size, 1) * v_max_mps * dt_s), 0.0, 1.0))
+    return _unit(1.0 - float(d.sum()) / (max(d.size, 1) * v_max_mps * dt_s))
 
 
 def phi_coll(uav_xyz: np.ndarray, d_shift_m: float, k_scale_m: float) -> float:

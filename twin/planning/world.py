@@ -82,8 +82,10 @@ class Heightmap:
     def roof(self, xy: np.ndarray) -> np.ndarray:
         """(n,) roof height [m] under the points ``xy`` (n, 2) [m] (0 outside buildings)."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        i = np.clip(((xy[:, 0] - self.x0) // self.res).astype(np.int64), 0, self.nx - 1)
-        j = np.clip(((xy[:, 1] - self.y0) // self.res).astype(np.int64), 0, self.ny - 1)
+        i = ((xy[:, 0] - self.x0) // self.res).astype(np.int64)
+        j = ((xy[:, 1] - self.y0) // self.res).astype(np.int64)
+        np.minimum(np.maximum(i, 0, out=i), self.nx - 1, out=i)
+        np.minimum(np.maximum(j, 0, out=j), self.ny - 1, out=j)
         return self.h[i, j]
 
 
@@ -129,6 +131,8 @@ class UavWorld:
         city = scenario.city
         self.bounds = tuple(float(b) for b in city.bounds)
         self.size = np.array([self.bounds[2] - self.bounds[0], self.bounds[3] - self.bounds[1]])
+        self._lo = np.array([self.bounds[0], self.bounds[1], self.h_min])  # flight box [m]
+        self._hi = np.array([self.bounds[2], self.bounds[3], self.h_max])
         self.heightmap = Heightmap(city.footprints, city.heights, self.bounds)
         self.los = scenario.los
         self.stride = max(1, int(round(self.dt_s / self.traffic.dt)))
@@ -192,16 +196,17 @@ class UavWorld:
 
     def move(self, actions: np.ndarray) -> Move:
         """Fly every UAV one decision step; ``actions`` (m, 3) in [-1, 1]. Advances the clock."""
-        a = np.clip(np.nan_to_num(np.asarray(actions, dtype=np.float64).reshape(self.n_uavs, 3)), -1.0, 1.0)
+        a = np.array(actions, dtype=np.float64).reshape(self.n_uavs, 3)
+        a[np.isnan(a)] = 0.0
+        np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # +-inf -> +-1
         reach = self.v_max * self.dt_s
         dp = a * reach
         norm = np.linalg.norm(dp, axis=1)
         dp *= np.minimum(1.0, reach / np.maximum(norm, 1e-12))[:, None]
         old = self.pos
         target = old + dp
-        target[:, 0] = np.clip(target[:, 0], self.bounds[0], self.bounds[2])
-        target[:, 1] = np.clip(target[:, 1], self.bounds[1], self.bounds[3])
-        target[:, 2] = np.clip(target[:, 2], self.h_min, self.h_max)
+        np.maximum(target, self._lo, out=target)
+        np.minimum(target, self._hi, out=target)
         target = self._push_up(target)
         too_tall = target[:, 2] > self.h_max
         moved = np.any(target[:, :2] != old[:, :2], axis=1) & ~too_tall
@@ -211,7 +216,7 @@ class UavWorld:
             blocked[np.flatnonzero(moved)[~clear]] = True
         if blocked.any():  # altitude change only, at the current x, y
             stay = old[blocked].copy()
-            stay[:, 2] = np.clip(target[blocked, 2], self.h_min, self.h_max)
+            stay[:, 2] = np.minimum(np.maximum(target[blocked, 2], self.h_min), self.h_max)
             target[blocked] = self._push_up(stay)
         self.pos = target
         self.k += 1
