@@ -177,14 +177,17 @@ class Predictor:
         self.history, self.components = model.history, model.components
         self.interval_s = float(meta["interval_s"])
         sd = {k: v.detach().numpy().astype(np.float32) for k, v in model.state_dict().items()}
-        # fused per-layer weights for the numpy step: gates = [x, h] @ W + b (torch order i, f, g, o),
-        # the sigmoid gates' columns (i, f, o) halved, exactly (a power of two): sigmoid(v) =
-        # tanh(v / 2) / 2 + 1 / 2 then needs no pass for the v / 2, and the matmul is the same call
+        # fused per-layer weights for the numpy step: gates = [x, h, 1] @ W (the bias is W's last
+        # row), columns reordered from torch's (i, f, g, o) to (i, f, o, g) so the three sigmoid
+        # gates are one block, and those columns halved, exactly (a power of two): sigmoid(v) =
+        # tanh(v / 2) / 2 + 1 / 2 then needs no pass for the v / 2
         hid = model.hidden
-        half = np.where((np.arange(4 * hid) < 2 * hid) | (np.arange(4 * hid) >= 3 * hid), 0.5, 1.0).astype(np.float32)
-        self._w = [np.ascontiguousarray(np.concatenate([sd[f"lstm.weight_ih_l{k}"], sd[f"lstm.weight_hh_l{k}"]], 1).T
-                                        * half) for k in range(model.layers)]
-        self._b = [(sd[f"lstm.bias_ih_l{k}"] + sd[f"lstm.bias_hh_l{k}"]) * half for k in range(model.layers)]
+        order = np.r_[0:2 * hid, 3 * hid:4 * hid, 2 * hid:3 * hid]
+        half = np.where(np.arange(4 * hid) < 3 * hid, 0.5, 1.0).astype(np.float32)
+        self._w = [np.ascontiguousarray(np.concatenate([
+            sd[f"lstm.weight_ih_l{k}"], sd[f"lstm.weight_hh_l{k}"],
+            (sd[f"lstm.bias_ih_l{k}"] + sd[f"lstm.bias_hh_l{k}"])[:, None]], 1)[order].T * half)
+            for k in range(model.layers)]
         self._hw, self._hb = np.ascontiguousarray(sd["head.weight"].T), sd["head.bias"]
 
     # ------------------------------------------------------------------ inference
@@ -193,7 +196,7 @@ class Predictor:
         """One LSTM step for m users: x (m, 2H) float32, h and c (layers, m, hidden) -> the
         mixtures (None with ``head=False``: the state alone, for replays) and the new (h, c).
 
-        One fused [x, h] @ W matmul per layer into reused buffers, on one BLAS thread (at a
+        One fused [x, h, 1] @ W matmul per layer into reused buffers, on one BLAS thread (at a
         batch of ~30 users, handing the matmul to OpenBLAS's thread pool costs more than it
         saves, and far more when the cores are shared: see docs/PLANNING.md). The buffers belong
         to the Predictor: one thread at a time per Predictor."""
@@ -204,26 +207,21 @@ class Predictor:
         with _one_blas_thread():
             for k in range(self.model.layers):
                 a = xh[k]
-                a[:, -hid:] = h[k]
-                g = np.matmul(a, self._w[k], out=gates)
-                g += self._b[k]
-                t = g[:, :2 * hid]  # i, f (already v / 2)
-                np.tanh(t, out=t)
-                t *= np.float32(0.5)
-                t += np.float32(0.5)
-                o = g[:, 3 * hid:]  # o (already v / 2)
-                np.tanh(o, out=o)
-                o *= np.float32(0.5)
-                o += np.float32(0.5)
-                gg = g[:, 2 * hid:3 * hid]
+                a[:, -1 - hid:-1] = h[k]
+                g = np.matmul(a, self._w[k], out=gates)  # (i, f, o, g), bias included
+                sg = g[:, :3 * hid]  # i, f, o (already v / 2): sigmoid
+                np.tanh(sg, out=sg)
+                sg *= np.float32(0.5)
+                sg += np.float32(0.5)
+                gg = g[:, 3 * hid:]
                 np.tanh(gg, out=gg)
                 ck = c2[k]
-                np.multiply(t[:, hid:], c[k], out=ck)
-                gg *= t[:, :hid]
+                np.multiply(g[:, hid:2 * hid], c[k], out=ck)
+                gg *= g[:, :hid]
                 ck += gg
                 hk = h2[k]
                 np.tanh(ck, out=hk)
-                hk *= o
+                hk *= g[:, 2 * hid:3 * hid]
                 if k + 1 < self.model.layers:
                     xh[k + 1][:, :hid] = hk
             if not head:
@@ -233,25 +231,34 @@ class Predictor:
         return self._params(out, x), h2, c2
 
     def _buffers(self, m: int) -> tuple[list[np.ndarray], np.ndarray]:
-        """([x, h] inputs per layer (m, in + hidden), gates (m, 4 hidden)) float32, reused."""
+        """([x, h, 1] inputs per layer (m, in + hidden + 1), gates (m, 4 hidden)) float32, reused."""
         cap = self.__dict__.get("_cap", 0)
         if cap < m:
             cap = max(m, 64, 2 * cap)
             hid = self.model.hidden
             self._xh_all = [np.empty((cap, w.shape[0]), np.float32) for w in self._w]
+            for buf in self._xh_all:
+                buf[:, -1] = 1.0  # the bias row's input
             self._g_all = np.empty((cap, 4 * hid), np.float32)
             self._cap = cap
         return [b[:m] for b in self._xh_all], self._g_all[:m]
 
     def _params(self, out: np.ndarray, x: np.ndarray) -> MixtureParams:
         k, s = self.components, self.model.disp_scale
-        lg = out[:, :k].astype(np.float64)
+        o = out.astype(np.float64)
+        lg = o[:, :k]
         w = np.exp(lg - lg.max(1, keepdims=True))
         w /= w.sum(1, keepdims=True)
-        cv = x[:, -2:].astype(np.float64) * VEL_SCALE * self.interval_s
-        mu = out[:, k:3 * k].reshape(-1, k, 2) * s + cv[:, None, :]
-        sig = np.exp(np.clip(out[:, 3 * k:].reshape(-1, k, 2), -12.0, 8.0)) * s + SIGMA_MIN_M
-        return MixtureParams(w, mu.astype(np.float64), sig.astype(np.float64))
+        cv = x[:, -2:].astype(np.float64)
+        cv *= VEL_SCALE * self.interval_s
+        mu = o[:, k:3 * k].reshape(-1, k, 2)
+        mu *= s
+        mu += cv[:, None, :]
+        sig = np.minimum(np.maximum(o[:, 3 * k:], -12.0), 8.0).reshape(-1, k, 2)
+        np.exp(sig, out=sig)
+        sig *= s
+        sig += SIGMA_MIN_M
+        return MixtureParams(w, mu, sig)
 
     @torch.no_grad()
     def sequence(self, x: np.ndarray) -> list[MixtureParams]:

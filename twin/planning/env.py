@@ -394,7 +394,7 @@ class UavCoverageEnv(ParallelEnv):
         # egocentric grids, all UAVs at once: cell index per (UAV, user)
         d = (u.xyz[None, :, :2] - w.pos[:, None, :2]) / c.grid_cell_m + G / 2.0
         ij = np.floor(d).astype(np.int64)
-        ok = (ij >= 0).all(-1) & (ij < G).all(-1)
+        ok = (ij.view(np.uint64) < G).all(-1)  # 0 <= i, j < G (negatives wrap to huge)
         flat = np.where(ok, np.arange(m)[:, None] * G * G + ij[..., 0] * G + ij[..., 1], m * G * G)
         area_cells = w.size[0] * w.size[1] / (c.grid_cell_m**2)
         uncovered = self._uncovered_mask()

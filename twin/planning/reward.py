@@ -56,11 +56,12 @@ def phi_cov(q_u: np.ndarray, w_u: np.ndarray | None = None) -> float:
 
 def phi_bal(load: np.ndarray) -> float:
     """Load balance (n_bar - sigma_n) / (n_bar + eps) over the per-UAV user counts, clipped to [0, 1]."""
-    n = np.asarray(load, dtype=np.float64)
-    if n.size == 0:
+    n = np.asarray(load, dtype=np.float64).ravel().tolist()  # one count per UAV: plain floats
+    if not n:
         return 0.0
-    mean = float(n.mean())
-    return _unit((mean - float(n.std())) / (mean + 1e-6))
+    mean = math.fsum(n) / len(n)
+    std = math.sqrt(math.fsum((v - mean) ** 2 for v in n) / len(n))
+    return _unit((mean - std) / (mean + 1e-6))
 
 
 def phi_energy(distance_m: np.ndarray, v_max_mps: float, dt_s: float) -> float:
@@ -75,13 +76,18 @@ def phi_coll(uav_xyz: np.ndarray, d_shift_m: float, k_scale_m: float) -> float:
     Peaks when a pair is d_shift apart: it keeps UAVs spread out (no collisions, little overlap)
     without flying them to the city's corners.
     """
-    p = np.asarray(uav_xyz, dtype=np.float64)
+    p = np.asarray(uav_xyz, dtype=np.float64).tolist()  # a handful of UAVs: plain floats are faster
     m = len(p)
     if m < 2:
         return 1.0
-    i, j = np.triu_indices(m, 1)
-    d = np.linalg.norm(p[i] - p[j], axis=1)
-    return float(np.exp(-np.abs(d - d_shift_m) / k_scale_m).mean())
+    total = 0.0
+    for i in range(m):
+        xi, yi, zi = p[i]
+        for j in range(i + 1, m):
+            xj, yj, zj = p[j]
+            d = math.sqrt((xi - xj) ** 2 + (yi - yj) ** 2 + (zi - zj) ** 2)
+            total += math.exp(-abs(d - d_shift_m) / k_scale_m)
+    return total / (m * (m - 1) // 2)
 
 
 def jain(x: np.ndarray) -> float:

@@ -29,6 +29,7 @@ import shapely
 
 from twin.errors import TwinError
 from twin.planning import PlanningConfig
+from twin.planning.kernels import legs_clear, roof_heights
 
 HEIGHTMAP_RES_M = 2.0
 """Cell size of the roof-height raster used for the push-up [m]."""
@@ -74,19 +75,12 @@ class Heightmap:
         a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
         length = np.linalg.norm(b[:, :2] - a[:, :2], axis=1)
         k = int(np.ceil(length.max() / self.res)) + 1 if len(a) else 1
-        f = np.linspace(0.0, 1.0, k)[None, :, None]
-        pts = a[:, None, :] * (1.0 - f) + b[:, None, :] * f  # (m, k, 3)
-        roof = self.roof(pts[..., :2].reshape(-1, 2)).reshape(len(a), k)
-        return (roof < pts[..., 2]).all(axis=1)
+        return legs_clear(self.h, self.x0, self.y0, self.res, np.ascontiguousarray(a), np.ascontiguousarray(b), k)
 
     def roof(self, xy: np.ndarray) -> np.ndarray:
         """(n,) roof height [m] under the points ``xy`` (n, 2) [m] (0 outside buildings)."""
-        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        i = ((xy[:, 0] - self.x0) // self.res).astype(np.int64)
-        j = ((xy[:, 1] - self.y0) // self.res).astype(np.int64)
-        np.minimum(np.maximum(i, 0, out=i), self.nx - 1, out=i)
-        np.minimum(np.maximum(j, 0, out=j), self.ny - 1, out=j)
-        return self.h[i, j]
+        xy = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
+        return roof_heights(self.h, self.x0, self.y0, self.res, xy)
 
 
 @dataclass(frozen=True)

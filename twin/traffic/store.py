@@ -105,10 +105,10 @@ class TrajectoryStore:
         """
         users = np.asarray(users, dtype=np.int64)
         lo = max(0, step - H + 1)
-        win = self.velocity[lo:step + 1, users]  # (h, n, 2)
-        win = np.nan_to_num(win, nan=0.0)
         hist = np.zeros((H, len(users), 2), dtype=np.float32)
-        hist[H - win.shape[0]:] = win
+        win = hist[H - (step + 1 - lo):]
+        win[...] = self.velocity[lo:step + 1, users]  # (h, n, 2)
+        win[np.isnan(win)] = 0.0  # absent samples (np.nan_to_num, without its overhead)
         counts = self.present[lo:step + 1, users].sum(axis=0)
         return np.ascontiguousarray(hist.transpose(1, 0, 2)), counts.astype(np.int64)
 
