@@ -91,3 +91,26 @@ def test_bad_input_raises(ch):
 def test_in_range(ch):
     users = np.array([[0.0, 0.0, 1.5], [400.0, 0.0, 1.5]])
     assert ch.in_range(users, np.array([[0.0, 0.0, 100.0]])).ravel().tolist() == [True, False]
+
+
+def test_compiled_snr_matches_the_formulas(ch):
+    """snr_db's one-pass loop = PL + shadowing + fading written out in numpy, same draws."""
+    rng = np.random.default_rng(4)
+    users = np.c_[rng.uniform(0, 500, (60, 2)), np.full(60, 1.5)]
+    uavs = np.c_[rng.uniform(0, 500, (4, 2)), rng.uniform(22, 150, 4)]
+    users[0] = uavs[0]  # a zero distance: clamped to 1 m
+    los = rng.random((60, 4)) < 0.5
+    got = ch.snr_db(users, uavs, los, rng=np.random.default_rng(9))
+    r, draws = ch.radio, np.random.default_rng(9)
+    d = np.maximum(np.linalg.norm(users[:, None] - uavs[None], axis=2), 1.0)
+    pl = np.where(los, r.los_alpha_db + 10 * r.los_beta * np.log10(d), r.nlos_alpha_db + 10 * r.nlos_beta * np.log10(d))
+    if r.shadowing:
+        pl = pl + draws.standard_normal(los.shape) * np.where(los, r.los_sigma_db, r.nlos_sigma_db)
+    want = ch.eirp_dbm - ch.noise_dbm - pl
+    if r.fading:
+        kk = np.where(los, r.rician_k, 0.0)
+        x, y = draws.standard_normal(los.shape), draws.standard_normal(los.shape)
+        sc = np.sqrt(0.5 / (kk + 1))
+        want = want + 10 * np.log10(np.maximum((np.sqrt(kk / (kk + 1)) + sc * x) ** 2 + (sc * y) ** 2, 1e-30))
+    assert np.allclose(got, want, rtol=0, atol=1e-9)
+    assert np.allclose(ch.snr_db(users, uavs, los), ch.eirp_dbm - ch.noise_dbm - ch.path_loss_db(d, los), atol=1e-9)

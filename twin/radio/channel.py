@@ -21,6 +21,7 @@ import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from twin.errors import TwinError
 
@@ -82,14 +83,12 @@ class Channel:
         if los.shape != (len(users), len(uavs)):
             raise TwinError(f"los has shape {los.shape}, expected {(len(users), len(uavs))}; "
                             "pass visible_pairs(users, uavs)")
-        pl = self.path_loss_db(pairwise_distance(users, uavs), los)
         r = self.radio
-        if rng is not None and r.shadowing:
-            pl = pl + rng.standard_normal(pl.shape) * np.where(los, r.los_sigma_db, r.nlos_sigma_db)
-        snr = self.eirp_dbm - pl - self.noise_dbm
-        if rng is not None and r.fading:
-            snr = snr + 10.0 * np.log10(np.maximum(fading_power(los, r.rician_k, rng), 1e-30))
-        return snr
+        shape = los.shape
+        # the draws, in this order: shadowing N(0, 1) (n, m), then fading's x and y (n, m) each
+        shadow = rng.standard_normal(shape) if rng is not None and r.shadowing else None
+        fade = (rng.standard_normal(shape), rng.standard_normal(shape)) if rng is not None and r.fading else None
+        return _snr_db(users, uavs, los, shadow, fade, r, self.eirp_dbm - self.noise_dbm)
 
     def rate_bps(self, snr_db: Any, load: Any = 1) -> np.ndarray:
         """Rate [bit/s] ``(B / load) log2(1 + SNR)``: the UAV's bandwidth B shared equally among
@@ -108,6 +107,41 @@ class Channel:
         from twin.radio.association import associate
 
         return associate(snr_db, in_range, bandwidth_hz=self.bandwidth_hz)
+
+
+def _snr_db(users: np.ndarray, uavs: np.ndarray, los: np.ndarray, shadow: np.ndarray | None,
+            fade: tuple[np.ndarray, np.ndarray] | None, r: Any, budget_db: float) -> np.ndarray:
+    """SNR [dB] (n, m) from the draws (``snr_db``'s formulas, one compiled pass over the links)."""
+    empty = np.zeros((0, 0))
+    return _snr_loop(users, uavs, los, budget_db, float(r.los_alpha_db), float(r.los_beta), float(r.nlos_alpha_db),
+                     float(r.nlos_beta), float(r.los_sigma_db), float(r.nlos_sigma_db), float(r.rician_k),
+                     shadow is not None, shadow if shadow is not None else empty,
+                     fade is not None, fade[0] if fade is not None else empty, fade[1] if fade is not None else empty)
+
+
+@njit(cache=True, nogil=True)
+def _snr_loop(users: np.ndarray, uavs: np.ndarray, los: np.ndarray, budget_db: float, la: float, lb: float,
+              na: float, nb: float, ls: float, ns: float, k: float, shadowing: bool, shadow: np.ndarray,
+              fading: bool, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
+    n, m = los.shape
+    out = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            dx, dy, dz = users[i, 0] - uavs[j, 0], users[i, 1] - uavs[j, 1], users[i, 2] - uavs[j, 2]
+            d = max(math.sqrt(dx * dx + dy * dy + dz * dz), MIN_DISTANCE_M)
+            lo = los[i, j]
+            pl = (la + 10.0 * lb * math.log10(d)) if lo else (na + 10.0 * nb * math.log10(d))
+            if shadowing:
+                pl += shadow[i, j] * (ls if lo else ns)
+            snr = budget_db - pl
+            if fading:  # Rician with factor k under LoS, Rayleigh (k = 0) under NLoS: mean 1
+                kk = k if lo else 0.0
+                sc = math.sqrt(0.5 / (kk + 1.0))
+                a = math.sqrt(kk / (kk + 1.0)) + sc * fx[i, j]
+                b = sc * fy[i, j]
+                snr += 10.0 * math.log10(max(a * a + b * b, 1e-30))
+            out[i, j] = snr
+    return out
 
 
 def fading_power(los: np.ndarray, k: float, rng: np.random.Generator) -> np.ndarray:
