@@ -250,3 +250,31 @@ def test_segments_blocked_engine_gives_the_same_estimate(scene: tuple) -> None:
         for f in ("p_fail", "std_err", "rays", "q_u", "p_pred"):
             assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
     assert rows.calls == 2
+
+
+class _VisibleOnlyLos:
+    """An engine with ``visible`` alone: pis takes its numpy path (rays grouped by UAV)."""
+
+    def __init__(self, los: EmbreeLos) -> None:
+        self.los = los
+
+    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
+        return self.los.visible(points, uav)
+
+
+def test_compiled_pis_equals_the_numpy_path(scene: tuple) -> None:
+    """The compiled disc path and the numpy path: the same draws, rays and flags; estimates equal
+    to float rounding (libm's exp against numpy's, sums in another order)."""
+    emb, _ = scene
+    d = Discs(CENTERS, RADII)
+    uavs = np.array([UAV, UAV + [5.0, 0.0, 0.0], UAV, [60.0, 10.0, 50.0], UAV + [0.0, 3.0, 0.0]])
+    for alpha in (0.0, 0.3, 0.9):
+        a, b = np.random.default_rng(11), np.random.default_rng(11)
+        fast = pis(emb, d, _mixture(d), alpha, 120, a, uavs, H)
+        slow = pis(_VisibleOnlyLos(emb), d, _mixture(d), alpha, 120, b, uavs, H)
+        assert a.random() == b.random()  # the same random numbers were drawn
+        assert np.array_equal(fast.rays, slow.rays) and np.array_equal(fast.q_u, slow.q_u)
+        assert np.allclose(fast.p_fail, slow.p_fail, rtol=1e-12, atol=0)
+        assert np.allclose(fast.std_err, slow.std_err, rtol=1e-9, atol=0)
+        assert np.allclose(fast.p_pred, slow.p_pred, rtol=1e-12, atol=0, equal_nan=True)
+    assert (fast.p_fail > 0).any()  # the case exercises failures

@@ -31,3 +31,52 @@ def test_kernels_match_numpy():
         got = legs_clear(h, x0, y0, res, a, b, k)
         assert np.array_equal(got, _legs_numpy(h, x0, y0, res, a, b, k)), k
     assert 0 < legs_clear(h, x0, y0, res, a, b, 40).mean() < 1
+
+
+def _move_numpy(w, actions):
+    """UavWorld.move as it was written in numpy (the reference for the compiled ``fly``)."""
+    a = np.clip(np.nan_to_num(np.asarray(actions, dtype=np.float64).reshape(w.n_uavs, 3)), -1.0, 1.0)
+    reach = w.v_max * w.dt_s
+    dp = a * reach
+    dp *= np.minimum(1.0, reach / np.maximum(np.linalg.norm(dp, axis=1), 1e-12))[:, None]
+    old = w.pos
+    target = old + dp
+    target[:, 0] = np.clip(target[:, 0], w.bounds[0], w.bounds[2])
+    target[:, 1] = np.clip(target[:, 1], w.bounds[1], w.bounds[3])
+    target[:, 2] = np.clip(target[:, 2], w.h_min, w.h_max)
+    target = w._push_up(target)
+    too_tall = target[:, 2] > w.h_max
+    moved = np.any(target[:, :2] != old[:, :2], axis=1) & ~too_tall
+    blocked = too_tall.copy()
+    if moved.any():
+        hm = w.heightmap
+        a_, b_ = old[moved], target[moved]
+        k = int(np.ceil(np.linalg.norm(b_[:, :2] - a_[:, :2], axis=1).max() / hm.res)) + 1
+        clear = _legs_numpy(hm.h, hm.x0, hm.y0, hm.res, a_, b_, k)
+        blocked[np.flatnonzero(moved)[~clear]] = True
+    if blocked.any():
+        stay = old[blocked].copy()
+        stay[:, 2] = np.clip(target[blocked, 2], w.h_min, w.h_max)
+        target[blocked] = w._push_up(stay)
+    return target, blocked
+
+
+def test_fly_matches_the_numpy_move(tiny_scenario):
+    from twin.planning import planning_config
+    from twin.planning.world import UavWorld
+
+    w = UavWorld(tiny_scenario, planning_config(episode_steps=3), "train")
+    rng = np.random.default_rng(8)
+    w.reset(rng)
+    blocked_seen = 0
+    for step in range(400):
+        acts = rng.uniform(-1.5, 1.5, (w.n_uavs, 3))
+        if step % 7 == 0:
+            acts[0, 1] = np.nan
+        if step % 11 == 0:  # fly low, into the buildings' way
+            w.pos[:, 2] = w.h_min
+        want_pos, want_blocked = _move_numpy(w, acts)
+        move = w.move(acts)
+        assert np.array_equal(w.pos, want_pos) and np.array_equal(move.blocked, want_blocked), step
+        blocked_seen += int(move.blocked.sum())
+    assert blocked_seen > 0

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from twin.coverage import kernels
 from twin.coverage.proposals import GaussianMixture, UniformProposal, check_alpha, defensive_mixture
 from twin.coverage.region import Discs, Region
 from twin.errors import TwinError
@@ -84,6 +85,19 @@ def blocked(los: Any, xy: np.ndarray, user_height: float, uavs: np.ndarray) -> n
     return _blocked_grid(los, xy[:, None, :], mask, u, user_height)[:, 0]
 
 
+def _one_call(los: Any) -> bool:
+    """Whether the engine takes segments with a UAV per row in one call."""
+    return hasattr(los, "segments_blocked") or hasattr(los, "visible_segments")
+
+
+def _segments_blocked(los: Any, pts: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+    """(k,) bool NLoS of segments pts[i] -> uavs[i] ((k, 3) [m]) on an engine with ``_one_call``."""
+    fn = getattr(los, "segments_blocked", None)
+    if fn is not None:
+        return np.asarray(fn(pts, uavs), dtype=bool)
+    return ~np.asarray(los.visible_segments(pts, uavs), dtype=bool)
+
+
 def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, user_height: float) -> np.ndarray:
     """(m, n) bool NLoS flags at z (m, n, 2) where ``mask`` (m, n), user i seen from uavs[i]: one
     ``segments_blocked`` or ``visible_segments`` call for all draws when the engine has one, else
@@ -91,16 +105,12 @@ def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, u
     out = np.zeros(mask.shape, dtype=bool)
     if not mask.any():
         return out
-    rows_fn = getattr(los, "segments_blocked", None)
-    seg_fn = getattr(los, "visible_segments", None)
-    if rows_fn is not None or seg_fn is not None:  # every ray in one call, each with its own UAV
+    if _one_call(los):  # every ray in one call, each with its own UAV
         flat = np.flatnonzero(mask)
         pts = np.empty((len(flat), 3))
         pts[:, :2] = z.reshape(-1, 2).take(flat, axis=0)
         pts[:, 2] = user_height
-        rows = uavs.take(flat // mask.shape[1], axis=0)
-        hit = np.asarray(rows_fn(pts, rows) if rows_fn is not None else ~np.asarray(seg_fn(pts, rows)), dtype=bool)
-        out.reshape(-1)[flat] = hit
+        out.reshape(-1)[flat] = _segments_blocked(los, pts, uavs.take(flat // mask.shape[1], axis=0))
         return out
     m, n = mask.shape
     if (uavs == uavs[0]).all():
@@ -238,6 +248,9 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
     if truncation not in TRUNCATIONS:
         raise TwinError(f"truncation {truncation!r}: use one of {', '.join(TRUNCATIONS)}")
     u = _uav_rows(uavs, len(region))
+    if truncation == "zero" and path_points == 0 and type(region) is Discs and type(pred) is GaussianMixture \
+            and _one_call(los):
+        return _pis_discs(los, region, pred, a, n, rng, u, user_height, epsilon)
     if truncation == "zero":
         z = _defensive_draw(pred, region, a, n, rng)
         inside = region.contains(z)
@@ -262,12 +275,36 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
     return _result(y, inside.sum(1) * max(1, path_points), epsilon, p_pred)
 
 
+def _pis_discs(los: Any, region: Discs, pred: GaussianMixture, a: float, n: int, rng: np.random.Generator,
+               u: np.ndarray, user_height: float, epsilon: float) -> Estimate:
+    """``pis`` on discs, truncation "zero", end positions only: the compiled path
+    (:mod:`twin.coverage.kernels`), the same draws and formulas."""
+    z = _defensive_draw(pred, region, a, n, rng)
+    inside, g, pts, flat = kernels.disc_terms(z, region.centers, region.radii, pred.means, pred._inv_sigma,
+                                              pred._lognorm, float(user_height))
+    fail = np.zeros(inside.shape, dtype=bool)
+    if len(flat):
+        fail.reshape(-1)[flat] = _segments_blocked(los, pts, u.take(flat // n, axis=0))
+    p, se, rays, pp = kernels.pis_reduce(inside, g, fail, a, region.area)
+    return Estimate(p, se, rays, p < epsilon, pp)
+
+
 def _defensive_draw(pred: Any, region: Region, alpha: float, n: int, rng: np.random.Generator) -> np.ndarray:
     """(m, n, 2): the draws of ``defensive_mixture(pred, region, alpha).sample(n, rng)`` (the same
     random numbers in the same order, the same points), without building the mixture."""
     m = len(region)
     c0 = alpha / (alpha + (1.0 - alpha))  # the mixture's normalised first weight, as it computes it
     from_pred = rng.random(m * n) <= c0
+    if type(pred) is GaussianMixture and type(region) is Discs:
+        # GaussianMixture.sample_at's draws, then Discs.sample_at's, assembled by a compiled loop
+        k = int(np.count_nonzero(from_pred))
+        uc = rng.random(k, dtype=np.float32)
+        eps = rng.standard_normal((k, 2), dtype=np.float32)
+        v = rng.random((2, m * n - k), dtype=np.float32)
+        rho = np.sqrt(v[0]) * np.float32(1.0 - 1e-6)
+        ang = np.float32(2.0 * np.pi) * v[1]
+        return kernels.defensive_points(from_pred, n, uc, eps, pred._cum_t, pred._means2, pred._sigmas2, rho,
+                                        np.cos(ang), np.sin(ang), region.centers, region.radii).reshape(m, n, 2)
     out = np.empty((m * n, 2))
     sel = np.flatnonzero(from_pred)
     if len(sel):

@@ -7,6 +7,8 @@ so the answers are the same as the numpy forms they replace (tested against them
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -46,3 +48,60 @@ def legs_clear(h: np.ndarray, x0: float, y0: float, res: float, a: np.ndarray, b
                 out[i] = False
                 break
     return out
+
+
+@njit(cache=True, nogil=True)
+def _push_up(h: np.ndarray, x0: float, y0: float, res: float, x: float, y: float, z: float, clearance: float) -> float:
+    """z raised to at least roof + clearance where (x, y) is over a building."""
+    nx, ny = h.shape
+    roof = h[_cell(x, x0, res, nx), _cell(y, y0, res, ny)]
+    return max(z, roof + clearance) if roof > 0 else z
+
+
+@njit(cache=True, nogil=True)
+def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: np.ndarray, clearance: float,
+        h: np.ndarray, x0: float, y0: float, res: float) -> tuple[np.ndarray, np.ndarray]:
+    """One decision step of every UAV (``UavWorld.move``'s rules): (new poses (m, 3), blocked (m,)).
+
+    actions (m, 3): NaN -> 0, clipped to [-1, 1], times ``reach``, the vector shortened to
+    ``reach``; the target clipped to the box [lo, hi] and pushed up over roofs; a target above
+    hi[2] after the push, or a horizontal leg that a roof cuts (sampled at k points, k from the
+    longest moved leg, as ``Heightmap.leg_clear``), is blocked: the UAV then only changes
+    altitude (clipped, pushed up) at its current x, y."""
+    m = pos.shape[0]
+    target = np.empty((m, 3))
+    blocked = np.zeros(m, dtype=np.bool_)
+    moved = np.zeros(m, dtype=np.bool_)
+    longest = 0.0
+    for i in range(m):
+        d = np.empty(3)
+        for c in range(3):
+            v = actions[i, c]
+            v = 0.0 if v != v else (-1.0 if v < -1.0 else (1.0 if v > 1.0 else v))
+            d[c] = v * reach
+        norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        f = min(1.0, reach / max(norm, 1e-12))
+        for c in range(3):
+            t = pos[i, c] + d[c] * f
+            target[i, c] = min(max(t, lo[c]), hi[c])
+        target[i, 2] = _push_up(h, x0, y0, res, target[i, 0], target[i, 1], target[i, 2], clearance)
+        if target[i, 2] > hi[2]:
+            blocked[i] = True
+        elif target[i, 0] != pos[i, 0] or target[i, 1] != pos[i, 1]:
+            moved[i] = True
+            longest = max(longest, math.sqrt((target[i, 0] - pos[i, 0]) ** 2 + (target[i, 1] - pos[i, 1]) ** 2))
+    if moved.any():
+        k = int(math.ceil(longest / res)) + 1
+        clear = legs_clear(h, x0, y0, res, pos[moved], target[moved], k)
+        j = 0
+        for i in range(m):
+            if moved[i]:
+                if not clear[j]:
+                    blocked[i] = True
+                j += 1
+    for i in range(m):
+        if blocked[i]:
+            z = min(max(target[i, 2], lo[2]), hi[2])
+            target[i, 0], target[i, 1] = pos[i, 0], pos[i, 1]
+            target[i, 2] = _push_up(h, x0, y0, res, pos[i, 0], pos[i, 1], z, clearance)
+    return target, blocked

@@ -29,7 +29,7 @@ import shapely
 
 from twin.errors import TwinError
 from twin.planning import PlanningConfig
-from twin.planning.kernels import legs_clear, roof_heights
+from twin.planning.kernels import fly, legs_clear, roof_heights
 
 HEIGHTMAP_RES_M = 2.0
 """Cell size of the roof-height raster used for the push-up [m]."""
@@ -193,25 +193,10 @@ class UavWorld:
         a = np.array(actions, dtype=np.float64).reshape(self.n_uavs, 3)
         a[np.isnan(a)] = 0.0
         np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # +-inf -> +-1
-        reach = self.v_max * self.dt_s
-        dp = a * reach
-        norm = np.linalg.norm(dp, axis=1)
-        dp *= np.minimum(1.0, reach / np.maximum(norm, 1e-12))[:, None]
+        hm = self.heightmap
         old = self.pos
-        target = old + dp
-        np.maximum(target, self._lo, out=target)
-        np.minimum(target, self._hi, out=target)
-        target = self._push_up(target)
-        too_tall = target[:, 2] > self.h_max
-        moved = np.any(target[:, :2] != old[:, :2], axis=1) & ~too_tall
-        blocked = too_tall.copy()
-        if moved.any():
-            clear = self.heightmap.leg_clear(old[moved], target[moved])
-            blocked[np.flatnonzero(moved)[~clear]] = True
-        if blocked.any():  # altitude change only, at the current x, y
-            stay = old[blocked].copy()
-            stay[:, 2] = np.minimum(np.maximum(target[blocked, 2], self.h_min), self.h_max)
-            target[blocked] = self._push_up(stay)
+        target, blocked = fly(old, a, self.v_max * self.dt_s, self._lo, self._hi,
+                              float(self.config.building_clearance_m), hm.h, hm.x0, hm.y0, hm.res)
         self.pos = target
         self.k += 1
         return Move(dp=target - old, blocked=blocked)
