@@ -363,3 +363,20 @@ def test_concurrent_calls_from_threads(grid_city):
         results = list(pool.map(lambda i: eng.visible_segments(pts[i:], uavs[i:]), range(0, 8000, 1000)))
     for i, r in zip(range(0, 8000, 1000), results):
         assert np.array_equal(r, expect[i:])
+
+
+def test_without_direct_calls_the_engine_falls_back(grid_city, monkeypatch, caplog):
+    """No libembree4 / numba: a warning, embreex's calls, the same answers."""
+    import twin.radio.embree_direct as ed
+
+    rng = np.random.default_rng(6)
+    pts, uavs = _random_segments(rng, 5000, 1500.0)
+    uavs[:, 2] = np.maximum(uavs[:, 2], 1.0)
+    want = EmbreeLos(grid_city.mesh, threads=1, direct=False).visible_segments(pts, uavs)
+    monkeypatch.setattr(ed, "_KERNEL", None)
+    monkeypatch.setattr(ed, "_WHY", "direct Embree calls unavailable: OSError: no libembree4")
+    with caplog.at_level("WARNING"):
+        eng = EmbreeLos(grid_city.mesh, threads=2)
+    assert eng.kernel == "embreex" and "no libembree4" in caplog.text
+    assert np.array_equal(eng.visible_segments(pts, uavs), want)
+    assert np.array_equal(eng.visible_segments_unchecked(pts, uavs)[uavs[:, 2] > 90], want[uavs[:, 2] > 90])

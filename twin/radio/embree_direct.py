@@ -22,14 +22,11 @@ from __future__ import annotations
 
 import ctypes
 import glob
-import logging
 import os
 import weakref
 from typing import Any
 
 import numpy as np
-
-log = logging.getLogger(__name__)
 
 _RTC_GEOMETRY_TYPE_TRIANGLE = 0
 _RTC_BUFFER_TYPE_INDEX = 0
@@ -100,9 +97,8 @@ def load() -> tuple[Any, str | None]:
             raise OSError("embreex ships no libembree4 library here")
         _API = _Api(paths[0])
         _KERNEL = _compile(_API.occluded1)
-    except (ImportError, OSError, AttributeError) as exc:
-        _WHY = f"{type(exc).__name__}: {exc}"
-        log.warning("direct Embree calls unavailable (%s); LoS traces through embreex on one core", _WHY)
+    except (ImportError, OSError, AttributeError) as exc:  # the engine says so, once per engine
+        _WHY = f"direct Embree calls unavailable: {type(exc).__name__}: {exc}"
     return _KERNEL, _WHY
 
 
