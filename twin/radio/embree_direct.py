@@ -4,7 +4,7 @@ releases the GIL.
 embreex's ``run`` takes the GIL back for every ray, so Python threads over it trace no faster
 than one. Here the scene is built through the C API of the very library embreex ships
 (``libembree4``, loaded with ctypes), and the per-ray loop is compiled by numba with
-``nogil=True``: each call traces a whole slice of segments in machine code, so two threads trace
+``nogil=True`` (:mod:`twin.radio.embree_kernel`): each call traces a whole slice of segments in machine code, so two threads trace
 on two cores, and the loop also builds each ray from the float64 segment and culls the segments
 that a solid-column sample proves blocked (see :class:`twin.radio.solid_grid.SolidGrid`), with no
 numpy temporaries.
@@ -75,9 +75,9 @@ class _Api:
             fn = getattr(lib, name)
             fn.restype, fn.argtypes = res, args
             setattr(self, name, fn)
-        # rtcOccluded1(RTCScene, RTCRay*, RTCOccludedArguments* = NULL): as a ctypes function
-        # type numba can call from compiled code
-        self.occluded1 = ctypes.CFUNCTYPE(None, vp, vp, vp)(ctypes.cast(lib.rtcOccluded1, vp).value)
+        # rtcOccluded1(RTCScene, RTCRay*, RTCOccludedArguments* = NULL): its address, which the
+        # compiled loop calls (an argument, so the loop itself is cached on disk)
+        self.occluded1 = int(ctypes.cast(lib.rtcOccluded1, vp).value)
         self.lib, self.path = lib, path
 
 
@@ -95,67 +95,13 @@ def load() -> tuple[Any, str | None]:
         paths = _library_paths()
         if not paths:
             raise OSError("embreex ships no libembree4 library here")
-        _API = _Api(paths[0])
-        _KERNEL = _compile(_API.occluded1)
+        api = _Api(paths[0])
+        from twin.radio.embree_kernel import trace_segments
+
+        _API, _KERNEL = api, trace_segments
     except (ImportError, OSError, AttributeError) as exc:  # the engine says so, once per engine
         _WHY = f"direct Embree calls unavailable: {type(exc).__name__}: {exc}"
     return _KERNEL, _WHY
-
-
-def _compile(occluded1: Any) -> Any:
-    """The numba kernel over ``occluded1``, compiled on first call (~0.3 s; not cached on disk:
-    the library's address, compiled in as a constant, differs between processes)."""
-    from numba import njit
-
-    @njit(nogil=True, cache=False)
-    def trace(scene: int, points: np.ndarray, uavs: np.ndarray, origin: np.ndarray, eps: float,
-              x0: float, y0: float, ig: float, nx: int, ny: int, zlo: float, top: np.ndarray,
-              samples: np.ndarray, out: np.ndarray) -> int:
-        """Clear flags of segments points[i] -> uavs[i] ((n, 3) float64, world frame [m]; uavs
-        may be a single (1, 3) row for all) into ``out`` (n,) bool; returns how many were proven
-        blocked by a solid-column sample."""
-        buf = np.zeros(24, np.float32)
-        off = ((16 - buf.ctypes.data % 16) % 16) // 4  # RTCRay is 16-byte aligned
-        ray = buf[off:off + 12]
-        ray_u = ray.view(np.uint32)
-        ptr = ray.ctypes.data
-        culled = 0
-        one = uavs.shape[0] == 1
-        for i in range(points.shape[0]):
-            j = 0 if one else i
-            px, py, pz = points[i, 0] - origin[0], points[i, 1] - origin[1], points[i, 2] - origin[2]
-            dx, dy, dz = uavs[j, 0] - points[i, 0], uavs[j, 1] - points[i, 1], uavs[j, 2] - points[i, 2]
-            length = np.sqrt(dx * dx + dy * dy + dz * dz)
-            if length <= eps:  # a zero-length segment is clear
-                out[i] = True
-                continue
-            tnear = eps / length
-            blocked = False
-            for k in range(samples.shape[0]):  # a sample in a solid column: blocked for certain
-                s = samples[k]
-                if s < tnear:
-                    continue
-                z = pz + dz * s
-                if z <= zlo:
-                    continue
-                cx = min(max((px + dx * s - x0) * ig, 0.0), nx - 1.0)
-                cy = min(max((py + dy * s - y0) * ig, 0.0), ny - 1.0)
-                if z < top[int(cx) * ny + int(cy)]:
-                    blocked = True
-                    break
-            if blocked:
-                out[i] = False
-                culled += 1
-                continue
-            ray[0], ray[1], ray[2], ray[3] = px, py, pz, tnear
-            ray[4], ray[5], ray[6], ray[7] = dx, dy, dz, 0.0
-            ray[8] = 1.0
-            ray_u[9], ray_u[10], ray_u[11] = 0xFFFFFFFF, 0, 0
-            occluded1(scene, ptr, 0)
-            out[i] = ray[8] >= 0.0  # Embree sets tfar to -inf on a hit
-        return culled
-
-    return trace
 
 
 class DirectScene:
@@ -173,6 +119,7 @@ class DirectScene:
         api = _API
         assert api is not None
         self.kernel = kernel
+        self.occluded1 = api.occluded1
         device = api.rtcNewDevice(b"threads=1")
         if not device:
             raise OSError("rtcNewDevice failed")

@@ -337,10 +337,11 @@ class EmbreeLos:
         ``SPLIT_CHUNK`` rays until none are left)."""
         direct = self._direct
         assert direct is not None
-        kernel, scene, origin, eps, grid = direct.kernel, direct.scene, self.origin, self.eps_m, self._grid_args
+        kernel, fn, scene = direct.kernel, direct.occluded1, direct.scene
+        origin, eps, grid = self.origin, self.eps_m, self._grid_args
         n = len(points)
         if self.threads == 1 or n < SPLIT_MIN_RAYS:
-            self.culled += kernel(scene, points, targets, origin, eps, *grid, out)
+            self.culled += kernel(fn, scene, points, targets, origin, eps, *grid, out)
             self.traced += n
             return
         if self._pool is None:
@@ -354,7 +355,8 @@ class EmbreeLos:
             culled = 0
             while (a := next(counter) * chunk) < n:
                 b = min(a + chunk, n)
-                culled += kernel(scene, points[a:b], targets if one else targets[a:b], origin, eps, *grid, out[a:b])
+                culled += kernel(fn, scene, points[a:b], targets if one else targets[a:b], origin, eps, *grid,
+                                 out[a:b])
             return culled
 
         futures = [self._pool.submit(work) for _ in range(self.threads - 1)]
