@@ -33,6 +33,7 @@ from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
 from twin.planning.energy import step_energy_j
+from twin.planning.kernels import ego_counts
 from twin.planning.pis import MdnTracker, resolve_estimator
 from twin.planning.world import Move, UavWorld, Users
 from twin.radio.channel import Channel
@@ -391,18 +392,13 @@ class UavCoverageEnv(ParallelEnv):
         rel /= np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
         off = ~np.eye(m, dtype=bool)
         rel = rel[off].reshape(m, m - 1, 3)
-        # egocentric grids, all UAVs at once: cell index per (UAV, user)
-        d = (u.xyz[None, :, :2] - w.pos[:, None, :2]) / c.grid_cell_m + G / 2.0
-        ij = np.floor(d).astype(np.int64)
-        ok = (ij.view(np.uint64) < G).all(-1)  # 0 <= i, j < G (negatives wrap to huge)
-        flat = np.where(ok, np.arange(m)[:, None] * G * G + ij[..., 0] * G + ij[..., 1], m * G * G)
+        # egocentric grids, all UAVs at once (one compiled pass over UAVs x users)
         area_cells = w.size[0] * w.size[1] / (c.grid_cell_m**2)
         uncovered = self._uncovered_mask()
-        ego = []
-        for sel in (u.urllc, ~u.urllc, uncovered):
-            total = max(int(sel.sum()), 1)
-            counts = np.bincount(flat[:, sel].ravel(), minlength=m * G * G + 1)[:-1].reshape(m, G * G)
-            ego.append(np.minimum(counts * area_cells / (4.0 * total), 1.0))
+        counts = ego_counts(u.xyz, w.pos, float(c.grid_cell_m), G, u.urllc, uncovered)
+        n_urllc = int(np.count_nonzero(u.urllc))
+        ego = [np.minimum(counts[k] * area_cells / (4.0 * max(total, 1)), 1.0)
+               for k, total in enumerate((n_urllc, len(u.index) - n_urllc, int(np.count_nonzero(uncovered))))]
         cells = self._global_cells(u.xyz[:, :2], OBS_GLOBAL_CELLS)
         n2 = OBS_GLOBAL_CELLS**2
         glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
