@@ -14,10 +14,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from twin.jit import compiled
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def defensive_points(from_pred: np.ndarray, n: int, u: np.ndarray, eps: np.ndarray, cum_t: np.ndarray,
                      means2: np.ndarray, sigmas2: np.ndarray, rho: np.ndarray, cos: np.ndarray, sin: np.ndarray,
                      centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -46,7 +47,7 @@ def defensive_points(from_pred: np.ndarray, n: int, u: np.ndarray, eps: np.ndarr
     return out
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def disc_terms(z: np.ndarray, centers: np.ndarray, radii: np.ndarray, means: np.ndarray, inv_sigma: np.ndarray,
                lognorm: np.ndarray, user_height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For draws z (m, n, 2): inside (m, n) bool, q_pred density g (m, n), and the LoS query of
@@ -77,7 +78,7 @@ def disc_terms(z: np.ndarray, centers: np.ndarray, radii: np.ndarray, means: np.
     return inside, g, pts[:k], idx[:k]
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def pis_reduce(inside: np.ndarray, g: np.ndarray, fail: np.ndarray, alpha: float,
                area: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per user: the PIS estimate p, its standard error (sample std of the N terms / sqrt N), the

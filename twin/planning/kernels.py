@@ -10,16 +10,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from twin.jit import compiled
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def _cell(v: float, v0: float, res: float, n: int) -> int:
     i = int((v - v0) // res)
     return 0 if i < 0 else (n - 1 if i > n - 1 else i)
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def roof_heights(h: np.ndarray, x0: float, y0: float, res: float, xy: np.ndarray) -> np.ndarray:
     """(n,) raster value under each point xy (n, 2), points outside clamped to the edge cells."""
     nx, ny = h.shape
@@ -29,7 +30,7 @@ def roof_heights(h: np.ndarray, x0: float, y0: float, res: float, xy: np.ndarray
     return out
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def legs_clear(h: np.ndarray, x0: float, y0: float, res: float, a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
     """(m,) bool: at every one of ``k`` evenly spaced points from a[i] to b[i] ((m, 3) [m]), the
     point is above the raster value under it (the point a (1 - f) + b f, f = linspace(0, 1, k))."""
@@ -50,7 +51,7 @@ def legs_clear(h: np.ndarray, x0: float, y0: float, res: float, a: np.ndarray, b
     return out
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def _push_up(h: np.ndarray, x0: float, y0: float, res: float, x: float, y: float, z: float, clearance: float) -> float:
     """z raised to at least roof + clearance where (x, y) is over a building."""
     nx, ny = h.shape
@@ -58,7 +59,7 @@ def _push_up(h: np.ndarray, x0: float, y0: float, res: float, x: float, y: float
     return max(z, roof + clearance) if roof > 0 else z
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: np.ndarray, clearance: float,
         h: np.ndarray, x0: float, y0: float, res: float) -> tuple[np.ndarray, np.ndarray]:
     """One decision step of every UAV (``UavWorld.move``'s rules): (new poses (m, 3), blocked (m,)).
@@ -107,7 +108,7 @@ def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: 
     return target, blocked
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def ego_counts(users_xy: np.ndarray, pos: np.ndarray, cell_m: float, g: int, urllc: np.ndarray,
                uncovered: np.ndarray) -> np.ndarray:
     """(3, m, g * g) user counts in each UAV's egocentric g x g grid of ``cell_m`` cells (the UAV

@@ -21,9 +21,9 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from twin.errors import TwinError
+from twin.jit import compiled
 
 MIN_DISTANCE_M = 1.0
 """Distances are clamped to at least this [m] (the path-loss model's reference distance)."""
@@ -119,7 +119,7 @@ def _snr_db(users: np.ndarray, uavs: np.ndarray, los: np.ndarray, shadow: np.nda
                      fade is not None, fade[0] if fade is not None else empty, fade[1] if fade is not None else empty)
 
 
-@njit(cache=True, nogil=True)
+@compiled
 def _snr_loop(users: np.ndarray, uavs: np.ndarray, los: np.ndarray, budget_db: float, la: float, lb: float,
               na: float, nb: float, ls: float, ns: float, k: float, shadowing: bool, shadow: np.ndarray,
               fading: bool, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 from llvmlite import ir
-from numba import njit
 from numba.core import types
 from numba.extending import intrinsic
+
+from twin.jit import compiled
 
 
 @intrinsic
@@ -31,7 +32,7 @@ def _call3(typingctx, fn, a, b):  # noqa: ANN001, ANN202 - numba's intrinsic pro
     return sig, codegen
 
 
-@njit(nogil=True, cache=True)
+@compiled
 def trace_segments(fn: int, scene: int, points: np.ndarray, uavs: np.ndarray, origin: np.ndarray, eps: float,
                    x0: float, y0: float, ig: float, nx: int, ny: int, zlo: float, top: np.ndarray,
                    samples: np.ndarray, out: np.ndarray) -> int:
