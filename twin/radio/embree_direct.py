@@ -4,10 +4,10 @@ releases the GIL.
 embreex's ``run`` takes the GIL back for every ray, so Python threads over it trace no faster
 than one. Here the scene is built through the C API of the very library embreex ships
 (``libembree4``, loaded with ctypes), and the per-ray loop is compiled by numba with
-``nogil=True`` (:mod:`twin.radio.embree_kernel`): each call traces a whole slice of segments in machine code, so two threads trace
-on two cores, and the loop also builds each ray from the float64 segment and culls the segments
-that a solid-column sample proves blocked (see :class:`twin.radio.solid_grid.SolidGrid`), with no
-numpy temporaries.
+``nogil=True`` (:mod:`twin.radio.embree_kernel`): each call traces a whole slice of segments in
+machine code, so two threads trace on two cores, and the loop also builds each ray from the
+float64 segment and culls the segments that a solid-column sample proves blocked (see
+:class:`twin.radio.solid_grid.SolidGrid`), with no numpy temporaries.
 
 Each segment is cast from the point towards the UAV, starting ``eps`` [m] from the point
 (``tnear = eps / length``) and ending at the UAV (``tfar = 1``): the same segment that
@@ -131,7 +131,11 @@ class DirectScene:
         vb = api.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3, 12, len(v))
         ib = api.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3, 12, len(f))
         if not vb or not ib:
-            raise OSError(f"rtcSetNewGeometryBuffer failed (device error {api.rtcGetDeviceError(device)})")
+            err = api.rtcGetDeviceError(device)
+            api.rtcReleaseGeometry(geom)
+            api.rtcReleaseScene(scene)
+            api.rtcReleaseDevice(device)
+            raise OSError(f"rtcSetNewGeometryBuffer failed (device error {err})")
         ctypes.memmove(vb, v.ctypes.data, v.nbytes)
         ctypes.memmove(ib, f.ctypes.data, f.nbytes)
         api.rtcCommitGeometry(geom)
