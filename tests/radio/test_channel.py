@@ -107,10 +107,7 @@ def test_compiled_snr_matches_the_formulas(ch):
     if r.shadowing:
         pl = pl + draws.standard_normal(los.shape) * np.where(los, r.los_sigma_db, r.nlos_sigma_db)
     want = ch.eirp_dbm - ch.noise_dbm - pl
-    if r.fading:
-        kk = np.where(los, r.rician_k, 0.0)
-        x, y = draws.standard_normal(los.shape), draws.standard_normal(los.shape)
-        sc = np.sqrt(0.5 / (kk + 1))
-        want = want + 10 * np.log10(np.maximum((np.sqrt(kk / (kk + 1)) + sc * x) ** 2 + (sc * y) ** 2, 1e-30))
+    if r.fading:  # fading_power (whose statistics test_fading_statistics checks), the same draws
+        want = want + 10 * np.log10(np.maximum(fading_power(los, r.rician_k, draws), 1e-30))
     assert np.allclose(got, want, rtol=0, atol=1e-9)
     assert np.allclose(ch.snr_db(users, uavs, los), ch.eirp_dbm - ch.noise_dbm - ch.path_loss_db(d, los), atol=1e-9)

@@ -29,7 +29,7 @@ import shapely
 
 from twin.errors import TwinError
 from twin.planning import PlanningConfig
-from twin.planning.kernels import fly, legs_clear, roof_heights
+from twin.planning.kernels import fly, roof_heights
 
 HEIGHTMAP_RES_M = 2.0
 """Cell size of the roof-height raster used for the push-up [m]."""
@@ -68,14 +68,6 @@ class Heightmap:
 
     def _iy(self, y: float) -> int:
         return int(np.clip((y - self.y0) // self.res, 0, self.ny - 1))
-
-    def leg_clear(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """(m,) bool: the straight legs a -> b ((m, 3) [m]) stay above every roof, sampled once per
-        cell (safe: footprints are grown by 1.5 cells)."""
-        a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-        length = np.linalg.norm(b[:, :2] - a[:, :2], axis=1)
-        k = int(np.ceil(length.max() / self.res)) + 1 if len(a) else 1
-        return legs_clear(self.h, self.x0, self.y0, self.res, np.ascontiguousarray(a), np.ascontiguousarray(b), k)
 
     def roof(self, xy: np.ndarray) -> np.ndarray:
         """(n,) roof height [m] under the points ``xy`` (n, 2) [m] (0 outside buildings)."""
