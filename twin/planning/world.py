@@ -182,9 +182,7 @@ class UavWorld:
 
     def move(self, actions: np.ndarray) -> Move:
         """Fly every UAV one decision step; ``actions`` (m, 3) in [-1, 1]. Advances the clock."""
-        a = np.array(actions, dtype=np.float64).reshape(self.n_uavs, 3)
-        a[np.isnan(a)] = 0.0
-        np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)  # +-inf -> +-1
+        a = np.ascontiguousarray(actions, dtype=np.float64).reshape(self.n_uavs, 3)  # fly: NaN -> 0, clipped
         hm = self.heightmap
         old = self.pos
         target, blocked = fly(old, a, self.v_max * self.dt_s, self._lo, self._hi,

@@ -184,9 +184,7 @@ class EmbreeLos:
             return self._visible_checked(p, uav)
         if pose.inside:
             return np.zeros(n, dtype=bool)
-        out = np.empty(n, dtype=bool)
-        self._trace_direct(p, pose.xyz.reshape(1, 3), out)
-        return out
+        return self._clear(p, pose.xyz)
 
     def visible_pairs(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
         """(n, m) bool: True where the segment from ``points[i]`` to ``uavs[j]`` is clear."""
@@ -229,15 +227,9 @@ class EmbreeLos:
         """:meth:`visible_segments` without the input checks and the UAV-inside test, for callers
         that guarantee both (finite (n, 3) float64 rows, z >= 0, every UAV outside buildings: the
         planning world keeps UAVs above the roofs). Bad input here is undefined, not an error."""
-        out = np.empty(len(points), dtype=bool)
         if self._scene is None or len(points) == 0:
-            out[...] = True
-            return out
-        if self._direct is not None:
-            self._trace_direct(points, uavs.reshape(-1, 3), out)
-        else:
-            self._trace_fallback(points, np.broadcast_to(uavs, points.shape), out)
-        return out
+            return np.ones(len(points), dtype=bool)
+        return self._clear(points, uavs)
 
     def uav_inside(self, uav: np.ndarray) -> bool:
         """Whether ``uav`` (3,) [m] is inside a building (closed prism): the first face straight
