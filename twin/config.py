@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -238,6 +239,20 @@ class ScenarioConfig:
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+NAME_RULE = "use letters, digits, '_', '-' or '.' (at most 64, starting with a letter or digit)"
+
+
+def check_name(name: Any, where: str) -> str:
+    """A scenario name as a safe slug: it becomes a folder name in the bundle cache."""
+    if not isinstance(name, str):
+        raise TwinError(f"{where}: expected a string, got {name!r}")
+    if not NAME_RE.match(name):
+        shown = name if len(name) <= 40 else name[:37] + "..."
+        raise TwinError(f"{where} = {shown!r} is not a valid scenario name; {NAME_RULE}")
+    return name
+
+
 def _sha256_file(p: Path) -> str:
     """SHA-256 of a file read in 1 MiB chunks (OSM extracts can be hundreds of MB)."""
     h = hashlib.sha256()
@@ -356,6 +371,8 @@ def from_dict(data: dict, *, origin: str = "<dict>", source_dir: str = "") -> Sc
     top_fields = {f.name: f for f in dataclasses.fields(ScenarioConfig)}
     for key, value in list(top.items()):
         top[key] = _check_value(f"{origin}: {key}", top_fields[key], value, hints[key])
+    if "name" in top:
+        check_name(top["name"], f"{origin}: name")
     cfg = ScenarioConfig(**top, **sub, source_dir=source_dir)
     _cross_check(cfg, origin)
     return cfg
@@ -398,9 +415,18 @@ def load_config(path: str | Path) -> ScenarioConfig:
         raise TwinError(f"{p}: malformed TOML ({e}); fix the syntax at that line") from None
     except UnicodeDecodeError:
         raise TwinError(f"{p}: not a UTF-8 text file; give a scenario .toml") from None
+    except OSError as e:
+        raise TwinError(f"{p}: cannot read the scenario file ({e.strerror}); check its permissions") from None
+    if not data:
+        raise TwinError(f"{p}: the scenario file is empty; give at least a name and a [network] section "
+                        "(see scenarios/tiny.toml)")
     cfg = from_dict(data, origin=str(p), source_dir=str(p.parent.resolve()))
     if "name" not in data:
-        cfg = dataclasses.replace(cfg, name=p.stem)
+        stem = p.stem
+        if not NAME_RE.match(stem):
+            raise TwinError(f"{p}: the file name {stem[:40]!r} is not a valid scenario name and the file sets "
+                            f"none; add name = \"...\" ({NAME_RULE})")
+        cfg = dataclasses.replace(cfg, name=stem)
     return cfg
 
 

@@ -7,6 +7,8 @@ import logging
 import os
 import shutil
 import time
+import zipfile
+import zlib
 from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
@@ -18,7 +20,7 @@ from twin import __version__
 from twin.city.buildings import make_buildings
 from twin.city.model import City
 from twin.city.network import generate_network, parse_network
-from twin.config import ScenarioConfig, load_config, resolve_path, to_dict
+from twin.config import NAME_RULE, ScenarioConfig, check_name, load_config, resolve_path, to_dict
 from twin.errors import TwinError
 from twin.traffic.demand import demand_files, make_demand
 from twin.traffic.simulate import record_traffic
@@ -29,6 +31,8 @@ log = logging.getLogger(__name__)
 
 Progress = Callable[[str, float], None]  # (stage, fraction done)
 BUNDLE_FILES = ("manifest.json", "net.net.xml", "buildings.npz", "streets.npz", "city.ply", "traffic.npz")
+# what reading a truncated, bit-flipped or foreign bundle file can raise
+DAMAGED = (OSError, ValueError, KeyError, IndexError, TypeError, EOFError, zipfile.BadZipFile, zlib.error)
 
 
 # ---------------------------------------------------------------------- locations
@@ -85,7 +89,24 @@ def resolve(name_or_path: str | Path) -> Path:
 
 # ---------------------------------------------------------------------- building
 def bundle_path(cfg: ScenarioConfig, cache: str | Path | None = None) -> Path:
-    return cache_dir(cache) / f"{cfg.name}-{cfg.build_hash()}"
+    """``<cache>/<name>-<hash>``; TwinError when the name would place it anywhere else."""
+    root = cache_dir(cache)
+    check_name(cfg.name, "scenario name")
+    path = root / f"{cfg.name}-{cfg.build_hash()}"
+    if path.parent != root or path.name in (".", "..") or os.sep in path.name:
+        raise TwinError(f"scenario name {cfg.name!r} would place its bundle outside {root}; {NAME_RULE}")
+    return path
+
+
+def _make_cache(root: Path) -> None:
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise TwinError(f"cannot create the bundle cache {root} ({e.strerror}); pass a writable --cache-dir "
+                        "or set TWIN_CACHE_DIR") from None
+    if not root.is_dir() or not os.access(root, os.W_OK | os.X_OK):
+        raise TwinError(f"the bundle cache {root} is not a writable folder; pass a writable --cache-dir "
+                        "or set TWIN_CACHE_DIR")
 
 
 def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force: bool = False,
@@ -99,10 +120,14 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
     final = bundle_path(cfg, cache)
     if (final / "manifest.json").is_file() and not force:
         return final, False
-    final.parent.mkdir(parents=True, exist_ok=True)
+    _make_cache(final.parent)
     tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
+    try:
+        tmp.mkdir()
+    except OSError as e:
+        raise TwinError(f"cannot write into the bundle cache {final.parent} ({e.strerror}); pass a writable "
+                        "--cache-dir or set TWIN_CACHE_DIR") from None
     say = progress or (lambda stage, frac: None)
     timings: dict[str, float] = {}
     try:
@@ -152,11 +177,14 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
             **extra,
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
-        if final.exists():  # --force: swap the old bundle out only now
+        if final.exists() or final.is_symlink():  # --force: swap the old bundle out only now
             old = final.parent / f".old-{final.name}-{os.getpid()}"
             os.replace(final, old)
             os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
+            if old.is_symlink():  # a linked bundle: drop the link, leave what it points at
+                old.unlink()
+            else:
+                shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, final)
         say("done", 1.0)
@@ -178,17 +206,26 @@ class Scenario:
         except (OSError, ValueError):
             raise TwinError(f"{folder}: damaged bundle; rebuild with 'twin build {config.name} --force'") from None
 
+    def _damaged(self, what: str, e: BaseException) -> TwinError:
+        detail = (str(e).splitlines() or [type(e).__name__])[0][:120] or type(e).__name__
+        return TwinError(f"{self.folder}: damaged {what} ({detail}); rebuild with "
+                         f"'twin build {self.config.name} --force'")
+
     @cached_property
     def city(self) -> City:
+        import shapely.errors
+
         try:
             return City.load(self.folder)
-        except (OSError, ValueError, KeyError) as e:
-            raise TwinError(f"{self.folder}: damaged city files ({e}); rebuild with "
-                            f"'twin build {self.config.name} --force'") from None
+        except (*DAMAGED, shapely.errors.ShapelyError) as e:
+            raise self._damaged("city files", e) from None
 
     @cached_property
     def traffic(self) -> TrajectoryStore:
-        return TrajectoryStore.load(self.folder / "traffic.npz")
+        try:
+            return TrajectoryStore.load(self.folder / "traffic.npz", hint=self.config.name)
+        except DAMAGED as e:
+            raise self._damaged("traffic file", e) from None
 
     @cached_property
     def los(self) -> Any:

@@ -16,7 +16,6 @@ import json
 import logging
 import math
 import os
-import re
 import shutil
 import tempfile
 import xml.etree.ElementTree as ET
@@ -29,7 +28,16 @@ from shapely.geometry import Polygon
 
 from twin.city.network import NetworkGeometry
 from twin.city.osm_extract import OsmInput, check_input, write_extract
-from twin.config import BuildingsConfig, DemandConfig, NetworkConfig, ScenarioConfig, _sha256_file, from_dict
+from twin.config import (
+    NAME_RE,
+    NAME_RULE,
+    BuildingsConfig,
+    DemandConfig,
+    NetworkConfig,
+    ScenarioConfig,
+    _sha256_file,
+    from_dict,
+)
 from twin.errors import TwinError
 from twin.traffic.tools import run_tool, sumo_home
 
@@ -55,7 +63,6 @@ PAPER_USERS = (30, 200)  # URLLC, eMBB on that side
 MIN_USERS = (2, 5)
 OSM_BUILDING_DEFAULTS = {"source": "osm", "storey_m": 3.0, "min_area_m2": 20.0, "height_min_m": 6.0,
                          "height_max_m": 30.0, "height_distribution": "lognormal"}
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
 # ---------------------------------------------------------------------- network
@@ -233,9 +240,8 @@ def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, 
     """
     from twin.scenario import build_bundle, bundled_scenario_dir, user_scenario_dir
 
-    if not _NAME.match(name):
-        raise TwinError(f"--name {name!r}: use letters, digits, '_', '-' or '.' (at most 64, starting with a "
-                        "letter or digit)")
+    if not NAME_RE.match(name):
+        raise TwinError(f"--name {name[:40]!r}: {NAME_RULE}")
     if (bundled_scenario_dir() / f"{name}.toml").is_file():
         raise TwinError(f"--name {name!r} is a bundled scenario; choose another name")
     folder = user_scenario_dir()

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -132,12 +134,14 @@ class TrajectoryStore:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path: Path) -> TrajectoryStore:
+    def load(cls, path: Path, hint: str = "NAME") -> TrajectoryStore:
         try:
-            d = np.load(path)
-            return cls(d["times"], d["ids"], d["kind"], d["user_class"], d["xy"], d["velocity"], d["heading"])
-        except (OSError, KeyError, ValueError) as e:
-            raise TwinError(f"{path}: unreadable trajectories ({e}); rebuild with 'twin build NAME --force'") from None
+            with np.load(path, allow_pickle=False) as d:
+                return cls(d["times"], d["ids"], d["kind"], d["user_class"], d["xy"], d["velocity"], d["heading"])
+        except (OSError, KeyError, ValueError, IndexError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+            detail = (str(e).splitlines() or [type(e).__name__])[0][:120] or type(e).__name__
+            raise TwinError(f"{path}: unreadable trajectories ({detail}); rebuild with "
+                            f"'twin build {hint} --force'") from None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TrajectoryStore):
