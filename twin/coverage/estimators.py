@@ -315,6 +315,32 @@ def _defensive_draw(pred: Any, region: Region, alpha: float, n: int, rng: np.ran
     return out.reshape(m, n, 2)
 
 
+def failure_aware_is(los: Any, region: Discs, coarse: Any, n: int, rng: np.random.Generator, uavs: Any,
+                     user_height: float, *, beta: float = 0.9, epsilon: float = 0.01,
+                     path_points: int = 0) -> Estimate:
+    """IS with the failure-aware proposal q_fa = beta q_G + (1 - beta) U(C), the guide q_G built
+    per row from the coarse city's shadows (:mod:`twin.coverage.guide`; no rays spent on it).
+
+    ``coarse``: a :class:`twin.coverage.guide.CoarseCity`. Draws outside C (a piece reaches a
+    little past the disc) cost no ray and count as zero; w = p / q_fa <= 1 / (1 - beta).
+    """
+    from twin.coverage.guide import Guide
+
+    n = check_samples(n)
+    b = check_alpha(beta, "beta")
+    if not isinstance(region, Discs):
+        raise TwinError("the compiled failure-aware guide needs disc regions; use coverage.region = 'disc'")
+    u = _uav_rows(uavs, len(region))
+    guide = Guide(region, coarse, u, user_height, b)
+    z = guide.sample(n, rng)
+    inside = region.contains(z)
+    q = guide._q(inside, guide.counts(z))
+    f = _failures(los, region, z, inside, u, user_height, path_points)
+    y = np.zeros(inside.shape)
+    np.divide(1.0 / region.area[:, None], q, out=y, where=f & inside)
+    return _result(y, inside.sum(1) * max(1, path_points), epsilon)
+
+
 def failure_probability(los: Any, region: Region, proposal: Any, n: int, rng: np.random.Generator, uav: Any,
                         user_height: float, *, epsilon: float = 0.01, truncation: str = "zero") -> Estimate:
     """The one-call form of docs/INTERFACES.md: IS with any proposal (uniform: plain MC)."""

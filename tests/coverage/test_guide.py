@@ -1,0 +1,113 @@
+"""The compiled failure-aware guide on box and irregular (L-shaped, courtyard) cities: its pieces
+against the exact shadows of the coarse city, its density against its draws, and the estimate's
+unbiasedness against the exact shadow truth with real Embree rays."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from twin.city.mesh import extrude
+from twin.coverage.estimators import exact, failure_aware_is
+from twin.coverage.guide import CoarseCity, Guide
+from twin.coverage.region import Discs
+from twin.radio.los import EmbreeLos
+from twin.radio.shadows import ShadowLos
+
+H = 1.5
+BOUNDS = (-150.0, -150.0, 150.0, 150.0)
+
+
+def _irregular() -> tuple[list, np.ndarray]:
+    ell = shapely.Polygon([(10, -20), (40, -20), (40, -10), (20, -10), (20, 15), (10, 15)])
+    court = shapely.Polygon([(-60, -30), (-20, -30), (-20, 10), (-60, 10)],
+                            [[(-50, -20), (-30, -20), (-30, 0), (-50, 0)]])
+    star = shapely.Point(50, 50).buffer(12, quad_segs=8).difference(shapely.box(50, 50, 70, 70))
+    box = shapely.box(-40, 40, -25, 70)
+    return [ell, court, star, box], np.array([25.0, 18.0, 40.0, 12.0])
+
+
+def _cases(rng: np.random.Generator, k: int) -> tuple[Discs, np.ndarray]:
+    centers = rng.uniform(-90, 90, (k, 2))
+    radii = rng.uniform(2.0, 15.0, k)
+    ang = rng.uniform(0, 2 * np.pi, k)
+    d = rng.uniform(0, 120, k)
+    uavs = np.column_stack([centers[:, 0] + d * np.cos(ang), centers[:, 1] + d * np.sin(ang),
+                            rng.uniform(30.0, 80.0, k)])
+    return Discs(centers, radii), uavs
+
+
+@pytest.fixture(scope="module")
+def city() -> dict:
+    fp, h = _irregular()
+    coarse = CoarseCity(fp, h)
+    return {"fp": fp, "h": h, "coarse": coarse, "emb": EmbreeLos(extrude(fp, h), threads=1),
+            "exact": ShadowLos(fp, h, BOUNDS),
+            "coarse_exact": ShadowLos(coarse.polygons(), coarse.height, BOUNDS)}
+
+
+def test_coarse_city_contains_the_buildings(city: dict) -> None:
+    polys = city["coarse"].polygons()
+    assert city["coarse"].count == 4
+    for p in city["fp"]:
+        assert any(q.buffer(1e-6).contains(p) for q in polys)
+    assert all(len(q.exterior.coords) - 1 <= 12 for q in polys)
+
+
+def test_pieces_are_the_coarse_shadow_inside_the_disc(city: dict) -> None:
+    d, uavs = _cases(np.random.default_rng(0), 60)
+    g = Guide(d, city["coarse"], uavs, H, 0.9)
+    circles = d.polygons()
+    for i in range(len(d)):
+        pieces = [shapely.Polygon(g.verts[p, :g.nv[p]]) for p in range(g.row_start[i], g.row_start[i + 1])
+                  if g.nv[p] >= 3]
+        mine = shapely.intersection(shapely.union_all(pieces), circles[i]) if pieces else shapely.Polygon()
+        truth = shapely.intersection(city["coarse_exact"].shadow(uavs[i], H), circles[i])
+        assert abs(mine.area - truth.area) <= 1e-6 * circles[i].area + 1e-6, i
+
+
+def test_density_integrates_to_one_and_matches_the_draws(city: dict) -> None:
+    d, uavs = _cases(np.random.default_rng(1), 40)
+    g = Guide(d, city["coarse"], uavs, H, 0.9)
+    assert (g.beta_row > 0).sum() >= 5
+    rng = np.random.default_rng(2)
+    z = g.sample(20_000, rng)
+    q = g.pdf(z)
+    assert (q > 0).all()  # every draw lies where the density is positive
+    # E_q[1 / q * 1_box] = area of a box holding all the mass: |box| estimated from the draws
+    lo = np.minimum(z.min(1), d.centers - 1.1 * d.radii[:, None])
+    hi = np.maximum(z.max(1), d.centers + 1.1 * d.radii[:, None])
+    u = rng.random((len(d), 20_000, 2))
+    zb = lo[:, None, :] + u * (hi - lo)[:, None, :]
+    mass = g.pdf(zb).mean(1) * np.prod(hi - lo, axis=1)
+    assert np.allclose(mass, 1.0, atol=0.03), mass
+
+
+@pytest.mark.parametrize("kind", ["box", "irregular"])
+def test_failure_aware_is_unbiased(city: dict, kind: str) -> None:
+    if kind == "box":
+        fp = [shapely.box(10.0, -5.0, 20.0, 5.0), shapely.box(-30, 20, -10, 35)]
+        h = np.array([30.0, 20.0])
+        emb, ex, coarse = EmbreeLos(extrude(fp, h), threads=1), ShadowLos(fp, h, BOUNDS), CoarseCity(fp, h)
+    else:
+        emb, ex, coarse = city["emb"], city["exact"], city["coarse"]
+    d, uavs = _cases(np.random.default_rng(3), 200)
+    p = exact(ex, d, uavs, H).p_fail
+    sel = np.flatnonzero((p > 0) & (p < 1))[:12]
+    assert len(sel) >= 8
+    d, uavs, p = d.take(sel), uavs[sel], p[sel]
+    r = 300
+    rep = np.repeat(np.arange(len(d)), r)
+    e = failure_aware_is(emb, d.take(rep), coarse, 100, np.random.default_rng(4), uavs[rep], H)
+    est = e.p_fail.reshape(len(d), r)
+    mean, se = est.mean(1), est.std(1, ddof=1) / np.sqrt(r)
+    assert np.all(np.abs(mean - p) <= 4 * se + 2e-3), (mean, p, se)
+    assert (e.rays <= 100).all() and e.rays.mean() >= 95
+
+
+def test_same_seed_same_estimate(city: dict) -> None:
+    d, uavs = _cases(np.random.default_rng(5), 20)
+    a = failure_aware_is(city["emb"], d, city["coarse"], 50, np.random.default_rng(9), uavs, H)
+    b = failure_aware_is(city["emb"], d, city["coarse"], 50, np.random.default_rng(9), uavs, H)
+    assert np.array_equal(a.p_fail, b.p_fail) and np.array_equal(a.rays, b.rays)
