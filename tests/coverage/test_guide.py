@@ -111,3 +111,25 @@ def test_same_seed_same_estimate(city: dict) -> None:
     a = failure_aware_is(city["emb"], d, city["coarse"], 50, np.random.default_rng(9), uavs, H)
     b = failure_aware_is(city["emb"], d, city["coarse"], 50, np.random.default_rng(9), uavs, H)
     assert np.array_equal(a.p_fail, b.p_fail) and np.array_equal(a.rays, b.rays)
+
+
+@pytest.mark.parametrize("kind", ["box", "irregular"])
+def test_cross_entropy_is_unbiased(city: dict, kind: str) -> None:
+    from twin.coverage.adaptive import cross_entropy
+
+    if kind == "box":
+        fp, h = [shapely.box(10.0, -5.0, 20.0, 5.0), shapely.box(-30, 20, -10, 35)], np.array([30.0, 20.0])
+        emb, ex = EmbreeLos(extrude(fp, h), threads=1), ShadowLos(fp, h, BOUNDS)
+    else:
+        emb, ex = city["emb"], city["exact"]
+    d, uavs = _cases(np.random.default_rng(6), 200)
+    p = exact(ex, d, uavs, H).p_fail
+    sel = np.flatnonzero((p > 0) & (p < 1))[:12]
+    d, uavs, p = d.take(sel), uavs[sel], p[sel]
+    r = 300
+    rep = np.repeat(np.arange(len(d)), r)
+    e = cross_entropy(emb, d.take(rep), 50, np.random.default_rng(7), uavs[rep], H)
+    est = e.p_fail.reshape(len(d), r)
+    mean, se = est.mean(1), est.std(1, ddof=1) / np.sqrt(r)
+    assert np.all(np.abs(mean - p) <= 4 * se + 2e-3), (mean, p, se)
+    assert (e.rays <= 50).all()
