@@ -7,8 +7,11 @@ only wires them, sets up logging and turns every TwinError into one line and exi
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import logging
+import os
+import signal
 import sys
 import warnings
 
@@ -55,9 +58,47 @@ def _setup_logging(verbose: bool) -> None:
     warnings.filterwarnings("ignore", message=".*pyarrow.*")
 
 
+class Terminated(BaseException):
+    """SIGTERM arrived: unwinds like KeyboardInterrupt, so that temporary folders are removed and
+    child processes are stopped on the way out."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+_WRITE_FIX = {errno.EACCES: "choose a writable place or fix its permissions",
+              errno.EPERM: "choose a writable place (the file or folder may be immutable)",
+              errno.EROFS: "the file system is read-only; choose a writable place",
+              errno.ENOSPC: "the disk is full; free some space or choose another place",
+              errno.EDQUOT: "the disk quota is used up; free some space or choose another place",
+              errno.EISDIR: "it is a folder; give a file name",
+              errno.ENOTDIR: "a part of the path is a file, not a folder; choose another path",
+              errno.EEXIST: "it exists already; choose another path",
+              errno.ENAMETOOLONG: "the name is too long; choose a shorter path",
+              errno.ENOENT: "a folder on the way does not exist; create it or choose another path"}
+
+
+def os_error_line(e: OSError) -> str:
+    """One line for an OSError that escaped a command: the path, the reason and what to do."""
+    where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None) or "a file"
+    fix = _WRITE_FIX.get(e.errno, "check the path, its permissions and the free space")
+    return f"{where}: {e.strerror or type(e).__name__}; {fix}"
+
+
+def _error(message: str) -> int:
+    # a clean line of its own, the last one on stderr (a progress bar may have left the cursor mid-line)
+    sys.stderr.flush()
+    print(f"twin: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    old_term = None
     try:
+        if threading_main():
+            old_term = signal.signal(signal.SIGTERM, _on_sigterm)
         parser = build_parser()
         args = parser.parse_args(argv)
         _setup_logging(args.verbose)
@@ -67,17 +108,39 @@ def main(argv: list[str] | None = None) -> int:
         rc = args.func(args)
         return int(rc or 0)
     except TwinError as e:
-        print(f"twin: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("twin: interrupted", file=sys.stderr)
-        return 130
+        return _error(str(e))
+    except MemoryError:
+        return _error("not enough memory for this request; ask for less (fewer --samples, --users, --steps or a "
+                      "smaller scenario)")
     except BrokenPipeError:
         return 0
+    except OSError as e:
+        return _error(os_error_line(e))
+    except KeyboardInterrupt:
+        print("twin: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Terminated:
+        print("twin: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 def entry() -> None:
-    sys.exit(main())
+    rc = main()
+    if rc == 0:
+        try:  # a closed stdout (| head) must not turn a finished command into a traceback
+            sys.stdout.flush()
+        except BrokenPipeError:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    sys.exit(rc)
 
 
 if __name__ == "__main__":

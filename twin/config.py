@@ -20,6 +20,8 @@ from typing import Any
 
 from twin.errors import TwinError
 
+SEED_MAX = 2**31 - 1  # the largest seed anywhere in twin (scenario seed, --seed flags)
+
 
 def _f(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
        lo_open: bool = False, choices: tuple | None = None) -> Any:
@@ -211,7 +213,7 @@ class ScenarioConfig:
     """A whole scenario: one TOML file."""
 
     name: str = _f("scenario", "scenario name")
-    seed: int = _f(0, "master seed: SUMO, demand, buildings and users all derive from it", lo=0, hi=2**31 - 1)
+    seed: int = _f(0, "master seed: SUMO, demand, buildings and users all derive from it", lo=0, hi=SEED_MAX)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     buildings: BuildingsConfig = field(default_factory=BuildingsConfig)
     demand: DemandConfig = field(default_factory=DemandConfig)

@@ -1,11 +1,21 @@
-"""The files of one training run: run.json, metrics.jsonl, checkpoints (see twin.planning.train)."""
+"""The files of one training run: run.json, metrics.jsonl, checkpoints (see twin.planning.train).
+
+One writer per folder: a trainer holds ``run.lock`` (an advisory ``flock`` on a file holding its
+pid) for as long as it writes. The kernel drops the lock when its process ends however it ends,
+so a lock left behind by a killed process is stale and simply taken over.
+
+``metrics.jsonl`` is appended one whole line per ``write`` call. A line torn by a kill or a full
+disk costs that line only: readers skip it (and say so), and a resume rewrites the file from the
+intact records the checkpoint has seen.
+"""
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
+import logging
 import os
-import pickle
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +24,13 @@ import torch
 from twin.errors import TwinError
 from twin.planning.buffer import ReplayBuffer
 
+log = logging.getLogger(__name__)
+
 FORMAT = 1
 KEEP_CHECKPOINTS = 3
+LOCK_NAME = "run.lock"
+# run.json keys every twin run has, with their types
+RUN_KEYS = {"format": int, "algo": str, "seed": int, "scenario": str, "config": dict}
 
 
 class RunDir:
@@ -26,14 +41,113 @@ class RunDir:
         self.run_json = self.root / "run.json"
         self.metrics = self.root / "metrics.jsonl"
         self.ckpts = self.root / "checkpoints"
+        self.lock_path = self.root / LOCK_NAME
+        self._lock_fd: int | None = None
+        self.torn_lines: list[int] = []  # 1-based numbers of the lines the last read_metrics skipped
 
-    def read_run(self) -> dict[str, Any]:
+    # ------------------------------------------------------------------ the one writer
+    def lock(self) -> None:
+        """Become the folder's only writer (creating the folder); TwinError naming the holder when
+        another live process writes it."""
+        if self._lock_fd is not None:
+            return
+        if self.root.exists() and not self.root.is_dir():
+            raise TwinError(f"--out {self.root}: is a file, not a folder; choose another --out")
         try:
-            return json.loads(self.run_json.read_text())
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise TwinError(f"--out {self.root}: cannot create the run folder ({e.strerror}); choose a writable "
+                            "--out") from None
+        for _ in range(10):
+            try:
+                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise TwinError(f"--out {self.root}: cannot write in the run folder ({e.strerror}); choose a "
+                                "writable --out") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as e:
+                holder = _read_pid(fd)
+                os.close(fd)
+                if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    who = f"process {holder}" if holder else "another process"
+                    raise TwinError(f"{self.root} is being written by {who} (lock {self.lock_path}); wait for it to "
+                                    "finish or stop it, or choose another --out") from None
+                raise TwinError(f"{self.lock_path}: cannot lock the run folder ({e.strerror}); put the run on a "
+                                "local disk") from None
+            # the file may have been removed by its last holder between open and flock: lock the one in place
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.lock_path))
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            stale = _read_pid(fd)
+            if stale and stale != os.getpid():
+                log.debug("%s: taking over the stale lock of process %s", self.lock_path, stale)
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            self._lock_fd = fd
+            return
+        raise TwinError(f"{self.lock_path}: the lock keeps changing hands; try again")
+
+    def unlock(self) -> None:
+        """Stop being the writer (the lock file goes with it)."""
+        if self._lock_fd is None:
+            return
+        try:
+            self.lock_path.unlink(missing_ok=True)
+        except OSError:
+            pass
+        os.close(self._lock_fd)
+        self._lock_fd = None
+
+    @property
+    def locked(self) -> bool:
+        return self._lock_fd is not None
+
+    def holder(self) -> int | None:
+        """The pid of a live process writing this folder, or None."""
+        try:
+            fd = os.open(self.lock_path, os.O_RDONLY)
+        except OSError:
+            return None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:
+                return _read_pid(fd) or -1
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            return None
+        finally:
+            os.close(fd)
+
+    # ------------------------------------------------------------------ run.json
+    def read_run(self) -> dict[str, Any]:
+        """run.json, checked to be a twin training run's; TwinError naming the problem otherwise."""
+        try:
+            run = json.loads(self.run_json.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise TwinError(f"{self.root}: no run here (run.json is missing); train one with 'twin train'") from None
+        except IsADirectoryError:
+            raise TwinError(f"{self.run_json}: is a folder, not a twin run; point at a folder written by "
+                            "'twin train'") from None
         except (OSError, ValueError) as e:
-            raise TwinError(f"{self.run_json}: unreadable ({e}); restore it or start a new run") from None
+            raise TwinError(f"{self.run_json}: unreadable ({str(e)[:120]}); restore it or start a new run") from None
+        if not isinstance(run, dict):
+            raise TwinError(f"{self.run_json}: not a twin training run (not a JSON object); point at a folder "
+                            "written by 'twin train'")
+        for key, typ in RUN_KEYS.items():
+            v = run.get(key)
+            if not isinstance(v, typ) or isinstance(v, bool):
+                what = "missing" if key not in run else f"{key} = {str(v)[:40]!r}"
+                raise TwinError(f"{self.run_json}: not a twin training run ({what}); point at a folder written by "
+                                "'twin train'")
+        if run["format"] != FORMAT:
+            raise TwinError(f"{self.run_json}: run format {run['format']} (this twin reads {FORMAT}); train it again "
+                            "with this twin")
+        return run
 
     def write_json(self, path: Path, obj: Any) -> None:
         tmp = path.with_name(path.name + ".tmp")
@@ -50,28 +164,70 @@ class RunDir:
                 continue
         return sorted(out)
 
+    # ------------------------------------------------------------------ metrics.jsonl
     def read_metrics(self) -> list[dict[str, Any]]:
+        """The intact episode records in file order; torn or foreign lines are skipped (their numbers
+        in ``torn_lines``)."""
+        self.torn_lines = []
         if not self.metrics.is_file():
             return []
         rows = []
-        for line in self.metrics.read_text().splitlines():
-            try:
-                rows.append(json.loads(line))
-            except ValueError:
-                break  # a torn last line from a kill
+        with open(self.metrics, "rb") as f:
+            for i, raw in enumerate(f, 1):
+                try:
+                    row = json.loads(raw)
+                except ValueError:
+                    row = None
+                ep = row.get("episode") if isinstance(row, dict) else None
+                if isinstance(ep, int) and not isinstance(ep, bool) and ep >= 1:
+                    rows.append(row)
+                elif raw.strip():
+                    self.torn_lines.append(i)
+        if self.torn_lines:
+            log.warning("%s: skipped damaged line%s %s", self.metrics, "s" * (len(self.torn_lines) > 1),
+                        ", ".join(map(str, self.torn_lines[:10])))
         return rows
 
     def truncate_metrics(self, episodes: int) -> None:
-        """Keep the records of episodes 1..episodes (what the checkpoint has seen)."""
-        rows = [r for r in self.read_metrics() if r.get("episode", 0) <= episodes]
+        """Rewrite metrics.jsonl as the intact records of episodes 1..episodes (what the checkpoint has
+        seen), one per episode, in order. Records after the checkpoint are dropped with a warning:
+        those episodes are trained again, deterministically."""
+        rows = self.read_metrics()
+        keep: dict[int, dict[str, Any]] = {}
+        later = sorted({r["episode"] for r in rows if r["episode"] > episodes})
+        for r in rows:
+            if r["episode"] <= episodes:
+                keep.setdefault(r["episode"], r)
+        missing = [e for e in range(1, episodes + 1) if e not in keep]
+        if later:
+            log.warning("%s: episode%s %s come after the last checkpoint (episode %d) and are trained again",
+                        self.metrics, "s" * (len(later) > 1), _span_text(later), episodes)
+        if missing:
+            log.warning("%s: the record%s of episode%s %s %s lost (damaged); the run goes on from episode %d",
+                        self.metrics, "s" * (len(missing) > 1), "s" * (len(missing) > 1), _span_text(missing),
+                        "are" if len(missing) > 1 else "is", episodes + 1)
+        text = "".join(json.dumps(keep[e]) + "\n" for e in sorted(keep))
+        if self.metrics.is_file() and self.metrics.read_bytes() == text.encode():
+            return
         tmp = self.metrics.with_name(self.metrics.name + ".tmp")
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, self.metrics)
 
     def append_metrics(self, record: dict[str, Any]) -> None:
-        with open(self.metrics, "a") as f:
-            f.write(json.dumps(record) + "\n")
-            f.flush()
+        """Append one record as one whole line, in one write (after a newline if the file ends torn)."""
+        line = (json.dumps(record) + "\n").encode()
+        fd = os.open(self.metrics, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            size = os.fstat(fd).st_size
+            if size and _last_byte(self.metrics, size) != b"\n":
+                line = b"\n" + line
+            os.write(fd, line)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def save_checkpoint(self, episode: int, payload: dict[str, Any], buffer: ReplayBuffer | None) -> Path:
         self.ckpts.mkdir(parents=True, exist_ok=True)
@@ -99,8 +255,10 @@ class RunDir:
         """A checkpoint's payload, loaded with ``weights_only=True``; TwinError when damaged."""
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
-        except (OSError, RuntimeError, EOFError, ValueError, KeyError, TypeError, AttributeError,
-                pickle.UnpicklingError, zipfile.BadZipFile) as e:
+        except MemoryError:
+            raise TwinError(f"{path}: damaged or foreign checkpoint (it asks for more memory than there is); "
+                            "delete it to resume from the previous one") from None
+        except Exception as e:  # noqa: BLE001 - whatever a damaged file makes torch raise, it is the same problem
             first = str(e).splitlines()[0] if str(e) else type(e).__name__
             raise TwinError(f"{path}: damaged or foreign checkpoint ({first[:120]}); delete it to resume "
                             "from the previous one") from None
@@ -111,3 +269,45 @@ class RunDir:
     def latest(self) -> tuple[int, Path] | None:
         c = self.checkpoints()
         return c[-1] if c else None
+
+
+def _read_pid(fd: int) -> int | None:
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+        return int(text) if text.isdigit() else None
+    except OSError:
+        return None
+
+
+def _last_byte(path: Path, size: int) -> bytes:
+    with open(path, "rb") as f:
+        f.seek(size - 1)
+        return f.read(1)
+
+
+def _span_text(episodes: list[int]) -> str:
+    if len(episodes) > 2 and episodes[-1] - episodes[0] == len(episodes) - 1:
+        return f"{episodes[0]}-{episodes[-1]}"
+    return ", ".join(map(str, episodes[:10])) + (" ..." if len(episodes) > 10 else "")
+
+
+def config_difference(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any],
+                      prefix: str = "") -> tuple[str, Any, Any] | None:
+    """The first key (dotted, in field order) whose value differs between a run's stored config and
+    the config now, as (key, stored value, value now); None when they agree. A key the stored config
+    lacks (a field added since) counts as its default; a key only the stored one has is skipped."""
+    for key, value in now.items():
+        name = f"{prefix}{key}"
+        dflt = defaults.get(key) if isinstance(defaults, dict) else None
+        if key not in stored:
+            if value != dflt:
+                return name, dflt, value
+            continue
+        was = stored[key]
+        if isinstance(value, dict) and isinstance(was, dict):
+            sub = config_difference(was, value, dflt if isinstance(dflt, dict) else {}, f"{name}.")
+            if sub is not None:
+                return sub
+        elif was != value:
+            return name, was, value
+    return None

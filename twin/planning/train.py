@@ -20,12 +20,16 @@ written to a temporary name and renamed into place; the last ``KEEP_CHECKPOINTS`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
+import shutil
 import signal
 import threading
 import time
+import zipfile
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,13 +38,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from twin.config import SEED_MAX, to_dict
 from twin.errors import TwinError
 from twin.planning import ALGOS, PlanningConfig, config_dict, planning_config, replace_config
 from twin.planning.buffer import ReplayBuffer
 from twin.planning.env import UavCoverageEnv
 from twin.planning.maddpg import noise_std
 from twin.planning.reward import AdaptiveWeights
-from twin.planning.rundir import FORMAT, KEEP_CHECKPOINTS, RunDir  # noqa: F401 (re-exported)
+from twin.planning.rundir import FORMAT, KEEP_CHECKPOINTS, LOCK_NAME, RunDir, config_difference  # noqa: F401
 
 log = logging.getLogger(__name__)
 
@@ -192,8 +197,8 @@ class Trainer:
         self.scenario_ref = scenario_ref or scenario.config.name
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
             raise TwinError(f"--episodes {episodes!r} must be a positive integer; ask for at least 1 episode")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise TwinError(f"--seed {seed!r} must be a non-negative integer")
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
+            raise TwinError(f"--seed {seed!r} is out of range; give a whole number from 0 to {SEED_MAX}")
         self.scenario, self.episodes, self.seed = scenario, episodes, seed
         self.dir = RunDir(out)
         self.on_episode = on_episode or (lambda rec, total: None)
@@ -203,30 +208,78 @@ class Trainer:
         self._prepare(resume)
 
     # ------------------------------------------------------------------ setup
+    @property
+    def stop_signal(self) -> int | None:
+        """The signal that stopped :meth:`run` early (SIGINT or SIGTERM), or None."""
+        return self._stop
+
     def _prepare(self, resume: bool) -> None:
+        """Take the folder's lock, check it (a new run: empty; a resume: the same world), set up the
+        learner, and only then write run.json. A start that fails leaves the folder as it was."""
+        root = self.dir.root
+        existed = root.exists()
+        self.dir.lock()
+        fresh = False  # True once the folder is known to hold nothing of anyone else
+        try:
+            if resume:
+                run = self.dir.read_run()
+                self._check_resume(run)
+                self.config = planning_config(run["config"], origin=f"{self.dir.run_json}: config")
+            else:
+                others = sorted(p.name for p in root.iterdir() if p.name != LOCK_NAME)
+                if others:
+                    what = "a run" if "run.json" in others else f"other files ({', '.join(others[:3])})"
+                    raise TwinError(f"{root} already holds {what}; pass --resume to continue it or choose another "
+                                    "--out")
+                fresh = True
+            self._setup()
+            if resume:
+                self._restore()
+                run["episodes"] = self.episodes
+                self.dir.write_json(self.dir.run_json, run)
+            else:
+                scfg = self.scenario.config
+                self.dir.write_json(self.dir.run_json, {
+                    "format": FORMAT, "scenario": scfg.name, "scenario_ref": self.scenario_ref,
+                    "scenario_hash": scfg.build_hash(), "algo": self.algo,
+                    "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.planning_base),
+                    "scenario_config": _plain(to_dict(scfg)), "created_unix": time.time()})
+        except BaseException:
+            if fresh:  # the folder was empty (or absent): leave nothing of this start behind
+                for p in root.iterdir():
+                    if p.name != LOCK_NAME:
+                        shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+            self.dir.unlock()
+            if not existed:
+                with contextlib.suppress(OSError):
+                    root.rmdir()
+            raise
+
+    def _check_resume(self, run: dict[str, Any]) -> None:
+        """Refuse to resume ``run`` in another world: algorithm, seed, and every key of the scenario's
+        effective config (network ... planning, whatever fields the config classes have)."""
         root = self.dir.root
         scfg = self.scenario.config
-        if resume:
-            run = self.dir.read_run()
-            if run.get("algo") != self.algo or run.get("seed") != self.seed:
-                raise TwinError(f"{root} holds a {run.get('algo')} run with seed {run.get('seed')}; resume it with "
-                                f"--algo {run.get('algo')} --seed {run.get('seed')}")
-            if run.get("scenario") != scfg.name or run.get("scenario_hash") != scfg.build_hash():
-                raise TwinError(f"{root} was trained on scenario {run.get('scenario')!r} "
-                                f"({run.get('scenario_hash')}); resume it on that scenario")
-            self.config = planning_config(run["config"], origin=f"{self.dir.run_json}: config")
-            run["episodes"] = self.episodes
-            self.dir.write_json(self.dir.run_json, run)
-        else:
-            if root.exists() and any(root.iterdir()):
-                what = "a run" if self.dir.run_json.exists() else "other files"
-                raise TwinError(f"{root} already holds {what}; pass --resume to continue it or choose another --out")
-            root.mkdir(parents=True, exist_ok=True)
-            self.dir.write_json(self.dir.run_json, {
-                "format": FORMAT, "scenario": scfg.name, "scenario_ref": self.scenario_ref,
-                "scenario_hash": scfg.build_hash(), "algo": self.algo,
-                "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.config),
-                "created_unix": time.time()})
+        if run["algo"] != self.algo or run["seed"] != self.seed:
+            raise TwinError(f"{root} holds a {run['algo']} run with seed {run['seed']}; resume it with "
+                            f"--algo {run['algo']} --seed {run['seed']}")
+        if run["scenario"] != scfg.name:
+            raise TwinError(f"{root} was trained on scenario {run['scenario']!r}, not {scfg.name!r}; resume it on "
+                            "that scenario")
+        stored = run.get("scenario_config")
+        if isinstance(stored, dict):
+            diff = config_difference(stored, _plain(to_dict(scfg)), _plain(to_dict(type(scfg)())))
+            if diff is not None:
+                key, was, now = diff
+                raise TwinError(f"{root} was trained with {key} = {was!r}, the scenario now has {now!r}; resume on the "
+                                f"config it was trained with (set {key} back) or start a new run in another --out")
+        if run.get("scenario_hash") != scfg.build_hash():
+            raise TwinError(f"{root} was trained on scenario {run['scenario']!r} with bundle {run.get('scenario_hash')}"
+                            f", which now builds as {scfg.build_hash()} (its input files changed); resume on the "
+                            "scenario it was trained with or start a new run in another --out")
+
+    def _setup(self) -> None:
+        self.planning_base = self.config
         if self.algo == "maddpg-bo":
             self.config = self._bo_config()
         self.env = make_env(self.scenario, self.algo, self.config)
@@ -240,15 +293,18 @@ class Trainer:
         self.learner = Learner(self.agent, buffer, self.config)
         self.done = 0
         self.last_ckpt: Path | None = None
-        if resume:
-            self._restore()
 
     def _bo_config(self) -> PlanningConfig:
         from twin.planning.bo import BO_KEYS, search
 
         path = self.dir.root / "bo.json"
         if path.is_file():
-            best = json.loads(path.read_text())["best"]
+            try:
+                best = json.loads(path.read_text())["best"]
+                if not isinstance(best, dict):
+                    raise TypeError("best is not a table")
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise TwinError(f"{path}: damaged ({str(e)[:80]}); delete it to run the search again") from None
         else:
             self.on_status(f"MADDPG-BO: {self.config.bo_trials} trials x {self.config.bo_episodes} episodes")
             best = search(self.scenario, self.config, self.seed, trials_log=self.dir.root / "bo_trials.jsonl",
@@ -285,7 +341,11 @@ class Trainer:
             bname = p.get("buffer")
             bpath = self.dir.ckpts / bname if bname else None
             if bpath is not None and bpath.is_file():
-                self.learner.buffer.load(bpath)
+                try:
+                    self.learner.buffer.load(bpath)
+                except (zipfile.BadZipFile, zlib.error, EOFError, IndexError, TypeError) as e:
+                    raise TwinError(f"{bpath}: damaged replay buffer ({str(e)[:80]}); delete it to resume with an "
+                                    "empty buffer") from None
             else:
                 log.warning("%s: its replay buffer is missing; resuming with an empty buffer", path)
         self.learner.total_steps = int(p["total_steps"])
@@ -321,6 +381,7 @@ class Trainer:
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+            self.dir.unlock()
 
     def _episode(self, episode: int) -> None:
         t = time.perf_counter()
@@ -341,6 +402,11 @@ class Trainer:
         self.dir.append_metrics(record)
         self.done = episode
         self.on_episode(record, self.episodes)
+
+
+def _plain(d: dict[str, Any]) -> dict[str, Any]:
+    """A config dict as it reads back from run.json (tuples as lists)."""
+    return json.loads(json.dumps(d))
 
 
 def train(scenario: Any, algo: str, *, episodes: int, seed: int, out: str | Path, resume: bool = False,

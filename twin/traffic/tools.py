@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -53,14 +54,35 @@ def run_tool(name: str, args: list[str], *, python_tool: bool = False, timeout_s
             raise TwinError(f"SUMO binary {exe} is missing; reinstall with 'pip install --force-reinstall eclipse-sumo'")
         cmd = [str(exe), *args]
     try:
-        res = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=timeout_s,
-                             check=False, cwd=cwd)
+        # its own process group: on any way out (an error, Ctrl-C, SIGTERM) the tool and whatever it
+        # started itself (randomTrips.py runs duarouter) are stopped together
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+                                cwd=cwd, start_new_session=True)
     except FileNotFoundError:
         raise TwinError(f"cannot run {cmd[0]}; reinstall with 'pip install --force-reinstall eclipse-sumo'") from None
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
+        _kill_group(proc)
         raise TwinError(f"{name} ran longer than {timeout_s:.0f} s; make the scenario smaller") from None
+    except BaseException:
+        _kill_group(proc)
+        raise
+    res = subprocess.CompletedProcess(cmd, proc.returncode, out, err)
     if res.returncode != 0:
         lines = [ln for ln in (res.stderr + res.stdout).splitlines() if ln.strip()]
         errs = [ln for ln in lines if "rror" in ln] or lines[-1:] or ["no output"]
         raise TwinError(f"{name} failed: {errs[0].strip()[:300]}; check the scenario's network and demand settings")
     return res.stdout
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """Stop a tool started by :func:`run_tool` and its own children; wait for it."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.wait()
+    for f in (proc.stdout, proc.stderr):
+        if f is not None:
+            f.close()
