@@ -11,6 +11,7 @@ import errno
 import importlib
 import logging
 import os
+import re
 import signal
 import sys
 import warnings
@@ -31,6 +32,9 @@ COMMAND_MODULES = (
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+        m = re.match(r"argument (-[^:/ ]+)(?:/-[^: ]+)?: (.*)", message)
+        if m:  # "argument --steps: 0 is out of range; ..." -> "--steps 0 is out of range; ..."
+            message = f"{m[1]} {m[2]}"
         raise TwinError(f"{message} (see '{self.prog} --help')")
 
 

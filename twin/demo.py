@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import time
-from pathlib import Path
 
+from twin.commands.args import check_out_dir
 from twin.commands.common import emit_table, open_scenario
 from twin.scenario import summary
 
@@ -20,7 +20,7 @@ STAGES = (
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    out = Path(args.out)
+    out = check_out_dir(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     scn, built = open_scenario(args.scenario, args.cache_dir)

@@ -7,7 +7,9 @@ import math
 import time
 from typing import Any
 
+from twin.commands.args import field_range
 from twin.commands.common import stage_progress
+from twin.config import DemandConfig
 from twin.errors import TwinError
 
 
@@ -17,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", required=True, help="the scenario's name (then 'twin info NAME')")
     p.add_argument("--bbox", default=None, metavar="W,S,E,N",
                    help="crop to this box in degrees: west,south,east,north (ways touching it are kept whole)")
-    p.add_argument("--duration-s", type=float, default=None,
+    p.add_argument("--duration-s", type=field_range(DemandConfig, "duration_s", "a duration in seconds"), default=None,
                    help="recorded traffic duration [s] (default: the Foundation's demand.duration_s, 1800)")
     p.add_argument("--force", action="store_true", help="replace a user scenario of the same name")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from twin.commands.args import SEED
 from twin.commands.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 
@@ -24,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", nargs="?", default="manhattan")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     add_cache_arg(p)
     p.set_defaults(func=cmd_bench)
 

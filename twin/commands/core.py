@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from twin.commands.args import STEPS, float_range
 from twin.commands.common import add_cache_arg, emit_json, emit_table, open_scenario
 from twin.config import load_config
 from twin.errors import TwinError
@@ -33,8 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("simulate", help="step through a scenario's traffic and print a per-step summary")
     p.add_argument("scenario")
-    p.add_argument("--steps", type=int, default=20, help="decision steps to show")
-    p.add_argument("--every", type=float, default=None, help="seconds between rows (default: decision interval)")
+    p.add_argument("--steps", type=STEPS, default=20, help="decision steps to show")
+    p.add_argument("--every", type=float_range(0.0, 86400.0, lo_open=True, what="an interval in seconds"), default=None,
+                   help="seconds between rows (default: decision interval)")
     p.add_argument("--json", action="store_true", help="one JSON object per row")
     add_cache_arg(p)
     p.set_defaults(func=cmd_simulate)
@@ -89,9 +91,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise TwinError(f"--steps {args.steps}: give a positive number of steps")
     scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     tr = scn.traffic
-    every = args.every or scn.config.uavs.decision_interval_s
-    if every <= 0:
-        raise TwinError(f"--every {every}: give a positive interval in seconds")
+    every = args.every if args.every is not None else scn.config.uavs.decision_interval_s
     stride = max(1, int(round(every / tr.dt)))
     steps = list(range(0, tr.n_steps, stride))[: args.steps]
     if not args.json:

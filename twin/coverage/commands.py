@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import logging
 
+from twin.commands.args import NONNEGATIVE, POSITIVE, SEED, check_out_file, field_range, float_range, int_range
 from twin.commands.common import add_cache_arg, emit_json, emit_result, emit_table, open_scenario, scalars
+from twin.config import CoverageConfig
 from twin.errors import TwinError
 
 log = logging.getLogger(__name__)
@@ -15,26 +17,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train-predictor", help="train the LSTM-MDN mobility predictor on a scenario's traffic")
     p.add_argument("scenario")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--epochs", type=int, default=5, help="training epochs of each network")
-    p.add_argument("--seconds", type=float, default=160.0, help="time cap for both networks together [s]")
-    p.add_argument("--hidden", type=int, default=128, help="LSTM hidden size")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--epochs", type=int_range(1, 10000, "a number of epochs"), default=5, help="training epochs of each network")
+    p.add_argument("--seconds", type=float_range(0.0, 1e6, lo_open=True, what="a time budget in seconds"),
+                   default=160.0, help="time cap for both networks together [s]")
+    p.add_argument("--hidden", type=int_range(1, 4096, "a hidden size"), default=128, help="LSTM hidden size")
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--checkpoint", default=None, help="where to save (default: <bundle>/predictor.pt)")
+    p.add_argument("--force", action="store_true", help="replace an existing predictor checkpoint")
     add_cache_arg(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("verify", help="estimate the URLLC users' coverage failure probability at a decision step")
     p.add_argument("scenario")
     p.add_argument("--method", default="pis", help="uniform | is | pis | fa (failure-aware) | exact")
-    p.add_argument("--samples", type=int, default=None, help="N per user (default coverage.samples)")
-    p.add_argument("--alpha", type=float, default=None, help="PIS mixture weight in [0, 1) (default coverage.alpha)")
-    p.add_argument("--users", type=int, default=None, help="only the first K URLLC users")
-    p.add_argument("--step", type=int, default=None,
+    p.add_argument("--samples", type=field_range(CoverageConfig, "samples", "a number of samples per user"),
+                   default=None, help="N per user (default coverage.samples)")
+    p.add_argument("--alpha", type=float_range(0.0, 0.999999, what="a mixture weight"), default=None, help="PIS mixture weight in [0, 1) (default coverage.alpha)")
+    p.add_argument("--users", type=POSITIVE, default=None, help="only the first K URLLC users")
+    p.add_argument("--step", type=NONNEGATIVE, default=None,
                    help="decision step index, time = step * Delta t (default 10, or the last step)")
-    p.add_argument("--seed", type=int, default=0, help="seeds the sampling only")
+    p.add_argument("--seed", type=SEED, default=0, help="seeds the sampling only")
     p.add_argument("--region", default=None, help="disc | street (default coverage.region)")
     p.add_argument("--truncation", default="zero", help="zero | renormalise: draws outside C")
-    p.add_argument("--continuous", type=int, default=0, metavar="L",
+    p.add_argument("--continuous", type=int_range(0, 10000, "a number of points"), default=0, metavar="L",
                    help="continuous-time variant: check L points along each path (0 = end positions only)")
     p.add_argument("--uavs", default="fleet",
                    help="fleet (k-means UAVs, the nearest one) | near (UAVs placed near each user)")
@@ -52,10 +57,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise TwinError(f"--epochs {args.epochs}: give a positive number of epochs")
     if args.hidden <= 0:
         raise TwinError(f"--hidden {args.hidden}: give a positive hidden size")
+    if args.checkpoint is not None:
+        check_out_file(args.checkpoint, "--checkpoint")
     scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     from twin.coverage.train import train_predictor
     from twin.coverage.verify import checkpoint_path
 
+    target = checkpoint_path(scn, args.checkpoint)
+    if target.exists() and not args.force:
+        raise TwinError(f"{target} exists; pass --force to replace it, or --checkpoint to write elsewhere")
+    check_out_file(target, "--checkpoint")
     pred, report = train_predictor(scn, seed=args.seed, epochs=args.epochs, max_seconds=args.seconds,
                                    hidden=args.hidden)
     path = checkpoint_path(scn, args.checkpoint)

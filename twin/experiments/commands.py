@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from twin.commands.args import check_out_dir, int_range
 from twin.commands.common import add_cache_arg
 from twin.errors import TwinError
 
@@ -20,10 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="manhattan", help="main scenario (comparison + ablation)")
     p.add_argument("--second", default="braunschweig", help="second scenario, real street traffic ('' for none)")
     p.add_argument("--budget", default="small", help="small | full")
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seeds", type=int_range(1, 1000, "a number of seeds"), default=3)
     p.add_argument("--out", required=True)
     p.add_argument("--resume", action="store_true", help="continue a grid in --out (finished runs are kept)")
-    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: one per core)")
+    p.add_argument("--workers", type=int_range(1, 1024, "a number of workers"), default=None, help="parallel runs (default: one per core)")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="run as tasks on a Ray cluster ('local' starts one)")
     p.add_argument("--no-estimator-bench", action="store_true", help="skip the Var(P_f)/latency measurement")
     add_cache_arg(p)
@@ -42,7 +43,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     for name in [args.scenario] + ([args.second] if args.second else []):
         resolve(name)  # an unknown scenario fails before anything is written
     jobs = paper_grid(args.scenario, args.second or None, args.budget, args.seeds)
-    out = Path(args.out)
+    out = check_out_dir(args.out)
     prepare_out(out, jobs, args.resume)
     # build the bundles once, here, before the workers start
     from twin.commands.common import open_scenario

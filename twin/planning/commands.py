@@ -8,6 +8,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from twin.commands.args import SEED, THREADS, check_out_dir, int_range
 from twin.commands.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 from twin.planning import ALGOS
@@ -17,19 +18,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a multi-UAV planner on a scenario (maddpg-pis, maddpg, sac, maddpg-bo)")
     p.add_argument("scenario", help="a scenario name (see 'twin scenarios') or a .toml path")
     p.add_argument("--algo", required=True, help="one of " + ", ".join(ALGOS))
-    p.add_argument("--episodes", type=int, required=True, help="episodes in total (a resumed run counts its own)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int_range(1, 10_000_000, "a number of episodes"), required=True, help="episodes in total (a resumed run counts its own)")
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--out", required=True, help="run folder (metrics.jsonl, checkpoints/)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="planning config override, e.g. --set episode_steps=20 (repeatable; new runs only)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--threads", type=THREADS, default=1, help="torch threads (default 1)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a trained run on held-out traffic windows")
     p.add_argument("run", help="a run folder written by 'twin train'")
-    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes (windows)")
+    p.add_argument("--episodes", type=int_range(1, 100_000, "a number of episodes"), default=10,
+                   help="evaluation episodes (windows)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--scenario", default=None, help="the scenario (default: the one recorded in run.json)")
     add_cache_arg(p)
@@ -68,10 +70,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise TwinError(f"--threads {args.threads} must be at least 1")
     if args.set and args.resume:
         raise TwinError("--set applies to new runs only; a resumed run keeps its run.json config")
+    overrides = parse_overrides(args.set)
+    check_out_dir(args.out)
+    if args.resume:
+        from twin.planning.train import RunDir
+
+        RunDir(args.out).read_run()  # a missing or foreign run fails before the scenario is built
     torch.set_num_threads(args.threads)
     scn, _ = open_scenario(args.scenario, args.cache_dir)
     # the scenario's [planning] section, then --set overrides
-    config = planning_config({**config_dict(scn.config.planning), **parse_overrides(args.set)}, origin="--set")
+    config = planning_config({**config_dict(scn.config.planning), **overrides}, origin="--set")
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -83,8 +91,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
 
     console = Console(stderr=True)
+    # a live bar on a terminal only: elsewhere its last frame would stand beside an error line
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TimeRemainingColumn(), TextColumn("{task.fields[live]}"), console=console) as bar:
+                  TimeRemainingColumn(), TextColumn("{task.fields[live]}"), console=console,
+                  disable=not console.is_terminal) as bar:
         task = bar.add_task(f"{args.algo}", total=args.episodes, live="")
 
         def on_episode(rec: dict[str, Any], total: int) -> None:
@@ -101,7 +111,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if result.interrupted:
         print(f"interrupted: checkpoint written at episode {result.episodes_done} ({result.checkpoint}); "
               f"continue with --resume", flush=True)
-        return 128 + signal.SIGINT
+        return 128 + (trainer.stop_signal or signal.SIGINT)
     print(f"trained {args.algo}: {result.episodes_done} episodes in {result.wall_s:.1f} s; "
           f"last checkpoint {result.checkpoint}; metrics in {Path(args.out) / 'metrics.jsonl'}")
     return 0
@@ -113,6 +123,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     run = RunDir(args.run).read_run()
     ref = args.scenario or run.get("scenario_ref") or run["scenario"]
+    if not isinstance(ref, str) or not ref:
+        raise TwinError(f"{args.run}: run.json names no scenario; pass --scenario NAME")
     scn, _ = open_scenario(ref, args.cache_dir, quiet=args.json)
     result = evaluate(args.run, scn, episodes=args.episodes)
     emit_result(result, args.json)
@@ -122,6 +134,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from twin.planning.report import report
 
+    check_out_dir(args.out)
     files = report(args.runs, args.out)
     for f in files:
         print(f)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import sys
 from pathlib import Path
 from typing import Any
 
+from twin.commands.args import PORT, SEED, STEPS, check_out_file
 from twin.commands.common import add_cache_arg, emit_table, open_scenario
 from twin.errors import TwinError
 
@@ -17,24 +19,35 @@ log = logging.getLogger(__name__)
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("record", help="record a run of a scenario into a Rerun .rrd file (headless)")
     p.add_argument("scenario", help="a scenario name (see 'twin scenarios') or a .toml path")
-    p.add_argument("--steps", type=int, default=100, help="decision steps to record (default 100)")
+    p.add_argument("--steps", type=STEPS, default=100, help="decision steps to record (default 100)")
     p.add_argument("--out", default=None, help="the .rrd to write (default NAME.rrd)")
     p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: heuristic UAVs)")
     p.add_argument("--method", default="pis", help="coverage estimator for P_f (default pis)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the coverage samples")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the coverage samples")
     add_cache_arg(p)
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("view", help="open a scenario or a run in a web viewer (viser)")
     p.add_argument("target", help="a scenario name or .toml, a run folder, or a .rrd (prints how to open it)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8080, help="port to listen on (default 8080)")
-    p.add_argument("--steps", type=int, default=60, help="decision steps to show (default 60)")
+    p.add_argument("--port", type=PORT, default=8080, help="port to listen on (default 8080)")
+    p.add_argument("--steps", type=STEPS, default=60, help="decision steps to show (default 60)")
     p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: heuristic UAVs)")
     p.add_argument("--method", default="pis", help="coverage estimator for P_f (default pis)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     add_cache_arg(p)
     p.set_defaults(func=cmd_view)
+
+
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def _episode(args: argparse.Namespace, target: str, policy: str | None) -> tuple[Any, Any]:
@@ -54,8 +67,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     out = Path(args.out or f"{Path(args.scenario).stem}.rrd")
     if out.suffix != ".rrd":
         raise TwinError(f"--out {out}: a recording needs the .rrd suffix; e.g. --out {out.with_suffix('.rrd').name}")
-    if not out.parent.exists():
-        raise TwinError(f"--out {out}: folder {out.parent} does not exist; create it or pick another --out")
+    check_out_file(out)
     scn, ep = _episode(args, args.scenario, args.policy)
     facts = record(scn, ep, out)
     emit_table(facts)
@@ -83,6 +95,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     elif policy:
         check_run_dir(policy)
     check_port(args.host, args.port)  # before the (slow) scenario load
+    if not _loopback(args.host):
+        print(f"twin: warning: --host {args.host} makes the viewer reachable from other machines, without a "
+              "password; use --host 127.0.0.1 to keep it local", file=sys.stderr, flush=True)
     scn, ep = _episode(args, target, policy)
     viewer = Viewer(scn, ep, host=args.host, port=args.port)
     # SIGTERM (and SIGINT, also where a background shell ignores it) stops the server cleanly
