@@ -54,7 +54,7 @@ def test_cases_do_not_depend_on_the_sampling_seed(tiny_scenario) -> None:  # noq
     assert len(c) and (c.radii >= tiny_scenario.config.coverage.min_radius_m).all()
 
 
-@pytest.mark.parametrize("method", ["uniform", "pis", "fa", "exact"])
+@pytest.mark.parametrize("method", ["uniform", "pis", "fa", "ce", "exact"])
 def test_verify_json(tiny_scenario, trained: Path, cache_root: Path, tmp_path: Path, method: str,  # noqa: ANN001
                      capsys: pytest.CaptureFixture) -> None:
     toml = _toml(tmp_path)
@@ -73,9 +73,24 @@ def test_verify_json(tiny_scenario, trained: Path, cache_root: Path, tmp_path: P
     assert out["summary"]["method"] == method and out["summary"]["users"] == len(out["users"])
 
 
+@pytest.mark.parametrize("method", ["pis", "is"])
+def test_verify_without_a_checkpoint_uses_constant_velocity(cache_root: Path, tmp_path: Path, method: str,
+                                                            capsys: pytest.CaptureFixture,
+                                                            caplog: pytest.LogCaptureFixture) -> None:
+    args = ["verify", str(_toml(tmp_path)), "--method", method, "--json", "--cache-dir", str(cache_root),
+            "--step", "2", "--compare"]
+    assert main(args) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out)
+    assert out["summary"]["q_pred"] == "constant-velocity" and out["summary"]["checkpoint"] is None
+    assert out["users"] and all(np.isfinite(r["p_fail"]) for r in out["users"])
+    notes = [r.getMessage() for r in caplog.records if r.name.startswith("twin")]
+    assert len(notes) == 1 and "constant velocity" in notes[0] and "twin train-predictor" in notes[0]
+
+
 @pytest.mark.parametrize("extra, fragment", [
-    (["--alpha", "1.0"], "outside [0, 1)"),
-    (["--samples", "0"], "positive whole number"),
+    (["--alpha", "1.0"], "mixture weight"),
+    (["--samples", "0"], "samples per user"),
     (["--method", "magic"], "use one of"),
     (["--checkpoint", "/nonexistent/p.pt"], "no predictor checkpoint"),
     (["--step", "100000"], "outside the traffic"),

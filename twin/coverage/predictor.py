@@ -318,6 +318,20 @@ def load_predictor(path: str | Path, *, scenario: Any = None, hint: str = "NAME"
     return Predictor(model, meta)
 
 
+def auto_predictor(path: str | Path, scenario: Any, hint: str = "NAME") -> tuple[Predictor | None, str | None]:
+    """The rule every q_pred user follows: (the LSTM-MDN, None) when the checkpoint at ``path``
+    loads for ``scenario``, else (None, a one-line notice) and the caller uses the
+    constant-velocity q_pred (:func:`twin.coverage.proposals.constant_velocity`)."""
+    p = Path(path)
+    if not p.is_file():
+        return None, (f"no trained predictor for {hint} ({p}): q_pred is constant velocity; "
+                      f"'twin train-predictor {hint}' trains the LSTM-MDN")
+    try:
+        return load_predictor(p, scenario=scenario, hint=hint), None
+    except TwinError as e:
+        return None, f"{e} (q_pred is constant velocity meanwhile)"
+
+
 class StreamingPredictor:
     """Per-user LSTM state for a whole store, advanced once per decision step.
 

@@ -141,6 +141,17 @@ class GaussianMixture:
         return GaussianMixture(self.weights[i], self.means[i], self.sigmas[i])
 
 
+def constant_velocity(xy: Any, velocity: Any, interval_s: float, min_radius_m: float) -> GaussianMixture:
+    """q_pred without a trained predictor: one Gaussian at the constant-velocity midpoint
+    u + v Delta t / 2 with standard deviation r / 3, r = max(|v| Delta t, ``min_radius_m``) (the
+    planning env's kinematic stand-in for the LSTM-MDN). xy, velocity: (m, 2) [m], [m/s]."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    v = np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
+    r = np.maximum(np.sqrt((v * v).sum(1)) * interval_s, min_radius_m)
+    sig = np.repeat((r / 3.0)[:, None, None], 2, axis=2)
+    return GaussianMixture(np.ones((len(xy), 1)), (xy + 0.5 * interval_s * v)[:, None, :], sig)
+
+
 def gaussian_disc_mass(mu: np.ndarray, sigma: np.ndarray, center: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Mass of N(mu, diag(sigma^2)) inside the disc |z - center| <= radius (broadcast shapes).
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -13,16 +14,20 @@ from twin.coverage.estimators import (
     check_samples,
     exact,
     exact_path,
+    failure_aware_is,
     importance_sampling,
     pis,
     uniform_mc,
 )
-from twin.coverage.predictor import Predictor, StreamingPredictor, load_predictor
-from twin.coverage.proposals import check_alpha, coarse_city, failure_aware, guide_regions
-from twin.coverage.region import Region, street_regions
+from twin.coverage.adaptive import cross_entropy
+from twin.coverage.guide import CoarseCity
+from twin.coverage.predictor import Predictor, StreamingPredictor, auto_predictor, load_predictor
+from twin.coverage.proposals import check_alpha, coarse_city, constant_velocity, failure_aware, guide_regions
+from twin.coverage.region import Discs, Region, street_regions
 from twin.errors import TwinError
 
-METHODS = ("uniform", "is", "pis", "fa", "exact")
+METHODS = ("uniform", "is", "pis", "fa", "ce", "exact")
+log = logging.getLogger(__name__)
 CHECKPOINT_NAME = "predictor.pt"
 
 
@@ -42,8 +47,27 @@ def make_region(scn: Any, cases: Cases, kind: str | None = None) -> Region:
     raise TwinError(f"region {kind!r}: use 'disc' or 'street'")
 
 
-def predicted_mixtures(scn: Any, predictor: Predictor, cases: Cases) -> tuple[Any, np.ndarray]:
-    """The LSTM-MDN's end-position mixtures for the cases (state replayed up to their step)."""
+def resolve_predictor(scn: Any, checkpoint: str | Path | None = None, hint: str = "NAME") -> Predictor | None:
+    """q_pred's source: an explicit ``checkpoint`` must load (TwinError otherwise); by default the
+    LSTM-MDN of ``<bundle>/predictor.pt`` when it loads for the scenario, else None (constant
+    velocity, :func:`twin.coverage.proposals.constant_velocity`) with one notice line."""
+    if checkpoint:
+        return load_predictor(checkpoint_path(scn, checkpoint), scenario=scn, hint=hint)
+    pred, notice = auto_predictor(checkpoint_path(scn), scn, hint)
+    if notice:
+        log.warning("%s", notice)
+    return pred
+
+
+def predicted_mixtures(scn: Any, predictor: Predictor | None, cases: Cases) -> tuple[Any, np.ndarray]:
+    """The end-position mixtures for the cases: the LSTM-MDN's (state replayed up to their step),
+    or the constant-velocity Gaussian when ``predictor`` is None (no short histories then)."""
+    if predictor is None:
+        tr, cov = scn.traffic, scn.config.coverage
+        xy = tr.xy[cases.step, cases.users].astype(np.float64)
+        vel = tr.velocity[cases.step, cases.users].astype(np.float64)
+        mix = constant_velocity(xy, vel, scn.config.uavs.decision_interval_s, cov.min_radius_m)
+        return mix, np.zeros(len(cases), bool)
     sp = StreamingPredictor(predictor, scn.traffic.n_users, stride(scn))
     users, inv = np.unique(cases.users, return_inverse=True)
     params, short = sp.warm(scn.traffic, cases.step, users)
@@ -68,7 +92,7 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
     k = store_step(scn, step)
     pred = None
     if method in ("is", "pis"):
-        pred = load_predictor(checkpoint_path(scn, checkpoint), scenario=scn, hint=hint)
+        pred = resolve_predictor(scn, checkpoint, hint)
     cases = step_cases(scn, k, users=users, uavs=uavs)
     if len(cases) == 0:
         raise TwinError(f"no URLLC user is present at decision step {step}; pick another --step")
@@ -77,7 +101,8 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
     h = cases.user_height
     los = scn.los  # engines are built before the clock starts
     exact_los = scn.los_engine("exact") if (compare or method == "exact") else None
-    coarse = _coarse_los(scn) if method == "fa" else None
+    disc_fa = method == "fa" and isinstance(reg, Discs) and truncation == "zero"
+    coarse = (CoarseCity.of(scn) if disc_fa else _coarse_los(scn)) if method == "fa" else None
     short = np.zeros(len(cases), bool)
     t0 = time.perf_counter()
     if method == "uniform":
@@ -90,6 +115,12 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
         else:
             est = importance_sampling(los, reg, mix, n, rng, cases.uavs, h, epsilon=cov.epsilon,
                                       truncation=truncation, target=mix, path_points=path_points)
+    elif disc_fa:
+        est = failure_aware_is(los, reg, coarse, n, rng, cases.uavs, h, epsilon=cov.epsilon, path_points=path_points)
+    elif method == "ce":
+        if not isinstance(reg, Discs):
+            raise TwinError("--method ce needs disc regions; use --region disc")
+        est = cross_entropy(los, reg, n, rng, cases.uavs, h, epsilon=cov.epsilon, path_points=path_points)
     elif method == "fa":
         q = failure_aware(reg, guide_regions(coarse, reg, cases.uavs, h))
         est = importance_sampling(los, reg, q, n, rng, cases.uavs, h, epsilon=cov.epsilon,
@@ -126,8 +157,9 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
                "mean_p_fail": float(np.mean([r["p_fail"] for r in rows])),
                "elapsed_ms": 1e3 * elapsed, "latency_us_per_user": 1e6 * elapsed / len(cases),
                "uavs_m": cases.fleet.tolist()}
-    if pred is not None:
-        summary["checkpoint"] = str(checkpoint_path(scn, checkpoint))
+    if method in ("is", "pis"):
+        summary["q_pred"] = "lstm-mdn" if pred is not None else "constant-velocity"
+        summary["checkpoint"] = str(checkpoint_path(scn, checkpoint)) if pred is not None else None
         summary["short_history"] = int(short.sum())
     if ex is not None:
         summary["qu_agreement"] = float(np.mean(ex.q_u == est.q_u))
