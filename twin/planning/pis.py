@@ -2,8 +2,9 @@
 
 ``planning.pis_estimator`` picks the engine:
 
-- ``"auto"`` (default): ``"mdn"`` when ``<bundle>/predictor.pt`` loads for the scenario (same
-  bundle, H = ``coverage.history``, K = ``coverage.components``, Delta t), else ``"builtin"``;
+- ``"auto"`` (default; ``twin verify`` follows the same rule): ``"mdn"`` when
+  ``<bundle>/predictor.pt`` loads for the scenario (same bundle, H = ``coverage.history``,
+  K = ``coverage.components``, Delta t), else ``"builtin"`` with one notice line;
 - ``"mdn"``: the trained predictor, a TwinError when there is none;
 - ``"builtin"`` / ``"coverage"``: the constant-velocity Gaussian (env.CoverageCheck).
 
@@ -56,20 +57,18 @@ def resolve_estimator(scenario: Any, choice: str, mode: str) -> tuple[str, Any]:
     path = checkpoint_file(scenario)
     if choice == "mdn" and not path.is_file():
         raise TwinError(f"no trained predictor for scenario {name}; run 'twin train-predictor {name}' first")
-    if choice == "auto" and not path.is_file():
-        return "builtin", None
     try:
-        from twin.coverage.predictor import load_predictor
+        from twin.coverage.predictor import auto_predictor, load_predictor
     except ModuleNotFoundError:
         if choice == "mdn":
             raise TwinError("planning.pis_estimator = 'mdn' needs twin.coverage (torch); use 'builtin'") from None
+        log.warning("pis_estimator auto: twin.coverage (torch) is not installed: q_pred is constant velocity")
         return "builtin", None
-    try:
-        pred = load_predictor(path, scenario=scenario, hint=name)
-    except TwinError as e:
-        if choice == "mdn":
-            raise
-        log.warning("pis_estimator auto: %s; using the builtin constant-velocity proposal", e)
+    if choice == "mdn":
+        return "mdn", load_predictor(path, scenario=scenario, hint=name)
+    pred, notice = auto_predictor(path, scenario, name)  # the rule twin verify follows
+    if pred is None:
+        log.warning("pis_estimator auto: %s", notice)
         return "builtin", None
     return "mdn", pred
 
