@@ -185,19 +185,35 @@ class PlanningConfig:
     # learners
     gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
     tau: float = _f(0.01, "target network soft-update rate", lo=0.0, lo_open=True, hi=1.0)
-    actor_lr: float = _f(1e-3, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
+    actor_lr: float = _f(3e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
     critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
-    hidden: int = _f(64, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
-    batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)
-    buffer_size: int = _f(50000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
+    hidden: int = _f(128, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
+    batch_size: int = _f(256, "minibatch size", lo=1, hi=65536)
+    buffer_size: int = _f(100000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
     warmup_steps: int = _f(500, "uniform-random actions and no updates for this many first transitions", lo=0)
     update_every: int = _f(1, "one gradient update of every network per this many env steps", lo=1, hi=1000)
+    share_parameters: bool = _f(True, "MADDPG: one actor for every UAV (its input gains the agent's one-hot id) "
+                                "and one centralised critic pair (the reward is common), else one of each per UAV")
+    twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")
+    policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
+    target_noise: float = _f(0.2, "MADDPG: std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)
+    target_noise_clip: float = _f(0.5, "MADDPG: the smoothing noise is clipped to +-this", lo=0.0, hi=2.0)
+    preact_penalty: float = _f(1e-3, "actor loss + this * mean(pre-tanh action^2): keeps the tanh out of "
+                               "saturation (openai/maddpg's 1e-3)", lo=0.0, hi=10.0)
+    grad_clip: float = _f(0.5, "max gradient norm of every actor and critic step (openai/maddpg's 0.5; 0 = off)",
+                          lo=0.0)
     noise_start: float = _f(0.3, "Gaussian exploration std at episode 1 (fraction of the action bound)", lo=0.0)
     noise_end: float = _f(0.05, "exploration std after the decay", lo=0.0)
     noise_decay_episodes: int = _f(1000, "episodes of linear noise decay", lo=1)
     sac_alpha_lr: float = _f(1e-3, "SAC entropy-temperature learning rate", lo=0.0, lo_open=True, hi=1.0)
-    bo_trials: int = _f(8, "MADDPG-BO: Bayesian-optimisation trials", lo=1, hi=1000)
-    bo_episodes: int = _f(15, "MADDPG-BO: training episodes per trial", lo=1, hi=100000)
+    sac_alpha_init: float = _f(0.05, "SAC initial entropy temperature (rewards are ~0.3 per step: 1 would drown "
+                               "them)", lo=0.0, lo_open=True, hi=10.0)
+    sac_target_entropy: float = _f(-1.0, "SAC target entropy per action dimension (x the joint action size)",
+                                   lo=-10.0, hi=10.0)
+    bo_trials: int = _f(6, "MADDPG-BO: Bayesian-optimisation trials", lo=1, hi=1000)
+    bo_episodes: int = _f(40, "MADDPG-BO: training episodes per trial (more than the warm-up)", lo=1, hi=100000)
+    bo_eval_episodes: int = _f(3, "MADDPG-BO: held-out validation windows scoring each trial (deterministic "
+                               "policy)", lo=1, hi=1000)
     checkpoint_every: int = _f(50, "write a checkpoint every this many episodes", lo=1)
 
     @property

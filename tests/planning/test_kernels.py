@@ -34,9 +34,11 @@ def test_kernels_match_numpy():
 
 
 def _move_numpy(w, actions):
-    """UavWorld.move as it was written in numpy (the reference for the compiled ``fly``)."""
+    """UavWorld.move's rules in numpy (the reference for the compiled ``fly``): the straight leg
+    when it clears the roofs, else "climb (or descend), then move", refused over a roof too tall."""
     a = np.clip(np.nan_to_num(np.asarray(actions, dtype=np.float64).reshape(w.n_uavs, 3)), -1.0, 1.0)
     reach = w.v_max * w.dt_s
+    clearance = w.config.building_clearance_m
     dp = a * reach
     dp *= np.minimum(1.0, reach / np.maximum(np.linalg.norm(dp, axis=1), 1e-12))[:, None]
     old = w.pos
@@ -47,18 +49,35 @@ def _move_numpy(w, actions):
     target = w._push_up(target)
     too_tall = target[:, 2] > w.h_max
     moved = np.any(target[:, :2] != old[:, :2], axis=1) & ~too_tall
-    blocked = too_tall.copy()
+    detour = too_tall.copy()
+    hm = w.heightmap
     if moved.any():
-        hm = w.heightmap
         a_, b_ = old[moved], target[moved]
         k = int(np.ceil(np.linalg.norm(b_[:, :2] - a_[:, :2], axis=1).max() / hm.res)) + 1
         clear = _legs_numpy(hm.h, hm.x0, hm.y0, hm.res, a_, b_, k)
-        blocked[np.flatnonzero(moved)[~clear]] = True
-    if blocked.any():
-        stay = old[blocked].copy()
-        stay[:, 2] = np.clip(target[blocked, 2], w.h_min, w.h_max)
-        target[blocked] = w._push_up(stay)
-    return target, blocked
+        detour[np.flatnonzero(moved)[~clear]] = True
+    flown = np.linalg.norm(target - old, axis=1)
+    refused = np.zeros(w.n_uavs, dtype=bool)
+    for i in np.flatnonzero(detour):
+        k = int(np.ceil(np.linalg.norm(target[i, :2] - old[i, :2]) / hm.res)) + 1
+        f = np.linspace(0.0, 1.0, k)[:, None]
+        roof = _roof_numpy(hm.h, hm.x0, hm.y0, hm.res, old[i, :2] * (1.0 - f) + target[i, :2] * f).max()
+        zc = max(min(target[i, 2], w.h_max), roof + clearance, w.h_min)
+        if zc > w.h_max:
+            refused[i], detour[i] = True, False
+            stay = old[i:i + 1].copy()
+            stay[0, 2] = np.clip(target[i, 2], w.h_min, w.h_max)
+            target[i] = w._push_up(stay)[0]
+            flown[i] = abs(target[i, 2] - old[i, 2])
+            continue
+        vertical = abs(zc - old[i, 2])
+        d = target[i, :2] - old[i, :2]
+        dist = np.linalg.norm(d)
+        go = min(dist, max(0.0, reach - vertical))
+        target[i, :2] = old[i, :2] + (d * (go / dist) if dist > 0 else 0.0)
+        target[i, 2] = zc
+        flown[i] = vertical + go
+    return target, refused, detour, flown
 
 
 def test_fly_matches_the_numpy_move(tiny_scenario):
@@ -68,18 +87,45 @@ def test_fly_matches_the_numpy_move(tiny_scenario):
     w = UavWorld(tiny_scenario, planning_config(episode_steps=3), "train")
     rng = np.random.default_rng(8)
     w.reset(rng)
-    blocked_seen = 0
+    detours = 0
     for step in range(400):
         acts = rng.uniform(-1.5, 1.5, (w.n_uavs, 3))
         if step % 7 == 0:
             acts[0, 1] = np.nan
         if step % 11 == 0:  # fly low, into the buildings' way
             w.pos[:, 2] = w.h_min
-        want_pos, want_blocked = _move_numpy(w, acts)
+        want_pos, want_refused, want_detour, want_flown = _move_numpy(w, acts)
+        old = w.pos.copy()
         move = w.move(acts)
-        assert np.array_equal(w.pos, want_pos) and np.array_equal(move.blocked, want_blocked), step
-        blocked_seen += int(move.blocked.sum())
-    assert blocked_seen > 0
+        assert np.allclose(w.pos, want_pos, rtol=0, atol=1e-9), step
+        assert np.array_equal(move.blocked, want_refused) and np.array_equal(move.detoured, want_detour), step
+        assert np.allclose(move.flown_m, want_flown, rtol=0, atol=1e-9), step
+        assert np.all(move.flown_m <= w.v_max * w.dt_s + 1e-9) and np.allclose(move.dp, w.pos - old)
+        # the pose reached is above the roof under it (the raster is conservative)
+        assert np.all(w.heightmap.roof(w.pos[:, :2]) < w.pos[:, 2])
+        detours += int(move.detoured.sum())
+    assert detours > 0
+
+
+def test_a_detour_is_never_free(tiny_scenario):
+    """A UAV low among the roofs that is asked to move horizontally climbs and moves: it leaves
+    its x, y (or spends its reach climbing), and Phi_energy sees the path it flew."""
+    from twin.planning import planning_config
+    from twin.planning.reward import phi_energy
+    from twin.planning.world import UavWorld
+
+    w = UavWorld(tiny_scenario, planning_config(episode_steps=3), "train")
+    rng = np.random.default_rng(1)
+    seen = 0
+    for _ in range(300):
+        w.reset(rng)
+        w.pos[:, 2] = w.h_min
+        move = w.move(np.tile([1.0, 1.0, -1.0], (w.n_uavs, 1)))
+        for i in np.flatnonzero(move.detoured):
+            seen += 1
+            assert move.flown_m[i] > 0
+            assert phi_energy(move.flown_m[i:i + 1], w.v_max, w.dt_s) < 1.0
+    assert seen > 0
 
 
 def test_ego_counts_match_the_numpy_grids():

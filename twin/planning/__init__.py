@@ -20,8 +20,9 @@ from typing import Any
 from twin.config import PlanningConfig, _build, to_dict
 from twin.errors import TwinError
 
-ALGOS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo", "kmeans")
-"""Planner names accepted by ``twin train --algo`` (kmeans: the non-learning centroid baseline)."""
+ALGOS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo", "kmeans", "random", "hover", "climb", "oracle")
+"""Planner names accepted by ``twin train --algo``: the learners, then the non-learning baselines
+(:mod:`twin.planning.baselines`; kmeans and oracle read true user positions)."""
 
 TERMS = ("thr", "cov", "bal", "energy", "coll")
 """The reward components, in the order of every (5,) Phi / omega vector."""

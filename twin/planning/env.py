@@ -15,9 +15,13 @@ Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
   URLLC users not covered at the last step, each as density relative to a uniform spread / 4  (3 G^2)
 - a global 4 x 4 grid over the city: all users and uncovered URLLC users, same scaling  (32)
 - the share of the users that i serves                                    (1)
+- the episode's reward weights omega (the WeightNet's choice; the reference weights until
+  ``set_weights``)                                                         (5)
 
 ``state()`` (critics): all poses (3 m), global S x S grids of URLLC, eMBB and uncovered URLLC
-users (3 S^2), every UAV's load share (m) and the episode's elapsed fraction (1).
+users (3 S^2), every UAV's load share (m), the episode's elapsed fraction (1) and omega (5).
+Omega is an input of both so that the policy (and its critic) can act on the weights it is
+rewarded by: the WeightNet's choice changes behaviour, which is what gives its update a signal.
 """
 
 from __future__ import annotations
@@ -216,8 +220,8 @@ class UavCoverageEnv(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
         G, S = self.config.grid_cells, self.config.state_cells
-        self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1
-        self.state_dim = 3 * m + 3 * S * S + m + 1
+        self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1 + 5
+        self.state_dim = 3 * m + 3 * S * S + m + 1 + 5
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (self.state_dim,), np.float32)
         self.observation_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
                                    for a in self.possible_agents}
@@ -238,9 +242,14 @@ class UavCoverageEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ API
     def set_weights(self, omega: np.ndarray) -> None:
-        """Reward weights (5,) on the simplex for the following steps (the WeightNet's output)."""
+        """Reward weights (5,) on the simplex for the following steps (the WeightNet's output);
+        ``reset`` restores the reference weights. Observations built after the call carry them."""
         w = np.asarray(omega, dtype=np.float64).reshape(5)
         self.omega = w / w.sum()
+
+    def observations(self) -> dict[str, np.ndarray]:
+        """The agents' observations at the current decision instant (as ``reset``/``step`` return)."""
+        return self._observations()
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """New window and poses. ``options={"start": sample}`` picks the window (evaluation)."""
@@ -248,6 +257,7 @@ class UavCoverageEnv(ParallelEnv):
             streams = np.random.SeedSequence(seed).spawn(3)
             self._rng_window, self._rng_channel, self._rng_cover = (np.random.default_rng(s) for s in streams)
         self.world.reset(self._rng_window, start=(options or {}).get("start"))
+        self.omega = np.asarray(self.config.fixed_weights, dtype=np.float64)
         if self._mdn is not None:
             self._mdn.reset()
         self.agents = list(self.possible_agents)
@@ -283,7 +293,7 @@ class UavCoverageEnv(ParallelEnv):
         uncovered = self._uncovered_mask()
         grids = [self._density(cells[m], S * S, S * S) for m in (u.urllc, ~u.urllc, uncovered)]
         load = svc.load / max(1, len(u.index))
-        out = np.concatenate([self._pose_features(w.pos).ravel(), *grids, load, [w.time_fraction]])
+        out = np.concatenate([self._pose_features(w.pos).ravel(), *grids, load, [w.time_fraction], self.omega])
         return np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
 
     @property
@@ -336,13 +346,12 @@ class UavCoverageEnv(ParallelEnv):
 
     def _terms(self, svc: Service, move: Move) -> tuple[np.ndarray, dict[str, Any]]:
         w, c = self.world, self.config
-        dist = np.linalg.norm(move.dp, axis=1)
         served = svc.uav >= 0
         phi = np.array([
             rw.phi_thr(svc.snr_db[served], len(svc.users.index), self.snr_max_db),
             rw.phi_cov(svc.q_u),
-            rw.phi_bal(svc.load),
-            rw.phi_energy(dist, w.v_max, w.dt_s),
+            rw.phi_bal(self._covered_load(svc)),
+            rw.phi_energy(move.flown_m, w.v_max, w.dt_s),
             rw.phi_coll(w.pos, c.d_shift_m, c.k_scale_m),
         ])
         u = svc.users.urllc
@@ -354,10 +363,15 @@ class UavCoverageEnv(ParallelEnv):
             "energy_j": float(step_energy_j(move.dp, w.dt_s).sum()),
             "jain": rw.jain(svc.rate_bps),
             "blocked": int(move.blocked.sum()),
+            "detoured": int(move.detoured.sum()),
             "rays": svc.rays,
             "pis_estimator": self.pis_estimator,
         }
         return phi, metrics
+
+    def _covered_load(self, svc: Service) -> np.ndarray:
+        """(m,) users each UAV covers (served with LoS and SNR >= snr_min_db): Phi_bal's loads."""
+        return np.bincount(svc.uav[svc.covered], minlength=self.world.n_uavs)
 
     def _pose_features(self, pos: np.ndarray) -> np.ndarray:
         w = self.world
@@ -404,7 +418,7 @@ class UavCoverageEnv(ParallelEnv):
         glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
         load = svc.load / max(1, len(u.index))
         out = np.concatenate([pose, rel.reshape(m, -1), *ego, np.broadcast_to(glob, (m, len(glob))),
-                              load[:, None]], axis=1)
+                              load[:, None], np.broadcast_to(self.omega, (m, 5))], axis=1)
         out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
         return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
 

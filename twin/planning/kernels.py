@@ -60,18 +60,41 @@ def _push_up(h: np.ndarray, x0: float, y0: float, res: float, x: float, y: float
 
 
 @compiled
+def path_roof(h: np.ndarray, x0: float, y0: float, res: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """The highest raster value under the horizontal segment (ax, ay) -> (bx, by), sampled once per
+    cell (k = ceil(length / res) + 1 evenly spaced points, both ends included)."""
+    nx, ny = h.shape
+    k = int(math.ceil(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) / res)) + 1
+    step = 1.0 / (k - 1) if k > 1 else 0.0
+    top = 0.0
+    for s in range(k):
+        f = 1.0 if s == k - 1 and k > 1 else s * step
+        v = h[_cell(ax * (1.0 - f) + bx * f, x0, res, nx), _cell(ay * (1.0 - f) + by * f, y0, res, ny)]
+        if v > top:
+            top = v
+    return top
+
+
+@compiled
 def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: np.ndarray, clearance: float,
-        h: np.ndarray, x0: float, y0: float, res: float) -> tuple[np.ndarray, np.ndarray]:
-    """One decision step of every UAV (``UavWorld.move``'s rules): (new poses (m, 3), blocked (m,)).
+        h: np.ndarray, x0: float, y0: float, res: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One decision step of every UAV (``UavWorld.move``'s rules).
+
+    Returns (new poses (m, 3), refused (m,) bool, detoured (m,) bool, path length flown (m,) [m]).
 
     actions (m, 3): NaN -> 0, clipped to [-1, 1], times ``reach``, the vector shortened to
-    ``reach``; the target clipped to the box [lo, hi] and pushed up over roofs; a target above
-    hi[2] after the push, or a horizontal leg that a roof cuts (sampled at k points, k from the
-    longest moved leg, as ``Heightmap.leg_clear``), is blocked: the UAV then only changes
-    altitude (clipped, pushed up) at its current x, y."""
+    ``reach``; the target clipped to the box [lo, hi] and pushed up over roofs. A straight leg
+    that stays above the roofs (sampled at k points, k from the longest moved leg) is flown as
+    it is. Otherwise the UAV flies what is safe, "climb (or descend), then move": it changes
+    altitude at its x, y to the cruise height z_c = max(target z, highest roof under the
+    horizontal leg + clearance), then flies horizontally towards the target with what is left of
+    ``reach`` (detoured). Only when z_c is above hi[2] (a roof too tall on the way) is the
+    horizontal move refused: the UAV then only changes altitude (clipped, pushed up) at its x, y."""
     m = pos.shape[0]
     target = np.empty((m, 3))
-    blocked = np.zeros(m, dtype=np.bool_)
+    refused = np.zeros(m, dtype=np.bool_)
+    detour = np.zeros(m, dtype=np.bool_)
+    flown = np.zeros(m)
     moved = np.zeros(m, dtype=np.bool_)
     longest = 0.0
     for i in range(m):
@@ -87,7 +110,7 @@ def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: 
             target[i, c] = min(max(t, lo[c]), hi[c])
         target[i, 2] = _push_up(h, x0, y0, res, target[i, 0], target[i, 1], target[i, 2], clearance)
         if target[i, 2] > hi[2]:
-            blocked[i] = True
+            detour[i] = True
         elif target[i, 0] != pos[i, 0] or target[i, 1] != pos[i, 1]:
             moved[i] = True
             longest = max(longest, math.sqrt((target[i, 0] - pos[i, 0]) ** 2 + (target[i, 1] - pos[i, 1]) ** 2))
@@ -98,14 +121,35 @@ def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: 
         for i in range(m):
             if moved[i]:
                 if not clear[j]:
-                    blocked[i] = True
+                    detour[i] = True
                 j += 1
     for i in range(m):
-        if blocked[i]:
+        if not detour[i]:
+            flown[i] = math.sqrt((target[i, 0] - pos[i, 0]) ** 2 + (target[i, 1] - pos[i, 1]) ** 2
+                                 + (target[i, 2] - pos[i, 2]) ** 2)
+            continue
+        tx, ty = target[i, 0], target[i, 1]
+        zc = max(min(target[i, 2], hi[2]), path_roof(h, x0, y0, res, pos[i, 0], pos[i, 1], tx, ty) + clearance)
+        zc = max(zc, lo[2])
+        if zc > hi[2]:  # refused: altitude only, where it is
+            refused[i] = True
+            detour[i] = False
             z = min(max(target[i, 2], lo[2]), hi[2])
             target[i, 0], target[i, 1] = pos[i, 0], pos[i, 1]
             target[i, 2] = _push_up(h, x0, y0, res, pos[i, 0], pos[i, 1], z, clearance)
-    return target, blocked
+            flown[i] = abs(target[i, 2] - pos[i, 2])
+            continue
+        vertical = abs(zc - pos[i, 2])
+        left = max(0.0, reach - vertical)
+        dx, dy = tx - pos[i, 0], ty - pos[i, 1]
+        dist = math.sqrt(dx * dx + dy * dy)
+        go = min(dist, left)
+        g = go / dist if dist > 0 else 0.0
+        target[i, 0] = pos[i, 0] + dx * g
+        target[i, 1] = pos[i, 1] + dy * g
+        target[i, 2] = zc
+        flown[i] = vertical + go
+    return target, refused, detour, flown
 
 
 @compiled

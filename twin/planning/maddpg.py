@@ -1,18 +1,34 @@
-"""MADDPG (Lowe et al. 2017) as Algorithm 2 uses it: per-UAV actors, centralised critics.
+"""MADDPG (Lowe et al. 2017) as Algorithm 2 uses it, with the corrections the reference codes agree on.
 
-Each UAV i has an actor mu_i(o_i) -> a_i in [-1, 1]^3 and a critic Q_i(s, a_1..a_N) on the
-global state and the joint action, each with a target copy updated by Polyak averaging (tau).
-The critic is vector valued: Q_i(s, a) in R^5 estimates the discounted return of each reward
-term Phi_j separately, and the scalar value is omega . Q_i (the weights stored with the
-transition). This keeps the critic's targets valid whatever the WeightNet picks for an episode.
+Centralised training, decentralised execution: UAV i acts on its own observation o_i through an
+actor mu(o_i) -> a_i in [-1, 1]^3; a centralised critic scores the global state and the joint
+action. The critic is vector valued: Q(s, a) in R^5 estimates the discounted return of each
+reward term Phi_j separately, and the scalar value is omega . Q with the omega stored in the
+transition, so the targets stay valid whatever the WeightNet picks for an episode (omega is also
+in o_i and s, so the policy can act on it).
 
-    y        = Phi + gamma * target_critic_i(s', mu'_1(o'_1), ..., mu'_N(o'_N))       (5,)
-    L_critic = mean || critic_i(s, a) - y ||^2
-    L_actor  = -mean omega . critic_i(s, a_1, .., mu_i(o_i), .., a_N)
+    a'       = clip(mu'(o'_j) + clip(N(0, target_noise), +-target_noise_clip), -1, 1)   for every j
+    Q'       = the target critic (of the twin pair) with the smaller omega . Q'(s', a')
+    y        = Phi + gamma * (1 - done) * Q'                                                 (5,)
+    L_critic = sum over the pair of mean || Q_k(s, a) - y ||^2
+    L_actor  = -mean_i omega . Q_1(s, a_1, .., mu(o_i), .., a_N) + preact_penalty * mean(pre-tanh^2)
 
-Exploration: Gaussian noise on the actions, std decaying linearly from noise_start to noise_end
-over noise_decay_episodes (:func:`noise_std`). MADDPG-PIS and MADDPG share this code; they differ
-only in where Phi_cov comes from (the env's coverage mode).
+What is taken from where (and why):
+
+- **Parameter sharing** (``share_parameters``, BenchMARL's default for MADDPG): one actor for
+  every UAV with the agent's one-hot id appended to its input, and one critic pair: the reward is
+  common to all UAVs, so per-UAV critics would all estimate the same return; sharing gives the
+  actor m samples per transition.
+- **Clipped double-Q, target smoothing, delayed policy updates** (TD3, Fujimoto et al. 2018;
+  CleanRL's td3_continuous_action: noise 0.2 clipped at 0.5, policy delay 2): the plain critic
+  overestimated (omega . Q above the bound 1 / (1 - gamma) times the best per-step reward).
+- **Pre-activation penalty 1e-3 and gradient-norm clipping 0.5** (openai/maddpg): without them
+  95 % of the action components saturated the tanh.
+- **Exploration** Gaussian noise on the action then clipped to the box (CleanRL's DDPG/TD3),
+  std decaying linearly from noise_start to noise_end over noise_decay_episodes (:func:`noise_std`).
+
+MADDPG, MADDPG-PIS and MADDPG-BO share this code; MADDPG-PIS differs in where Phi_cov comes from
+(the env's coverage mode), MADDPG-BO in its searched hyperparameters.
 """
 
 from __future__ import annotations
@@ -35,18 +51,19 @@ def mlp(inp: int, out: int, hidden: int) -> nn.Sequential:
 
 
 class Actor(nn.Module):
-    """mu_i: observation (obs_dim,) -> action (3,) in [-1, 1]."""
+    """mu: observation (in_dim,) -> (action in [-1, 1], pre-tanh activation), both (act_dim,)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int) -> None:
+    def __init__(self, in_dim: int, act_dim: int, hidden: int) -> None:
         super().__init__()
-        self.net = mlp(obs_dim, act_dim, hidden)
+        self.net = mlp(in_dim, act_dim, hidden)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs))
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        pre = self.net(obs)
+        return torch.tanh(pre), pre
 
 
 class Critic(nn.Module):
-    """Q_i: (global state, joint action) -> (5,) per-term values."""
+    """Q: (global state, joint action) -> (5,) per-term values."""
 
     def __init__(self, state_dim: int, joint_act_dim: int, hidden: int) -> None:
         super().__init__()
@@ -69,64 +86,118 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
             t.mul_(1.0 - tau).add_(s, alpha=tau)
 
 
+def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter], clip: float) -> None:
+    optimizer.zero_grad()
+    loss.backward()
+    if clip > 0:
+        nn.utils.clip_grad_norm_(params, clip)
+    optimizer.step()
+
+
 class Maddpg:
     """The learner for n_agents UAVs (observations obs_dim, global state state_dim, actions 3)."""
 
     name = "maddpg"
+    learns = True
 
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: PlanningConfig,
                  generator: torch.Generator, act_dim: int = 3) -> None:
         self.n, self.act_dim, self.config = n_agents, act_dim, config
+        self.shared = bool(config.share_parameters)
+        self.generator = generator
         h = config.hidden
-        self.actors = nn.ModuleList(Actor(obs_dim, act_dim, h) for _ in range(n_agents))
-        self.critics = nn.ModuleList(Critic(state_dim, n_agents * act_dim, h) for _ in range(n_agents))
+        n_sets = 1 if self.shared else n_agents
+        in_dim = obs_dim + (n_agents if self.shared else 0)
+        n_q = 2 if config.twin_critics else 1
+        self.actors = nn.ModuleList(Actor(in_dim, act_dim, h) for _ in range(n_sets))
+        self.critics = nn.ModuleList(nn.ModuleList(Critic(state_dim, n_agents * act_dim, h) for _ in range(n_q))
+                                     for _ in range(n_sets))
         init_uniform(self.actors, generator)
         init_uniform(self.critics, generator)
         self.target_actors = copy.deepcopy(self.actors)
         self.target_critics = copy.deepcopy(self.critics)
         self.actor_optimizers = [torch.optim.Adam(a.parameters(), lr=config.actor_lr) for a in self.actors]
         self.critic_optimizers = [torch.optim.Adam(c.parameters(), lr=config.critic_lr) for c in self.critics]
+        self._ids = torch.eye(n_agents)
+        self.updates = 0
+
+    # ------------------------------------------------------------------ policy
+    def _policy(self, actors: nn.ModuleList, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actions, pre-activations) (..., m, 3) for observations (..., m, obs_dim)."""
+        if self.shared:
+            ids = self._ids.expand(*obs.shape[:-1], self.n)
+            return actors[0](torch.cat([obs, ids], dim=-1))
+        outs = [actors[i](obs[..., i, :]) for i in range(self.n)]
+        return torch.stack([o[0] for o in outs], dim=-2), torch.stack([o[1] for o in outs], dim=-2)
 
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:
         """(m, 3) actions for observations ``obs`` (m, obs_dim); Gaussian noise of std ``noise``."""
-        o = torch.as_tensor(obs, dtype=torch.float32)
+        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
         with torch.no_grad():
-            a = torch.stack([actor(o[i]) for i, actor in enumerate(self.actors)]).numpy().astype(np.float64)
+            a = self._policy(self.actors, o)[0].numpy().astype(np.float64)
         if noise > 0 and rng is not None:
             a = a + noise * rng.standard_normal(a.shape)
         return np.clip(a, -1.0, 1.0)
 
+    # ------------------------------------------------------------------ learning
+    def _target(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        """y (B, 5) for every critic set."""
+        c = self.config
+        with torch.no_grad():
+            a2 = self._policy(self.target_actors, batch["next_obs"])[0]
+            if c.target_noise > 0:
+                eps = torch.randn(a2.shape, generator=self.generator) * c.target_noise
+                a2 = (a2 + eps.clamp(-c.target_noise_clip, c.target_noise_clip)).clamp(-1.0, 1.0)
+            joint = a2.reshape(a2.shape[0], -1)
+            omega = batch["omega"]
+            out = []
+            for pair in self.target_critics:
+                qs = torch.stack([q(batch["next_state"], joint) for q in pair])  # (k, B, 5)
+                pick = (qs * omega).sum(-1).argmin(0)  # (B,) the pessimistic one
+                q = qs.gather(0, pick[None, :, None].expand(1, *qs.shape[1:]))[0]
+                out.append(batch["phi"] + c.gamma * (1.0 - batch["done"])[:, None] * q)
+            return out
+
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """One gradient step of every critic and actor, then the target networks."""
-        obs, state, action = batch["obs"], batch["state"], batch["action"]
+        """One critic step (every set), and every ``policy_delay`` steps an actor step and the targets."""
+        c = self.config
+        obs, state, action, omega = batch["obs"], batch["state"], batch["action"], batch["omega"]
         B = state.shape[0]
         joint = action.reshape(B, -1)
-        gamma, tau = self.config.gamma, self.config.tau
-        with torch.no_grad():
-            next_action = torch.cat([mu(batch["next_obs"][:, j]) for j, mu in enumerate(self.target_actors)], dim=-1)
-        critic_losses, actor_losses = [], []
-        for i in range(self.n):
-            with torch.no_grad():
-                y = batch["phi"] + gamma * (1.0 - batch["done"])[:, None] * \
-                    self.target_critics[i](batch["next_state"], next_action)
-            critic_loss = ((self.critics[i](state, joint) - y) ** 2).mean()
-            self.critic_optimizers[i].zero_grad()
-            critic_loss.backward()
-            self.critic_optimizers[i].step()
-
-            acts = [action[:, j] if j != i else self.actors[i](obs[:, i]) for j in range(self.n)]
-            q = self.critics[i](state, torch.cat(acts, dim=-1))
-            actor_loss = -(batch["omega"] * q).sum(-1).mean()
-            self.actor_optimizers[i].zero_grad()
-            actor_loss.backward()
-            self.actor_optimizers[i].step()
-            critic_losses.append(critic_loss.item())
-            actor_losses.append(actor_loss.item())
-        for i in range(self.n):
-            soft_update(self.target_actors[i], self.actors[i], tau)
-            soft_update(self.target_critics[i], self.critics[i], tau)
-        return {"critic_loss": float(np.mean(critic_losses)), "actor_loss": float(np.mean(actor_losses))}
+        ys = self._target(batch)
+        critic_losses, q_values = [], []
+        for k, pair in enumerate(self.critics):
+            qs = [q(state, joint) for q in pair]
+            loss = sum(((q - ys[k]) ** 2).mean() for q in qs)
+            _step(self.critic_optimizers[k], loss, list(pair.parameters()), c.grad_clip)
+            critic_losses.append(float(loss.item()) / len(qs))
+            q_values.append(float((qs[0].detach() * omega).sum(-1).mean()))
+        self.updates += 1
+        out = {"critic_loss": float(np.mean(critic_losses)), "q": float(np.mean(q_values))}
+        if self.updates % c.policy_delay:
+            return out
+        a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
+        eye = self._ids[:, None, :, None]  # (m, 1, m, 1): row i replaces agent i's action only
+        joints = (action[None] * (1.0 - eye) + a_new[None] * eye).reshape(self.n, B, -1)
+        if self.shared:
+            q = self.critics[0][0](state.expand(self.n, B, -1), joints)  # (m, B, 5)
+            value = (q * omega).sum(-1).mean()
+            penalty = (pre**2).mean()
+            loss = -value + c.preact_penalty * penalty
+            _step(self.actor_optimizers[0], loss, list(self.actors[0].parameters()), c.grad_clip)
+            actor_losses = [float(loss.item())]
+        else:
+            actor_losses = []
+            for i in range(self.n):
+                q = self.critics[i][0](state, joints[i])
+                loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean()
+                _step(self.actor_optimizers[i], loss, list(self.actors[i].parameters()), c.grad_clip)
+                actor_losses.append(float(loss.item()))
+        for t, s in ((self.target_actors, self.actors), (self.target_critics, self.critics)):
+            soft_update(t, s, c.tau)
+        sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
+        return {**out, "actor_loss": float(np.mean(actor_losses)), "saturated": sat}
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -135,6 +206,7 @@ class Maddpg:
             "target_actors": self.target_actors.state_dict(), "target_critics": self.target_critics.state_dict(),
             "actor_optimizers": [o.state_dict() for o in self.actor_optimizers],
             "critic_optimizers": [o.state_dict() for o in self.critic_optimizers],
+            "updates": self.updates, "generator": self.generator.get_state(),
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
@@ -143,3 +215,5 @@ class Maddpg:
         for opt, sd in zip(self.actor_optimizers + self.critic_optimizers,
                            list(d["actor_optimizers"]) + list(d["critic_optimizers"])):
             opt.load_state_dict(sd)
+        self.updates = int(d["updates"])
+        self.generator.set_state(d["generator"])

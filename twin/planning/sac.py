@@ -10,7 +10,12 @@ the comparison should keep in mind (docs/PLANNING.md).
     y       = r + gamma (min_k target_critic_k(s', a') - alpha log pi(a'|s')),  a' ~ pi(.|s')
     L_q     = sum_k mean (critic_k(s, a) - y)^2
     L_pi    = mean (alpha log pi(a|s) - min_k critic_k(s, a)),                  a ~ pi(.|s)
-    L_alpha = -mean log_alpha (log pi(a|s) + target_entropy),  target_entropy = -dim(a)
+    L_alpha = -mean log_alpha (log pi(a|s) + target_entropy),  target_entropy = sac_target_entropy dim(a)
+
+CleanRL's sac_continuous_action starts at alpha = 1 with target entropy -dim(a) for MuJoCo
+rewards of order 1-10 per step; here a step's reward is ~0.3, so alpha = 1 made the entropy
+bonus ~50x the reward and the policy stayed near-random: twin starts at ``sac_alpha_init`` = 0.05
+(the target entropy stays CleanRL's -1 per action dimension) and clips gradients like MADDPG.
 """
 
 from __future__ import annotations
@@ -70,8 +75,8 @@ class Sac:
         init_uniform(self.actor, generator)
         init_uniform(self.critics, generator)
         self.target_critics = copy.deepcopy(self.critics)
-        self.log_alpha = torch.zeros(1, requires_grad=True)
-        self.target_entropy = -float(joint)
+        self.log_alpha = torch.full((1,), math.log(config.sac_alpha_init), requires_grad=True)
+        self.target_entropy = float(config.sac_target_entropy) * joint
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.sac_alpha_lr)
@@ -106,12 +111,16 @@ class Sac:
         critic_loss = sum(((c(x).squeeze(-1) - y) ** 2).mean() for c in self.critics)
         self.critic_optimizer.zero_grad()
         critic_loss.backward()
+        if self.config.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.critics.parameters(), self.config.grad_clip)
         self.critic_optimizer.step()
 
         a, logp = self.actor.sample(state, self.generator)
         actor_loss = (alpha * logp - self._q(self.critics, state, omega, a)).mean()
         self.actor_optimizer.zero_grad()
         actor_loss.backward()
+        if self.config.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.config.grad_clip)
         self.actor_optimizer.step()
 
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()

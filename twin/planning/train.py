@@ -49,6 +49,8 @@ from twin.planning.rundir import FORMAT, KEEP_CHECKPOINTS, LOCK_NAME, RunDir, co
 
 log = logging.getLogger(__name__)
 
+FIT_SEED_OFFSET = 7_000_003
+"""Seeds of a planner's own search (``fit``) lie apart from the training episodes' seeds."""
 METRIC_KEYS = ("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_kj", "jain")
 
 
@@ -75,7 +77,7 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
     """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
     g = torch.Generator().manual_seed(int(seed))
     m = len(env.possible_agents)
-    if algo in ("maddpg-pis", "maddpg", "maddpg-bo"):
+    if algo.startswith("maddpg"):
         from twin.planning.maddpg import Maddpg
 
         return Maddpg(m, env.obs_dim, env.state_dim, config, g)
@@ -83,11 +85,18 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
         from twin.planning.sac import Sac
 
         return Sac(m, env.obs_dim, env.state_dim, config, g)
-    if algo == "kmeans":
-        from twin.planning.heuristic import KMeansPlanner
+    from twin.planning import baselines
 
-        return KMeansPlanner(env)
+    planners = {"kmeans": baselines.KMeansPlanner, "random": baselines.RandomPlanner,
+                "hover": baselines.HoverPlanner, "climb": baselines.ClimbPlanner, "oracle": baselines.OraclePlanner}
+    if algo in planners:
+        return planners[algo](env)
     raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
+
+
+def learns(agent: Any) -> bool:
+    """Whether ``agent`` trains networks (a learner) or is a fixed planner."""
+    return bool(getattr(agent, "learns", True))
 
 
 class NanLoss(Exception):
@@ -116,7 +125,7 @@ class Learner:
             bad = [k for k, v in losses.items() if not math.isfinite(v)]
             if bad:
                 raise NanLoss(bad[0])
-            self.last_losses = losses
+            self.last_losses = {**self.last_losses, **losses}
 
 
 def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, env_seed: int,
@@ -129,13 +138,16 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
     and Gaussian action noise of std ``noise`` (SAC: samples its policy); without it the
     deterministic policy plays with the WeightNet's mean weights.
     """
-    obs, _ = env.reset(seed=env_seed, options={"start": start} if start is not None else None)
-    state = env.state()
-    omega = weights.choose(state, rng if explore else None)
+    env.reset(seed=env_seed, options={"start": start} if start is not None else None)
+    omega = weights.choose(env.state(), rng if explore else None)
     env.set_weights(omega)
+    obs, state = env.observations(), env.state()
     agents = env.possible_agents
     m = len(agents)
-    sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate"), 0.0)
+    sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate",
+                          "blocked", "detoured", "saturated", "edge"), 0.0)
+    w = env.world
+    lo, hi = np.array(w.bounds[:2]) + 1.0, np.array(w.bounds[2:]) - 1.0
     phis = []
     steps = 0
     while env.agents:
@@ -156,8 +168,10 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
                             done=float(terms[agents[0]]))
         state = next_state
         sums["reward"] += rewards[agents[0]]
-        for k in ("throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate"):
+        for k in ("throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate", "blocked", "detoured"):
             sums[k] += info[k]
+        sums["saturated"] += float((np.abs(action) >= 0.99).mean())
+        sums["edge"] += float(((w.pos[:, :2] <= lo) | (w.pos[:, :2] >= hi)).any(1).mean())
         phis.append(info["phi"])
         steps += 1
     phis_arr = np.asarray(phis)
@@ -169,6 +183,10 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
         "energy_kj": sums["energy_j"] / 1000.0,
         "jain": sums["jain"] / steps,
         "q_u_rate": sums["q_u_rate"] / steps,
+        "blocked": sums["blocked"] / steps,
+        "detoured": sums["detoured"] / steps,
+        "saturated": sums["saturated"] / steps,
+        "edge": sums["edge"] / steps,
         "utility": weights.utility(phis_arr, env.config.gamma),
         "phi": phis_arr.mean(0).round(6).tolist(),
         "omega": np.round(omega, 6).tolist(),
@@ -285,13 +303,14 @@ class Trainer:
         self.env = make_env(self.scenario, self.algo, self.config)
         self.agent = make_agent(self.algo, self.env, self.config, self.seed)
         g = torch.Generator().manual_seed(self.seed + 1)
-        self.weights = AdaptiveWeights(self.env.state_dim, self.config if self.algo != "kmeans"
+        learner = learns(self.agent)
+        self.weights = AdaptiveWeights(self.env.state_dim, self.config if learner
                                        else replace_config(self.config, weights="fixed"), g)
         m = len(self.env.possible_agents)
-        buffer = None if self.algo == "kmeans" else ReplayBuffer(self.config.buffer_size, m, self.env.obs_dim,
-                                                                 self.env.state_dim)
+        buffer = ReplayBuffer(self.config.buffer_size, m, self.env.obs_dim, self.env.state_dim) if learner else None
         self.learner = Learner(self.agent, buffer, self.config)
         self.done = 0
+        self._fitted = False
         self.last_ckpt: Path | None = None
 
     def _bo_config(self) -> PlanningConfig:
@@ -368,6 +387,8 @@ class Trainer:
         main = threading.current_thread() is threading.main_thread()
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
         try:
+            if self.done == 0 and hasattr(self.agent, "fit") and not self._fitted:
+                self._fit()
             while self.done < self.episodes:
                 self._episode(self.done + 1)
                 if self._stop is not None:
@@ -383,10 +404,23 @@ class Trainer:
                 signal.signal(s, h)
             self.dir.unlock()
 
+    def _fit(self) -> None:
+        """A planner's own search before its first episode (k-means: the altitude sweep), on training
+        windows with seeds of their own; written to ``fit.json``."""
+        def play(agent: Any, k: int) -> dict[str, Any]:
+            env_seed, rng, _ = episode_rngs(self.seed + FIT_SEED_OFFSET, k)
+            return play_episode(self.env, agent, self.weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)[0]
+
+        result = self.agent.fit(play, self.seed)
+        self._fitted = True
+        self.dir.write_json(self.dir.root / "fit.json", {"algo": self.algo, "result": result,
+                                                         "state": self.agent.state_dict()})
+        self.on_status(f"{self.algo}: fitted {self.agent.state_dict()}")
+
     def _episode(self, episode: int) -> None:
         t = time.perf_counter()
         env_seed, rng, sample_rng = episode_rngs(self.seed, episode)
-        noise = noise_std(self.config, episode) if self.algo != "kmeans" else 0.0
+        noise = noise_std(self.config, episode) if learns(self.agent) else 0.0
         try:
             record, _ = play_episode(self.env, self.agent, self.weights, env_seed=env_seed, explore=True, noise=noise,
                                      rng=rng, learner=self.learner, sample_rng=sample_rng)

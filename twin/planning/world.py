@@ -14,9 +14,10 @@ disjoint.
 Flight (paper Sec. II-C): an action a in [-1, 1]^3 asks for dp = a * v_max * Delta t, scaled
 down to |dp| <= v_max * Delta t; then x, y are clipped to the city bounds and z to
 [h_min, h_max]. Buildings: a target pose above a roof is pushed up to roof + clearance; a leg
-whose straight segment would pass below a roof (checked on the roof raster) is not
-flown horizontally: the UAV only changes altitude at its current x, y (always safe there). A
-target roof higher than h_max - clearance also keeps the UAV at its x, y.
+whose straight segment would pass below a roof (checked on the roof raster) is flown as
+"climb (or descend), then move": the UAV first changes altitude where it is to clear every roof
+under the horizontal leg, then moves horizontally with the rest of its reach (a detour). Only a
+roof higher than h_max - clearance on the way keeps the UAV at its x, y (refused, ``blocked``).
 """
 
 from __future__ import annotations
@@ -90,7 +91,9 @@ class Move:
     """What one decision's flight did."""
 
     dp: np.ndarray  # (m, 3) float64 [m] displacement actually flown
-    blocked: np.ndarray  # (m,) bool: the horizontal leg was refused (building on the way or too tall)
+    blocked: np.ndarray  # (m,) bool: the horizontal leg was refused (a roof above h_max on the way)
+    detoured: np.ndarray  # (m,) bool: flown as "climb (or descend), then move" around the roofs
+    flown_m: np.ndarray  # (m,) float64 [m] length of the path flown (vertical + horizontal on a detour)
 
 
 class UavWorld:
@@ -185,11 +188,11 @@ class UavWorld:
         a = np.ascontiguousarray(actions, dtype=np.float64).reshape(self.n_uavs, 3)  # fly: NaN -> 0, clipped
         hm = self.heightmap
         old = self.pos
-        target, blocked = fly(old, a, self.v_max * self.dt_s, self._lo, self._hi,
-                              float(self.config.building_clearance_m), hm.h, hm.x0, hm.y0, hm.res)
+        target, blocked, detoured, flown = fly(old, a, self.v_max * self.dt_s, self._lo, self._hi,
+                                               float(self.config.building_clearance_m), hm.h, hm.x0, hm.y0, hm.res)
         self.pos = target
         self.k += 1
-        return Move(dp=target - old, blocked=blocked)
+        return Move(dp=target - old, blocked=blocked, detoured=detoured, flown_m=flown)
 
     def _push_up(self, pos: np.ndarray) -> np.ndarray:
         """Raise poses to at least roof + clearance (may exceed h_max over a very tall building)."""

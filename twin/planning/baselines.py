@@ -1,0 +1,223 @@
+"""Non-learning planners that frame the learners: random, hover, climb-and-hover, k-means, a LoS oracle.
+
+All share the learners' interface (``act(obs, state, *, noise, rng) -> (m, 3)`` actions in
+[-1, 1], ``update``, ``state_dict``, ``load_state_dict``) and run through ``twin train --algo`` /
+``twin evaluate`` like them. k-means and the oracle read the true user positions from the world:
+references, not deployable policies.
+
+- ``random``: uniform actions in [-1, 1]^3 (the floor any learner must clear).
+- ``hover``: stays where the episode put it.
+- ``climb``: climbs at full speed to h_max, then hovers (at h_max the UAV is above every roof of
+  the bundled cities, so nothing blocks its links from above; its coverage is what altitude alone
+  buys).
+- ``kmeans``: flies towards the centroid of its users' k-means cluster (Lloyd from the UAVs' own
+  x, y; URLLC users weigh 2) at an altitude picked by a sweep over ``KMEANS_ALTITUDES`` on the
+  training windows (the best URLLC coverage; ``fit``), stored in its checkpoint.
+- ``oracle``: greedy LoS placement with privileged positions. Each step it places the UAVs one
+  by one: for UAV i it simulates the flight rule (``fly``) to every candidate target of a grid
+  within reach (``ORACLE_RINGS`` rings x ``ORACLE_ALTITUDES`` altitudes), traces real rays from
+  the URLLC users' positions at the *next* decision instant (where they will be served) to the
+  pose it would reach, and takes the candidate covering the most URLLC users not yet covered by
+  UAVs 0..i-1 (in range, LoS, mean-channel SNR >= ``snr_min_db``); ties go to the shorter leg.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from twin.planning.heuristic import kmeans
+from twin.planning.kernels import fly
+
+KMEANS_ALTITUDES = (0.0, 0.25, 0.5, 0.6, 0.75, 1.0)
+"""k-means altitude sweep: fractions of [h_min, h_max]."""
+KMEANS_SWEEP_EPISODES = 4
+"""Training windows per altitude in the k-means sweep."""
+ORACLE_RINGS = (0.0, 0.25, 0.5, 0.75, 1.0)
+"""Oracle candidates: horizontal offsets as fractions of the reach (12 bearings per ring > 0)."""
+ORACLE_BEARINGS = 12
+ORACLE_ALTITUDES = (0.25, 0.5, 0.75, 1.0)
+"""Oracle candidate altitudes: fractions of [h_min, h_max]."""
+
+
+class Planner:
+    """Shared no-op learning interface of the non-learning planners."""
+
+    name = "planner"
+    learns = False
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+
+    def update(self, batch: Any) -> dict[str, float]:
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        return None
+
+    def _toward(self, target: np.ndarray) -> np.ndarray:
+        """Actions flying each UAV straight towards ``target`` (m, 3) [m], at most full speed."""
+        w = self.env.world
+        return np.clip((target - w.pos) / (w.v_max * w.dt_s), -1.0, 1.0)
+
+
+class RandomPlanner(Planner):
+    name = "random"
+
+    def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        rng = rng if rng is not None else np.random.default_rng(0)
+        return rng.uniform(-1.0, 1.0, (self.env.world.n_uavs, 3))
+
+
+class HoverPlanner(Planner):
+    name = "hover"
+
+    def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        return np.zeros((self.env.world.n_uavs, 3))
+
+
+class ClimbPlanner(Planner):
+    name = "climb"
+
+    def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        w = self.env.world
+        target = w.pos.copy()
+        target[:, 2] = w.h_max
+        return self._toward(target)
+
+
+class KMeansPlanner(Planner):
+    """k-means centroids at ``altitude_fraction`` of [h_min, h_max] (``fit`` sweeps it)."""
+
+    name = "kmeans"
+
+    def __init__(self, env: Any, altitude_fraction: float = 0.6, urllc_weight: float = 2.0) -> None:
+        super().__init__(env)
+        self.altitude_fraction = float(altitude_fraction)
+        self.urllc_weight = float(urllc_weight)
+        self.sweep: dict[str, float] = {}
+
+    def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        w = self.env.world
+        users = w.users()
+        weights = np.where(users.urllc, self.urllc_weight, 1.0)
+        c = kmeans(users.xyz[:, :2], weights, w.pos[:, :2])
+        z = w.h_min + self.altitude_fraction * (w.h_max - w.h_min)
+        return self._toward(np.column_stack([c, np.full(len(c), z)]))
+
+    def fit(self, play: Any, seed: int) -> dict[str, float]:
+        """Pick the altitude with the best mean URLLC CR over ``KMEANS_SWEEP_EPISODES`` training
+        windows each (``play(agent, episode) -> record`` plays one exploring episode)."""
+        scores = {}
+        for f in KMEANS_ALTITUDES:
+            self.altitude_fraction = f
+            scores[f] = float(np.mean([play(self, e)["urllc_cr"] for e in range(1, KMEANS_SWEEP_EPISODES + 1)]))
+        self.altitude_fraction = max(scores, key=lambda f: (scores[f], -f))
+        self.sweep = {str(f): round(v, 4) for f, v in scores.items()}
+        return self.sweep
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"altitude_fraction": self.altitude_fraction}
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        if "altitude_fraction" in d:
+            self.altitude_fraction = float(d["altitude_fraction"])
+
+
+class OraclePlanner(Planner):
+    """Greedy LoS placement with privileged positions (module doc)."""
+
+    name = "oracle"
+
+    def __init__(self, env: Any) -> None:
+        super().__init__(env)
+        w = env.world
+        reach = w.v_max * w.dt_s
+        offs = [(0.0, 0.0)]
+        for r in ORACLE_RINGS[1:]:
+            for b in range(ORACLE_BEARINGS):
+                a = 2.0 * np.pi * (b + 0.5 * (len(offs) % 2)) / ORACLE_BEARINGS
+                offs.append((r * reach * np.cos(a), r * reach * np.sin(a)))
+        self._offsets = np.asarray(offs)
+        self._alts = w.h_min + np.asarray(ORACLE_ALTITUDES) * (w.h_max - w.h_min)
+
+    def _candidates(self, pos: np.ndarray) -> np.ndarray:
+        """(c, 3) poses the flight rule reaches from ``pos`` (3,) for every candidate target."""
+        w = self.env.world
+        hm = w.heightmap
+        n_off, n_alt = len(self._offsets), len(self._alts)
+        target = np.empty((n_off * n_alt, 3))
+        target[:, :2] = np.repeat(pos[None, :2] + self._offsets, n_alt, axis=0)
+        target[:, 2] = np.tile(self._alts, n_off)
+        reach = w.v_max * w.dt_s
+        act = np.clip((target - pos) / reach, -1.0, 1.0)
+        start = np.repeat(pos[None, :], len(act), axis=0)
+        end = fly(start, act, reach, w._lo, w._hi, float(w.config.building_clearance_m), hm.h, hm.x0, hm.y0,
+                   hm.res)[0]
+        return end
+
+    def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        env, w = self.env, self.env.world
+        nxt = min(w.sample + w.stride, w.traffic.n_steps - 1)
+        users = w.users(nxt)
+        u = users.xyz[users.urllc]
+        target = w.pos.copy()
+        if len(u) == 0:
+            return np.zeros((w.n_uavs, 3))
+        from twin.planning.env import segments_clear
+
+        covered = np.zeros(len(u), dtype=bool)
+        rng_m = env.channel.radio.range_m
+        snr_min = env.config.snr_min_db
+        for i in range(w.n_uavs):
+            cand = self._candidates(w.pos[i])  # (c, 3)
+            d = np.sqrt(((u[None, :, :] - cand[:, None, :]) ** 2).sum(-1))  # (c, n)
+            ok = (d <= rng_m) & ~covered[None, :]
+            ci, uj = np.nonzero(ok)
+            gain = np.zeros(len(cand))
+            if len(ci):
+                clear = segments_clear(w.los, u[uj], np.ascontiguousarray(cand[ci]))
+                ci, uj = ci[clear], uj[clear]
+                if len(ci):
+                    snr = self._snr_pairs(u[uj], cand[ci])
+                    good = snr >= snr_min
+                    np.add.at(gain, ci[good], 1.0)
+            leg = np.linalg.norm(cand - w.pos[i], axis=1)
+            best = int(np.lexsort((leg, -gain))[0])
+            target[i] = cand[best]
+            if gain[best] > 0:
+                dd = np.sqrt(((u - cand[best]) ** 2).sum(-1))
+                hit = (dd <= rng_m) & ~covered
+                idx = np.flatnonzero(hit)
+                if len(idx):
+                    c = np.ascontiguousarray(np.broadcast_to(cand[best], (len(idx), 3)))
+                    clear = segments_clear(w.los, u[idx], c)
+                    snr = self._snr_pairs(u[idx[clear]], c[clear])
+                    covered[idx[clear][snr >= snr_min]] = True
+        return self._toward(target)
+
+    def _snr_pairs(self, users: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        """(k,) mean-channel LoS SNR [dB] of the pairs users[j] -> uavs[j]."""
+        d = np.sqrt(((users - uavs) ** 2).sum(-1))
+        if len(d) == 0:
+            return np.zeros(0)
+        return self._budget_db() - self.env.channel.path_loss_db(d, np.ones(len(d), dtype=bool))
+
+    def _budget_db(self) -> float:
+        ch = self.env.channel
+        # SNR = budget - path loss; recover the budget from the mean channel at one distance
+        if not hasattr(self, "_budget"):
+            p = np.array([[0.0, 0.0, 0.0]])
+            q = np.array([[0.0, 0.0, 10.0]])
+            snr = float(ch.snr_db(p, q, np.ones((1, 1), dtype=bool))[0, 0])
+            self._budget = snr + float(ch.path_loss_db(np.array([10.0]), np.ones(1, dtype=bool))[0])
+        return self._budget
