@@ -44,6 +44,7 @@ from twin.traffic.tools import run_tool, sumo_home
 log = logging.getLogger(__name__)
 
 EXTRACT_NAME = "osm.extract.osm"
+MAX_EXTENT_M = 25_000.0  # the largest side of an imported area [m]; a city district, not a country
 
 # netconvert: OSM's road types with their pedestrian variants, pedestrian infrastructure (the
 # extract's own sidewalk/crossing tags, then guessed ones), only edges cars or pedestrians may
@@ -161,7 +162,7 @@ def file_extent(src: OsmInput) -> list[float]:
         reader.close()
         if b.valid():
             return [b.bottom_left.lon, b.bottom_left.lat, b.top_right.lon, b.top_right.lat]
-    except RuntimeError:
+    except (RuntimeError, osmium.InvalidLocationError):
         pass
     with tempfile.TemporaryDirectory(prefix="twin-osm-") as tmp:
         return write_extract(src, Path(tmp) / EXTRACT_NAME, None).extent
@@ -252,6 +253,11 @@ def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, 
     box = list(bbox) if bbox else []
     from_dict({"network": {"source": "osm", "file": str(src.path), "bbox": box}}, origin="--bbox")  # validates
     extent = box or file_extent(src)
+    size = extent_m(extent)
+    if not box and max(size) > MAX_EXTENT_M:
+        raise TwinError(f"{src.path}: the extract spans about {size[0] / 1000:.0f} km x {size[1] / 1000:.0f} km "
+                        f"(at most {MAX_EXTENT_M / 1000:.0f} km a side; a node far away may have a wrong "
+                        "coordinate); crop it with --bbox W,S,E,N")
     data_dir = folder / "osm"
     data_dir.mkdir(parents=True, exist_ok=True)
     suffix = {"pbf": ".osm.pbf", "osm": ".osm", "osm.gz": ".osm.gz", "osm.bz2": ".osm.bz2"}[src.format]

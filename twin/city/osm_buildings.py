@@ -149,7 +149,7 @@ def read_buildings(extract: Path) -> tuple[list[shapely.Geometry], list[dict[str
                 nodes = obj.nodes
                 if len(nodes) < 4 or nodes[0].ref != nodes[len(nodes) - 1].ref:
                     broken_ways += 1
-    except RuntimeError as e:
+    except (RuntimeError, ValueError, osmium.InvalidLocationError) as e:
         raise TwinError(f"{extract}: cannot read the buildings ({str(e).splitlines()[0][:200]}); "
                         "export the extract again") from None
     return geoms, tags, {"broken_multipolygons": len(mp_relations - mp_areas), "broken_ways": broken_ways}

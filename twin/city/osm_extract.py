@@ -139,8 +139,18 @@ def _decompressed_size(p: Path, kind: str, cap: int) -> int:
     return total
 
 
+def _read_errors() -> tuple[type[BaseException], ...]:
+    """What osmium raises on a file it cannot read (an invalid coordinate is its own class)."""
+    import osmium
+
+    return (RuntimeError, ValueError, OSError, osmium.InvalidLocationError)
+
+
 def _osmium_error(src: OsmInput, e: Exception) -> TwinError:
     msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+    if "coordinate" in msg or "location" in msg.lower():
+        return TwinError(f"{src.path}: a node has invalid coordinates ({msg}); latitudes lie in -90..90 and "
+                         "longitudes in -180..180: fix that node or export the extract again")
     return TwinError(f"{src.path}: not a readable OSM file ({msg}); export the extract again")
 
 
@@ -206,13 +216,13 @@ def write_extract(src: OsmInput, out: Path, bbox: list[float] | None = None) -> 
         finally:
             try:  # completes the back references (a second pass); on failure the output is discarded
                 writer.close()
-            except (RuntimeError, ValueError, OSError):
+            except _read_errors():
                 if done:
                     raise
     except TwinError:
         tmp.unlink(missing_ok=True)
         raise
-    except (RuntimeError, ValueError, OSError) as e:
+    except _read_errors() as e:
         tmp.unlink(missing_ok=True)
         raise _osmium_error(src, e) from None
     if stats.ways_kept == 0:
