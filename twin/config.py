@@ -188,14 +188,16 @@ class PlanningConfig:
     actor_lr: float = _f(3e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
     critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
     hidden: int = _f(128, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
-    batch_size: int = _f(256, "minibatch size", lo=1, hi=65536)
+    batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)
     buffer_size: int = _f(100000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
-    warmup_steps: int = _f(500, "uniform-random actions and no updates for this many first transitions", lo=0)
+    warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0)
     update_every: int = _f(1, "one gradient update of every network per this many env steps", lo=1, hi=1000)
     share_parameters: bool = _f(True, "MADDPG: one actor for every UAV (its input gains the agent's one-hot id) "
                                 "and one centralised critic pair (the reward is common), else one of each per UAV")
     twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")
     policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
+    critic_warmup_updates: int = _f(500, "MADDPG: critic-only updates before the actor's first step (an untrained "
+                                    "critic's slope would steer the actor, at Adam's full step size)", lo=0)
     target_noise: float = _f(0.2, "MADDPG: std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)
     target_noise_clip: float = _f(0.5, "MADDPG: the smoothing noise is clipped to +-this", lo=0.0, hi=2.0)
     preact_penalty: float = _f(1e-3, "actor loss + this * mean(pre-tanh action^2): keeps the tanh out of "
@@ -264,7 +266,7 @@ NAME_RULE = "use letters, digits, '_', '-' or '.' (at most 64, starting with a l
 def check_name(name: Any, where: str) -> str:
     """A scenario name as a safe slug: it becomes a folder name in the bundle cache."""
     if not isinstance(name, str):
-        raise TwinError(f"{where}: expected a string, got {name!r}")
+        raise TwinError(f"{where}: expected a string, got {name!r}; write it in quotes")
     if not NAME_RE.match(name):
         shown = name if len(name) <= 40 else name[:37] + "..."
         raise TwinError(f"{where} = {shown!r} is not a valid scenario name; {NAME_RULE}")
@@ -315,23 +317,23 @@ def _check_value(where: str, f: dataclasses.Field, value: Any, hint: type) -> An
     origin = typing.get_origin(hint) or hint
     if hint is bool or origin is bool:
         if not isinstance(value, bool):
-            raise TwinError(f"{where}: expected true or false, got {value!r}")
+            raise TwinError(f"{where}: expected true or false, got {value!r}; write true or false")
         return value
     if hint is int or origin is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise TwinError(f"{where}: expected an integer, got {value!r}")
+            raise TwinError(f"{where}: expected an integer, got {value!r}; write a whole number")
     elif hint is float or origin is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TwinError(f"{where}: expected a number, got {value!r}")
+            raise TwinError(f"{where}: expected a number, got {value!r}; write a number")
         value = float(value)
         if not math.isfinite(value):
-            raise TwinError(f"{where}: expected a finite number, got {value!r}")
+            raise TwinError(f"{where}: expected a finite number, got {value!r}; write a finite number")
     elif hint is str or origin is str:
         if not isinstance(value, str):
-            raise TwinError(f"{where}: expected a string, got {value!r}")
+            raise TwinError(f"{where}: expected a string, got {value!r}; write it in quotes")
     elif origin is list:
         if not isinstance(value, list):
-            raise TwinError(f"{where}: expected a list, got {value!r}")
+            raise TwinError(f"{where}: expected a list, got {value!r}; write it as [..., ...]")
         if f.name.endswith("_kinds"):
             bad = [v for v in value if v not in _KINDS]
             if bad:
@@ -339,23 +341,23 @@ def _check_value(where: str, f: dataclasses.Field, value: Any, hint: type) -> An
         elif f.name == "bbox":
             ok = len(value) in (0, 4) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
             if not ok:
-                raise TwinError(f"{where}: expected [west, south, east, north] in degrees, got {value!r}")
+                raise TwinError(f"{where}: expected [west, south, east, north] in degrees, got {value!r}; give four numbers")
             if value and not (-180 <= value[0] < value[2] <= 180 and -90 <= value[1] < value[3] <= 90):
                 raise TwinError(f"{where} = {value!r} is an empty or invalid box; give west < east and south < north")
             return [float(v) for v in value]
         elif not all(isinstance(v, str) for v in value):
-            raise TwinError(f"{where}: expected a list of strings, got {value!r}")
+            raise TwinError(f"{where}: expected a list of strings, got {value!r}; quote each entry")
         return list(value)
     m = f.metadata
     if m.get("choices") and value not in m["choices"]:
-        raise TwinError(f"{where}: {value!r} is not one of {list(m['choices'])}")
+        raise TwinError(f"{where}: {value!r} is not one of {list(m['choices'])}; use one of those")
     lo, hi = m.get("lo"), m.get("hi")
     if lo is not None and (value < lo or (m.get("lo_open") and value == lo)):
         rel = ">" if m.get("lo_open") else ">="
         rng = f"{rel} {lo}" + (f" and <= {hi}" if hi is not None else "")
-        raise TwinError(f"{where} = {value!r} is out of range: use a value {rng}")
+        raise TwinError(f"{where} = {value!r} is out of range; use a value {rng}")
     if hi is not None and value > hi:
-        raise TwinError(f"{where} = {value!r} is out of range: use a value <= {hi}")
+        raise TwinError(f"{where} = {value!r} is out of range; use a value <= {hi}")
     return value
 
 
@@ -379,7 +381,7 @@ def from_dict(data: dict, *, origin: str = "<dict>", source_dir: str = "") -> Sc
     for key, value in data.items():
         if key in SECTIONS:
             if not isinstance(value, dict):
-                raise TwinError(f"{origin}: [{key}] must be a table, got {value!r}")
+                raise TwinError(f"{origin}: [{key}] must be a table, got {value!r}; write it as a [{key}] section")
             sub[key] = _build(hints[key], value, f"{origin}: {key}")
         elif key in ("name", "seed"):
             top[key] = value
@@ -405,11 +407,12 @@ def _cross_check(cfg: ScenarioConfig, origin: str) -> None:
         raise TwinError(f"{origin}: uavs.altitude_min_m ({u.altitude_min_m}) > uavs.altitude_max_m "
                         f"({u.altitude_max_m}); make the minimum <= the maximum")
     if n.source in ("file", "osm") and not n.file:
-        raise TwinError(f"{origin}: network.source = '{n.source}' needs network.file = 'path/to/the/file'")
+        raise TwinError(f"{origin}: network.source = '{n.source}' needs network.file; set network.file = 'path/to/the/file'")
     if b.source == "osm" and n.source != "osm":
-        raise TwinError(f"{origin}: buildings.source = 'osm' needs network.source = 'osm' (footprints come from the extract)")
+        raise TwinError(f"{origin}: buildings.source = 'osm' needs network.source = 'osm' (footprints come from the "
+                        "extract); set both or use buildings.source = 'blocks'")
     if cfg.demand.source == "files" and not cfg.demand.files:
-        raise TwinError(f"{origin}: demand.source = 'files' needs demand.files = ['routes.rou.xml', ...]")
+        raise TwinError(f"{origin}: demand.source = 'files' needs demand.files; set demand.files = ['routes.rou.xml', ...]")
     if not (cfg.demand.pedestrians or cfg.demand.vehicles):
         raise TwinError(f"{origin}: demand.pedestrians and demand.vehicles are both false; enable at least one")
     pl = cfg.planning
@@ -419,7 +422,7 @@ def _cross_check(cfg: ScenarioConfig, origin: str) -> None:
         raise TwinError(f"{origin}: planning.noise_end ({pl.noise_end}) > planning.noise_start "
                         f"({pl.noise_start}); make the exploration noise decay")
     if cfg.demand.duration_s < cfg.demand.step_s:
-        raise TwinError(f"{origin}: demand.duration_s must be at least one demand.step_s")
+        raise TwinError(f"{origin}: demand.duration_s is shorter than one demand.step_s; record at least one step")
 
 
 def load_config(path: str | Path) -> ScenarioConfig:

@@ -139,6 +139,9 @@ def _decompressed_size(p: Path, kind: str, cap: int) -> int:
     return total
 
 
+_UNDEFINED = 2**31 - 1  # osmium's coordinate of a node the file does not hold (a cut extract)
+
+
 def _read_errors() -> tuple[type[BaseException], ...]:
     """What osmium raises on a file it cannot read (an invalid coordinate is its own class)."""
     import osmium
@@ -194,6 +197,11 @@ def write_extract(src: OsmInput, out: Path, bbox: list[float] | None = None) -> 
                         loc = n.location
                         if loc.valid():
                             pts.append((loc.lon, loc.lat))
+                        elif loc.x != _UNDEFINED and loc.y != _UNDEFINED:  # present in the file, off the globe
+                            raise TwinError(f"{src.path}: node {n.ref} of way {obj.id} lies at lat "
+                                            f"{loc.lat_without_check():.7g}, lon {loc.lon_without_check():.7g}; "
+                                            "latitudes lie in -90..90 and longitudes in -180..180: fix that node "
+                                            "or export the extract again")
                     if pts:
                         lons, lats = [q[0] for q in pts], [q[1] for q in pts]
                         wb = (min(lons), min(lats), max(lons), max(lats))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from twin.commands.args import NONNEGATIVE, POSITIVE, SEED, check_out_file, field_range, float_range, int_range
+from twin.commands.args import SEED, check_out_file, field_range, float_range, int_range
 from twin.commands.common import add_cache_arg, emit_json, emit_result, emit_table, open_scenario, scalars
 from twin.config import CoverageConfig
 from twin.errors import TwinError
@@ -33,8 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=field_range(CoverageConfig, "samples", "a number of samples per user"),
                    default=None, help="N per user (default coverage.samples)")
     p.add_argument("--alpha", type=float_range(0.0, 0.999999, what="a mixture weight"), default=None, help="PIS mixture weight in [0, 1) (default coverage.alpha)")
-    p.add_argument("--users", type=POSITIVE, default=None, help="only the first K URLLC users")
-    p.add_argument("--step", type=NONNEGATIVE, default=None,
+    p.add_argument("--users", type=int_range(1, 100_000, "a number of users"), default=None, help="only the first K URLLC users")
+    p.add_argument("--step", type=int_range(0, 1_000_000, "a decision step"), default=None,
                    help="decision step index, time = step * Delta t (default 10, or the last step)")
     p.add_argument("--seed", type=SEED, default=0, help="seeds the sampling only")
     p.add_argument("--region", default=None, help="disc | street (default coverage.region)")
