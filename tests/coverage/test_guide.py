@@ -59,29 +59,44 @@ def test_pieces_are_the_coarse_shadow_inside_the_disc(city: dict) -> None:
     d, uavs = _cases(np.random.default_rng(0), 60)
     g = Guide(d, city["coarse"], uavs, H, 0.9)
     circles = d.polygons()
+    kinds = set()
     for i in range(len(d)):
-        pieces = [shapely.Polygon(g.verts[p, :g.nv[p]]) for p in range(g.row_start[i], g.row_start[i + 1])
-                  if g.nv[p] >= 3]
-        mine = shapely.intersection(shapely.union_all(pieces), circles[i]) if pieces else shapely.Polygon()
         truth = shapely.intersection(city["coarse_exact"].shadow(uavs[i], H), circles[i])
+        if g.beta_row[i] == 0:  # no piece, or the disc is all coarse shadow: U(C) alone
+            assert min(truth.area, circles[i].area - truth.area) <= 1e-6 * circles[i].area + 1e-6, i
+            kinds.add("none" if truth.area < 0.5 * circles[i].area else "full")
+            continue
+        pieces = [shapely.Polygon(g.verts[p, :g.nv[p]]) for p in range(g.row_start[i], g.row_start[i + 1])
+                  if g.area[p] > 0]
+        mine = shapely.intersection(shapely.union_all(pieces), circles[i])
         assert abs(mine.area - truth.area) <= 1e-6 * circles[i].area + 1e-6, i
+        kinds.add("partial")
+    assert kinds == {"none", "full", "partial"}
 
 
-def test_density_integrates_to_one_and_matches_the_draws(city: dict) -> None:
+def test_density_is_normalised_and_matches_the_draws(city: dict) -> None:
     d, uavs = _cases(np.random.default_rng(1), 40)
     g = Guide(d, city["coarse"], uavs, H, 0.9)
-    assert (g.beta_row > 0).sum() >= 5
-    rng = np.random.default_rng(2)
-    z = g.sample(20_000, rng)
+    rows = np.flatnonzero(g.beta_row > 0)
+    assert len(rows) >= 5
+    n = 20_000
+    z = g.sample(n, np.random.default_rng(2))
     q = g.pdf(z)
+    inside = d.contains(z)
     assert (q > 0).all()  # every draw lies where the density is positive
-    # E_q[1 / q * 1_box] = area of a box holding all the mass: |box| estimated from the draws
-    lo = np.minimum(z.min(1), d.centers - 1.1 * d.radii[:, None])
-    hi = np.maximum(z.max(1), d.centers + 1.1 * d.radii[:, None])
-    u = rng.random((len(d), 20_000, 2))
-    zb = lo[:, None, :] + u * (hi - lo)[:, None, :]
-    mass = g.pdf(zb).mean(1) * np.prod(hi - lo, axis=1)
-    assert np.allclose(mass, 1.0, atol=0.03), mass
+    circles = d.polygons()
+    for i in rows:
+        pieces = [shapely.Polygon(g.verts[p, :g.nv[p]]) for p in range(g.row_start[i], g.row_start[i + 1])
+                  if g.area[p] > 0]
+        assert abs(sum(p.area for p in pieces) - g.total[i]) <= 1e-9 * g.total[i]  # q_G integrates to 1
+        # the share of draws inside C against the density's mass there
+        want = 0.1 + 0.9 * sum(shapely.intersection(p, circles[i]).area for p in pieces) / g.total[i]
+        ins = inside[i]
+        got = ins.mean()
+        assert abs(got - want) <= 4 * np.sqrt(want * (1 - want) / n) + 1e-3, (i, got, want)
+        # E_q[1_C / q] = |C|: the density at the draws is the one they were drawn from
+        t = np.where(ins, 1.0 / q[i], 0.0)
+        assert abs(t.mean() - d.area[i]) <= 4 * t.std() / np.sqrt(n), (i, t.mean(), d.area[i])
 
 
 @pytest.mark.parametrize("kind", ["box", "irregular"])

@@ -24,8 +24,10 @@ from typing import Any
 import numpy as np
 import shapely
 
+from twin.coverage.adaptive import cross_entropy
 from twin.coverage.cases import Cases, decision_steps, step_cases
-from twin.coverage.estimators import exact_path, importance_sampling, pis, uniform_mc
+from twin.coverage.estimators import exact_path, failure_aware_is, importance_sampling, pis, uniform_mc
+from twin.coverage.guide import CoarseCity, Guide
 from twin.coverage.predictor import StreamingPredictor, load_predictor
 from twin.coverage.proposals import (
     GaussianMixture,
@@ -145,11 +147,13 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, checkpoint: Any = 
     ex_los = scn.los_engine("exact")
     fail = np.array([shapely.intersection(ex_los.shadow(uavs[i], h), discs.polygons()[i]) if p_exact[i] > 0
                      else shapely.Polygon() for i in range(m)], dtype=object)
+    cc = CoarseCity.of(scn)
     methods = [("uniform", 100, None, "zero"), ("uniform", 1000, None, "zero"), ("pis", 100, 0.3, "zero"),
                ("pis", 100, 0.6, "zero"), ("pis", 100, 0.9, "zero"), ("pis", 100, 0.6, "renormalise"),
-               ("fa", 100, None, "zero")]
+               ("fa", 100, None, "zero"), ("fa-poly", 100, None, "zero"), ("ce", 100, None, "zero")]
     rng = np.random.default_rng(seed)
-    theory = _theory(discs, mix, guides, fail, p_exact, methods, np.random.default_rng([seed, 1]))
+    fa_guide = Guide(discs, cc, uavs, h, FA_BETA)
+    theory = _theory(discs, mix, guides, fa_guide, fail, p_exact, methods, np.random.default_rng([seed, 1]))
     est: dict[int, dict[str, np.ndarray]] = {}
     chunk = max(1, 4000 // repeats)
     for j, (name, n, a, tr) in enumerate(methods):
@@ -161,6 +165,8 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, checkpoint: Any = 
                 e = uniform_mc(scn.los, reg, n, rng, uavs[idx], h, epsilon=cov.epsilon)
             elif name == "pis":
                 e = pis(scn.los, reg, mix.take(idx), a, n, rng, uavs[idx], h, epsilon=cov.epsilon, truncation=tr)
+            elif name in ("fa", "ce"):
+                e = _adaptive(name, scn.los, reg, cc, n, rng, uavs[idx], h, cov.epsilon)
             else:
                 e = importance_sampling(scn.los, reg, failure_aware(reg, guides.take(idx)), n, rng, uavs[idx], h,
                                         epsilon=cov.epsilon)
@@ -185,15 +191,30 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, checkpoint: Any = 
             rows.append(_row(label, n, a, "(0,0.1)", est[j], theory[j], p_exact, mid, repeats, cov.epsilon,
                              latency.get(label, {}).get(n)))
     extra = _extras(scn, discs, uavs, mix, fail, p_exact, theory, methods, est, rng, repeats, quick, ex_los)
+    match = _rays_to_match(scn, discs, uavs, cc, p_exact, theory, methods, est, rng, repeats, quick)
     return {"scenario": scn.config.name, "cases": m, "repeats": repeats, "predictor": pred_note,
-            "selection": sel_info, "rows": rows, **extra,
+            "selection": sel_info, "rows": rows, **extra, **match,
             "latency_us_per_user": {f"{k}-{n}": v for k, d in latency.items() for n, v in d.items()},
             "seconds": time.perf_counter() - t_start}
 
 
-def _theory(discs: Discs, mix: GaussianMixture, guides: PolygonUniform, fail: np.ndarray, p: np.ndarray,
-            methods: list, rng: np.random.Generator, points: int = 2000) -> dict[int, dict[str, np.ndarray]]:
-    """Per method and case: the exact variance of one term and Theorem 2's minimum q / p on F."""
+FA_BETA = 0.9
+MATCH_GRID = (5, 10, 15, 20, 25, 30, 40, 50, 70, 100, 150, 200, 300, 500, 700, 1000)
+"""The N tried for the adaptive methods' rays-to-match (their terms are not iid)."""
+
+
+def _adaptive(name: str, los: Any, reg: Discs, cc: CoarseCity, n: int, rng: np.random.Generator, uavs: np.ndarray,
+              h: float, eps: float) -> Any:
+    if name == "fa":
+        return failure_aware_is(los, reg, cc, n, rng, uavs, h, beta=FA_BETA, epsilon=eps)
+    return cross_entropy(los, reg, n, rng, uavs, h, epsilon=eps)
+
+
+def _theory(discs: Discs, mix: GaussianMixture, guides: PolygonUniform, fa_guide: Guide, fail: np.ndarray,
+            p: np.ndarray, methods: list, rng: np.random.Generator,
+            points: int = 2000) -> dict[int, dict[str, np.ndarray]]:
+    """Per method and case: the exact variance of one term and Theorem 2's minimum q / p on F
+    (NaN for the cross-entropy IS, whose terms are not iid)."""
     m = len(discs)
     zf = PolygonUniform(fail).sample(points, rng)  # (m, points, 2), NaN rows where F is empty
     has = ~np.isnan(zf[:, 0, 0])
@@ -209,10 +230,16 @@ def _theory(discs: Discs, mix: GaussianMixture, guides: PolygonUniform, fail: np
             qq = defensive_mixture(mix, discs, a)
             q = qq.pdf(zf, inside)
             scale = qq.mass(discs) if tr == "renormalise" else np.ones(m)
-        else:
+        elif name == "fa":
+            q = fa_guide.pdf(zf, inside)
+            scale = np.ones(m)
+        elif name == "fa-poly":
             qq = failure_aware(discs, guides)
             q = qq.pdf(zf, inside)
             scale = np.ones(m)
+        else:
+            out[j] = {"var1": np.full(m, np.nan), "q_over_p_min": np.full(m, np.nan)}
+            continue
         ratio = np.where(inside, pz / np.maximum(q, 1e-300), 0.0)
         ey2 = p * scale * ratio.mean(1)
         var1 = np.where(p > 0, np.maximum(ey2 - p**2, 0.0), 0.0)
@@ -228,8 +255,9 @@ def _row(label: str, n: int, a: Any, stratum: str, e: dict, th: dict, p: np.ndar
     est = e["p"][sel]
     pe = p[sel]
     mean = est.mean(1)
-    se_t = np.sqrt(th["var1"][sel] / n / r)
     se_s = est.std(1, ddof=1) / np.sqrt(r)
+    iid = not np.isnan(th["var1"]).any()
+    se_t = np.sqrt(th["var1"][sel] / n / r) if iid else se_s  # adaptive: the SE of the R repeats
     bias = mean - pe
     ok_t = np.abs(bias) <= 3 * se_t + EXACT_TOL
     ok_s = np.abs(bias) <= 3 * se_s + EXACT_TOL
@@ -240,7 +268,7 @@ def _row(label: str, n: int, a: Any, stratum: str, e: dict, th: dict, p: np.ndar
     return {"method": label, "n": n, "alpha": a, "stratum": stratum, "cases": int(sel.sum()),
             "latency_us_per_user": lat, "rays_mean": float(e["rays"][sel].mean()),
             "rmse": float(np.sqrt(mse.mean())), "variance": float(est.var(1, ddof=1).mean()),
-            "variance_theory": float((th["var1"][sel] / n).mean()),
+            "variance_theory": float((th["var1"][sel] / n).mean()) if iid else None,
             "bias": float(bias.mean()), "bias_z": float(bias.mean() / pooled_se) if pooled_se > 0 else 0.0,
             "within_3se": float(ok_t.mean()), "within_3se_sample": float(ok_s.mean()), "rel_error": rel,
             "qu_agreement": float(((est < eps) == (pe < eps)[:, None]).mean())}
@@ -300,7 +328,9 @@ def _latency(scn: Any, pred: Any, quick: bool, seed: int) -> dict[str, dict[int,
     stream.warm(tr, int(run_steps[0]), np.unique(first.users))
     rng = np.random.default_rng([seed, 3])
     coarse = _coarse_los(scn)
-    times: dict[str, dict[int, list[float]]] = {"uniform": {100: [], 1000: []}, "pis": {100: []}, "fa": {100: []}}
+    cc = CoarseCity.of(scn)
+    times: dict[str, dict[int, list[float]]] = {"uniform": {100: [], 1000: []}, "pis": {100: []}, "fa": {100: []},
+                                                "fa-poly": {100: []}, "ce": {100: []}}
     h = scn.config.radio.user_height_m
     for k in run_steps[1:]:
         c = step_cases(scn, int(k))
@@ -315,8 +345,65 @@ def _latency(scn: Any, pred: Any, quick: bool, seed: int) -> dict[str, dict[int,
             t0 = time.perf_counter()
             uniform_mc(scn.los, reg, n, rng, c.uavs, h, epsilon=cov.epsilon)
             times["uniform"][n].append((time.perf_counter() - t0) / len(c))
+        for name in ("fa", "ce"):  # the guide (fa) and the adaptation (ce) inside the clock
+            t0 = time.perf_counter()
+            _adaptive(name, scn.los, reg, cc, 100, rng, c.uavs, h, cov.epsilon)
+            times[name][100].append((time.perf_counter() - t0) / len(c))
         t0 = time.perf_counter()
         q = failure_aware(reg, guide_regions(coarse, reg, c.uavs, h))
         importance_sampling(scn.los, reg, q, 100, rng, c.uavs, h, epsilon=cov.epsilon)
-        times["fa"][100].append((time.perf_counter() - t0) / len(c))
+        times["fa-poly"][100].append((time.perf_counter() - t0) / len(c))
     return {k: {n: float(np.median(v) * 1e6) for n, v in d.items() if v} for k, d in times.items()}
+
+
+def _rays_to_match(scn: Any, discs: Discs, uavs: np.ndarray, cc: CoarseCity, p: np.ndarray, theory: dict,
+                   methods: list, est: dict, rng: np.random.Generator, repeats: int, quick: bool) -> dict:
+    """Per method and stratum of exact P_f: the smallest N whose RMSE is at or below uniform
+    N = 1000's. Fixed-N methods (iid terms, MSE = Var1 / N exactly): N = ceil(1000 sum Var1 /
+    sum Var1_uniform) from the exact variances. The adaptive methods (fa, ce): the first N of
+    MATCH_GRID whose RMSE over R / 2 repeats is at or below the yardstick (None: not within
+    1000); for fa this also checks the exact-variance figure."""
+    h = scn.config.radio.user_height_m
+    eps = scn.config.coverage.epsilon
+    strata = _stratum(p)
+    groups = {STRATUM_NAMES[s]: strata == s for s in range(len(STRATA))}
+    groups["(0,0.1)"] = (p > 0) & (p < 0.1)
+    groups = {k: v for k, v in groups.items() if v.any()}
+    uni = next(j for j, mm in enumerate(methods) if mm[:2] == ("uniform", 1000))
+    yard = {k: float(np.sqrt((theory[uni]["var1"][sel] / 1000).mean())) for k, sel in groups.items()}
+    yard_emp = {k: float(np.sqrt(((est[uni]["p"][sel] - p[sel, None]) ** 2).mean())) for k, sel in groups.items()}
+    table: dict[str, dict[str, Any]] = {}
+    for j, (name, _n, a, tr) in enumerate(methods):
+        v = theory[j]["var1"]
+        if np.isnan(v).any() or tr != "zero":
+            continue
+        label = name if a is None else f"{name}-{a}"
+        if name == "uniform" and _n == 100:
+            continue
+        row = {}
+        for k, sel in groups.items():
+            su, sm = theory[uni]["var1"][sel].sum(), v[sel].sum()
+            row[k] = 1 if sm <= 0 else (int(np.ceil(1000 * sm / su)) if su > 0 else None)
+        table[label if name != "fa" else "fa (exact variance)"] = row
+    r = max(10, repeats // 2)
+    grid = MATCH_GRID[:10] if quick else MATCH_GRID
+    for name in ("fa", "ce"):
+        need = dict(groups)
+        found: dict[str, Any] = {k: None for k in groups}
+        rmse_at: dict[str, Any] = {}
+        idx = np.repeat(np.arange(len(p)), r)
+        reg = discs.take(idx)
+        for n in grid:
+            if not need:
+                break
+            e = _adaptive(name, scn.los, reg, cc, n, rng, uavs[idx], h, eps).p_fail.reshape(len(p), r)
+            for k in list(need):
+                sel = need[k]
+                rm = float(np.sqrt(((e[sel] - p[sel, None]) ** 2).mean()))
+                if rm <= yard[k]:
+                    found[k], rmse_at[k] = n, rm
+                    del need[k]
+        table[name] = found
+        table[f"{name} rmse at that N"] = rmse_at
+    return {"rays_to_match": table, "rays_to_match_yardstick_rmse": {"uniform-1000 (exact variance)": yard,
+                                                                     "uniform-1000 (measured)": yard_emp}}

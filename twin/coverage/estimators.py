@@ -333,11 +333,15 @@ def failure_aware_is(los: Any, region: Discs, coarse: Any, n: int, rng: np.rando
     u = _uav_rows(uavs, len(region))
     guide = Guide(region, coarse, u, user_height, b)
     z = guide.sample(n, rng)
-    inside = region.contains(z)
-    q = guide._q(inside, guide.counts(z))
-    f = _failures(los, region, z, inside, u, user_height, path_points)
+    inside, q, pts, flat = guide.terms(z, user_height)
+    if path_points == 0 and _one_call(los):
+        f = np.zeros(inside.shape, dtype=bool)
+        if len(flat):
+            f.reshape(-1)[flat] = _segments_blocked(los, pts, u.take(flat // n, axis=0))
+    else:
+        f = _failures(los, region, z, inside, u, user_height, path_points)
     y = np.zeros(inside.shape)
-    np.divide(1.0 / region.area[:, None], q, out=y, where=f & inside)
+    np.divide(1.0 / region.area[:, None], q, out=y, where=f)
     return _result(y, inside.sum(1) * max(1, path_points), epsilon)
 
 

@@ -2,7 +2,7 @@
 
 q_fa = beta q_G + (1 - beta) U(C). The guide q_G is built for each (user disc C, UAV) from a
 *coarse city*: every building part replaced by the convex hull of its footprint (at most
-``MAX_VERTICES`` vertices, grown by ``grow_m``) and raised by ``raise_m``. A convex prism's ground
+``MAX_VERTICES`` vertices, grown by ``grow_m``) and raised by ``raise_m`` (both ``GROW_M``). A convex prism's ground
 shadow is the convex hull of its footprint F and of F's homothetic copy about the UAV's ground
 point with scale s = (p_z - z_u) / (p_z - h) (``twin.radio.shadows``), so each building that can
 shadow C gives one convex polygon, which is clipped to the regular 32-gon circumscribing C (a
@@ -31,6 +31,9 @@ from twin.coverage.region import Discs
 from twin.errors import TwinError
 from twin.jit import compiled
 
+GROW_M = 0.05
+"""The coarse hulls' growth and height margin [m]: a hull prism already contains its building, so
+its shadow contains the building's; the margin only covers the float32 of the rays and the mesh."""
 MAX_VERTICES = 12
 """Coarse footprints are simplified until their hull has at most this many vertices."""
 SIDES = 32
@@ -48,7 +51,7 @@ class CoarseCity:
         grow_m: every hull is grown by this much [m]; raise_m: every height is raised by it [m].
     """
 
-    def __init__(self, footprints: Any, heights: Any, grow_m: float = 0.5, raise_m: float = 0.5) -> None:
+    def __init__(self, footprints: Any, heights: Any, grow_m: float = GROW_M, raise_m: float = GROW_M) -> None:
         hs = np.asarray(heights, dtype=np.float64).reshape(-1)
         if len(footprints) != len(hs):
             raise TwinError(f"{len(footprints)} footprints but {len(hs)} heights; give one height per footprint")
@@ -126,25 +129,33 @@ class Guide:
                  beta: float) -> None:
         self.region = region
         self.m = len(region)
-        u = np.ascontiguousarray(np.broadcast_to(np.asarray(uavs, dtype=np.float64), (self.m, 3)))
-        c, r = np.ascontiguousarray(region.centers), np.ascontiguousarray(region.radii)
+        u = np.asarray(uavs, dtype=np.float64)
+        if u.shape != (self.m, 3):
+            u = np.ascontiguousarray(np.broadcast_to(u, (self.m, 3)))
+        c, r = region.centers, region.radii
         cu, cb = _cull(c, r, u, float(user_height), coarse.cx, coarse.center, coarse.radius, coarse.height,
                        coarse.max_radius)
-        self.verts, self.nv, self.area, full = _pieces(cu, cb, c, r, u, float(user_height), coarse.start,
-                                                       coarse.verts, coarse.height, self.m)
-        self.row_start = np.concatenate([[0], np.cumsum(np.bincount(cu, minlength=self.m))]).astype(np.int64)
-        self.total = np.bincount(cu, weights=self.area, minlength=self.m).astype(np.float64)
-        self.beta_row = np.where((self.total > 0) & ~full, float(beta), 0.0)
+        (self.verts, self.nv, self.area, self.bbox, self.tri_cum, self.row_start, self.total,
+         self.beta_row) = _pieces(cu, cb, c, r, u, float(user_height), coarse.start, coarse.verts, coarse.height,
+                                  self.m, _NORMALS, _GON_AREA, float(beta))
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """(m, n, 2) draws from q_fa (4 uniforms per draw, in one rng call)."""
         u = rng.random((self.m * n, 4))
         return _draw(u, n, self.beta_row, self.region.centers, self.region.radii, self.row_start, self.verts,
-                     self.nv, self.area, self.total).reshape(self.m, n, 2)
+                     self.nv, self.area, self.total, self.tri_cum).reshape(self.m, n, 2)
 
     def counts(self, z: np.ndarray) -> np.ndarray:
         """(m, n) int: the number of the row's pieces containing each z (m, n, 2)."""
-        return _count(np.ascontiguousarray(z, dtype=np.float64), self.row_start, self.verts, self.nv, self.area)
+        return _count(np.ascontiguousarray(z, dtype=np.float64), self.row_start, self.verts, self.nv, self.area,
+                      self.bbox)
+
+    def terms(self, z: np.ndarray, user_height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """For draws z (m, n, 2): inside C (m, n), q_fa (m, n), and the LoS query of the inside
+        draws in row-major order: points (k, 3) [m] and their flat indices (k,)."""
+        return _terms(np.ascontiguousarray(z, dtype=np.float64), self.region.centers, self.region.radii,
+                      self.region.area, self.beta_row, self.total, self.row_start, self.verts, self.nv, self.area,
+                      self.bbox, float(user_height))
 
     def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
         """(m, n) q_fa density [1/m^2] at z (m, n, 2)."""
@@ -161,7 +172,7 @@ class Guide:
 def _cull(centers: np.ndarray, radii: np.ndarray, uavs: np.ndarray, zu: float, bx: np.ndarray, bc: np.ndarray, br: np.ndarray,
           bh: np.ndarray, rmax: float) -> tuple[np.ndarray, np.ndarray]:
     """(user, building) pairs, users in order: the buildings that can shadow each disc."""
-    m, nb = centers.shape[0], bc.shape[0]
+    m = centers.shape[0]
     cap = 64
     cu = np.empty(cap, dtype=np.int64)
     cb = np.empty(cap, dtype=np.int64)
@@ -228,13 +239,26 @@ def _hull(pts: np.ndarray, n: int, out: np.ndarray) -> int:
     return k - 1 if k > 1 else k
 
 
+_NORMALS = np.stack([np.cos(2 * np.pi * np.arange(SIDES) / SIDES), np.sin(2 * np.pi * np.arange(SIDES) / SIDES)], 1)
+_GON_AREA = SIDES * math.tan(math.pi / SIDES)
+"""The circumscribing polygon's area over r^2."""
+
+
 @compiled
-def _clip(poly: np.ndarray, n: int, cx: float, cy: float, apothem: float, tmp: np.ndarray) -> int:
+def _clip(poly: np.ndarray, n: int, cx: float, cy: float, apothem: float, tmp: np.ndarray,
+          normals: np.ndarray) -> int:
     """Clip the CCW convex polygon poly[:n] (in place) to the regular SIDES-gon with the given
-    apothem about (cx, cy) (Sutherland-Hodgman); the new vertex count."""
+    apothem about (cx, cy) (Sutherland-Hodgman, only the sides some vertex is beyond); the new
+    vertex count."""
     for side in range(SIDES):
-        ang = 2.0 * math.pi * side / SIDES
-        nx, ny = math.cos(ang), math.sin(ang)
+        nx, ny = normals[side, 0], normals[side, 1]
+        out = False
+        for a in range(n):
+            if (poly[a, 0] - cx) * nx + (poly[a, 1] - cy) * ny > apothem:
+                out = True
+                break
+        if not out:
+            continue
         k = 0
         for a in range(n):
             b = (a + 1) % n
@@ -267,19 +291,25 @@ def _area(poly: np.ndarray, n: int) -> float:
 
 @compiled
 def _pieces(cu: np.ndarray, cb: np.ndarray, centers: np.ndarray, radii: np.ndarray, uavs: np.ndarray, zu: float,
-            start: np.ndarray, verts: np.ndarray, bh: np.ndarray,
-            m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            start: np.ndarray, verts: np.ndarray, bh: np.ndarray, m: int, normals: np.ndarray,
+            gon_area: float, beta: float) -> tuple:
     """Each (user, building) pair's shadow piece: hull of F and its scaled copy, clipped to the
-    32-gon around the disc. Also (m,) bool: the UAV is inside a coarse building (all NLoS)."""
+    32-gon around the disc. Also (m,) bool: the disc is all coarse shadow (the UAV inside a
+    coarse building, or a piece covering the whole 32-gon)."""
     p_count = cu.shape[0]
     out = np.zeros((p_count, _VMAX, 2))
     nv = np.zeros(p_count, dtype=np.int64)
     area = np.zeros(p_count)
+    bbox = np.zeros((p_count, 4))
+    tri_cum = np.zeros((p_count, _VMAX))
     full = np.zeros(m, dtype=np.bool_)
     pts = np.empty((_VMAX, 2))
     tmp = np.empty((_VMAX, 2))
+    rgon = 1.0 / math.cos(math.pi / SIDES)  # circumradius / apothem of the clipping polygon
     for p in range(p_count):
         i, b = cu[p], cb[p]
+        if full[i]:
+            continue
         ux, uy, uz = uavs[i, 0], uavs[i, 1], uavs[i, 2]
         h = bh[b]
         s0, s1 = start[b], start[b + 1]
@@ -316,15 +346,60 @@ def _pieces(cu: np.ndarray, cb: np.ndarray, centers: np.ndarray, radii: np.ndarr
             pts[k + a, 0] = ux + s * (x - ux)
             pts[k + a, 1] = uy + s * (y - uy)
         nh = _hull(pts, 2 * k, out[p])
-        nc = _clip(out[p], nh, centers[i, 0], centers[i, 1], radii[i], tmp) if nh >= 3 else 0
+        # the disc against the hull's edges: outside one by more than r: no piece; inside all by
+        # the clipping polygon's circumradius: the disc is all shadow
+        cx, cy, r = centers[i, 0], centers[i, 1], radii[i]
+        contain, apart = nh >= 3, nh < 3
+        for a in range(nh):
+            bb = a + 1 if a + 1 < nh else 0
+            ex, ey = out[p, bb, 0] - out[p, a, 0], out[p, bb, 1] - out[p, a, 1]
+            ll = math.sqrt(ex * ex + ey * ey)
+            if ll <= 0.0:
+                continue
+            d = (ex * (cy - out[p, a, 1]) - ey * (cx - out[p, a, 0])) / ll
+            if d < rgon * r:
+                contain = False
+            if d < -r:
+                apart = True
+                break
+        if apart:
+            continue
+        if contain:
+            full[i] = True
+            continue
+        nc = _clip(out[p], nh, centers[i, 0], centers[i, 1], radii[i], tmp, normals) if nh >= 3 else 0
         nv[p] = nc
         area[p] = _area(out[p], nc) if nc >= 3 else 0.0
-    return out, nv, area, full
+        if area[p] >= (1.0 - 1e-9) * gon_area * radii[i] * radii[i]:
+            full[i] = True  # the coarse shadow covers the whole disc: U(C) alone
+        if nc >= 3:
+            bbox[p, 0], bbox[p, 1] = out[p, :nc, 0].min(), out[p, :nc, 1].min()
+            bbox[p, 2], bbox[p, 3] = out[p, :nc, 0].max(), out[p, :nc, 1].max()
+            acc = 0.0
+            for j in range(1, nc - 1):  # the fan triangles' cumulative areas
+                ax, ay = out[p, 0, 0], out[p, 0, 1]
+                acc += 0.5 * ((out[p, j, 0] - ax) * (out[p, j + 1, 1] - ay)
+                              - (out[p, j + 1, 0] - ax) * (out[p, j, 1] - ay))
+                tri_cum[p, j] = acc
+    row_start = np.zeros(m + 1, dtype=np.int64)
+    total = np.zeros(m)
+    for p in range(p_count):
+        row_start[cu[p] + 1] += 1
+        if full[cu[p]]:
+            area[p] = 0.0  # rows that sample U(C) alone keep no pieces
+        total[cu[p]] += area[p]
+    for i in range(m):
+        row_start[i + 1] += row_start[i]
+    beta_row = np.zeros(m)
+    for i in range(m):
+        if total[i] > 0.0 and not full[i]:
+            beta_row[i] = beta
+    return out, nv, area, bbox, tri_cum, row_start, total, beta_row
 
 
 @compiled
 def _draw(u: np.ndarray, n: int, beta: np.ndarray, centers: np.ndarray, radii: np.ndarray, row_start: np.ndarray,
-          verts: np.ndarray, nv: np.ndarray, area: np.ndarray, total: np.ndarray) -> np.ndarray:
+          verts: np.ndarray, nv: np.ndarray, area: np.ndarray, total: np.ndarray, tri_cum: np.ndarray) -> np.ndarray:
     """(m * n, 2) draws of q_fa from the uniforms u (m * n, 4): u0 picks the component, u1 the
     piece and its fan triangle (by area), u2, u3 the point (in the triangle, or in the disc)."""
     out = np.empty((u.shape[0], 2))
@@ -332,25 +407,20 @@ def _draw(u: np.ndarray, n: int, beta: np.ndarray, centers: np.ndarray, radii: n
         i = t // n
         if u[t, 0] < beta[i]:
             target = u[t, 1] * total[i]
+            p = row_start[i]
             acc = 0.0
-            done = False
-            last_p, last_j = -1, 1
-            for p in range(row_start[i], row_start[i + 1]):
-                if nv[p] < 3:
-                    continue
-                for j in range(1, nv[p] - 1):
-                    ax, ay = verts[p, 0, 0], verts[p, 0, 1]
-                    bx, by = verts[p, j, 0], verts[p, j, 1]
-                    cx, cy = verts[p, j + 1, 0], verts[p, j + 1, 1]
-                    a = 0.5 * ((bx - ax) * (cy - ay) - (cx - ax) * (by - ay))
-                    last_p, last_j = p, j
-                    if acc + a >= target and a > 0.0:
-                        done = True
+            for q in range(row_start[i], row_start[i + 1]):  # the piece, by area
+                if area[q] > 0.0:
+                    p = q
+                    if acc + area[q] >= target:
                         break
-                    acc += a
-                if done:
+                    acc += area[q]
+            target -= acc
+            j = nv[p] - 2
+            for jj in range(1, nv[p] - 1):  # its fan triangle, by area
+                if tri_cum[p, jj] >= target and tri_cum[p, jj] > tri_cum[p, jj - 1]:
+                    j = jj
                     break
-            p, j = last_p, last_j
             s, r2 = u[t, 2], u[t, 3]
             if s + r2 > 1.0:
                 s, r2 = 1.0 - s, 1.0 - r2
@@ -366,24 +436,64 @@ def _draw(u: np.ndarray, n: int, beta: np.ndarray, centers: np.ndarray, radii: n
 
 
 @compiled
-def _count(z: np.ndarray, row_start: np.ndarray, verts: np.ndarray, nv: np.ndarray, area: np.ndarray) -> np.ndarray:
-    """(m, n) the number of the row's pieces containing z[i, j] (closed, CCW convex pieces)."""
+def _count_one(x: float, y: float, p0: int, p1: int, verts: np.ndarray, nv: np.ndarray, area: np.ndarray,
+               bbox: np.ndarray) -> int:
+    """The number of pieces p0..p1-1 (closed, CCW, convex) containing (x, y)."""
+    c = 0
+    for p in range(p0, p1):
+        if area[p] <= 0.0 or x < bbox[p, 0] or y < bbox[p, 1] or x > bbox[p, 2] or y > bbox[p, 3]:
+            continue
+        k = nv[p]
+        ok = True
+        for a in range(k):
+            b = a + 1 if a + 1 < k else 0
+            if (verts[p, b, 0] - verts[p, a, 0]) * (y - verts[p, a, 1]) \
+                    - (verts[p, b, 1] - verts[p, a, 1]) * (x - verts[p, a, 0]) < 0.0:
+                ok = False
+                break
+        if ok:
+            c += 1
+    return c
+
+
+@compiled
+def _count(z: np.ndarray, row_start: np.ndarray, verts: np.ndarray, nv: np.ndarray, area: np.ndarray,
+           bbox: np.ndarray) -> np.ndarray:
+    """(m, n) the number of the row's pieces containing z[i, j]."""
     m, n = z.shape[0], z.shape[1]
     out = np.zeros((m, n), dtype=np.int64)
     for i in range(m):
-        for p in range(row_start[i], row_start[i + 1]):
-            if nv[p] < 3 or area[p] <= 0.0:
-                continue
-            k = nv[p]
-            for j in range(n):
-                x, y = z[i, j, 0], z[i, j, 1]
-                ok = True
-                for a in range(k):
-                    b = (a + 1) % k
-                    if (verts[p, b, 0] - verts[p, a, 0]) * (y - verts[p, a, 1]) \
-                            - (verts[p, b, 1] - verts[p, a, 1]) * (x - verts[p, a, 0]) < 0.0:
-                        ok = False
-                        break
-                if ok:
-                    out[i, j] += 1
+        for j in range(n):
+            out[i, j] = _count_one(z[i, j, 0], z[i, j, 1], row_start[i], row_start[i + 1], verts, nv, area, bbox)
     return out
+
+
+@compiled
+def _terms(z: np.ndarray, centers: np.ndarray, radii: np.ndarray, area_c: np.ndarray, beta: np.ndarray,
+           total: np.ndarray, row_start: np.ndarray, verts: np.ndarray, nv: np.ndarray, area: np.ndarray,
+           bbox: np.ndarray, user_height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Inside C, q_fa and the LoS query of the inside draws (Guide.terms)."""
+    m, n = z.shape[0], z.shape[1]
+    inside = np.zeros((m, n), dtype=np.bool_)
+    q = np.zeros((m, n))
+    pts = np.empty((m * n, 3))
+    idx = np.empty(m * n, dtype=np.int64)
+    k = 0
+    for i in range(m):
+        cx, cy, r2 = centers[i, 0], centers[i, 1], radii[i] * radii[i]
+        b = beta[i]
+        base = (1.0 - b) / area_c[i]
+        for j in range(n):
+            x, y = z[i, j, 0], z[i, j, 1]
+            ex, ey = x - cx, y - cy
+            if ex * ex + ey * ey > r2:
+                continue
+            inside[i, j] = True
+            qq = base
+            if b > 0.0:
+                qq += b * _count_one(x, y, row_start[i], row_start[i + 1], verts, nv, area, bbox) / total[i]
+            q[i, j] = qq
+            pts[k, 0], pts[k, 1], pts[k, 2] = x, y, user_height
+            idx[k] = i * n + j
+            k += 1
+    return inside, q, pts[:k], idx[:k]

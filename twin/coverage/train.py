@@ -11,7 +11,9 @@ constant velocity (d = v_t Delta t) with a full-covariance Gaussian residual fit
 training users, and the same LSTM with a single Gaussian (K = 1) trained the same way. Metrics:
 NLL [nats, displacement in m], ADE / FDE of the most likely mode [m] (ADE over the interval's
 store samples, the path taken as straight at constant speed), minADE / minFDE over K samples,
-each overall, by kind and near intersections (within 20 m of a pedestrian crossing).
+each overall, by kind, near intersections (within 20 m of a pedestrian crossing) and for the
+users who turn within the interval (heading change > 30 degrees) against those who do not;
+``mdn_minfde_modes_m`` is the FDE of the best of the K component means.
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ from twin.errors import TwinError
 
 log = logging.getLogger(__name__)
 NEAR_JUNCTION_M = 20.0
+TURN_DEG = 30.0
+"""A test sample is *turning* when the heading of its velocity at the end of the interval differs
+from the one at its start by more than this (both speeds >= TURN_MIN_SPEED_MPS)."""
+TURN_MIN_SPEED_MPS = 0.5
 
 
 @dataclass
@@ -212,6 +218,16 @@ def train_predictor(scn: Any, *, seed: int = 0, epochs: int = 5, max_seconds: fl
     return pred, report
 
 
+def _turning(tr: Any, steps: np.ndarray, users: np.ndarray, s: int) -> np.ndarray:
+    """(n,) bool: the heading changes by more than TURN_DEG over the interval after each step."""
+    v0 = tr.velocity[steps, users].astype(np.float64)
+    v1 = tr.velocity[steps + s, users].astype(np.float64)
+    n0, n1 = np.linalg.norm(v0, axis=1), np.linalg.norm(v1, axis=1)
+    ok = (n0 >= TURN_MIN_SPEED_MPS) & (n1 >= TURN_MIN_SPEED_MPS)
+    cos = np.einsum("ij,ij->i", v0, v1) / np.maximum(n0 * n1, 1e-12)
+    return ok & (cos < math.cos(math.radians(TURN_DEG)))
+
+
 def _near_junction(city: Any, xy: np.ndarray) -> np.ndarray:
     cross = [shapely.linestrings(ln.shape) for ln in city.lanes if ln.kind == "crossing" and len(ln.shape) >= 2]
     if not cross:
@@ -271,6 +287,7 @@ def evaluate(scn: Any, pred: Predictor, gauss: Predictor, train: Sequences, test
         rng.standard_normal((len(y), k, 2))
     g_samp = g_mu[:, :1] + g_sg[:, :1] * rng.standard_normal((len(y), k, 2))
     m_ade, m_fde = ade_fde(best)
+    _, m_mode_fde = ade_fde(m_mu)  # each component's mean: the best of the K modes
     m_mnade, m_mnfde = ade_fde(m_samp)
     g_ade, g_fde = ade_fde(g_mu[:, 0])
     g_mnade, g_mnfde = ade_fde(g_samp)
@@ -279,11 +296,14 @@ def evaluate(scn: Any, pred: Predictor, gauss: Predictor, train: Sequences, test
     near = _near_junction(scn.city, tr.xy[steps, users].astype(np.float64))
     cols = {"mdn_nll": m_nll, "cv_nll": cv_nll, "lstm_gauss_nll": g_nll,
             "mdn_ade_m": m_ade, "mdn_fde_m": m_fde, "mdn_minade_m": m_mnade.min(1), "mdn_minfde_m": m_mnfde.min(1),
+            "mdn_minfde_modes_m": m_mode_fde.min(1),
             "cv_ade_m": c_ade, "cv_fde_m": c_fde, "cv_minade_m": c_mnade.min(1), "cv_minfde_m": c_mnfde.min(1),
             "lstm_gauss_ade_m": g_ade, "lstm_gauss_fde_m": g_fde, "lstm_gauss_minade_m": g_mnade.min(1),
             "lstm_gauss_minfde_m": g_mnfde.min(1)}
     out: dict[str, Any] = {name: float(a.mean()) for name, a in cols.items()}
-    groups = {"pedestrian": kinds == 0, "vehicle": kinds == 1, "near_junction": near, "away_from_junction": ~near}
+    turning = _turning(tr, steps, users, s)
+    groups = {"pedestrian": kinds == 0, "vehicle": kinds == 1, "near_junction": near, "away_from_junction": ~near,
+              "turning": turning, "straight": ~turning}
     out["by_group"] = {g: {"samples": int(sel.sum()), **{name: float(a[sel].mean()) for name, a in cols.items()}}
                        for g, sel in groups.items() if sel.any()}
     out["test_samples"] = int(len(y))
