@@ -1,0 +1,241 @@
+"""Bad files written earlier: damaged bundle files, garbage checkpoints, another tool's run.json, a
+resume in a changed world, a failed start, torn metrics lines. Each bad one ends in one line and
+exit 2 and leaves every file as it was; the recoverable ones recover and lose at most one record."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+import zipfile
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.fuzz.helpers import SMALL, cli, copy_bundle, refused, snapshot, write_toml
+from twin.cli import main
+from twin.planning.rundir import RunDir
+from twin.scenario import Scenario
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def world(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A scenario file, a cache holding its bundle, and a finished 4-episode maddpg run."""
+    root = tmp_path_factory.mktemp("fuzz-world")
+    toml = write_toml(root / "tinytest.toml")
+    cache = root / "cache"
+    bundle = copy_bundle(tiny_scenario.folder, cache)
+    run = root / "run"
+    rc = main(["train", str(toml), "--algo", "maddpg", "--episodes", "4", "--seed", "0", "--out", str(run),
+               "--cache-dir", str(cache), *SMALL])
+    assert rc == 0
+    return {"root": root, "toml": toml, "cache": cache, "bundle": bundle, "run": run}
+
+
+def _private_run(world: dict[str, Path], tmp_path: Path) -> Path:
+    run = tmp_path / "run"
+    shutil.copytree(world["run"], run)
+    return run
+
+
+# ---------------------------------------------------------------------- bundles
+def _flip_data(path: Path) -> None:
+    """Flip one byte inside the first compressed member of an .npz (its data, not its header)."""
+    raw = bytearray(path.read_bytes())
+    n, e = struct.unpack("<HH", raw[26:30])
+    at = 30 + n + e + 5
+    raw[at] ^= 0xFF
+    path.write_bytes(bytes(raw))
+
+
+CORRUPT = {
+    "truncated": lambda p: p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2]),
+    "bit-flipped": _flip_data,
+    "empty": lambda p: p.write_bytes(b""),
+    "garbage": lambda p: p.write_bytes(b"\x00garbage" * 50),
+}
+CASES = [(f, c) for f in ("traffic.npz", "buildings.npz", "streets.npz") for c in CORRUPT] + \
+        [("manifest.json", "truncated"), ("manifest.json", "garbage"), ("manifest.json", "empty")]
+
+
+@pytest.mark.parametrize(("name", "how"), CASES, ids=[f"{f}-{c}" for f, c in CASES])
+def test_damaged_bundle_file(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, name: str,
+                             how: str) -> None:
+    cache = tmp_path / "cache"
+    bundle = copy_bundle(world["bundle"], cache)
+    CORRUPT[how](bundle / name)
+    before = snapshot(cache)
+    commands = [["info", world["toml"]]]
+    if name == "traffic.npz" and how == "bit-flipped":  # every reader of the bundle, once
+        commands += [["simulate", world["toml"], "--steps", "2"], ["verify", world["toml"], "--users", "1",
+                                                                   "--samples", "10"],
+                     ["train", world["toml"], "--algo", "kmeans", "--episodes", "1", "--out", tmp_path / "r"]]
+    for argv in commands:
+        rc, _, err = cli(capsys, *argv, "--cache-dir", cache)
+        refused(rc, err, "damaged" if name != "manifest.json" or how != "x" else "", "twin build tinytest --force")
+        assert snapshot(cache) == before
+    assert not (tmp_path / "r").exists()
+
+
+def test_force_rebuild_over_a_linked_bundle(world: dict[str, Path], tmp_path: Path,
+                                            capsys: pytest.CaptureFixture) -> None:
+    elsewhere = copy_bundle(world["bundle"], tmp_path / "elsewhere")
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / elsewhere.name).symlink_to(elsewhere, target_is_directory=True)
+    kept = snapshot(elsewhere)
+    rc, _, err = cli(capsys, "build", world["toml"], "--force", "--cache-dir", cache)
+    assert rc == 0, err
+    assert sorted(p.name for p in cache.iterdir()) == [elsewhere.name]  # no .old-*, no .tmp-*
+    assert (cache / elsewhere.name).is_dir() and not (cache / elsewhere.name).is_symlink()
+    assert snapshot(elsewhere) == kept  # what the link pointed at is left alone
+
+
+# ---------------------------------------------------------------------- checkpoints
+def _torch_list(p: Path) -> None:
+    torch.save([1, 2, 3], p)
+
+
+def _torch_foreign(p: Path) -> None:
+    torch.save({"format": 99, "agent": {}}, p)
+
+
+def _zip_garbage(p: Path) -> None:
+    with zipfile.ZipFile(p, "w") as z:
+        z.writestr("archive/data.pkl", b"\x80\x02garbage")
+
+
+BAD_CKPT = {"garbage": lambda p: p.write_bytes(bytes(range(256)) * 4), "truncated":
+            lambda p: p.write_bytes(p.read_bytes()[:200]), "empty": lambda p: p.write_bytes(b""),
+            "a list": _torch_list, "foreign format": _torch_foreign, "zip of garbage": _zip_garbage}
+
+
+@pytest.mark.parametrize("how", list(BAD_CKPT))
+def test_garbage_checkpoint(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, how: str) -> None:
+    run = _private_run(world, tmp_path)
+    BAD_CKPT[how](run / "checkpoints" / "ckpt-000004.pt")
+    before = snapshot(run)
+    for argv in (["train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume"],
+                 ["evaluate", run, "--episodes", "1"]):
+        rc, _, err = cli(capsys, *argv, "--cache-dir", world["cache"])
+        refused(rc, err, "ckpt-000004.pt", "delete it")
+        assert snapshot(run) == before
+
+
+# ---------------------------------------------------------------------- run folders
+FOREIGN = {
+    "empty object": "{}", "a list": "[1, 2]", "not JSON": "this is not json", "another tool's": json.dumps(
+        {"name": "wandb-run", "version": 3, "config": {"lr": 0.1}}),
+    "wrong types": json.dumps({"format": 1, "algo": 3, "seed": "zero", "scenario": "tinytest", "config": {}}),
+    "newer format": None, "no scenario": None, "torn": None,
+}
+
+
+def _foreign_text(how: str, original: str) -> str:
+    run = json.loads(original)
+    if how == "newer format":
+        return json.dumps({**run, "format": 2})
+    if how == "no scenario":
+        return json.dumps({k: v for k, v in run.items() if k != "scenario"})
+    if how == "torn":
+        return original[: len(original) // 2]
+    return FOREIGN[how]
+
+
+@pytest.mark.parametrize("how", list(FOREIGN))
+def test_foreign_run_json(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, how: str) -> None:
+    run = _private_run(world, tmp_path)
+    (run / "run.json").write_text(_foreign_text(how, (run / "run.json").read_text()))
+    before = snapshot(run)
+    for argv in (["evaluate", run], ["train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run,
+                                     "--resume", "--cache-dir", world["cache"]],
+                 ["report", run, "--out", tmp_path / "report"], ["record", world["toml"], "--policy", run,
+                                                                 "--out", tmp_path / "x.rrd"]):
+        rc, _, err = cli(capsys, *argv)
+        refused(rc, err, "run.json")
+        assert snapshot(run) == before
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_run_json_is_a_folder_and_out_is_a_file(world: dict[str, Path], tmp_path: Path,
+                                                capsys: pytest.CaptureFixture) -> None:
+    run = tmp_path / "run"
+    (run / "run.json").mkdir(parents=True)
+    refused(*cli(capsys, "evaluate", run)[::2], "run.json")
+    a_file = tmp_path / "file"
+    a_file.write_text("keep\n")
+    refused(*cli(capsys, "train", world["toml"], "--algo", "kmeans", "--episodes", "1", "--out", a_file,
+                 "--resume")[::2], "--out")
+    assert a_file.read_text() == "keep\n"
+
+
+# ---------------------------------------------------------------------- resume in another world
+CHANGES = [("radio", "tx_power_dbm", -50.0), ("coverage", "epsilon", 0.5), ("uavs", "max_speed_mps", 5.0),
+           ("planning", "gamma", 0.5), ("users", "min_presence_s", 21.0)]
+
+
+@pytest.mark.parametrize(("sec", "key", "value"), CHANGES, ids=[f"{s}.{k}" for s, k, _ in CHANGES])
+def test_resume_refuses_a_changed_world(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture,
+                                        sec: str, key: str, value: float) -> None:
+    run = _private_run(world, tmp_path)
+    changed = write_toml(tmp_path / "tinytest.toml", extra={sec: {key: value}})
+    before = snapshot(run)
+    rc, _, err = cli(capsys, "train", changed, "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    refused(rc, err, f"{sec}.{key}", repr(value))
+    assert snapshot(run) == before
+
+
+# ---------------------------------------------------------------------- a failed start
+def test_failed_start_leaves_nothing(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    base = ["train", world["toml"], "--algo", "maddpg", "--episodes", "2", "--out", out, "--cache-dir", world["cache"]]
+    rc, _, err = cli(capsys, *base, "--set", "episode_steps=100000")  # longer than the traffic
+    refused(rc, err, "episode_steps")
+    assert not out.exists()
+    refused(*cli(capsys, *base, "--seed", str(2**70))[::2], "--seed")
+    assert not out.exists()
+    out.mkdir()
+    refused(*cli(capsys, *base, "--set", "episode_steps=100000")[::2], "episode_steps")
+    assert list(out.iterdir()) == []  # the folder it was given stays, empty
+    rc, _, err = cli(capsys, *base, *SMALL)  # and the retry just works
+    assert rc == 0, err
+    assert [r["episode"] for r in RunDir(out).read_metrics()] == [1, 2]
+
+
+# ---------------------------------------------------------------------- torn metrics lines
+def _episodes(run: Path) -> list[int]:
+    return [json.loads(line)["episode"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("line", [1, 3, 4])
+def test_torn_line_costs_that_line(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture,
+                                   line: int) -> None:
+    run = _private_run(world, tmp_path)
+    lines = (run / "metrics.jsonl").read_text().splitlines(keepends=True)
+    lines[line - 1] = lines[line - 1][: len(lines[line - 1]) // 2] + "\n"  # torn in the middle of the file
+    (run / "metrics.jsonl").write_text("".join(lines))
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    assert rc == 0, err
+    assert _episodes(run) == [e for e in range(1, 7) if e != line]  # every intact record kept, none twice
+    kept = [ln for i, ln in enumerate(lines, 1) if i != line]
+    assert (run / "metrics.jsonl").read_text().splitlines(keepends=True)[: len(kept)] == kept
+
+
+def test_torn_last_line_and_lines_after_the_checkpoint(world: dict[str, Path], tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture) -> None:
+    run = _private_run(world, tmp_path)
+    m = run / "metrics.jsonl"
+    rows = m.read_text().splitlines(keepends=True)
+    full = [json.loads(r) for r in rows]
+    # a kill mid-append of episode 5 (after the checkpoint of episode 4): a half line at the end
+    m.write_text("".join(rows) + json.dumps({**full[-1], "episode": 5})[:30])
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "5", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    assert rc == 0, err
+    assert _episodes(run) == [1, 2, 3, 4, 5]
+    assert m.read_text().splitlines()[:4] == [r.rstrip("\n") for r in rows]  # earlier lines byte-identical
