@@ -72,10 +72,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise TwinError("--set applies to new runs only; a resumed run keeps its run.json config")
     overrides = parse_overrides(args.set)
     check_out_dir(args.out)
-    if args.resume:
+    if args.resume:  # a missing or foreign run, or another world, fails before the scenario is built
+        from twin.config import load_config
         from twin.planning.train import RunDir
+        from twin.scenario import resolve
 
-        RunDir(args.out).read_run()  # a missing or foreign run fails before the scenario is built
+        rd = RunDir(args.out)
+        run = rd.read_run()
+        cfg = load_config(resolve(args.scenario))
+        if run["scenario"] == cfg.name:  # (another name is refused by the trainer, naming both)
+            rd.check_world(run, cfg)
     torch.set_num_threads(args.threads)
     scn, _ = open_scenario(args.scenario, args.cache_dir)
     # the scenario's [planning] section, then --set overrides

@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 
+from twin.config import to_dict
 from twin.errors import TwinError
 from twin.planning.buffer import ReplayBuffer
 
@@ -148,6 +149,23 @@ class RunDir:
             raise TwinError(f"{self.run_json}: run format {run['format']} (this twin reads {FORMAT}); train it again "
                             "with this twin")
         return run
+
+    def check_world(self, run: dict[str, Any], scfg: Any) -> None:
+        """Refuse to go on with ``run`` in a world other than the one it was trained in: every key of
+        the scenario's config (network ... planning, whatever fields the config classes have) and the
+        bundle hash (which also covers the files the scenario reads)."""
+        stored = run.get("scenario_config")
+        if isinstance(stored, dict):
+            diff = config_difference(stored, plain_config(scfg), plain_config(type(scfg)()))
+            if diff is not None:
+                key, was, now = diff
+                raise TwinError(f"{self.root} was trained with {key} = {was!r}, the scenario now has {now!r}; resume "
+                                f"on the config it was trained with (set {key} back) or start a new run in another "
+                                "--out")
+        if run.get("scenario_hash") != scfg.build_hash():
+            raise TwinError(f"{self.root} was trained on scenario {run['scenario']!r} with bundle "
+                            f"{run.get('scenario_hash')}, which now builds as {scfg.build_hash()} (its input files "
+                            "changed); resume on the scenario it was trained with or start a new run in another --out")
 
     def write_json(self, path: Path, obj: Any) -> None:
         tmp = path.with_name(path.name + ".tmp")
@@ -289,6 +307,11 @@ def _span_text(episodes: list[int]) -> str:
     if len(episodes) > 2 and episodes[-1] - episodes[0] == len(episodes) - 1:
         return f"{episodes[0]}-{episodes[-1]}"
     return ", ".join(map(str, episodes[:10])) + (" ..." if len(episodes) > 10 else "")
+
+
+def plain_config(cfg: Any) -> dict[str, Any]:
+    """A config dataclass as it reads back from run.json (plain JSON data, internal fields dropped)."""
+    return json.loads(json.dumps(to_dict(cfg)))
 
 
 def config_difference(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any],

@@ -38,14 +38,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from twin.config import SEED_MAX, to_dict
+from twin.config import SEED_MAX
 from twin.errors import TwinError
 from twin.planning import ALGOS, PlanningConfig, config_dict, planning_config, replace_config
 from twin.planning.buffer import ReplayBuffer
 from twin.planning.env import UavCoverageEnv
 from twin.planning.maddpg import noise_std
 from twin.planning.reward import AdaptiveWeights
-from twin.planning.rundir import FORMAT, KEEP_CHECKPOINTS, LOCK_NAME, RunDir, config_difference  # noqa: F401
+from twin.planning.rundir import FORMAT, KEEP_CHECKPOINTS, LOCK_NAME, RunDir, plain_config  # noqa: F401
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +92,19 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
     if algo in planners:
         return planners[algo](env)
     raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
+
+
+LEARNERS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo")
+
+
+def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
+    """A learner whose run would end inside its warm-up (random actions, no update) is refused."""
+    steps = episodes * config.episode_steps
+    if (algo in LEARNERS or algo.startswith("maddpg")) and steps <= config.warmup_steps:
+        need = config.warmup_steps // config.episode_steps + 1
+        raise TwinError(f"{episodes} episodes x {config.episode_steps} steps = {steps} transitions do not pass the "
+                        f"{config.warmup_steps}-step warm-up, so {algo} would learn nothing; ask for at least {need} "
+                        "episodes or lower planning.warmup_steps (--set warmup_steps=N)")
 
 
 def learns(agent: Any) -> bool:
@@ -222,6 +235,8 @@ class Trainer:
         self.on_episode = on_episode or (lambda rec, total: None)
         self.on_status = on_status or (lambda msg: None)
         self.config = config or scenario.config.planning
+        if not resume:
+            check_budget(self.algo, episodes, self.config)
         self._stop: int | None = None
         self._prepare(resume)
 
@@ -261,7 +276,7 @@ class Trainer:
                     "format": FORMAT, "scenario": scfg.name, "scenario_ref": self.scenario_ref,
                     "scenario_hash": scfg.build_hash(), "algo": self.algo,
                     "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.planning_base),
-                    "scenario_config": _plain(to_dict(scfg)), "created_unix": time.time()})
+                    "scenario_config": plain_config(scfg), "created_unix": time.time()})
         except BaseException:
             if fresh:  # the folder was empty (or absent): leave nothing of this start behind
                 for p in root.iterdir():
@@ -284,17 +299,7 @@ class Trainer:
         if run["scenario"] != scfg.name:
             raise TwinError(f"{root} was trained on scenario {run['scenario']!r}, not {scfg.name!r}; resume it on "
                             "that scenario")
-        stored = run.get("scenario_config")
-        if isinstance(stored, dict):
-            diff = config_difference(stored, _plain(to_dict(scfg)), _plain(to_dict(type(scfg)())))
-            if diff is not None:
-                key, was, now = diff
-                raise TwinError(f"{root} was trained with {key} = {was!r}, the scenario now has {now!r}; resume on the "
-                                f"config it was trained with (set {key} back) or start a new run in another --out")
-        if run.get("scenario_hash") != scfg.build_hash():
-            raise TwinError(f"{root} was trained on scenario {run['scenario']!r} with bundle {run.get('scenario_hash')}"
-                            f", which now builds as {scfg.build_hash()} (its input files changed); resume on the "
-                            "scenario it was trained with or start a new run in another --out")
+        self.dir.check_world(run, scfg)
 
     def _setup(self) -> None:
         self.planning_base = self.config
@@ -436,11 +441,6 @@ class Trainer:
         self.dir.append_metrics(record)
         self.done = episode
         self.on_episode(record, self.episodes)
-
-
-def _plain(d: dict[str, Any]) -> dict[str, Any]:
-    """A config dict as it reads back from run.json (tuples as lists)."""
-    return json.loads(json.dumps(d))
 
 
 def train(scenario: Any, algo: str, *, episodes: int, seed: int, out: str | Path, resume: bool = False,
