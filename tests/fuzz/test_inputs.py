@@ -187,7 +187,7 @@ def _allowed(flag: str, text: str) -> bool:
 
 
 @pytest.mark.parametrize(("head", "flag"), FLAGS, ids=[f"{h[0]} {f}" for h, f in FLAGS])
-@FUZZ
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(value=st.one_of(st.sampled_from(BAD_NUMBERS), st.floats(allow_nan=True, allow_infinity=True).map(repr),
                        st.integers(min_value=-(2**70), max_value=-1).map(str)))
 def test_numeric_flag_ranges(tmp_path: Path, capsys: pytest.CaptureFixture, head: list[str], flag: str,
