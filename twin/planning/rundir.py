@@ -142,7 +142,7 @@ class RunDir:
         for key, typ in RUN_KEYS.items():
             v = run.get(key)
             if not isinstance(v, typ) or isinstance(v, bool):
-                what = "missing" if key not in run else f"{key} = {str(v)[:40]!r}"
+                what = f"no {key!r}" if key not in run else f"{key} = {str(v)[:40]!r}"
                 raise TwinError(f"{self.run_json}: not a twin training run ({what}); point at a folder written by "
                                 "'twin train'")
         if run["format"] != FORMAT:

@@ -39,12 +39,12 @@ def check_run_dir(path: str | Path) -> Path:
         raise TwinError(f"{p}: not a run folder; give a folder written by 'twin train' or a scenario name")
     if not (p / "run.json").is_file():
         raise TwinError(f"{p}: not a run folder (no run.json); give a folder written by 'twin train'")
-    from twin.planning.rundir import RunDir
-
-    RunDir(p).read_run()  # another tool's run.json is refused here, before anything is built
     if not any((p / "checkpoints").glob("ckpt-*.pt")):
         raise TwinError(f"{p}: this run folder holds no policy (no checkpoints/ckpt-*.pt); train it with "
                         "'twin train ... --resume' or drop --policy to use the heuristic UAVs")
+    from twin.planning.rundir import RunDir
+
+    RunDir(p).read_run()  # another tool's run.json is refused here, before anything is built
     return p
 
 
