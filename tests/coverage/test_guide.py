@@ -10,7 +10,7 @@ import shapely
 
 from twin.city.mesh import extrude
 from twin.coverage.estimators import exact, failure_aware_is
-from twin.coverage.guide import CoarseCity, Guide
+from twin.coverage.guide import MAX_VERTICES, CoarseCity, Guide
 from twin.coverage.region import Discs
 from twin.radio.los import EmbreeLos
 from twin.radio.shadows import ShadowLos
@@ -47,12 +47,16 @@ def city() -> dict:
             "coarse_exact": ShadowLos(coarse.polygons(), coarse.height, BOUNDS)}
 
 
-def test_coarse_city_contains_the_buildings(city: dict) -> None:
+def test_coarse_city_covers_the_buildings_in_convex_parts(city: dict) -> None:
     polys = city["coarse"].polygons()
-    assert city["coarse"].count == 4
+    assert city["coarse"].count > 4  # the L, the courtyard and the cut disc are split
+    union = shapely.union_all(polys)
     for p in city["fp"]:
-        assert any(q.buffer(1e-6).contains(p) for q in polys)
-    assert all(len(q.exterior.coords) - 1 <= 12 for q in polys)
+        assert union.buffer(1e-6).contains(p)
+    assert shapely.union_all(city["fp"]).area > 0.9 * union.area  # close to the buildings, unlike their hulls
+    for q in polys:
+        assert len(q.exterior.coords) - 1 <= MAX_VERTICES
+        assert q.convex_hull.area <= q.area * (1 + 1e-9)
 
 
 def test_pieces_are_the_coarse_shadow_inside_the_disc(city: dict) -> None:

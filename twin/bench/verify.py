@@ -12,7 +12,9 @@ and the latency per user (all URLLC users of consecutive decision steps batched,
 The standard error of a case's mean uses the estimator's exact variance Var(I_F w) / N,
 integrated over the exact failure polygon F (Var = P E_{U(F)}[p / q] - P^2, 2000 points in F),
 because the sample variance is 0 whenever no repeat hits F; ``within_3se_sample`` uses the
-sample SE instead. Theorem 2's condition (q_pis >= p on F) is checked at the same points.
+sample SE instead. The cross-entropy IS's terms are not iid; its SE is the martingale bound
+(each term is at most 1 / (1 - beta) and has mean P given the earlier ones, so
+Var <= (P / (1 - beta) - P^2) / N), which is looser. Theorem 2's condition (q_pis >= p on F) is checked at the same points.
 """
 
 from __future__ import annotations
@@ -199,6 +201,7 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, checkpoint: Any = 
 
 
 FA_BETA = 0.9
+CE_BETA = 0.8
 MATCH_GRID = (5, 10, 15, 20, 25, 30, 40, 50, 70, 100, 150, 200, 300, 500, 700, 1000)
 """The N tried for the adaptive methods' rays-to-match (their terms are not iid)."""
 
@@ -207,7 +210,7 @@ def _adaptive(name: str, los: Any, reg: Discs, cc: CoarseCity, n: int, rng: np.r
               h: float, eps: float) -> Any:
     if name == "fa":
         return failure_aware_is(los, reg, cc, n, rng, uavs, h, beta=FA_BETA, epsilon=eps)
-    return cross_entropy(los, reg, n, rng, uavs, h, epsilon=eps)
+    return cross_entropy(los, reg, n, rng, uavs, h, beta=CE_BETA, epsilon=eps)
 
 
 def _theory(discs: Discs, mix: GaussianMixture, guides: PolygonUniform, fa_guide: Guide, fail: np.ndarray,
@@ -237,8 +240,9 @@ def _theory(discs: Discs, mix: GaussianMixture, guides: PolygonUniform, fa_guide
             qq = failure_aware(discs, guides)
             q = qq.pdf(zf, inside)
             scale = np.ones(m)
-        else:
-            out[j] = {"var1": np.full(m, np.nan), "q_over_p_min": np.full(m, np.nan)}
+        else:  # the martingale bound: each term y <= 1 / (1 - beta) given the past, E[y | past] = P
+            bound = np.where(p > 0, np.maximum(p / (1.0 - CE_BETA) - p**2, 0.0), 0.0)
+            out[j] = {"var1": np.full(m, np.nan), "var1_bound": bound, "q_over_p_min": np.full(m, np.nan)}
             continue
         ratio = np.where(inside, pz / np.maximum(q, 1e-300), 0.0)
         ey2 = p * scale * ratio.mean(1)
@@ -257,7 +261,7 @@ def _row(label: str, n: int, a: Any, stratum: str, e: dict, th: dict, p: np.ndar
     mean = est.mean(1)
     se_s = est.std(1, ddof=1) / np.sqrt(r)
     iid = not np.isnan(th["var1"]).any()
-    se_t = np.sqrt(th["var1"][sel] / n / r) if iid else se_s  # adaptive: the SE of the R repeats
+    se_t = np.sqrt((th["var1"] if iid else th["var1_bound"])[sel] / n / r)
     bias = mean - pe
     ok_t = np.abs(bias) <= 3 * se_t + EXACT_TOL
     ok_s = np.abs(bias) <= 3 * se_s + EXACT_TOL

@@ -1,8 +1,9 @@
 """The failure-aware proposal's guide, per user and compiled: coarse prism shadows cut to the disc.
 
 q_fa = beta q_G + (1 - beta) U(C). The guide q_G is built for each (user disc C, UAV) from a
-*coarse city*: every building part replaced by the convex hull of its footprint (at most
-``MAX_VERTICES`` vertices, grown by ``grow_m``) and raised by ``raise_m`` (both ``GROW_M``). A convex prism's ground
+*coarse city*: every building cut into a few convex parts (a convex footprint stays whole; an L,
+a U or a courtyard is split, :func:`_convex_parts`), each part replaced by its convex hull (at
+most ``MAX_VERTICES`` vertices, grown by ``grow_m``) and raised by ``raise_m`` (both ``GROW_M``). A convex prism's ground
 shadow is the convex hull of its footprint F and of F's homothetic copy about the UAV's ground
 point with scale s = (p_z - z_u) / (p_z - h) (``twin.radio.shadows``), so each building that can
 shadow C gives one convex polygon, which is clipped to the regular 32-gon circumscribing C (a
@@ -34,7 +35,7 @@ from twin.jit import compiled
 GROW_M = 0.05
 """The coarse hulls' growth and height margin [m]: a hull prism already contains its building, so
 its shadow contains the building's; the margin only covers the float32 of the rays and the mesh."""
-MAX_VERTICES = 12
+MAX_VERTICES = 24
 """Coarse footprints are simplified until their hull has at most this many vertices."""
 SIDES = 32
 """Pieces are clipped to the regular polygon with this many sides circumscribing the disc."""
@@ -60,8 +61,9 @@ class CoarseCity:
             for part in getattr(geom, "geoms", [geom]):
                 if not isinstance(part, shapely.Polygon) or part.is_empty or not part.area > 0:
                     continue
-                rings.append(_coarse_ring(part, grow_m))
-                hh.append(h + raise_m)
+                for piece in _convex_parts(part):
+                    rings.append(_coarse_ring(piece, grow_m))
+                    hh.append(h + raise_m)
         n = len(rings)
         cen = np.array([r.mean(0) for r in rings]) if n else np.zeros((0, 2))
         rad = np.array([np.sqrt(((r - c) ** 2).sum(1)).max() for r, c in zip(rings, cen)]) if n else np.zeros(0)
@@ -93,13 +95,46 @@ class CoarseCity:
         return [shapely.Polygon(self.verts[self.start[i]:self.start[i + 1]]) for i in range(self.count)]
 
 
+CONVEX_SLACK = 0.02
+"""A footprint (or a merged part) whose convex hull exceeds its area by at most this share is
+taken as convex."""
+
+
+def _convex_parts(poly: shapely.Polygon) -> list:
+    """``poly`` as a few (nearly) convex polygons whose union is ``poly``: its constrained Delaunay
+    triangles, merged greedily with neighbours while the merge stays convex (Hertel-Mehlhorn).
+    The union of the parts' prism shadows is the building's shadow, where the hull's is larger
+    (an L, a U or a courtyard)."""
+    if poly.convex_hull.area <= (1.0 + CONVEX_SLACK) * poly.area:
+        return [poly]
+    parts = list(shapely.get_parts(shapely.constrained_delaunay_triangles(poly)))
+    changed = True
+    while changed:
+        changed = False
+        a = 0
+        while a < len(parts):
+            b = a + 1
+            while b < len(parts):
+                shared = shapely.intersection(parts[a], parts[b])
+                if shared.length > 1e-9:
+                    u = shapely.union(parts[a], parts[b])
+                    if isinstance(u, shapely.Polygon) and u.convex_hull.area <= (1.0 + CONVEX_SLACK) * u.area:
+                        parts[a] = u
+                        del parts[b]
+                        changed = True
+                        continue
+                b += 1
+            a += 1
+    return parts
+
+
 def _coarse_ring(poly: shapely.Polygon, grow_m: float) -> np.ndarray:
     """(k, 2) counter-clockwise vertices, k <= MAX_VERTICES, of a convex polygon that contains
     ``poly`` grown by ``grow_m`` [m]."""
     hull = poly.convex_hull
     tol = 0.0
     while len(hull.exterior.coords) - 1 > MAX_VERTICES:
-        tol = max(2.0 * tol, 0.25)
+        tol = max(2.0 * tol, 0.05)
         hull = shapely.simplify(poly.convex_hull, tol).convex_hull  # vertices a subset: within tol of the hull
     grown = shapely.buffer(hull, grow_m + tol, join_style="mitre", mitre_limit=10.0)
     grown = shapely.orient_polygons(grown) if hasattr(shapely, "orient_polygons") else \
