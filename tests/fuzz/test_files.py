@@ -239,3 +239,18 @@ def test_torn_last_line_and_lines_after_the_checkpoint(world: dict[str, Path], t
     assert rc == 0, err
     assert _episodes(run) == [1, 2, 3, 4, 5]
     assert m.read_text().splitlines()[:4] == [r.rstrip("\n") for r in rows]  # earlier lines byte-identical
+
+
+# ---------------------------------------------------------------------- the predictor checkpoint
+def test_predictor_is_replaced_only_with_force(world: dict[str, Path], tmp_path: Path,
+                                               capsys: pytest.CaptureFixture) -> None:
+    cache = tmp_path / "cache"
+    bundle = copy_bundle(world["bundle"], cache)
+    (bundle / "predictor.pt").write_bytes(b"an older predictor")
+    before = snapshot(cache)
+    quick = ["--epochs", "1", "--seconds", "2", "--hidden", "8", "--cache-dir", cache]
+    refused(*cli(capsys, "train-predictor", world["toml"], *quick)[::2], "predictor.pt exists", "--force")
+    assert snapshot(cache) == before
+    rc, _, err = cli(capsys, "train-predictor", world["toml"], *quick, "--force", "--json")  # what the errors advise
+    assert rc == 0, err
+    assert (bundle / "predictor.pt").read_bytes() != b"an older predictor"

@@ -7,6 +7,8 @@ import dataclasses
 import json
 import math
 import os
+import shutil
+import subprocess
 import typing
 from pathlib import Path
 
@@ -248,17 +250,36 @@ def test_osm_invalid_coordinates(tmp_path: Path, capsys: pytest.CaptureFixture, 
 
 
 # ---------------------------------------------------------------------- output paths
-def _unwritable(tmp_path: Path) -> list[tuple[str, Path]]:
+@pytest.fixture()
+def locked_dirs(tmp_path: Path):  # noqa: ANN201 - a generator fixture
+    """Folders nobody may write in: read-only (binds all but root) and immutable (binds root too,
+    where chattr is allowed); empty list entries where the machine cannot make one."""
+    made: list[Path] = []
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        made.append(ro)
+    imm = tmp_path / "immutable"
+    imm.mkdir()
+    r = subprocess.run(["chattr", "+i", str(imm)], capture_output=True, check=False) if shutil.which("chattr") else None
+    if r is not None and r.returncode == 0:
+        made.append(imm)
+    try:
+        yield made
+    finally:
+        if r is not None and r.returncode == 0:
+            subprocess.run(["chattr", "-i", str(imm)], check=False)
+        for d in made:
+            d.chmod(0o755)
+
+
+def _unwritable(tmp_path: Path, locked: list[Path]) -> list[tuple[str, Path]]:
     a_file = tmp_path / "a-file"
     a_file.write_text("keep me\n")
     cases = [("a file as folder", a_file), ("below a file", a_file / "sub"), ("kernel pseudo-fs", Path("/proc/twin-x")),
              ("sysfs", Path("/sys/twin-x"))]
-    if os.geteuid() != 0:  # permissions do not bind root
-        ro = tmp_path / "ro"
-        ro.mkdir()
-        ro.chmod(0o500)
-        cases.append(("read-only folder", ro / "out"))
-    return cases
+    return cases + [(f"locked folder {d.name}", d / "out") for d in locked]
 
 
 def _commands(out: Path, toml: Path, run: Path) -> dict[str, list]:
@@ -271,23 +292,24 @@ def _commands(out: Path, toml: Path, run: Path) -> dict[str, list]:
 
 
 @pytest.mark.parametrize("command", ["train", "report", "experiment", "demo"])
-def test_unwritable_out_folder(tmp_path: Path, capsys: pytest.CaptureFixture, command: str) -> None:
+def test_unwritable_out_folder(tmp_path: Path, capsys: pytest.CaptureFixture, command: str,
+                               locked_dirs: list[Path]) -> None:
     toml = write_toml(tmp_path / "tinytest.toml")
     run = tmp_path / "run"
     run.mkdir()
-    for what, out in _unwritable(tmp_path):
+    for what, out in _unwritable(tmp_path, locked_dirs):
         before = snapshot(tmp_path)
         rc, _, err = cli(capsys, *_commands(out, toml, run)[command])
         refused(rc, err, "--out")
         assert snapshot(tmp_path) == before, what
 
 
-def test_unwritable_record_file(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_unwritable_record_file(tmp_path: Path, capsys: pytest.CaptureFixture, locked_dirs: list[Path]) -> None:
     toml = write_toml(tmp_path / "tinytest.toml")
     folder = tmp_path / "x.rrd"
     folder.mkdir()
     cases = [folder, Path("/proc/twin.rrd"), Path("/sys/twin.rrd"), tmp_path / "a-file" / "x.rrd",
-             tmp_path / "missing" / "x.rrd"]
+             tmp_path / "missing" / "x.rrd", *(d / "x.rrd" for d in locked_dirs)]
     (tmp_path / "a-file").write_text("keep me\n")
     for out in cases:
         before = snapshot(tmp_path)
