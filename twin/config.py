@@ -164,7 +164,12 @@ class PlanningConfig:
                             "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "
                             "(the same Gaussian through twin.coverage.estimators.pis)",
                             choices=("auto", "mdn", "builtin", "coverage"))
+    action: str = _f("waypoint", "what an action in [-1, 1]^3 means: waypoint (a point of the flight box, flown "
+                     "towards at up to v_max) | delta (the paper's displacement dp = a v_max Delta t)",
+                     choices=("waypoint", "delta"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
+    near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
+                         "UAV covers them)", lo=0, hi=64)
     grid_cell_m: float = _f(120.0, "egocentric observation grid cell size [m]", lo=1.0)
     state_cells: int = _f(6, "global-state density grid: cells per side (over the whole area)", lo=1, hi=64)
     building_clearance_m: float = _f(5.0, "a UAV keeps at least this far above any roof below it [m]", lo=0.0)
@@ -174,9 +179,9 @@ class PlanningConfig:
     # reward
     weights: str = _f("adaptive", "reward weights: adaptive (WeightNet) | fixed", choices=("adaptive", "fixed"))
     w_thr: float = _f(0.3, "fixed weight (and reference utility weight) of Phi_thr", lo=0.0)
-    w_cov: float = _f(0.3, "fixed weight of Phi_cov", lo=0.0)
-    w_bal: float = _f(0.15, "fixed weight of Phi_bal", lo=0.0)
-    w_energy: float = _f(0.15, "fixed weight of Phi_energy", lo=0.0)
+    w_cov: float = _f(0.4, "fixed weight of Phi_cov", lo=0.0)
+    w_bal: float = _f(0.1, "fixed weight of Phi_bal", lo=0.0)
+    w_energy: float = _f(0.1, "fixed weight of Phi_energy", lo=0.0)
     w_coll: float = _f(0.1, "fixed weight of Phi_coll", lo=0.0)
     d_shift_m: float = _f(350.0, "Phi_coll: pair distance d_shift where the term peaks [m]", lo=0.0)
     k_scale_m: float = _f(150.0, "Phi_coll: decay length k_scale [m]", lo=0.0, lo_open=True)
@@ -185,7 +190,7 @@ class PlanningConfig:
     # learners
     gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
     tau: float = _f(0.01, "target network soft-update rate", lo=0.0, lo_open=True, hi=1.0)
-    actor_lr: float = _f(3e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
+    actor_lr: float = _f(1e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
     critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
     hidden: int = _f(128, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
     batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)

@@ -64,8 +64,9 @@ def test_train_evaluate_report_cli(toml: Path, cache_root: Path, tmp_path: Path,
 
 @pytest.mark.parametrize("bad, message", [
     (["--algo", "dqn", "--episodes", "2"], "unknown algorithm 'dqn'"),
-    (["--algo", "maddpg", "--episodes", "0"], "--episodes 0 must be a positive integer"),
-    (["--algo", "maddpg", "--episodes", "two"], "invalid int value"),
+    (["--algo", "maddpg", "--episodes", "0"], "--episodes 0 is out of range"),
+    (["--algo", "maddpg", "--episodes", "two"], "--episodes 'two' is not a whole number"),
+    (["--algo", "maddpg", "--episodes", "1"], "warm-up, so maddpg would learn nothing"),
     (["--algo", "maddpg", "--episodes", "1", "--set", "gamma=7"], "gamma = 7.0 is out of range"),
     (["--algo", "maddpg", "--episodes", "1", "--set", "nonsense"], "expected KEY=VALUE"),
 ])
@@ -103,9 +104,10 @@ def test_report_compares_runs(scn: Scenario, tmp_path: Path) -> None:
 
 def test_maddpg_bo_search(scn: Scenario, tmp_path: Path) -> None:
     pytest.importorskip("optuna")
-    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4, bo_trials=2, bo_episodes=1)
-    r = train(scn, "maddpg-bo", episodes=1, seed=0, out=tmp_path / "bo", config=cfg)
-    assert r.episodes_done == 1
+    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4, bo_trials=2, bo_episodes=2,
+                          bo_eval_episodes=1)
+    r = train(scn, "maddpg-bo", episodes=2, seed=0, out=tmp_path / "bo", config=cfg)
+    assert r.episodes_done == 2
     best = json.loads((tmp_path / "bo" / "bo.json").read_text())["best"]
     assert 1e-4 <= best["actor_lr"] <= 3e-3 and best["batch_size"] in (64, 128, 256)
     assert len((tmp_path / "bo" / "bo_trials.jsonl").read_text().splitlines()) == 2

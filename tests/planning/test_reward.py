@@ -69,3 +69,26 @@ def test_fixed_weights_never_change() -> None:
     w = rw.AdaptiveWeights(4, cfg, torch.Generator().manual_seed(0))
     np.testing.assert_allclose(w.choose(np.zeros(4), np.random.default_rng(0)), [0.5, 0.5, 0, 0, 0])
     assert w.update(3.0) is None
+
+
+def test_weightnet_update_moves_omega_towards_the_utility() -> None:
+    """A synthetic meta-problem: an episode's utility is omega . c, c favouring the coverage weight.
+    REINFORCE on the sampled logits must move the mean omega towards it, in every state, and
+    the opposite c must move it away; the same noise drives both runs."""
+    cfg = planning_config(weights="adaptive")
+    states = np.random.default_rng(0).uniform(-1, 1, (4, 12)).astype(np.float32)
+    means = {}
+    for sign in (1.0, -1.0):
+        c = sign * np.array([0.0, 1.0, 0.0, 0.0, 0.0])
+        w = rw.AdaptiveWeights(12, cfg, torch.Generator().manual_seed(0))
+        before = np.stack([w.choose(s, None) for s in states])
+        rng = np.random.default_rng(1)
+        for k in range(400):
+            omega = w.choose(states[k % 4], rng)
+            w.update(float(omega @ c))
+        means[sign] = (before, np.stack([w.choose(s, None) for s in states]))
+    up_before, up_after = means[1.0]
+    down_before, down_after = means[-1.0]
+    assert np.allclose(up_before, down_before)
+    assert np.all(up_after[:, 1] > up_before[:, 1] + 0.1)
+    assert np.all(down_after[:, 1] < down_before[:, 1])

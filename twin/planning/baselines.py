@@ -5,7 +5,8 @@ All share the learners' interface (``act(obs, state, *, noise, rng) -> (m, 3)`` 
 ``twin evaluate`` like them. k-means and the oracle read the true user positions from the world:
 references, not deployable policies.
 
-- ``random``: uniform actions in [-1, 1]^3 (the floor any learner must clear).
+- ``random``: uniform actions in [-1, 1]^3 (the floor any learner must clear; random waypoints in
+  the default action mode).
 - ``hover``: stays where the episode put it.
 - ``climb``: climbs at full speed to h_max, then hovers (at h_max the UAV is above every roof of
   the bundled cities, so nothing blocks its links from above; its coverage is what altitude alone
@@ -60,9 +61,8 @@ class Planner:
         return None
 
     def _toward(self, target: np.ndarray) -> np.ndarray:
-        """Actions flying each UAV straight towards ``target`` (m, 3) [m], at most full speed."""
-        w = self.env.world
-        return np.clip((target - w.pos) / (w.v_max * w.dt_s), -1.0, 1.0)
+        """Env actions flying each UAV straight towards ``target`` (m, 3) [m], at most full speed."""
+        return self.env.action_toward(target)
 
 
 class RandomPlanner(Planner):
@@ -79,7 +79,7 @@ class HoverPlanner(Planner):
 
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:
-        return np.zeros((self.env.world.n_uavs, 3))
+        return self._toward(self.env.world.pos)
 
 
 class ClimbPlanner(Planner):
@@ -172,7 +172,7 @@ class OraclePlanner(Planner):
         u = users.xyz[users.urllc]
         target = w.pos.copy()
         if len(u) == 0:
-            return np.zeros((w.n_uavs, 3))
+            return self._toward(w.pos)
         from twin.planning.env import segments_clear
 
         covered = np.zeros(len(u), dtype=bool)

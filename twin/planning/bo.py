@@ -6,11 +6,13 @@ is seeded and deterministic, handles log-scaled and integer parameters natively,
 built on torch and scipy, which twin already depends on (bayes_opt would add scikit-learn;
 BoTorch/Ax are heavier). Imported lazily: only MADDPG-BO needs it.
 
-Search space (the issue's list): actor_lr, critic_lr in [1e-4, 3e-3] (log), tau in
-[1e-3, 5e-2] (log), noise_start in [0.05, 0.5], batch_size in {64, 128, 256} (as an integer
-power of two). Budget: ``bo_trials`` trials, each a fresh MADDPG trained for ``bo_episodes``
-episodes on the training windows (snapshot coverage, as for MADDPG), scored by the mean reference
-utility of its last half of episodes. The best parameters then train the real run.
+Search space: actor_lr, critic_lr in [1e-4, 3e-3] (log), tau in [1e-3, 5e-2] (log), noise_start
+in [0.05, 0.5], batch_size in {64, 128, 256} (as an integer power of two). Budget: ``bo_trials``
+trials, each a fresh MADDPG trained for ``bo_episodes`` episodes on the *fit* windows (the first
+80 % of the training traffic; snapshot coverage, as for MADDPG; the warm-up capped at half the
+trial so every trial learns), scored by its deterministic policy's mean reference utility on
+``bo_eval_episodes`` *val* windows (the last 20 % of the training traffic, never trained on).
+The best parameters then train the real run on all training windows.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from twin.errors import TwinError
 from twin.planning import PlanningConfig, replace_config
 
 BO_KEYS = ("actor_lr", "critic_lr", "tau", "noise_start", "batch_size")
+VAL_SEED_OFFSET = 9_000_011
+"""Channel seeds of the validation episodes lie apart from the training episodes' seeds."""
 
 
 def _suggest(trial: Any, base: PlanningConfig) -> dict[str, Any]:
@@ -40,8 +44,18 @@ def _suggest(trial: Any, base: PlanningConfig) -> dict[str, Any]:
     }
 
 
+def trial_config(config: PlanningConfig) -> PlanningConfig:
+    """A trial's config: the warm-up shortened to half the trial's transitions when it would
+    take more (a trial that never leaves its warm-up would rank untrained policies)."""
+    steps = config.bo_episodes * config.episode_steps
+    return replace_config(config, warmup_steps=min(config.warmup_steps, steps // 2),
+                          critic_warmup_updates=min(config.critic_warmup_updates, steps // 4))
+
+
 def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
-    """Train a fresh MADDPG for ``config.bo_episodes`` episodes; mean utility of the last half."""
+    """Train a fresh MADDPG for ``config.bo_episodes`` episodes on the *fit* windows, then score its
+    deterministic policy (no noise, the WeightNet's mean) by the mean reference utility over
+    ``bo_eval_episodes`` *val* windows: traffic the trial never trained on (``world.SPLITS``)."""
     import torch
 
     from twin.planning.buffer import ReplayBuffer
@@ -49,20 +63,25 @@ def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
     from twin.planning.reward import AdaptiveWeights
     from twin.planning.train import Learner, episode_rngs, make_agent, make_env, play_episode
 
-    env = make_env(scenario, "maddpg", config)
+    config = trial_config(config)
+    env = make_env(scenario, "maddpg", config, split="fit")
     agent = make_agent("maddpg", env, config, seed)
     weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
     buffer = ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
     learner = Learner(agent, buffer, config)
-    utilities = []
     for episode in range(1, config.bo_episodes + 1):
         env_seed, rng, sample_rng = episode_rngs(seed, episode)
         record, _ = play_episode(env, agent, weights, env_seed=env_seed, explore=True,
                                  noise=noise_std(config, episode), rng=rng, learner=learner, sample_rng=sample_rng)
         weights.update(record["utility"])
-        utilities.append(record["utility"])
-    tail = utilities[len(utilities) // 2:]
-    return float(np.mean(tail))
+    val = make_env(scenario, "maddpg", config, split="val")
+    scores = []
+    for k, start in enumerate(val.world.eval_starts(config.bo_eval_episodes)):
+        env_seed, rng, _ = episode_rngs(seed + VAL_SEED_OFFSET, k + 1)
+        record, _ = play_episode(val, agent, weights, env_seed=env_seed, explore=False, noise=0.0, rng=rng,
+                                 start=int(start))
+        scores.append(record["utility"])
+    return float(np.mean(scores))
 
 
 def search(scenario: Any, config: PlanningConfig, seed: int, *, trials_log: Path | None = None,

@@ -15,6 +15,7 @@ Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
   URLLC users not covered at the last step, each as density relative to a uniform spread / 4  (3 G^2)
 - a global 4 x 4 grid over the city: all users and uncovered URLLC users, same scaling  (32)
 - the share of the users that i serves                                    (1)
+- its K nearest URLLC users: offset over the radio range, covered by i, covered by another (4 K)
 - the episode's reward weights omega (the WeightNet's choice; the reference weights until
   ``set_weights``)                                                         (5)
 
@@ -220,7 +221,7 @@ class UavCoverageEnv(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
         G, S = self.config.grid_cells, self.config.state_cells
-        self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1 + 5
+        self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1 + 4 * self.config.near_users + 5
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (self.state_dim,), np.float32)
         self.observation_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
@@ -237,7 +238,8 @@ class UavCoverageEnv(ParallelEnv):
         return self.observation_spaces[agent]
 
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        """Box(-1, 1, (3,)) float32: (dx, dy, dz) as a fraction of v_max * Delta t."""
+        """Box(-1, 1, (3,)) float32: a waypoint of the flight box (``action = "waypoint"``) or
+        (dx, dy, dz) as a fraction of v_max * Delta t (``"delta"``); see :meth:`displacement`."""
         return self.action_spaces[agent]
 
     # ------------------------------------------------------------------ API
@@ -246,6 +248,36 @@ class UavCoverageEnv(ParallelEnv):
         ``reset`` restores the reference weights. Observations built after the call carry them."""
         w = np.asarray(omega, dtype=np.float64).reshape(5)
         self.omega = w / w.sum()
+
+    def displacement(self, actions: np.ndarray) -> np.ndarray:
+        """(m, 3) displacement actions (the world's dp / (v_max Delta t)) for env ``actions`` (m, 3).
+
+        ``action = "delta"``: the actions themselves. ``"waypoint"``: an action is a point of the
+        flight box (-1 -> the low bound, +1 -> the high bound, per axis; NaN -> stay); the UAV flies
+        straight towards it, at most v_max Delta t per step (the world's flight rules apply)."""
+        if self.config.action == "delta":
+            return actions
+        w = self.world
+        a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        lo, hi = w._lo, w._hi
+        target = lo + (a + 1.0) * 0.5 * (hi - lo)
+        target = np.where(np.isfinite(target), target, w.pos)
+        dp = target - w.pos
+        reach = w.v_max * w.dt_s
+        norm = np.linalg.norm(dp, axis=1, keepdims=True)
+        return dp / reach * np.minimum(1.0, reach / np.maximum(norm, 1e-12))
+
+    def action_toward(self, target: np.ndarray) -> np.ndarray:
+        """(m, 3) env actions flying every UAV straight towards ``target`` (m, 3) [m] (at most v_max)."""
+        w = self.world
+        if self.config.action == "waypoint":
+            lo, hi = w._lo, w._hi
+            return np.clip(2.0 * (np.asarray(target, dtype=np.float64) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+        return np.clip((np.asarray(target, dtype=np.float64) - w.pos) / (w.v_max * w.dt_s), -1.0, 1.0)
+
+    def _hold(self) -> np.ndarray:
+        """The action of an agent missing from ``step``'s dict: stay (its current pose as waypoint)."""
+        return np.zeros(3) if self.config.action == "delta" else np.full(3, np.nan)
 
     def observations(self) -> dict[str, np.ndarray]:
         """The agents' observations at the current decision instant (as ``reset``/``step`` return)."""
@@ -266,8 +298,9 @@ class UavCoverageEnv(ParallelEnv):
         return self._observations(), {a: dict(info) for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
-        a = np.stack([np.asarray(actions.get(ag, np.zeros(3)), dtype=np.float64) for ag in self.possible_agents])
-        move = self.world.move(a)
+        a = np.stack([np.asarray(actions.get(ag, self._hold()), dtype=np.float64).reshape(3)
+                      for ag in self.possible_agents])
+        move = self.world.move(self.displacement(a))
         svc = self._serve()
         self._service = svc
         phi, metrics = self._terms(svc, move)
@@ -351,7 +384,7 @@ class UavCoverageEnv(ParallelEnv):
             rw.phi_thr(svc.snr_db[served], len(svc.users.index), self.snr_max_db),
             rw.phi_cov(svc.q_u),
             rw.phi_bal(self._covered_load(svc)),
-            rw.phi_energy(move.flown_m, w.v_max, w.dt_s),
+            rw.phi_energy(np.maximum(move.flown_m, move.commanded_m), w.v_max, w.dt_s),
             rw.phi_coll(w.pos, c.d_shift_m, c.k_scale_m),
         ])
         u = svc.users.urllc
@@ -368,6 +401,29 @@ class UavCoverageEnv(ParallelEnv):
             "pis_estimator": self.pis_estimator,
         }
         return phi, metrics
+
+    def _nearest_urllc(self) -> np.ndarray:
+        """(m, 4 K): each UAV's K nearest URLLC users: offset (dx, dy) over the radio range (clipped
+        to [-1, 1]), whether this UAV covers it (Q_u = 1 through it), whether another UAV does; rows
+        of zeros where there are fewer than K URLLC users."""
+        w, svc, K = self.world, self._service, self.config.near_users
+        m = w.n_uavs
+        out = np.zeros((m, K, 4))
+        if K == 0:
+            return out.reshape(m, 0)
+        u = svc.users
+        sel = np.flatnonzero(u.urllc)
+        if len(sel):
+            xy = u.xyz[sel, :2]
+            d = xy[None, :, :] - w.pos[:, None, :2]  # (m, n, 2)
+            k = min(K, len(sel))
+            near = np.argsort((d * d).sum(-1), axis=1, kind="stable")[:, :k]  # (m, k)
+            rows = np.arange(m)[:, None]
+            out[:, :k, :2] = np.clip(d[rows, near] / self.channel.radio.range_m, -1.0, 1.0)
+            owner = np.where(svc.q_u, svc.uav[sel], -1)[near]  # (m, k) the UAV covering it, -1 none
+            out[:, :k, 2] = owner == rows
+            out[:, :k, 3] = (owner >= 0) & (owner != rows)
+        return out.reshape(m, 4 * K)
 
     def _covered_load(self, svc: Service) -> np.ndarray:
         """(m,) users each UAV covers (served with LoS and SNR >= snr_min_db): Phi_bal's loads."""
@@ -418,7 +474,7 @@ class UavCoverageEnv(ParallelEnv):
         glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
         load = svc.load / max(1, len(u.index))
         out = np.concatenate([pose, rel.reshape(m, -1), *ego, np.broadcast_to(glob, (m, len(glob))),
-                              load[:, None], np.broadcast_to(self.omega, (m, 5))], axis=1)
+                              load[:, None], self._nearest_urllc(), np.broadcast_to(self.omega, (m, 5))], axis=1)
         out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
         return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
 

@@ -16,7 +16,11 @@ Metrics (means over episodes; per-step values averaged over the episode's steps)
   the decision instant) but whose true SUMO path has an NLoS moment before the next decision,
   checked densely: every trajectory sample plus ``dense_substeps`` interpolated points per
   sample gap, each a LoS ray to the serving UAV's waypoint [%]. ``dense_urllc_cr`` is the share
-  covered at the instant *and* in LoS all through the interval [%].
+  covered at the instant *and* in LoS all through the interval [%];
+- ``utility``: the discounted reference utility sum_t gamma^t w_ref . Phi_t (what the reward
+  ranks policies by, whatever weights the WeightNet chose); ``reward``: the undiscounted return;
+- diagnostics: ``blocked`` / ``detoured`` UAVs per step, ``saturated`` share of action components
+  at |a| >= 0.99, ``edge`` share of UAV-steps at the city's edge.
 """
 
 from __future__ import annotations
@@ -119,7 +123,9 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10) -> dict[
     n = max(gap.user_steps, 1)
     out["coverage_gap"] = 100.0 * gap.missed / n
     out["dense_urllc_cr"] = 100.0 * gap.dense_ok / n
-    out["reward"] = float(np.mean([r["reward"] for r in records]))
+    for k in ("reward", "utility", "blocked", "detoured", "saturated", "edge", "q_u_rate"):
+        out[k] = float(np.mean([r[k] for r in records]))
+    out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
     out.update({"algo": run["algo"], "episodes": len(records), "checkpoint": ckpt.name,
                 "episode_steps": env.config.episode_steps, "windows": [int(s) for s in env.world.eval_starts(episodes)],
                 "dense_rays": gap.rays})
@@ -153,7 +159,7 @@ class TrainedPilot:
         env._service = env._serve()
         obs = env._observations()
         o = np.stack([obs[a] for a in env.possible_agents])
-        w.move(self.agent.act(o, env.state(), noise=0.0))
+        w.move(env.displacement(self.agent.act(o, env.state(), noise=0.0)))
         return w.pos.copy()
 
 

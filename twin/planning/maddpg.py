@@ -11,14 +11,18 @@ in o_i and s, so the policy can act on it).
     Q'       = the target critic (of the twin pair) with the smaller omega . Q'(s', a')
     y        = Phi + gamma * (1 - done) * Q'                                                 (5,)
     L_critic = sum over the pair of mean || Q_k(s, a) - y ||^2
-    L_actor  = -mean_i omega . Q_1(s, a_1, .., mu(o_i), .., a_N) + preact_penalty * mean(pre-tanh^2)
+    L_actor  = -mean omega . Q_1(s, o, mu(o_1), .., mu(o_N)) + preact_penalty * mean(pre-tanh^2)
+               (shared parameters; per-UAV actors: agent i's action from mu_i, the others' from the batch)
 
 What is taken from where (and why):
 
 - **Parameter sharing** (``share_parameters``, BenchMARL's default for MADDPG): one actor for
   every UAV with the agent's one-hot id appended to its input, and one critic pair: the reward is
   common to all UAVs, so per-UAV critics would all estimate the same return; sharing gives the
-  actor m samples per transition.
+  actor m samples per transition. With a shared actor the policy gradient moves every UAV's
+  action at once (FACMAC's centralised gradient): one critic pass per update instead of m.
+- **The critic sees every observation** beside the global state (openai/maddpg feeds all
+  observations): the local user counts around each UAV are what its value depends on.
 - **Clipped double-Q, target smoothing, delayed policy updates** (TD3, Fujimoto et al. 2018;
   CleanRL's td3_continuous_action: noise 0.2 clipped at 0.5, policy delay 2): the plain critic
   overestimated (omega . Q above the bound 1 / (1 - gamma) times the best per-step reward).
@@ -63,14 +67,23 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q: (global state, joint action) -> (5,) per-term values."""
+    """Q: (centralised input, joint action) -> (5,) per-term values."""
 
-    def __init__(self, state_dim: int, joint_act_dim: int, hidden: int) -> None:
+    def __init__(self, in_dim: int, joint_act_dim: int, hidden: int) -> None:
         super().__init__()
-        self.net = mlp(state_dim + joint_act_dim, 5, hidden)
+        self.net = mlp(in_dim + joint_act_dim, 5, hidden)
 
-    def forward(self, state: torch.Tensor, joint_action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([state, joint_action], dim=-1))
+    def forward(self, x: torch.Tensor, joint_action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([x, joint_action], dim=-1))
+
+
+def critic_input(state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+    """The critics' view: the global state and every UAV's observation, (..., state_dim + m obs_dim).
+
+    As in openai/maddpg, the critic sees all agents' observations (here beside the global state):
+    the egocentric grids say how many users are around each UAV, which the global grids only say
+    through a pose-by-cell interaction the critic would have to learn first."""
+    return torch.cat([state, obs.flatten(-2)], dim=-1)
 
 
 def noise_std(config: PlanningConfig, episode: int) -> float:
@@ -110,8 +123,8 @@ class Maddpg:
         in_dim = obs_dim + (n_agents if self.shared else 0)
         n_q = 2 if config.twin_critics else 1
         self.actors = nn.ModuleList(Actor(in_dim, act_dim, h) for _ in range(n_sets))
-        self.critics = nn.ModuleList(nn.ModuleList(Critic(state_dim, n_agents * act_dim, h) for _ in range(n_q))
-                                     for _ in range(n_sets))
+        self.critics = nn.ModuleList(nn.ModuleList(Critic(state_dim + n_agents * obs_dim, n_agents * act_dim, h)
+                                                   for _ in range(n_q)) for _ in range(n_sets))
         init_uniform(self.actors, generator)
         init_uniform(self.critics, generator)
         self.target_actors = copy.deepcopy(self.actors)
@@ -151,9 +164,10 @@ class Maddpg:
                 a2 = (a2 + eps.clamp(-c.target_noise_clip, c.target_noise_clip)).clamp(-1.0, 1.0)
             joint = a2.reshape(a2.shape[0], -1)
             omega = batch["omega"]
+            x = critic_input(batch["next_state"], batch["next_obs"])
             out = []
             for pair in self.target_critics:
-                qs = torch.stack([q(batch["next_state"], joint) for q in pair])  # (k, B, 5)
+                qs = torch.stack([q(x, joint) for q in pair])  # (k, B, 5)
                 pick = (qs * omega).sum(-1).argmin(0)  # (B,) the pessimistic one
                 q = qs.gather(0, pick[None, :, None].expand(1, *qs.shape[1:]))[0]
                 out.append(batch["phi"] + c.gamma * (1.0 - batch["done"])[:, None] * q)
@@ -165,39 +179,43 @@ class Maddpg:
         obs, state, action, omega = batch["obs"], batch["state"], batch["action"], batch["omega"]
         B = state.shape[0]
         joint = action.reshape(B, -1)
+        x = critic_input(state, obs)
         ys = self._target(batch)
         critic_losses, q_values = [], []
         for k, pair in enumerate(self.critics):
-            qs = [q(state, joint) for q in pair]
+            qs = [q(x, joint) for q in pair]
             loss = sum(((q - ys[k]) ** 2).mean() for q in qs)
             _step(self.critic_optimizers[k], loss, list(pair.parameters()), c.grad_clip)
             critic_losses.append(float(loss.item()) / len(qs))
             q_values.append(float((qs[0].detach() * omega).sum(-1).mean()))
         self.updates += 1
         out = {"critic_loss": float(np.mean(critic_losses)), "q": float(np.mean(q_values))}
-        if self.updates % c.policy_delay:
+        if self.updates % c.policy_delay or self.updates <= c.critic_warmup_updates:
+            if self.updates <= c.critic_warmup_updates:  # the targets follow the critic meanwhile
+                soft_update(self.target_critics, self.critics, c.tau)
             return out
         a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
-        eye = self._ids[:, None, :, None]  # (m, 1, m, 1): row i replaces agent i's action only
-        joints = (action[None] * (1.0 - eye) + a_new[None] * eye).reshape(self.n, B, -1)
         if self.shared:
-            q = self.critics[0][0](state.expand(self.n, B, -1), joints)  # (m, B, 5)
-            value = (q * omega).sum(-1).mean()
-            penalty = (pre**2).mean()
-            loss = -value + c.preact_penalty * penalty
+            # every UAV's action from the current (shared) policy at once: the centralised policy
+            # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
+            q = self.critics[0][0](x, a_new.reshape(B, -1))
+            loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean()
             _step(self.actor_optimizers[0], loss, list(self.actors[0].parameters()), c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
+            # MADDPG's own-action gradient: agent i's action from its actor, the others' from the batch
+            eye = self._ids[:, None, :, None]  # (m, 1, m, 1)
+            joints = (action[None] * (1.0 - eye) + a_new[None] * eye).reshape(self.n, B, -1)
             actor_losses = []
             for i in range(self.n):
-                q = self.critics[i][0](state, joints[i])
+                q = self.critics[i][0](x, joints[i])
                 loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean()
                 _step(self.actor_optimizers[i], loss, list(self.actors[i].parameters()), c.grad_clip)
                 actor_losses.append(float(loss.item()))
         for t, s in ((self.target_actors, self.actors), (self.target_critics, self.critics)):
             soft_update(t, s, c.tau)
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
-        return {**out, "actor_loss": float(np.mean(actor_losses)), "saturated": sat}
+        return {**out, "actor_loss": float(np.mean(actor_losses)), "preact_saturated": sat}
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

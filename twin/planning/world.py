@@ -32,6 +32,12 @@ from twin.errors import TwinError
 from twin.planning import PlanningConfig
 from twin.planning.kernels import fly, roof_heights
 
+SPLITS = ("train", "eval", "fit", "val")
+"""Window sets: train | eval (disjoint traffic); fit | val split the train part for hyperparameter
+searches (MADDPG-BO trains its trials on fit windows and scores them on val windows)."""
+VAL_FRACTION = 0.8
+"""The val part is the last 20 % of the train part (at least one window)."""
+
 HEIGHTMAP_RES_M = 2.0
 """Cell size of the roof-height raster used for the push-up [m]."""
 
@@ -94,6 +100,7 @@ class Move:
     blocked: np.ndarray  # (m,) bool: the horizontal leg was refused (a roof above h_max on the way)
     detoured: np.ndarray  # (m,) bool: flown as "climb (or descend), then move" around the roofs
     flown_m: np.ndarray  # (m,) float64 [m] length of the path flown (vertical + horizontal on a detour)
+    commanded_m: np.ndarray  # (m,) float64 [m] length of the leg the action asked for (speed-bounded)
 
 
 class UavWorld:
@@ -102,12 +109,13 @@ class UavWorld:
     Args:
         scenario: a loaded :class:`twin.scenario.Scenario`.
         config: the planning config (episode length, split, clearance).
-        split: "train" or "eval": which part of the recorded traffic the windows come from.
+        split: "train" or "eval": which part of the recorded traffic the windows come from ("fit" and
+            "val" divide the train part, :data:`SPLITS`).
     """
 
     def __init__(self, scenario: Any, config: PlanningConfig, split: str = "train") -> None:
-        if split not in ("train", "eval"):
-            raise TwinError(f"unknown split {split!r}; use 'train' or 'eval'")
+        if split not in SPLITS:
+            raise TwinError(f"unknown split {split!r}; use one of {', '.join(SPLITS)}")
         self.config = config
         self.split = split
         u = scenario.config.uavs
@@ -137,9 +145,11 @@ class UavWorld:
         T = self.traffic.n_steps
         need = (self.config.episode_steps + 1) * self.stride
         split = int(np.floor(self.config.train_fraction * (T - 1)))
-        lo, hi = (0, split - need) if self.split == "train" else (split, T - 1 - need)
+        val = min(int(np.floor(VAL_FRACTION * split)), split - need)  # start of the validation part
+        lo, hi = {"train": (0, split - need), "eval": (split, T - 1 - need),
+                  "fit": (0, val - need), "val": (val, split - need)}[self.split]
         if hi < lo:
-            span = (split if self.split == "train" else T - 1 - split) * self.traffic.dt
+            span = {"train": split, "eval": T - 1 - split, "fit": val, "val": split - val}[self.split] * self.traffic.dt
             raise TwinError(
                 f"an episode of {self.config.episode_steps} decision steps needs {need * self.traffic.dt:.0f} s of "
                 f"traffic but the {self.split} part has {span:.0f} s; lower planning.episode_steps or record "
@@ -192,7 +202,9 @@ class UavWorld:
                                                float(self.config.building_clearance_m), hm.h, hm.x0, hm.y0, hm.res)
         self.pos = target
         self.k += 1
-        return Move(dp=target - old, blocked=blocked, detoured=detoured, flown_m=flown)
+        reach = self.v_max * self.dt_s
+        asked = np.minimum(np.linalg.norm(np.clip(np.nan_to_num(a), -1.0, 1.0), axis=1) * reach, reach)
+        return Move(dp=target - old, blocked=blocked, detoured=detoured, flown_m=flown, commanded_m=asked)
 
     def _push_up(self, pos: np.ndarray) -> np.ndarray:
         """Raise poses to at least roof + clearance (may exceed h_max over a very tall building)."""

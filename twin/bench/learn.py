@@ -1,0 +1,294 @@
+"""`twin bench learn [--rung K] [--json]`: the learnability ladder, from reward sanity to the paper's claim.
+
+Each rung is a pass/fail check on a figure against a threshold; learning rungs run 3 seeds and
+judge the lower (or upper) 95 % Student-t bound over the seeds, each seed's value being the
+mean over the held-out evaluation windows of its deterministic policy (``twin evaluate``). Runs
+are ordinary ``twin train`` folders under ``--out`` (default ``runs/learn``), trained and
+evaluated in ``--jobs`` parallel processes; a rung run again reuses every run whose
+``evaluation.json`` exists, so an interrupted ladder resumes where it stopped.
+
+1. reward sanity (no training): on manhattan's training windows, paired episodes (same windows,
+   same seeds), utility(oracle) > utility(k-means) > utility(hover) > utility(random), each
+   difference over 2 standard errors, in snapshot and in PIS coverage mode;
+2. tiny, 1 UAV, fixed weights, 150 episodes: MADDPG's utility >= climb-and-hover's (lower
+   bound), < 20 % saturated action components, < 20 % of UAV-steps at the city edge;
+3. manhattan, MADDPG, fixed weights, 250 episodes: URLLC CR above climb-and-hover's (lower
+   bound), < 0.5 blocked UAVs per step;
+4. manhattan, 2000 episodes: MADDPG and MADDPG-PIS at or above k-means on URLLC CR and utility
+   (lower bounds);
+5. manhattan and manhattan-sparse, MADDPG-PIS with the WeightNet, 2000 episodes: above k-means on
+   URLLC CR and Jain's index with the intervals apart, and above MADDPG at equal budget.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.errors import TwinError
+
+NEEDS_SCENARIO = False
+SEEDS = (0, 1, 2)
+EVAL_EPISODES = 5
+RUNG_NAMES = {1: "reward sanity", 2: "tiny, 1 UAV, 150 episodes", 3: "manhattan MADDPG, 250 episodes",
+              4: "manhattan, 2000 episodes", 5: "WeightNet MADDPG-PIS vs k-means and MADDPG"}
+TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10}}
+"""Rung 2's world: tiny with one UAV, 5 s decisions and 10-step episodes (tiny's training part
+holds 120 s of traffic)."""
+
+
+def t_bound(values: list[float], lower: bool = True) -> float:
+    """The lower (or upper) 95 % Student-t bound of the mean of ``values``."""
+    from scipy import stats
+
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) < 2:
+        return float(v.mean())
+    half = stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v))
+    return float(v.mean() - half if lower else v.mean() + half)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One trained-and-evaluated run of the ladder."""
+
+    scenario: str  # a bundled name, or a TOML written under the ladder's folder
+    algo: str
+    seed: int
+    episodes: int
+    sets: tuple[str, ...] = ()
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return f"{self.label or self.algo}-s{self.seed}"
+
+
+@dataclass
+class Ladder:
+    out: Path
+    jobs: int = 2
+    cache: str | None = None
+    log: list[str] = field(default_factory=list)
+
+    # ------------------------------------------------------------------ runs
+    def _cli(self, *args: str) -> subprocess.CompletedProcess:
+        cmd = [sys.executable, "-c", "from twin.cli import entry; entry()", *args]
+        if self.cache:
+            cmd += ["--cache-dir", self.cache]
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        return subprocess.run(cmd, capture_output=True, text=True, env=env)
+
+    def _one(self, rung: int, run: Run) -> dict[str, Any]:
+        folder = self.out / f"rung{rung}" / run.name
+        done = folder / "evaluation.json"
+        if done.is_file():
+            return json.loads(done.read_text())
+        resume = ["--resume"] if (folder / "run.json").is_file() else []
+        sets = [] if resume else [a for s in run.sets for a in ("--set", s)]
+        p = self._cli("train", run.scenario, "--algo", run.algo, "--episodes", str(run.episodes), "--seed",
+                      str(run.seed), "--out", str(folder), *resume, *sets)
+        if p.returncode != 0:
+            raise TwinError(f"ladder run {folder} failed to train: {p.stderr.strip().splitlines()[-1:]}; see "
+                            f"'twin train' on it")
+        p = self._cli("evaluate", str(folder), "--episodes", str(EVAL_EPISODES), "--json")
+        if p.returncode != 0:
+            raise TwinError(f"ladder run {folder} failed to evaluate: {p.stderr.strip().splitlines()[-1:]}")
+        return json.loads(done.read_text())
+
+    def runs(self, rung: int, runs: list[Run]) -> dict[str, list[dict[str, Any]]]:
+        """{label: [evaluation per seed]} for ``runs``, trained in ``jobs`` processes."""
+        with ThreadPoolExecutor(max_workers=max(1, self.jobs)) as pool:
+            results = list(pool.map(lambda r: self._one(rung, r), runs))
+        out: dict[str, list[dict[str, Any]]] = {}
+        for r, res in zip(runs, results):
+            out.setdefault(r.label or r.algo, []).append(res)
+        return out
+
+    def scenario_file(self, base: str, name: str, overrides: dict[str, dict[str, Any]]) -> str:
+        """A scenario TOML ``name`` = ``base`` with section ``overrides``, under the ladder's folder."""
+        from twin.config import to_dict
+        from twin.scenario import find_scenario
+
+        path = self.out / "scenarios" / f"{name}.toml"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cfg = find_scenario(base)
+        d = to_dict(cfg)
+        d["name"] = name
+        for sec, vals in overrides.items():
+            d[sec].update(vals)
+        d.pop("source_dir", None)
+        text = _toml(d)
+        if not path.is_file() or path.read_text() != text:
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(text)
+            os.replace(tmp, path)
+        return str(path)
+
+
+def _toml(d: dict[str, Any]) -> str:
+    """A scenario config dict (scalars at the top, one level of tables) as TOML text."""
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+
+    lines = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    for k, v in d.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]", *(f"{kk} = {val(vv)}" for kk, vv in v.items())]
+    return "\n".join(lines) + "\n"
+
+
+def _mean(rows: list[dict[str, Any]], key: str) -> list[float]:
+    return [float(r[key]) for r in rows]
+
+
+def _row(rung: int, figure: float, threshold: float, ok: bool, **detail: Any) -> dict[str, Any]:
+    return {"rung": rung, "name": RUNG_NAMES[rung], "figure": round(float(figure), 4),
+            "threshold": round(float(threshold), 4), "pass": bool(ok), **detail}
+
+
+# ---------------------------------------------------------------------- rung 1
+def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
+    """Reward sanity: paired utilities of oracle > k-means > hover > random, > 2 SE each."""
+    import torch
+
+    import twin
+    from twin.planning import planning_config
+    from twin.planning.baselines import HoverPlanner, KMeansPlanner, OraclePlanner, RandomPlanner
+    from twin.planning.env import UavCoverageEnv
+    from twin.planning.reward import AdaptiveWeights
+    from twin.planning.train import episode_rngs, play_episode
+
+    torch.set_num_threads(1)
+    scn = twin.load_scenario("manhattan", cache_dir=ladder.cache) if ladder.cache else twin.load_scenario("manhattan")
+    cfg = planning_config({**_plain(scn.config.planning), "weights": "fixed"})
+    order = ("oracle", "kmeans", "hover", "random")
+    detail, worst = {}, math.inf
+    for mode in ("snapshot", "pis"):
+        env = UavCoverageEnv(scn, cfg, split="train", coverage=mode)
+        weights = AdaptiveWeights(env.state_dim, cfg, torch.Generator().manual_seed(0))
+        km = KMeansPlanner(env)
+        km.fit(lambda agent, k: play_episode(env, agent, weights, env_seed=episode_rngs(99, k)[0], explore=True,
+                                             noise=0.0, rng=episode_rngs(99, k)[1])[0], 0)
+        planners = {"oracle": OraclePlanner(env), "kmeans": km, "hover": HoverPlanner(env),
+                    "random": RandomPlanner(env)}
+        util = {}
+        for name in order:
+            util[name] = []
+            for e in range(1, episodes + 1):
+                env_seed, rng, _ = episode_rngs(12345, e)
+                rec, _ = play_episode(env, planners[name], weights, env_seed=env_seed, explore=True, noise=0.0,
+                                      rng=rng)
+                util[name].append(rec["utility"])
+        gaps = {}
+        for a, b in zip(order, order[1:]):
+            d = np.asarray(util[a]) - np.asarray(util[b])
+            z = d.mean() / max(d.std(ddof=1) / math.sqrt(len(d)), 1e-12)
+            gaps[f"{a}>{b}"] = round(float(z), 2)
+            worst = min(worst, float(z))
+        detail[mode] = {"utility": {k: round(float(np.mean(v)), 4) for k, v in util.items()}, "z": gaps,
+                        "kmeans_altitude_fraction": km.altitude_fraction}
+    return _row(1, worst, 2.0, worst > 2.0, unit="smallest paired difference / SE", modes=detail,
+                episodes=episodes)
+
+
+def _plain(cfg: Any) -> dict[str, Any]:
+    from twin.planning import config_dict
+
+    return json.loads(json.dumps(config_dict(cfg)))
+
+
+# ---------------------------------------------------------------------- rungs 2-5
+def rung2(ladder: Ladder) -> dict[str, Any]:
+    scn = ladder.scenario_file("tiny", "tiny-1uav", TINY_1UAV)
+    fixed = ("weights=fixed",)
+    res = ladder.runs(2, [Run(scn, "maddpg", s, 150, fixed) for s in SEEDS] + [Run(scn, "climb", 0, 1, fixed)])
+    lo = t_bound(_mean(res["maddpg"], "utility"))
+    climb = res["climb"][0]["utility"]
+    sat = max(_mean(res["maddpg"], "saturated"))
+    edge = max(_mean(res["maddpg"], "edge"))
+    ok = lo >= climb and sat < 0.2 and edge < 0.2
+    return _row(2, lo, climb, ok, unit="utility, lower 95% bound (threshold: climb-and-hover)",
+                saturated_max=round(sat, 4), edge_max=round(edge, 4),
+                maddpg_utility=[round(x, 4) for x in _mean(res["maddpg"], "utility")])
+
+
+def rung3(ladder: Ladder) -> dict[str, Any]:
+    fixed = ("weights=fixed",)
+    res = ladder.runs(3, [Run("manhattan", "maddpg", s, 250, fixed) for s in SEEDS]
+                      + [Run("manhattan", "climb", 0, 1, fixed)])
+    lo = t_bound(_mean(res["maddpg"], "urllc_cr"))
+    climb = res["climb"][0]["urllc_cr"]
+    blocked = max(_mean(res["maddpg"], "blocked"))
+    return _row(3, lo, climb, lo > climb and blocked < 0.5, unit="URLLC CR %, lower 95% bound (threshold: climb)",
+                blocked_max=round(blocked, 4), maddpg_urllc_cr=[round(x, 3) for x in _mean(res["maddpg"], "urllc_cr")])
+
+
+def rung4(ladder: Ladder) -> dict[str, Any]:
+    fixed = ("weights=fixed",)
+    res = ladder.runs(4, [Run("manhattan", a, s, 2000, fixed) for a in ("maddpg", "maddpg-pis") for s in SEEDS]
+                      + [Run("manhattan", "kmeans", 0, 1, fixed)])
+    km = res["kmeans"][0]
+    figures, ok = {}, True
+    for a in ("maddpg", "maddpg-pis"):
+        for key in ("urllc_cr", "utility"):
+            lo = t_bound(_mean(res[a], key))
+            figures[f"{a}.{key}"] = round(lo, 4)
+            ok = ok and lo >= km[key]
+    worst = min(figures[f"{a}.urllc_cr"] - km["urllc_cr"] for a in ("maddpg", "maddpg-pis"))
+    return _row(4, worst, 0.0, ok, unit="lower 95% bound minus k-means, URLLC CR points (worst learner)",
+                lower_bounds=figures, kmeans={k: round(km[k], 4) for k in ("urllc_cr", "utility", "jain")})
+
+
+def rung5(ladder: Ladder) -> dict[str, Any]:
+    detail, ok, worst = {}, True, math.inf
+    for scn in ("manhattan", "manhattan-sparse"):
+        res = ladder.runs(5, [Run(scn, "maddpg-pis", s, 2000, (), label=f"{scn}-pis") for s in SEEDS]
+                          + [Run(scn, "maddpg", s, 2000, (), label=f"{scn}-maddpg") for s in SEEDS]
+                          + [Run(scn, "kmeans", 0, 1, ("weights=fixed",), label=f"{scn}-kmeans")])
+        km = res[f"{scn}-kmeans"][0]
+        pis, mad = res[f"{scn}-pis"], res[f"{scn}-maddpg"]
+        d = {}
+        for key in ("urllc_cr", "jain"):
+            lo = t_bound(_mean(pis, key))
+            d[key] = {"pis_lower": round(lo, 4), "kmeans": round(km[key], 4),
+                      "maddpg_upper": round(t_bound(_mean(mad, key), lower=False), 4)}
+            ok = ok and lo > km[key]
+            worst = min(worst, lo - km[key])
+        d["pis_above_maddpg_urllc_cr"] = d["urllc_cr"]["pis_lower"] > d["urllc_cr"]["maddpg_upper"]
+        detail[scn] = d
+    return _row(5, worst, 0.0, ok, unit="MADDPG-PIS lower bound minus k-means (worst of URLLC CR, Jain)",
+                scenarios=detail)
+
+
+RUNGS = {1: rung1, 2: rung2, 3: rung3, 4: rung4, 5: rung5}
+
+
+def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None, jobs: int = 2,
+        cache: str | None = None, quick: bool = False, **_: Any) -> dict[str, Any]:
+    """The ladder's rungs (all, or ``rung``) as ``{"rungs": [{"rung", "name", "figure", "threshold",
+    "pass", ...}, ...]}``."""
+    if rung is not None and rung not in RUNGS:
+        raise TwinError(f"unknown rung {rung}; choose one of {', '.join(map(str, RUNGS))}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise TwinError(f"--jobs {jobs!r} must be a positive integer")
+    ladder = Ladder(Path(out or "runs/learn"), jobs=jobs, cache=cache)
+    rows = []
+    for k in ([rung] if rung is not None else sorted(RUNGS)):
+        rows.append(rung1(ladder, episodes=4) if (k == 1 and quick) else RUNGS[k](ladder))
+    return {"rungs": rows, "out": str(ladder.out)}
