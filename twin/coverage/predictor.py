@@ -5,7 +5,10 @@ first, H = ``coverage.history``), flattened to 2H numbers and divided by ``VEL_S
 LSTM (hidden 128) carries the user's longer past in its state from one decision step to the next;
 an MDN head gives K components (softmax weights, linear means, exp-positive diagonal standard
 deviations plus a floor) for the displacement over the decision interval Delta t. Means are
-offsets from the constant-velocity guess v_t Delta t.
+offsets from maneuver anchors: component 1 from the constant-velocity guess v_t Delta t, 2 and 3
+from a quarter turn to the left and to the right at the same speed (``MANEUVERS``). Without the
+anchors all K means start at constant velocity and stay within a metre or two of each other
+(the velocity history alone rarely says a turn is coming), so no mode covers a turn.
 
 Streaming: :class:`StreamingPredictor` keeps every user's (h, c) and advances it once per
 decision step, all users of the step in one call (numpy float32, the same arithmetic as
@@ -40,7 +43,18 @@ VEL_SCALE = 10.0
 """Input velocities are divided by this [m/s]."""
 SIGMA_MIN_M = 0.1
 """Floor on every component's standard deviation [m] (SUMO users stand exactly still)."""
-FORMAT = "twin-lstm-mdn-1"
+FORMAT = "twin-lstm-mdn-2"
+MANEUVERS = ("straight", "left", "right")
+"""The first components' anchors: constant velocity, and a quarter turn to the left / right at the
+same speed (half the way straight, half at right angles: displacement 0.5 (I + R(+-90 deg)) v Delta t).
+Further components are anchored at constant velocity."""
+
+
+def anchor_matrices(k: int) -> np.ndarray:
+    """(K, 2, 2) float32 A_j: component j's mean is A_j v Delta t plus its learned offset."""
+    rot = np.array([[0.0, -1.0], [1.0, 0.0]])
+    mats = [np.eye(2), 0.5 * (np.eye(2) + rot), 0.5 * (np.eye(2) - rot)]
+    return np.stack([mats[j] if j < len(mats) else np.eye(2) for j in range(k)]).astype(np.float32)
 
 
 class MDN(nn.Module):
@@ -61,15 +75,20 @@ class MDN(nn.Module):
         self.disp_scale = float(disp_scale)
         self.lstm = nn.LSTM(2 * history, hidden, layers, batch_first=True)
         self.head = nn.Linear(hidden, 5 * components)
-        with torch.no_grad():  # start near constant velocity: spreads 3..10 m, means 3 m apart on a circle
+        self.register_buffer("anchors", torch.as_tensor(anchor_matrices(components)), persistent=False)
+        with torch.no_grad():  # start at the anchors, spreads 4 m (a broader one would take every
+            # sample and starve the others); extra components 3 m apart on a circle, spreads 3..10 m
             self.head.weight.mul_(0.1)
             self.head.bias.zero_()
             k = components
             spread = torch.full((1,), 5.0) if k == 1 else torch.logspace(math.log10(3.0), 1.0, k)
+            spread[:len(MANEUVERS)] = 4.0 if k > 1 else 5.0
             self.head.bias[3 * k:] = torch.log(spread / self.disp_scale).repeat_interleave(2)
-            if k > 1:
+            if k > len(MANEUVERS):
                 ang = 2 * math.pi * torch.arange(k) / k + math.pi / 4
-                self.head.bias[k:3 * k] = (3.0 / self.disp_scale * torch.stack([ang.cos(), ang.sin()], 1)).flatten()
+                off = 3.0 / self.disp_scale * torch.stack([ang.cos(), ang.sin()], 1)
+                off[:len(MANEUVERS)] = 0.0
+                self.head.bias[k:3 * k] = off.flatten()
 
     def forward(self, x: torch.Tensor, interval_s: float,
                 state: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, ...]:
@@ -82,7 +101,7 @@ class MDN(nn.Module):
         k = self.components
         logits = out[..., :k]
         cv = x[..., -2:] * (VEL_SCALE * interval_s / self.disp_scale)
-        mu = out[..., k:3 * k].unflatten(-1, (k, 2)) + cv[..., None, :]
+        mu = out[..., k:3 * k].unflatten(-1, (k, 2)) + torch.einsum("kab,...b->...ka", self.anchors, cv)
         sigma = torch.exp(out[..., 3 * k:].unflatten(-1, (k, 2)).clamp(-12.0, 8.0)) + SIGMA_MIN_M / self.disp_scale
         return logits, mu, sigma
 
@@ -189,6 +208,7 @@ class Predictor:
             (sd[f"lstm.bias_ih_l{k}"] + sd[f"lstm.bias_hh_l{k}"])[:, None]], 1)[order].T * half)
             for k in range(model.layers)]
         self._hw, self._hb = np.ascontiguousarray(sd["head.weight"].T), sd["head.bias"]
+        self._anchors = anchor_matrices(model.components).astype(np.float64)
 
     # ------------------------------------------------------------------ inference
     def step_numpy(self, x: np.ndarray, h: np.ndarray, c: np.ndarray, *,
@@ -253,7 +273,7 @@ class Predictor:
         cv *= VEL_SCALE * self.interval_s
         mu = o[:, k:3 * k].reshape(-1, k, 2)
         mu *= s
-        mu += cv[:, None, :]
+        mu += np.einsum("kab,mb->mka", self._anchors, cv)
         sig = np.minimum(np.maximum(o[:, 3 * k:], -12.0), 8.0).reshape(-1, k, 2)
         np.exp(sig, out=sig)
         sig *= s
