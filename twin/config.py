@@ -189,6 +189,8 @@ class PlanningConfig:
     weight_sigma: float = _f(0.5, "WeightNet exploration: std of the Gaussian on its logits", lo=0.0, lo_open=True)
     # learners
     gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
+    n_step: int = _f(3, "n-step returns: each stored transition sums n steps' discounted terms and bootstraps "
+                     "gamma^n (D4PG's n; 1 = one-step TD)", lo=1, hi=100)
     tau: float = _f(0.01, "target network soft-update rate", lo=0.0, lo_open=True, hi=1.0)
     actor_lr: float = _f(1e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
     critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
@@ -196,7 +198,8 @@ class PlanningConfig:
     batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)
     buffer_size: int = _f(100000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
     warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0)
-    update_every: int = _f(1, "one gradient update of every network per this many env steps", lo=1, hi=1000)
+    update_every: int = _f(2, "one gradient update of every network per this many env steps (2: 0.5 updates "
+                           "per step)", lo=1, hi=1000)
     share_parameters: bool = _f(True, "MADDPG: one actor for every UAV (its input gains the agent's one-hot id) "
                                 "and one centralised critic pair (the reward is common), else one of each per UAV")
     twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")

@@ -62,13 +62,13 @@ def test_mdn_env_runs_and_q_u_is_binary(trained: Scenario) -> None:
     env = UavCoverageEnv(trained, planning_config(episode_steps=5, pis_estimator="mdn"), coverage="pis")
     assert env.pis_estimator == "mdn"
     _, info = env.reset(seed=0)
-    assert info["uav_0"]["pis_estimator"] == "mdn"
+    assert info["uav_0"]["pis_mdn"] == 1.0
     seen = rays = 0
     while env.agents:
         _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})
         q = env.service.q_u
         assert q.dtype == bool and set(np.unique(q.astype(int))) <= {0, 1}
-        assert infos["uav_0"]["pis_estimator"] == "mdn"
+        assert infos["uav_0"]["pis_mdn"] == 1.0
         assert 0.0 <= infos["uav_0"]["phi"][1] <= 1.0
         seen += len(q)
         rays += infos["uav_0"]["rays"]
@@ -100,9 +100,9 @@ def test_auto_falls_back_to_builtin_without_a_checkpoint(bare: Scenario) -> None
     env = UavCoverageEnv(bare, CFG, coverage="pis")
     assert env.pis_estimator == "builtin" and env._mdn is None
     _, info = env.reset(seed=0)
-    assert info["uav_0"]["pis_estimator"] == "builtin"
+    assert info["uav_0"]["pis_mdn"] == 0.0
     _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})
-    assert infos["uav_0"]["pis_estimator"] == "builtin"
+    assert infos["uav_0"]["pis_mdn"] == 0.0
 
 
 def test_mdn_without_a_checkpoint_says_how_to_train_one(bare: Scenario) -> None:

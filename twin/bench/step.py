@@ -55,6 +55,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     buffer = ReplayBuffer(config.buffer_size, m, env.obs_dim, env.state_dim)
     learner = Learner(agent, buffer, config)
     learner.config = planning_config(warmup_steps=0)
+    learner.episode(rng)
     warm = config.batch_size
     k = 30 if quick else 300
     obs, _ = env.reset(seed=seed)

@@ -15,7 +15,7 @@ import torch
 
 from twin.errors import TwinError
 
-FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done")
+FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done", "discount")
 
 
 class ReplayBuffer:
@@ -23,14 +23,15 @@ class ReplayBuffer:
 
     Shapes per transition: obs/next_obs (m, obs_dim), state/next_state (state_dim,), action
     (m, 3), phi (5,), omega (5,), done () (1.0 only at a true terminal state; time limits
-    bootstrap).
+    bootstrap), discount () (the factor of the bootstrapped value: gamma^k for a k-step
+    transition, 0 after a terminal state; phi is then the k steps' discounted sum).
     """
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, state_dim: int, act_dim: int = 3) -> None:
         self.capacity = int(capacity)
         shapes = {"obs": (n_agents, obs_dim), "state": (state_dim,), "action": (n_agents, act_dim),
                   "phi": (5,), "omega": (5,), "next_obs": (n_agents, obs_dim), "next_state": (state_dim,),
-                  "done": ()}
+                  "done": (), "discount": ()}
         self.data = {k: np.zeros((self.capacity, *s), dtype=np.float32) for k, s in shapes.items()}
         self.pos = 0
         self.size = 0

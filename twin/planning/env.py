@@ -214,6 +214,9 @@ class UavCoverageEnv(ParallelEnv):
         mode = coverage or self.config.coverage
         self.pis_estimator, predictor = resolve_estimator(scenario, self.config.pis_estimator, mode)
         """The PIS engine that runs: mdn | builtin | coverage (none in snapshot mode)."""
+        self._pis_mdn = 1.0 if self.pis_estimator == "mdn" else 0.0
+        """``info["pis_mdn"]``: 1.0 when q_pred is the LSTM-MDN (infos hold numbers only, so that RL
+        libraries' PettingZoo wrappers can stack them; the engine's name is ``pis_estimator``)."""
         self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.dt_s,
                                       self.world.user_height, mode, self.pis_estimator)
         self._mdn = MdnTracker(predictor, self.world.traffic, self.world.stride) if predictor is not None else None
@@ -294,7 +297,7 @@ class UavCoverageEnv(ParallelEnv):
             self._mdn.reset()
         self.agents = list(self.possible_agents)
         self._service = self._serve()
-        info = {"throughput_mbps": float(self._service.rate_bps.sum() / 1e6), "pis_estimator": self.pis_estimator}
+        info = {"throughput_mbps": float(self._service.rate_bps.sum() / 1e6), "pis_mdn": self._pis_mdn}
         return self._observations(), {a: dict(info) for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
@@ -398,7 +401,7 @@ class UavCoverageEnv(ParallelEnv):
             "blocked": int(move.blocked.sum()),
             "detoured": int(move.detoured.sum()),
             "rays": svc.rays,
-            "pis_estimator": self.pis_estimator,
+            "pis_mdn": self._pis_mdn,
         }
         return phi, metrics
 

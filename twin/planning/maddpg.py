@@ -9,7 +9,8 @@ in o_i and s, so the policy can act on it).
 
     a'       = clip(mu'(o'_j) + clip(N(0, target_noise), +-target_noise_clip), -1, 1)   for every j
     Q'       = the target critic (of the twin pair) with the smaller omega . Q'(s', a')
-    y        = Phi + gamma * (1 - done) * Q'                                                 (5,)
+    y        = Phi_n + gamma^n * (1 - done) * Q'                                             (5,)
+               (n-step returns, ``n_step``: Phi_n the discounted sum of n steps' terms)
     L_critic = sum over the pair of mean || Q_k(s, a) - y ||^2
     L_actor  = -mean omega . Q_1(s, o, mu(o_1), .., mu(o_N)) + preact_penalty * mean(pre-tanh^2)
                (shared parameters; per-UAV actors: agent i's action from mu_i, the others' from the batch)
@@ -170,7 +171,7 @@ class Maddpg:
                 qs = torch.stack([q(x, joint) for q in pair])  # (k, B, 5)
                 pick = (qs * omega).sum(-1).argmin(0)  # (B,) the pessimistic one
                 q = qs.gather(0, pick[None, :, None].expand(1, *qs.shape[1:]))[0]
-                out.append(batch["phi"] + c.gamma * (1.0 - batch["done"])[:, None] * q)
+                out.append(batch["phi"] + batch["discount"][:, None] * q)
             return out
 
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -8,8 +8,8 @@
 - ``"mdn"``: the trained predictor, a TwinError when there is none;
 - ``"builtin"`` / ``"coverage"``: the constant-velocity Gaussian (env.CoverageCheck).
 
-The env records the engine that ran in every step's info (``info["pis_estimator"]``) and as
-``env.pis_estimator``.
+The env records the engine that ran as ``env.pis_estimator`` (and ``info["pis_mdn"]`` = 1.0 when
+it is the MDN, in every step's info).
 
 :class:`MdnTracker` keeps one :class:`twin.coverage.predictor.StreamingPredictor` state per URLLC
 user of the episode: at each decision step the users present are advanced once (all in one

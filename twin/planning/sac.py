@@ -105,7 +105,7 @@ class Sac:
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
             a2, logp2 = self.actor.sample(batch["next_state"], self.generator)
-            y = reward + self.config.gamma * (1.0 - batch["done"]) * (
+            y = reward + batch["discount"] * (
                 self._q(self.target_critics, batch["next_state"], omega, a2) - alpha * logp2)
         x = torch.cat([state, omega, action], dim=-1)
         critic_loss = sum(((c(x).squeeze(-1) - y) ** 2).mean() for c in self.critics)

@@ -125,16 +125,45 @@ class Learner:
     config: PlanningConfig
     total_steps: int = 0
     last_losses: dict[str, float] = field(default_factory=dict)
+    _pending: list[dict[str, Any]] = field(default_factory=list)
+    _rng: Any = None
 
-    def observe(self, rng: np.random.Generator, **transition: np.ndarray) -> None:
+    def episode(self, rng: np.random.Generator | None) -> None:
+        """Start an episode whose minibatches are drawn from ``rng``."""
+        self._pending = []
+        self._rng = rng
+
+    def observe(self, rng: np.random.Generator, *, last: bool = False, **transition: np.ndarray) -> None:
+        """One env transition; stored as an n-step transition (``n_step``) once n are pending, the
+        rest of an episode's pending ones when ``last`` (the time limit) or ``done`` arrives."""
         if self.buffer is None:
             return
-        self.buffer.add(**transition)
-        self.total_steps += 1
+        self._pending.append(transition)
         c = self.config
+        terminal = bool(transition["done"])
+        if len(self._pending) >= c.n_step:
+            self._emit()
+        if last or terminal:
+            while self._pending:
+                self._emit()
+
+    def _emit(self) -> None:
+        """Store the oldest pending transition with the discounted sum of the pending rewards."""
+        c = self.config
+        first, tail = self._pending[0], self._pending[-1]
+        phi = np.zeros(5)
+        g = 1.0
+        for t in self._pending:
+            phi += g * np.asarray(t["phi"], dtype=np.float64)
+            g *= c.gamma
+        done = float(tail["done"])
+        self.buffer.add(**{**first, "phi": phi, "next_obs": tail["next_obs"], "next_state": tail["next_state"],
+                           "done": done, "discount": 0.0 if done else g})
+        self._pending.pop(0)
+        self.total_steps += 1
         if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
                 and self.total_steps % c.update_every == 0:
-            losses = self.agent.update(self.buffer.sample(c.batch_size, rng))
+            losses = self.agent.update(self.buffer.sample(c.batch_size, self._rng))
             bad = [k for k, v in losses.items() if not math.isfinite(v)]
             if bad:
                 raise NanLoss(bad[0])
@@ -157,6 +186,8 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
     obs, state = env.observations(), env.state()
     agents = env.possible_agents
     m = len(agents)
+    if learner is not None:
+        learner.episode(sample_rng)
     sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate",
                           "blocked", "detoured", "saturated", "edge"), 0.0)
     w = env.world
@@ -165,7 +196,8 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
     steps = 0
     while env.agents:
         o = np.stack([obs[a] for a in agents])
-        warm = learner is not None and learner.buffer is not None and learner.total_steps < learner.config.warmup_steps
+        warm = learner is not None and learner.buffer is not None and \
+            learner.total_steps + len(learner._pending) < learner.config.warmup_steps
         if warm and explore:
             action = rng.uniform(-1.0, 1.0, (m, 3))
         else:
@@ -178,7 +210,7 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
         if learner is not None:
             learner.observe(sample_rng, obs=o, state=state, action=action, phi=info["phi"], omega=omega,
                             next_obs=np.stack([obs[a] for a in agents]), next_state=next_state,
-                            done=float(terms[agents[0]]))
+                            done=float(terms[agents[0]]), last=not env.agents)
         state = next_state
         sums["reward"] += rewards[agents[0]]
         for k in ("throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate", "blocked", "detoured"):
