@@ -2,8 +2,9 @@
 
 A run directory holds::
 
-    run.json                    what was asked: scenario (name, how to open it, build hash), algo, seed,
-                                config
+    run.json                    what was asked: scenario (name, how to open it, build hash, its whole
+                                config), algo, seed, planning config; written once the start succeeded
+    run.lock                    while a trainer writes the folder: its pid (one writer per folder)
     metrics.jsonl               one JSON object per finished episode, in order, each exactly once
     checkpoints/ckpt-NNNNNN.pt  networks, optimisers, WeightNet, counters (torch, weights only)
     checkpoints/buffer-NNNNNN.npz  the replay buffer of the latest checkpoint (plain arrays)
@@ -11,7 +12,8 @@ A run directory holds::
 
 Determinism: every random draw of episode e comes from ``SeedSequence(seed, spawn_key=(e,))``
 (the env's seed, the exploration noise, the minibatch indices), so a resumed run replays exactly
-what the uninterrupted one would have done.
+what the uninterrupted one would have done. A resume is refused when any key of the scenario's
+config differs from the one in run.json (the message names the key).
 
 Checkpoints are written every ``checkpoint_every`` episodes, at the end, and on SIGINT/SIGTERM
 (the episode in progress is finished first; a second signal stops at once). Each file is
