@@ -291,4 +291,6 @@ def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None
     rows = []
     for k in ([rung] if rung is not None else sorted(RUNGS)):
         rows.append(rung1(ladder, episodes=4) if (k == 1 and quick) else RUNGS[k](ladder))
-    return {"rungs": rows, "out": str(ladder.out)}
+    summary = {f"rung{r['rung']}": f"{'pass' if r['pass'] else 'FAIL'}: {r['figure']} vs {r['threshold']}"
+               for r in rows}
+    return {**summary, "rungs": rows, "out": str(ladder.out)}

@@ -17,6 +17,7 @@ BENCHES = {
     "verify": "twin.bench.verify",
     "step": "twin.bench.step",
     "reference": "twin.bench.reference",
+    "learn": "twin.bench.learn",
 }
 
 
@@ -27,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--rung", type=int, default=None, help="learn: run this rung of the ladder only (1-5)")
+    p.add_argument("--out", default=None, help="learn: folder of the ladder's runs (default runs/learn)")
+    p.add_argument("--jobs", type=int, default=2, help="learn: runs trained in parallel")
     add_cache_arg(p)
     p.set_defaults(func=cmd_bench)
 
@@ -39,6 +43,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     else:
         scn = args.scenario
-    result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir)
+    extra = {"rung": args.rung, "out": args.out, "jobs": args.jobs} if args.name == "learn" else {}
+    result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir, **extra)
     emit_result(result, args.json)
     return 0
