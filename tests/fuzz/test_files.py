@@ -254,3 +254,25 @@ def test_predictor_is_replaced_only_with_force(world: dict[str, Path], tmp_path:
     rc, _, err = cli(capsys, "train-predictor", world["toml"], *quick, "--force", "--json")  # what the errors advise
     assert rc == 0, err
     assert (bundle / "predictor.pt").read_bytes() != b"an older predictor"
+
+
+@pytest.mark.parametrize(("key", "refuse"), [("planning.batch_size", False), ("radio.tx_power_dbm", True)])
+def test_a_moved_default(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, key: str,
+                         refuse: bool) -> None:
+    """A run made when twin's default was another: the world changed for radio (refused, saying why);
+    not for planning, whose config the run keeps in run.json."""
+    run = _private_run(world, tmp_path)
+    info = json.loads((run / "run.json").read_text())
+    sec, name = key.split(".")
+    for part in ("scenario_config", "scenario_defaults"):
+        info[part][sec][name] = 7  # what the file left at the default, and the default then
+    (run / "run.json").write_text(json.dumps(info))
+    argv = ["train", world["toml"], "--algo", "maddpg", "--episodes", "5", "--out", run, "--resume",
+            "--cache-dir", world["cache"]]
+    if refuse:
+        before = snapshot(run)
+        refused(*cli(capsys, *argv)[::2], key, "twin's default changed")
+        assert snapshot(run) == before
+    else:
+        rc, _, err = cli(capsys, *argv)
+        assert rc == 0, err

@@ -156,12 +156,17 @@ class RunDir:
         bundle hash (which also covers the files the scenario reads)."""
         stored = run.get("scenario_config")
         if isinstance(stored, dict):
-            diff = config_difference(stored, plain_config(scfg), plain_config(type(scfg)()))
-            if diff is not None:
-                key, was, now = diff
-                raise TwinError(f"{self.root} was trained with {key} = {was!r}, the scenario now has {now!r}; resume "
-                                f"on the config it was trained with (set {key} back) or start a new run in another "
-                                "--out")
+            then_defaults = run.get("scenario_defaults")
+            now_defaults = plain_config(type(scfg)())
+            for key, was, now in config_differences(stored, plain_config(scfg), now_defaults):
+                by_code = isinstance(then_defaults, dict) and _lookup(then_defaults, key) == was \
+                    and _lookup(now_defaults, key) == now
+                if key.startswith("planning.") and (by_code or not isinstance(then_defaults, dict)):
+                    continue  # twin's default moved, not the file; the run keeps its own planning config
+                why = " (twin's default changed)" if by_code else ""
+                raise TwinError(f"{self.root} was trained with {key} = {was!r}, the scenario now has {now!r}{why}; "
+                                f"resume on the config it was trained with (set {key} = {was!r}) or start a new run "
+                                "in another --out")
         if run.get("scenario_hash") != scfg.build_hash():
             raise TwinError(f"{self.root} was trained on scenario {run['scenario']!r} with bundle "
                             f"{run.get('scenario_hash')}, which now builds as {scfg.build_hash()} (its input files "
@@ -314,23 +319,24 @@ def plain_config(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(to_dict(cfg)))
 
 
-def config_difference(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any],
-                      prefix: str = "") -> tuple[str, Any, Any] | None:
-    """The first key (dotted, in field order) whose value differs between a run's stored config and
-    the config now, as (key, stored value, value now); None when they agree. A key the stored config
-    lacks (a field added since) counts as its default; a key only the stored one has is skipped."""
+def config_differences(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any],
+                       prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """Every key (dotted, in field order) whose value differs between a run's stored config and the
+    config now, as (key, stored value, value now). A key the stored config lacks (a field added
+    since) counts as its default; a key only the stored one has is skipped."""
+    out = []
     for key, value in now.items():
         name = f"{prefix}{key}"
         dflt = defaults.get(key) if isinstance(defaults, dict) else None
-        if key not in stored:
-            if value != dflt:
-                return name, dflt, value
-            continue
-        was = stored[key]
+        was = stored.get(key, dflt)
         if isinstance(value, dict) and isinstance(was, dict):
-            sub = config_difference(was, value, dflt if isinstance(dflt, dict) else {}, f"{name}.")
-            if sub is not None:
-                return sub
+            out += config_differences(was, value, dflt if isinstance(dflt, dict) else {}, f"{name}.")
         elif was != value:
-            return name, was, value
-    return None
+            out.append((name, was, value))
+    return out
+
+
+def _lookup(d: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        d = d.get(part) if isinstance(d, dict) else None
+    return d

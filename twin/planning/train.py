@@ -310,7 +310,8 @@ class Trainer:
                     "format": FORMAT, "scenario": scfg.name, "scenario_ref": self.scenario_ref,
                     "scenario_hash": scfg.build_hash(), "algo": self.algo,
                     "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.planning_base),
-                    "scenario_config": plain_config(scfg), "created_unix": time.time()})
+                    "scenario_config": plain_config(scfg), "scenario_defaults": plain_config(type(scfg)()),
+                    "created_unix": time.time()})
         except BaseException:
             if fresh:  # the folder was empty (or absent): leave nothing of this start behind
                 for p in root.iterdir():
