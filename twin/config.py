@@ -164,9 +164,9 @@ class PlanningConfig:
                             "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "
                             "(the same Gaussian through twin.coverage.estimators.pis)",
                             choices=("auto", "mdn", "builtin", "coverage"))
-    action: str = _f("waypoint", "what an action in [-1, 1]^3 means: waypoint (a point of the flight box, flown "
-                     "towards at up to v_max) | delta (the paper's displacement dp = a v_max Delta t)",
-                     choices=("waypoint", "delta"))
+    action: str = _f("delta", "what an action in [-1, 1]^3 means: delta (the paper's displacement dp = a v_max "
+                     "Delta t) | waypoint (a point of the flight box, flown towards at up to v_max)",
+                     choices=("delta", "waypoint"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)
@@ -202,6 +202,9 @@ class PlanningConfig:
                            "per step)", lo=1, hi=1000)
     share_parameters: bool = _f(True, "MADDPG: one actor for every UAV (its input gains the agent's one-hot id) "
                                 "and one centralised critic pair (the reward is common), else one of each per UAV")
+    critic: str = _f("factored", "MADDPG's centralised critic: factored (sum over UAVs of a shared q(o_i, id_i, "
+                     "a_i) plus V(s)) | joint (one MLP over the state, every observation and the joint action)",
+                     choices=("factored", "joint"))
     twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")
     policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
     critic_warmup_updates: int = _f(500, "MADDPG: critic-only updates before the actor's first step (an untrained "
@@ -212,8 +215,8 @@ class PlanningConfig:
                                "saturation (openai/maddpg's 1e-3)", lo=0.0, hi=10.0)
     grad_clip: float = _f(0.5, "max gradient norm of every actor and critic step (openai/maddpg's 0.5; 0 = off)",
                           lo=0.0)
-    noise_start: float = _f(0.3, "Gaussian exploration std at episode 1 (fraction of the action bound)", lo=0.0)
-    noise_end: float = _f(0.05, "exploration std after the decay", lo=0.0)
+    noise_start: float = _f(0.15, "Gaussian exploration std at episode 1 (fraction of the action bound)", lo=0.0)
+    noise_end: float = _f(0.02, "exploration std after the decay", lo=0.0)
     noise_decay_episodes: int = _f(1000, "episodes of linear noise decay", lo=1)
     sac_alpha_lr: float = _f(1e-3, "SAC entropy-temperature learning rate", lo=0.0, lo_open=True, hi=1.0)
     sac_alpha_init: float = _f(0.05, "SAC initial entropy temperature (rewards are ~0.3 per step: 1 would drown "

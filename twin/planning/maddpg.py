@@ -24,6 +24,8 @@ What is taken from where (and why):
   action at once (FACMAC's centralised gradient): one critic pass per update instead of m.
 - **The critic sees every observation** beside the global state (openai/maddpg feeds all
   observations): the local user counts around each UAV are what its value depends on.
+  ``critic = "factored"`` (the default) decomposes it, :class:`FactoredCritic`; ``"joint"`` is
+  one MLP over everything.
 - **Clipped double-Q, target smoothing, delayed policy updates** (TD3, Fujimoto et al. 2018;
   CleanRL's td3_continuous_action: noise 0.2 clipped at 0.5, policy delay 2): the plain critic
   overestimated (omega . Q above the bound 1 / (1 - gamma) times the best per-step reward).
@@ -68,23 +70,43 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q: (centralised input, joint action) -> (5,) per-term values."""
-
-    def __init__(self, in_dim: int, joint_act_dim: int, hidden: int) -> None:
-        super().__init__()
-        self.net = mlp(in_dim + joint_act_dim, 5, hidden)
-
-    def forward(self, x: torch.Tensor, joint_action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([x, joint_action], dim=-1))
-
-
-def critic_input(state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-    """The critics' view: the global state and every UAV's observation, (..., state_dim + m obs_dim).
+    """Q: (global state, every observation, joint action) -> (5,) per-term values, one MLP.
 
     As in openai/maddpg, the critic sees all agents' observations (here beside the global state):
     the egocentric grids say how many users are around each UAV, which the global grids only say
     through a pose-by-cell interaction the critic would have to learn first."""
-    return torch.cat([state, obs.flatten(-2)], dim=-1)
+
+    def __init__(self, n_agents: int, obs_dim: int, state_dim: int, act_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.net = mlp(state_dim + n_agents * (obs_dim + act_dim), 5, hidden)
+
+    def forward(self, state: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """state (..., state_dim), obs (..., m, obs_dim), actions (..., m, 3) -> (..., 5)."""
+        return self.net(torch.cat([state, obs.flatten(-2), actions.flatten(-2)], dim=-1))
+
+
+class FactoredCritic(nn.Module):
+    """Q(s, a) = sum_i q(o_i, id_i, a_i) + V(s), each (5,): a value-decomposition critic (VDN,
+    Sunehag et al. 2018, with a state term as in QMIX/FACMAC's mixers).
+
+    Most of the reward adds up over UAVs (Phi_thr and Phi_cov count each UAV's served users,
+    Phi_energy each UAV's leg); one shared q learns what a UAV's own move is worth from m samples
+    per transition, and o_i holds the other UAVs' poses for the pair terms. The joint MLP critic
+    must find that structure in a (state + m obs + m actions)-dimensional input first."""
+
+    def __init__(self, n_agents: int, obs_dim: int, state_dim: int, act_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.n = n_agents
+        self.q = mlp(obs_dim + n_agents + act_dim, 5, hidden)
+        self.v = mlp(state_dim, 5, hidden)
+        self.register_buffer("ids", torch.eye(n_agents), persistent=False)
+
+    def forward(self, state: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        ids = self.ids.expand(*obs.shape[:-1], self.n)
+        return self.q(torch.cat([obs, ids, actions], dim=-1)).sum(-2) + self.v(state)
+
+
+CRITICS = {"joint": Critic, "factored": FactoredCritic}
 
 
 def noise_std(config: PlanningConfig, episode: int) -> float:
@@ -124,7 +146,8 @@ class Maddpg:
         in_dim = obs_dim + (n_agents if self.shared else 0)
         n_q = 2 if config.twin_critics else 1
         self.actors = nn.ModuleList(Actor(in_dim, act_dim, h) for _ in range(n_sets))
-        self.critics = nn.ModuleList(nn.ModuleList(Critic(state_dim + n_agents * obs_dim, n_agents * act_dim, h)
+        make = CRITICS[config.critic]
+        self.critics = nn.ModuleList(nn.ModuleList(make(n_agents, obs_dim, state_dim, act_dim, h)
                                                    for _ in range(n_q)) for _ in range(n_sets))
         init_uniform(self.actors, generator)
         init_uniform(self.critics, generator)
@@ -163,12 +186,10 @@ class Maddpg:
             if c.target_noise > 0:
                 eps = torch.randn(a2.shape, generator=self.generator) * c.target_noise
                 a2 = (a2 + eps.clamp(-c.target_noise_clip, c.target_noise_clip)).clamp(-1.0, 1.0)
-            joint = a2.reshape(a2.shape[0], -1)
             omega = batch["omega"]
-            x = critic_input(batch["next_state"], batch["next_obs"])
             out = []
             for pair in self.target_critics:
-                qs = torch.stack([q(x, joint) for q in pair])  # (k, B, 5)
+                qs = torch.stack([q(batch["next_state"], batch["next_obs"], a2) for q in pair])  # (k, B, 5)
                 pick = (qs * omega).sum(-1).argmin(0)  # (B,) the pessimistic one
                 q = qs.gather(0, pick[None, :, None].expand(1, *qs.shape[1:]))[0]
                 out.append(batch["phi"] + batch["discount"][:, None] * q)
@@ -179,12 +200,10 @@ class Maddpg:
         c = self.config
         obs, state, action, omega = batch["obs"], batch["state"], batch["action"], batch["omega"]
         B = state.shape[0]
-        joint = action.reshape(B, -1)
-        x = critic_input(state, obs)
         ys = self._target(batch)
         critic_losses, q_values = [], []
         for k, pair in enumerate(self.critics):
-            qs = [q(x, joint) for q in pair]
+            qs = [q(state, obs, action) for q in pair]
             loss = sum(((q - ys[k]) ** 2).mean() for q in qs)
             _step(self.critic_optimizers[k], loss, list(pair.parameters()), c.grad_clip)
             critic_losses.append(float(loss.item()) / len(qs))
@@ -199,17 +218,17 @@ class Maddpg:
         if self.shared:
             # every UAV's action from the current (shared) policy at once: the centralised policy
             # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
-            q = self.critics[0][0](x, a_new.reshape(B, -1))
+            q = self.critics[0][0](state, obs, a_new)
             loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean()
             _step(self.actor_optimizers[0], loss, list(self.actors[0].parameters()), c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
             # MADDPG's own-action gradient: agent i's action from its actor, the others' from the batch
             eye = self._ids[:, None, :, None]  # (m, 1, m, 1)
-            joints = (action[None] * (1.0 - eye) + a_new[None] * eye).reshape(self.n, B, -1)
+            joints = action[None] * (1.0 - eye) + a_new[None] * eye  # (m, B, m, 3)
             actor_losses = []
             for i in range(self.n):
-                q = self.critics[i][0](x, joints[i])
+                q = self.critics[i][0](state, obs, joints[i])
                 loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean()
                 _step(self.actor_optimizers[i], loss, list(self.actors[i].parameters()), c.grad_clip)
                 actor_losses.append(float(loss.item()))
