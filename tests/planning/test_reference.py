@@ -12,14 +12,15 @@ pytest.importorskip("torchrl")
 
 @pytest.fixture(scope="module")
 def scn(tiny_scenario: Scenario) -> Scenario:
-    cfg = tiny_config(uavs={"count": 2, "decision_interval_s": 2.0}, planning={"episode_steps": 4})
+    cfg = tiny_config(uavs={"count": 2, "decision_interval_s": 2.0}, planning={"episode_steps": 3})
     return Scenario(cfg, tiny_scenario.folder)
 
 
-def test_quick_reference_trains_and_evaluates(scn: Scenario) -> None:
+def test_quick_reference_trains_and_evaluates(scn: Scenario, capsys: pytest.CaptureFixture) -> None:
     from twin.bench.reference import METRICS, run
 
     r = run(scn, quick=True)
+    assert capsys.readouterr().out == ""  # stdout stays free for --json
     assert r["quick"] and r["seeds"] == [0, 1, 2] and r["algo"] == "torchrl-maddpg"
     assert set(METRICS) <= set(r["summary"])
     for row in r["per_seed"]:

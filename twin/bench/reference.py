@@ -37,6 +37,7 @@ one episode (a smoke test, not a figure).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -250,6 +251,7 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, **_: Any) -> dict[
     from twin.planning import replace_config
 
     torch.set_num_threads(1)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its INFO lines go to stdout, past --json
     cfg = replace_config(scenario.config.planning, weights="fixed")
     episodes = 2 if quick else EPISODES
     if quick:  # one episode of warm-up, so that the second one runs the update path
