@@ -144,7 +144,8 @@ class CoverageConfig:
     alpha: float = _f(0.6, "defensive-mixture weight of the prediction, in [0, 1)", lo=0.0, hi=0.999999)
     samples: int = _f(100, "LoS samples per user and decision step N", lo=1, hi=10_000_000)
     history: int = _f(8, "velocity samples fed to the LSTM-MDN H", lo=1, hi=1000)
-    components: int = _f(3, "MDN mixture components K", lo=1, hi=64)
+    components: int = _f(5, "MDN mixture components K (with K >= 4 the last two are anchored at a left and a "
+                         "right turn)", lo=1, hi=64)
     region: str = _f("disc", "disc (the paper's worst case) | street (disc within walkable/drivable area)",
                      choices=("disc", "street"))
     min_radius_m: float = _f(0.5, "mobility radius floor for users standing still [m]", lo=0.0, lo_open=True)

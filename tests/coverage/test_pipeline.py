@@ -106,7 +106,7 @@ def test_verify_bad_input_one_line(cache_root: Path, tmp_path: Path, capsys: pyt
 def test_mismatched_checkpoint_refused(tiny_scenario, trained: Path, cache_root: Path, tmp_path: Path,  # noqa: ANN001
                                        capsys: pytest.CaptureFixture) -> None:
     toml = _toml(tmp_path)
-    toml.write_text(toml.read_text() + "[coverage]\ncomponents = 5\n")
+    toml.write_text(toml.read_text() + "[coverage]\ncomponents = 4\n")
     assert main(["verify", str(toml), "--cache-dir", str(cache_root), "--checkpoint", str(trained)]) == 2
     assert "K=" in capsys.readouterr().err
 

@@ -163,18 +163,20 @@ def test_fused_step_is_the_plain_lstm_step_bit_for_bit() -> None:
         assert blas[0]() == before
 
 
-def test_components_are_anchored_at_straight_left_and_right() -> None:
+def test_turn_components_are_anchored_left_and_right() -> None:
     torch.manual_seed(0)
-    model = MDN(4, 3, hidden=8)
-    with torch.no_grad():
-        model.head.weight.zero_()
-        model.head.bias[3:9] = 0.0  # no learned offsets: the means are the anchors
-    x = np.zeros((1, 1, 8), np.float32)
-    x[0, 0, -2:] = [1.0, 0.0]  # 10 m/s east
-    with torch.no_grad():
-        _, mu, _, _ = model(torch.as_tensor(x), 10.0)
-    got = mu[0, 0].numpy() * model.disp_scale
-    assert np.allclose(got, [[100.0, 0.0], [50.0, 50.0], [50.0, -50.0]], atol=1e-4)
-    pred = Predictor(model, {"interval_s": 10.0, "stride": 10})
-    params, _, _ = pred.step_numpy(x[:, 0], np.zeros((2, 1, 8), np.float32), np.zeros((2, 1, 8), np.float32))
-    assert np.allclose(params.means[0], got, atol=1e-4)
+    for k, want in ((3, [[100.0, 0.0]] * 3), (5, [[100.0, 0.0]] * 3 + [[50.0, 50.0], [50.0, -50.0]])):
+        model = MDN(4, k, hidden=8)
+        with torch.no_grad():
+            model.head.weight.zero_()
+            model.head.bias[k:3 * k] = 0.0  # no learned offsets: the means are the anchors
+        x = np.zeros((1, 1, 8), np.float32)
+        x[0, 0, -2:] = [1.0, 0.0]  # 10 m/s east
+        with torch.no_grad():
+            _, mu, _, _ = model(torch.as_tensor(x), 10.0)
+        got = mu[0, 0].numpy() * model.disp_scale
+        assert np.allclose(got, want, atol=1e-4)
+        pred = Predictor(model, {"interval_s": 10.0, "stride": 10})
+        zero = np.zeros((2, 1, 8), np.float32)
+        params, _, _ = pred.step_numpy(x[:, 0], zero, zero.copy())
+        assert np.allclose(params.means[0], got, atol=1e-4)

@@ -5,10 +5,10 @@ first, H = ``coverage.history``), flattened to 2H numbers and divided by ``VEL_S
 LSTM (hidden 128) carries the user's longer past in its state from one decision step to the next;
 an MDN head gives K components (softmax weights, linear means, exp-positive diagonal standard
 deviations plus a floor) for the displacement over the decision interval Delta t. Means are
-offsets from maneuver anchors: component 1 from the constant-velocity guess v_t Delta t, 2 and 3
-from a quarter turn to the left and to the right at the same speed (``MANEUVERS``). Without the
-anchors all K means start at constant velocity and stay within a metre or two of each other
-(the velocity history alone rarely says a turn is coming), so no mode covers a turn.
+offsets from anchors: the constant-velocity guess v_t Delta t and, with K >= 4, for the last two
+components a quarter turn to the left and to the right at the same speed (``anchor_matrices``).
+Without turn anchors the K means stay within a metre or two of each other (the velocity history
+alone rarely says that a turn is coming), so no mode covers a turn.
 
 Streaming: :class:`StreamingPredictor` keeps every user's (h, c) and advances it once per
 decision step, all users of the step in one call (numpy float32, the same arithmetic as
@@ -43,18 +43,21 @@ VEL_SCALE = 10.0
 """Input velocities are divided by this [m/s]."""
 SIGMA_MIN_M = 0.1
 """Floor on every component's standard deviation [m] (SUMO users stand exactly still)."""
-FORMAT = "twin-lstm-mdn-2"
-MANEUVERS = ("straight", "left", "right")
-"""The first components' anchors: constant velocity, and a quarter turn to the left / right at the
-same speed (half the way straight, half at right angles: displacement 0.5 (I + R(+-90 deg)) v Delta t).
-Further components are anchored at constant velocity."""
+FORMAT = "twin-lstm-mdn-3"
+TURNS = 2
+TURN_MIN_K = 4
+"""With K >= TURN_MIN_K components the last TURNS are anchored at a quarter turn to the left and to
+the right at the same speed (half the way straight, half at right angles: displacement
+0.5 (I + R(+-90 deg)) v Delta t); the others, and all of a smaller K, at constant velocity."""
 
 
 def anchor_matrices(k: int) -> np.ndarray:
     """(K, 2, 2) float32 A_j: component j's mean is A_j v Delta t plus its learned offset."""
     rot = np.array([[0.0, -1.0], [1.0, 0.0]])
-    mats = [np.eye(2), 0.5 * (np.eye(2) + rot), 0.5 * (np.eye(2) - rot)]
-    return np.stack([mats[j] if j < len(mats) else np.eye(2) for j in range(k)]).astype(np.float32)
+    mats = [np.eye(2)] * k
+    if k >= TURN_MIN_K:
+        mats[-2], mats[-1] = 0.5 * (np.eye(2) + rot), 0.5 * (np.eye(2) - rot)
+    return np.stack(mats).astype(np.float32) if k else np.zeros((0, 2, 2), np.float32)
 
 
 class MDN(nn.Module):
@@ -76,19 +79,20 @@ class MDN(nn.Module):
         self.lstm = nn.LSTM(2 * history, hidden, layers, batch_first=True)
         self.head = nn.Linear(hidden, 5 * components)
         self.register_buffer("anchors", torch.as_tensor(anchor_matrices(components)), persistent=False)
-        with torch.no_grad():  # start at the anchors, spreads 4 m (a broader one would take every
-            # sample and starve the others); extra components 3 m apart on a circle, spreads 3..10 m
+        with torch.no_grad():  # constant-velocity components: spreads 3..10 m, means 3 m apart on a
+            # circle (a symmetric start never splits); turn components at their anchors, spreads 4 m
             self.head.weight.mul_(0.1)
             self.head.bias.zero_()
             k = components
-            spread = torch.full((1,), 5.0) if k == 1 else torch.logspace(math.log10(3.0), 1.0, k)
-            spread[:len(MANEUVERS)] = 4.0 if k > 1 else 5.0
+            turns = TURNS if k >= TURN_MIN_K else 0
+            ks = k - turns
+            spread = torch.full((1,), 5.0) if ks == 1 else torch.logspace(math.log10(3.0), 1.0, ks)
+            spread = torch.cat([spread, torch.full((turns,), 4.0)])
             self.head.bias[3 * k:] = torch.log(spread / self.disp_scale).repeat_interleave(2)
-            if k > len(MANEUVERS):
-                ang = 2 * math.pi * torch.arange(k) / k + math.pi / 4
+            if ks > 1:
+                ang = 2 * math.pi * torch.arange(ks) / ks + math.pi / 4
                 off = 3.0 / self.disp_scale * torch.stack([ang.cos(), ang.sin()], 1)
-                off[:len(MANEUVERS)] = 0.0
-                self.head.bias[k:3 * k] = off.flatten()
+                self.head.bias[k:k + 2 * ks] = off.flatten()
 
     def forward(self, x: torch.Tensor, interval_s: float,
                 state: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, ...]:
