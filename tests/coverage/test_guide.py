@@ -12,6 +12,7 @@ from twin.city.mesh import extrude
 from twin.coverage.estimators import exact, failure_aware_is
 from twin.coverage.guide import MAX_VERTICES, CoarseCity, Guide
 from twin.coverage.region import Discs
+from twin.errors import TwinError
 from twin.radio.los import EmbreeLos
 from twin.radio.shadows import ShadowLos
 
@@ -152,3 +153,27 @@ def test_cross_entropy_is_unbiased(city: dict, kind: str) -> None:
     mean, se = est.mean(1), est.std(1, ddof=1) / np.sqrt(r)
     assert np.all(np.abs(mean - p) <= 4 * se + 2e-3), (mean, p, se)
     assert (e.rays <= 50).all()
+
+
+def test_planning_coverage_check_fa_mode(city: dict) -> None:
+    from types import SimpleNamespace
+
+    from twin.planning.env import CoverageCheck
+
+    cfg = SimpleNamespace(alpha=0.6, samples=100, epsilon=0.01, min_radius_m=0.5)
+    check = CoverageCheck(city["emb"], cfg, 10.0, H, "fa", coarse=city["coarse"])
+    d, uavs = _cases(np.random.default_rng(8), 200)
+    p = exact(city["exact"], d, uavs, H).p_fail
+    sel = np.flatnonzero((p > 0.01) & (p < 0.5))[:6]
+    assert len(sel) >= 3
+    vel = np.column_stack([d.radii[sel] / 10.0, np.zeros(len(sel))])  # |v| dt = the disc's radius
+    r = 200
+    rep = np.repeat(np.arange(len(sel)), r)
+    q, pf, rays = check(d.centers[sel][rep], vel[rep], uavs[sel][rep], np.ones(len(rep), bool),
+                        np.random.default_rng(9))
+    est = pf.reshape(len(sel), r)
+    se = est.std(1, ddof=1) / np.sqrt(r)
+    assert np.all(np.abs(est.mean(1) - p[sel]) <= 4 * se + 2e-3), (est.mean(1), p[sel])
+    assert q.dtype == bool and np.array_equal(q, pf < 0.01) and 0 < rays <= 100 * len(rep)
+    with pytest.raises(TwinError, match="coarse city"):
+        CoverageCheck(city["emb"], cfg, 10.0, H, "fa")

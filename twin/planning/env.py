@@ -107,13 +107,19 @@ class CoverageCheck:
     position plus the predicted displacement over Delta t, ``mixture`` in ``__call__``), through
     ``twin.coverage.estimators.pis`` over the disc of ``twin.coverage.region.mobility_radius`` (max
     speed over the last H samples, ``speeds``), all users of the step in one call (twin.planning.pis).
+    ``mode="fa"``: the failure-aware estimate (``twin.coverage.estimators.failure_aware_is``) over
+    the disc of radius max(|v| Delta t, ``min_radius_m``), its guide built from ``coarse`` (a
+    ``twin.coverage.guide.CoarseCity`` of the scenario), N samples per user, one batched call.
     ``mode="snapshot"``: Q_u = served with LoS at the decision instant (the baselines' check).
     """
 
     def __init__(self, los: Any, coverage_cfg: Any, dt_s: float, user_height: float, mode: str,
-                 engine: str = "builtin") -> None:
+                 engine: str = "builtin", coarse: Any = None) -> None:
         self.los, self.mode, self.dt_s, self.user_height = los, mode, float(dt_s), float(user_height)
         self.engine = engine
+        if mode == "fa" and coarse is None:
+            raise TwinError("coverage 'fa' needs the scenario's coarse city (twin.coverage.guide.CoarseCity.of)")
+        self.coarse = coarse
         self.alpha = float(coverage_cfg.alpha)
         self.n = int(coverage_cfg.samples)
         self.epsilon = float(coverage_cfg.epsilon)
@@ -130,6 +136,8 @@ class CoverageCheck:
         k = len(xy)
         if self.mode == "snapshot" or k == 0:
             return los_now.copy(), (~los_now).astype(np.float64), 0
+        if self.mode == "fa":
+            return self._failure_aware(xy, vel, uav_xyz, rng)
         if self.engine == "mdn":
             return self._mdn(xy, mixture, speeds, uav_xyz, rng)
         if self.engine == "coverage":
@@ -177,6 +185,17 @@ class CoverageCheck:
         sig = np.repeat((r / 3.0)[:, None, None], 2, axis=2)
         est = pis(self.los, Discs(xy, r), GaussianMixture(np.ones((len(xy), 1)), mean, sig), self.alpha, self.n,
                   rng, uav_xyz, self.user_height, epsilon=self.epsilon)
+        return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
+
+    def _failure_aware(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray,
+                       rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+        """The failure-aware estimate over each user's disc, one batched call."""
+        from twin.coverage.estimators import failure_aware_is
+        from twin.coverage.region import Discs
+
+        r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)
+        est = failure_aware_is(self._rays, Discs(xy, r), self.coarse, self.n, rng, uav_xyz, self.user_height,
+                               epsilon=self.epsilon)
         return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
 
     def _mdn(self, xy: np.ndarray, mixture: Any, speeds: np.ndarray, uav_xyz: np.ndarray,
