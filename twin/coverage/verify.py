@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.coverage.adaptive import cross_entropy
 from twin.coverage.cases import Cases, decision_steps, step_cases, store_step, stride
 from twin.coverage.estimators import (
     check_samples,
@@ -19,7 +20,6 @@ from twin.coverage.estimators import (
     pis,
     uniform_mc,
 )
-from twin.coverage.adaptive import cross_entropy
 from twin.coverage.guide import CoarseCity
 from twin.coverage.predictor import Predictor, StreamingPredictor, auto_predictor, load_predictor
 from twin.coverage.proposals import check_alpha, coarse_city, constant_velocity, failure_aware, guide_regions
