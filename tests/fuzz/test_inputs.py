@@ -20,7 +20,7 @@ from tests.fuzz.helpers import cli, refused, snapshot, write_toml
 from twin.config import NAME_RE, SECTIONS, ScenarioConfig
 from twin.scenario import list_scenarios
 
-FUZZ = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 # ---------------------------------------------------------------------- scenario names
@@ -189,7 +189,7 @@ def _allowed(flag: str, text: str) -> bool:
 
 
 @pytest.mark.parametrize(("head", "flag"), FLAGS, ids=[f"{h[0]} {f}" for h, f in FLAGS])
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(value=st.one_of(st.sampled_from(BAD_NUMBERS), st.floats(allow_nan=True, allow_infinity=True).map(repr),
                        st.integers(min_value=-(2**70), max_value=-1).map(str)))
 def test_numeric_flag_ranges(tmp_path: Path, capsys: pytest.CaptureFixture, head: list[str], flag: str,
