@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 
 from twin.errors import TwinError
-from twin.experiments.grid import Job, paper_grid
+from twin.experiments.grid import METHODS, PLANNERS, Job, paper_grid
 from twin.experiments.runner import prepare_out, run_local, run_ray
 from twin.experiments.writeup import comparison_table, load_results, mean_ci
 
-SMOKE = {"episode_steps": 1, "train_fraction": 0.5, "warmup_steps": 2, "batch_size": 4, "checkpoint_every": 1}
+SMOKE = {"episode_steps": 1, "train_fraction": 0.5, "warmup_steps": 1, "batch_size": 4, "checkpoint_every": 1}
 
 
 def _jobs(scn_path: str) -> list[Job]:
@@ -32,7 +32,9 @@ def scn_path(tiny_scenario, cache_root, tmp_path) -> str:
 def test_grid_shape() -> None:
     jobs = paper_grid("manhattan", "braunschweig", "small", 3)
     comp = [j for j in jobs if j.group == "comparison"]
-    assert len(comp) == 2 * 5 * 3 and len(jobs) == len(comp) + 3 * 3
+    # 4 learners x 3 seeds and 5 deterministic planners x 1 seed, in both cities; 3 ablation rows x 3 seeds
+    assert len(comp) == 2 * (4 * 3 + 5) and len(jobs) == len(comp) + 3 * 3
+    assert {j.algo for j in comp} == set(METHODS) and all(j.episodes == 1 for j in comp if j.algo in PLANNERS)
     assert len({j.id for j in jobs}) == len(jobs)
     with pytest.raises(TwinError, match="unknown budget 'huge'"):
         paper_grid("manhattan", None, "huge", 3)

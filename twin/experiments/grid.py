@@ -10,8 +10,11 @@ from typing import Any
 
 from twin.errors import TwinError
 
-METHODS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo", "kmeans")
-"""The comparison: the paper's method, its three baselines and the non-learning floor."""
+METHODS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo", "kmeans", "climb", "hover", "random", "oracle")
+"""The comparison: the paper's method, its three baselines, and the non-learning planners that frame
+them (twin.planning.baselines; kmeans and oracle read true user positions)."""
+PLANNERS = ("kmeans", "climb", "hover", "random", "oracle")
+"""Methods that do not learn: one episode stands for their run (k-means' altitude sweep runs first)."""
 
 ABLATION = (  # (label, coverage alpha, samples N): the paper's Effect of PIS Parameters table
     ("PIS alpha=0.6, N=100", 0.6, 100),
@@ -34,7 +37,7 @@ class Budget:
 BUDGETS = {
     # smoke: seconds per run, for tests and a first look at the pipeline (numbers mean nothing)
     "smoke": Budget("smoke", episodes=2, eval_episodes=1,
-                    planning={"episode_steps": 2, "warmup_steps": 4, "batch_size": 8, "bo_trials": 2,
+                    planning={"episode_steps": 2, "warmup_steps": 2, "batch_size": 8, "bo_trials": 2,
                               "bo_episodes": 1, "checkpoint_every": 1}),
     # small: the whole grid in <= 30 min on a 2-core machine (measured in docs/EXPERIMENTS.md)
     "small": Budget("small", episodes=250, eval_episodes=5,
@@ -85,8 +88,8 @@ def paper_grid(scenario: str, second: str | None, budget: str, seeds: int) -> li
     jobs: list[Job] = []
     for scn in [scenario] + ([second] if second and second != scenario else []):
         for algo in METHODS:
-            for s in range(seeds):
-                jobs.append(Job("comparison", scn, algo, s, 1 if algo == "kmeans" else b.episodes,
+            for s in range(1 if algo in PLANNERS else seeds):  # planners are deterministic in evaluation
+                jobs.append(Job("comparison", scn, algo, s, 1 if algo in PLANNERS else b.episodes,
                                 b.eval_episodes, planning=dict(b.planning)))
     for label, alpha, n in ABLATION[1:]:  # alpha = 0.6, N = 100 is the comparison's maddpg-pis run
         for s in range(seeds):
