@@ -71,8 +71,8 @@ def check_algo(algo: str) -> str:
 
 
 def make_env(scenario: Any, algo: str, config: PlanningConfig, split: str = "train") -> UavCoverageEnv:
-    """The env for ``algo``: PIS coverage for maddpg-pis, snapshot LoS for the baselines."""
-    return UavCoverageEnv(scenario, config, split=split, coverage="pis" if algo == "maddpg-pis" else "snapshot")
+    """The env for ``algo``: its coverage check from :data:`COVERAGE` (snapshot LoS for the rest)."""
+    return UavCoverageEnv(scenario, config, split=split, coverage=COVERAGE.get(algo, "snapshot"))
 
 
 def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
@@ -96,7 +96,10 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
     raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
 
 
-LEARNERS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo")
+LEARNERS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo")
+COVERAGE = {"maddpg-pis": "pis", "maddpg-fa": "fa"}
+"""Where Phi_cov comes from for each algorithm: Algorithm 1 (pis), failure-aware IS (fa), or LoS at the
+decision instant (snapshot, every other planner)."""
 
 
 def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
@@ -315,8 +318,12 @@ class Trainer:
         except BaseException:
             if fresh:  # the folder was empty (or absent): leave nothing of this start behind
                 for p in root.iterdir():
-                    if p.name != LOCK_NAME:
-                        shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+                    if p.name == LOCK_NAME:
+                        continue
+                    if p.is_dir() and not p.is_symlink():
+                        shutil.rmtree(p, ignore_errors=True)
+                    else:
+                        p.unlink(missing_ok=True)
             self.dir.unlock()
             if not existed:
                 with contextlib.suppress(OSError):
