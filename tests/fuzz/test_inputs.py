@@ -331,12 +331,20 @@ def test_unwritable_cache_and_checkpoint(tmp_path: Path, capsys: pytest.CaptureF
 
 
 # ---------------------------------------------------------------------- the viewer's address
+def _free_port() -> str:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("0.0.0.0", 0))
+        return str(s.getsockname()[1])
+
+
 def test_view_off_loopback_warns(capsys: pytest.CaptureFixture) -> None:
-    rc, _, err = cli(capsys, "view", "atlantis", "--host", "0.0.0.0", "--port", "18931")
+    rc, _, err = cli(capsys, "view", "atlantis", "--host", "0.0.0.0", "--port", _free_port())
     refused(rc, err, "unknown scenario", alone=False)
     lines = err.strip().splitlines()
     assert len(lines) == 2 and lines[0].startswith("twin: warning: --host 0.0.0.0") and "127.0.0.1" in lines[0]
-    rc, _, err = cli(capsys, "view", "atlantis", "--host", "127.0.0.1", "--port", "18931")
+    rc, _, err = cli(capsys, "view", "atlantis", "--host", "127.0.0.1", "--port", _free_port())
     refused(rc, err, "unknown scenario")  # alone: no warning on loopback
 
 
