@@ -109,7 +109,7 @@ def test_sigterm_during_training_checkpoints_and_exits_143(world: dict[str, Path
     run = _copy_run(world, tmp_path)
     p = subprocess.Popen(_train(world, run, 100000, "--resume"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
-    _wait_for(lambda: len(_episodes(run)) >= 3)
+    _wait_for(lambda: len(RunDir(run).read_metrics()) >= 3)  # (tolerates a line being written)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 128 + signal.SIGTERM, err
