@@ -159,7 +159,8 @@ class PlanningConfig:
     train_fraction: float = _f(0.75, "first share of the recorded traffic used for training windows; "
                                "evaluation windows lie in the rest [0-1]", lo=0.0, lo_open=True, hi=0.95)
     coverage: str = _f("pis", "Phi_cov source: pis (Algorithm 1 over the decision interval) | snapshot "
-                       "(LoS at the decision instant only)", choices=("pis", "snapshot"))
+                       "(LoS at the decision instant only) | fa (failure-aware IS over the interval's disc, "
+                       "guided by the coarse shadows)", choices=("pis", "snapshot", "fa"))
     pis_estimator: str = _f("auto", "PIS q_pred: auto (mdn when <bundle>/predictor.pt loads for the scenario, "
                             "else builtin) | mdn (the trained LSTM-MDN through twin.coverage.estimators.pis) | "
                             "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "

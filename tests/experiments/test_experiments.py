@@ -32,8 +32,8 @@ def scn_path(tiny_scenario, cache_root, tmp_path) -> str:
 def test_grid_shape() -> None:
     jobs = paper_grid("manhattan", "braunschweig", "small", 3)
     comp = [j for j in jobs if j.group == "comparison"]
-    # 4 learners x 3 seeds and 5 deterministic planners x 1 seed, in both cities; 3 ablation rows x 3 seeds
-    assert len(comp) == 2 * (4 * 3 + 5) and len(jobs) == len(comp) + 3 * 3
+    # 5 learners x 3 seeds and 5 deterministic planners x 1 seed, in both cities; 3 ablation rows x 3 seeds
+    assert len(comp) == 2 * (5 * 3 + 5) and len(jobs) == len(comp) + 3 * 3
     assert {j.algo for j in comp} == set(METHODS) and all(j.episodes == 1 for j in comp if j.algo in PLANNERS)
     assert len({j.id for j in jobs}) == len(jobs)
     with pytest.raises(TwinError, match="unknown budget 'huge'"):

@@ -32,7 +32,7 @@ def strip(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
-@pytest.mark.parametrize("algo", ["maddpg-pis", "maddpg", "sac", "kmeans"])
+@pytest.mark.parametrize("algo", ["maddpg-pis", "maddpg-fa", "maddpg", "sac", "kmeans", "climb", "oracle"])
 def test_every_algorithm_trains_and_logs(scn: Scenario, tmp_path: Path, algo: str) -> None:
     r = train(scn, algo, episodes=3, seed=1, out=tmp_path / "run", config=CFG)
     assert r.episodes_done == 3 and not r.interrupted
@@ -41,7 +41,7 @@ def test_every_algorithm_trains_and_logs(scn: Scenario, tmp_path: Path, algo: st
     for x in rows:
         assert all(np.isfinite(x[k]) for k in METRIC_KEYS)
         assert 0 <= x["urllc_cr"] <= 100 and 0 <= x["jain"] <= 1 and x["energy_kj"] > 0
-    if algo != "kmeans":
+    if algo.startswith("maddpg") or algo == "sac":
         assert "critic_loss" in rows[-1]
 
 

@@ -49,6 +49,9 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     _env_rate(env, 20, rng)  # warm caches
     pis_rate, extra = _env_rate(env, n, rng)
     snap_rate, _ = _env_rate(UavCoverageEnv(scenario, config, coverage="snapshot"), n, rng)
+    fa_env = UavCoverageEnv(scenario, config, coverage="fa")
+    _env_rate(fa_env, 20, rng)
+    fa_rate, fa_extra = _env_rate(fa_env, n, rng)
     # training: env + one MADDPG update per step
     agent = make_agent("maddpg", env, config, seed)
     m = len(env.possible_agents)
@@ -79,6 +82,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     return {
         "scenario": scenario.config.name, "uavs": m, **extra,
         "env_steps_per_s_pis": pis_rate, "env_steps_per_s_snapshot": snap_rate,
+        "env_steps_per_s_fa": fa_rate, "fa_rays_per_step": fa_extra["pis_rays_per_step"],
         "train_steps_per_s": train_rate, "episode_steps": config.episode_steps,
         "train_2000_episodes_min": total_steps / train_rate / 60.0,
         "target_env_steps_per_s": 500.0, "target_train_2000_min": 60.0,

@@ -10,7 +10,7 @@ from typing import Any
 
 from twin.errors import TwinError
 
-METHODS = ("maddpg-pis", "maddpg", "sac", "maddpg-bo", "kmeans", "climb", "hover", "random", "oracle")
+METHODS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo", "kmeans", "climb", "hover", "random", "oracle")
 """The comparison: the paper's method, its three baselines, and the non-learning planners that frame
 them (twin.planning.baselines; kmeans and oracle read true user positions)."""
 PLANNERS = ("kmeans", "climb", "hover", "random", "oracle")

@@ -231,13 +231,19 @@ class UavCoverageEnv(ParallelEnv):
         self.channel = Channel(scenario.config.radio)
         self.snr_max_db = self.channel.snr_max_db(self.world.h_min)
         mode = coverage or self.config.coverage
-        self.pis_estimator, predictor = resolve_estimator(scenario, self.config.pis_estimator, mode)
+        self.pis_estimator, predictor = resolve_estimator(scenario, self.config.pis_estimator,
+                                                          "snapshot" if mode == "fa" else mode)
         """The PIS engine that runs: mdn | builtin | coverage (none in snapshot mode)."""
         self._pis_mdn = 1.0 if self.pis_estimator == "mdn" else 0.0
         """``info["pis_mdn"]``: 1.0 when q_pred is the LSTM-MDN (infos hold numbers only, so that RL
         libraries' PettingZoo wrappers can stack them; the engine's name is ``pis_estimator``)."""
+        coarse = None
+        if mode == "fa":
+            from twin.coverage.guide import CoarseCity
+
+            coarse = CoarseCity.of(scenario)
         self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.dt_s,
-                                      self.world.user_height, mode, self.pis_estimator)
+                                      self.world.user_height, mode, self.pis_estimator, coarse=coarse)
         self._mdn = MdnTracker(predictor, self.world.traffic, self.world.stride) if predictor is not None else None
         m = self.world.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(m)]
