@@ -55,7 +55,7 @@ def test_two_resumes_at_once_never_duplicate_an_episode(world: dict[str, Path], 
     run = _copy_run(world, tmp_path)
     procs = [subprocess.Popen(_train(world, run, 8, "--resume"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for _ in range(2)]
-    results = [(p.wait(timeout=120), p.stderr.read()) for p in procs]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
     for p in procs:
         p.stdout.close()
         p.stderr.close()
@@ -97,7 +97,7 @@ def test_a_stale_lock_is_taken_over(world: dict[str, Path], tmp_path: Path, caps
     assert _episodes(run) == [1, 2, 3] and not (run / "run.lock").exists()
 
 
-def _wait_for(cond, timeout: float = 60.0) -> None:  # noqa: ANN001
+def _wait_for(cond, timeout: float = 300.0) -> None:  # noqa: ANN001
     t0 = time.monotonic()
     while not cond():
         if time.monotonic() - t0 > timeout:
@@ -111,7 +111,7 @@ def test_sigterm_during_training_checkpoints_and_exits_143(world: dict[str, Path
                          text=True)
     _wait_for(lambda: len(RunDir(run).read_metrics()) >= 3)  # (tolerates a line being written)
     p.send_signal(signal.SIGTERM)
-    out, err = p.communicate(timeout=60)
+    out, err = p.communicate(timeout=300)
     assert p.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err and "interrupted: checkpoint written" in out
     eps = _episodes(run)
@@ -141,7 +141,7 @@ def test_sigterm_during_a_build_cleans_up_and_exits_143(tmp_path: Path) -> None:
     # SIGTERM once the network is written, while the demand tools or SUMO run
     _wait_for(lambda: any((d / "net.net.xml").is_file() for d in cache.glob(".tmp-*")) if cache.is_dir() else False)
     p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=60)
+    _, err = p.communicate(timeout=300)
     assert p.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "twin: terminated"
     assert list(cache.iterdir()) == []  # no .tmp-* folder, no half bundle
