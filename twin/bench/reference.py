@@ -267,9 +267,9 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, **_: Any) -> dict[
                "wall_s": round(time.perf_counter() - t, 1), "loadavg": [round(x, 2) for x in os.getloadavg()]}
         per_seed.append(row)
         _log("seed result " + json.dumps(row))
-    keys = ("episodes", "episode_steps", "warmup_steps", "update_every", "batch_size", "buffer_size", "gamma", "tau",
-            "actor_lr", "critic_lr", "hidden", "grad_clip", "noise_start", "noise_end", "noise_decay_episodes",
-            "train_fraction")
+    keys = ("episodes", "action", "episode_steps", "warmup_steps", "update_every", "batch_size", "buffer_size",
+            "gamma", "tau", "actor_lr", "critic_lr", "hidden", "grad_clip", "noise_start", "noise_end",
+            "noise_decay_episodes", "train_fraction")
     hp = {k: (episodes if k == "episodes" else getattr(cfg, k)) for k in keys}
     return {
         "scenario": scenario.config.name, "algo": "torchrl-maddpg", "quick": bool(quick),
