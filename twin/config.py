@@ -170,6 +170,8 @@ class PlanningConfig:
                      "Delta t) | waypoint (a point of the flight box, flown towards at up to v_max)",
                      choices=("delta", "waypoint"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
+    observe_xy: bool = _f(False, "observation: the UAV's own absolute x, y (false, the default: zeros there, so "
+                          "that a policy places itself relative to users and UAVs and cannot memorise places)")
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)
     grid_cell_m: float = _f(120.0, "egocentric observation grid cell size [m]", lo=1.0)

@@ -486,6 +486,8 @@ class UavCoverageEnv(ParallelEnv):
         m, G = w.n_uavs, c.grid_cells
         u = svc.users
         pose = self._pose_features(w.pos)
+        if not c.observe_xy:
+            pose[:, :2] = 0.0
         rel = w.pos[None, :, :] - w.pos[:, None, :]  # (m, m, 3): j relative to i
         rel /= np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
         off = ~np.eye(m, dtype=bool)
