@@ -183,8 +183,11 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
         env = UavCoverageEnv(scn, cfg, split="train", coverage=mode)
         weights = AdaptiveWeights(env.state_dim, cfg, torch.Generator().manual_seed(0))
         km = KMeansPlanner(env)
-        km.fit(lambda agent, k: play_episode(env, agent, weights, env_seed=episode_rngs(99, k)[0], explore=True,
-                                             noise=0.0, rng=episode_rngs(99, k)[1])[0], 0)
+        def sweep(agent: Any, k: int, env: Any = env, weights: Any = weights) -> dict[str, Any]:
+            env_seed, rng, _ = episode_rngs(99, k)
+            return play_episode(env, agent, weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)[0]
+
+        km.fit(sweep, 0)
         planners = {"oracle": OraclePlanner(env), "kmeans": km, "hover": HoverPlanner(env),
                     "random": RandomPlanner(env)}
         util = {}

@@ -89,7 +89,11 @@ def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval") -> tupl
     config = planning_config(run["config"], origin=f"{rd.run_json}: config")
     bo = rd.root / "bo.json"
     if algo == "maddpg-bo" and bo.is_file():
-        config = replace_config(config, **json.loads(bo.read_text())["best"])
+        try:
+            best = json.loads(bo.read_text())["best"]
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+            raise TwinError(f"{bo}: damaged MADDPG-BO result; delete it and resume the run to search again") from None
+        config = replace_config(config, **best)
     latest = rd.latest()
     if latest is None:
         raise TwinError(f"{rd.root}: the run has no checkpoint yet; train it first (twin train ... --resume)")

@@ -199,7 +199,6 @@ class Maddpg:
         """One critic step (every set), and every ``policy_delay`` steps an actor step and the targets."""
         c = self.config
         obs, state, action, omega = batch["obs"], batch["state"], batch["action"], batch["omega"]
-        B = state.shape[0]
         ys = self._target(batch)
         critic_losses, q_values = [], []
         for k, pair in enumerate(self.critics):
