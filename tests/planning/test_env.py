@@ -150,3 +150,17 @@ def test_builtin_pis_agrees_with_the_coverage_package(scn: Scenario) -> None:
     a, b = runs["builtin"], runs["coverage"]
     se = np.sqrt(a.var(0) / len(a) + b.var(0) / len(b))
     assert (np.abs(a.mean(0) - b.mean(0)) <= 4 * se + 0.02).all()
+
+
+def test_reset_and_step_infos_have_the_same_numeric_keys(tiny_scenario) -> None:
+    """RL libraries' PettingZoo wrappers build their info specs from reset's infos and stack numbers."""
+    from twin.planning import planning_config
+    from twin.planning.env import UavCoverageEnv
+
+    env = UavCoverageEnv(tiny_scenario, planning_config(episode_steps=3), coverage="snapshot")
+    _, info = env.reset(seed=0)
+    _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})
+    for agent in env.possible_agents:
+        assert set(info[agent]) == set(infos[agent])
+        for v in infos[agent].values():
+            assert np.issubdtype(np.asarray(v).dtype, np.number)

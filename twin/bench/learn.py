@@ -116,12 +116,12 @@ class Ladder:
 
     def scenario_file(self, base: str, name: str, overrides: dict[str, dict[str, Any]]) -> str:
         """A scenario TOML ``name`` = ``base`` with section ``overrides``, under the ladder's folder."""
-        from twin.config import to_dict
-        from twin.scenario import find_scenario
+        from twin.config import load_config, to_dict
+        from twin.scenario import resolve
 
         path = self.out / "scenarios" / f"{name}.toml"
         path.parent.mkdir(parents=True, exist_ok=True)
-        cfg = find_scenario(base)
+        cfg = load_config(resolve(base))
         d = to_dict(cfg)
         d["name"] = name
         for sec, vals in overrides.items():

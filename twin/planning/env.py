@@ -322,7 +322,11 @@ class UavCoverageEnv(ParallelEnv):
             self._mdn.reset()
         self.agents = list(self.possible_agents)
         self._service = self._serve()
-        info = {"throughput_mbps": float(self._service.rate_bps.sum() / 1e6), "pis_mdn": self._pis_mdn}
+        m = self.world.n_uavs
+        still = Move(dp=np.zeros((m, 3)), blocked=np.zeros(m, dtype=bool), detoured=np.zeros(m, dtype=bool),
+                     flown_m=np.zeros(m), commanded_m=np.zeros(m))
+        phi, metrics = self._terms(self._service, still)  # the same keys as step's infos (RL wrappers
+        info = {"phi": phi, **metrics}                    # build their specs from reset's)
         return self._observations(), {a: dict(info) for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
