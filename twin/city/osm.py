@@ -59,7 +59,7 @@ NETCONVERT_OPTIONS = (
     "--ignore-errors.edge-type", "--output.street-names", "--output.original-names",
 )
 
-PAPER_SIDE_M = 1500.0  # the Foundation's default scenario side; users scale with the extract's side
+PAPER_SIDE_M = 1500.0  # the default scenario's side (manhattan); users scale with the extract's side
 PAPER_USERS = (30, 200)  # URLLC, eMBB on that side
 MIN_USERS = (2, 5)
 OSM_BUILDING_DEFAULTS = {"source": "osm", "storey_m": 3.0, "min_area_m2": 20.0, "height_min_m": 6.0,
@@ -169,13 +169,13 @@ def file_extent(src: OsmInput) -> list[float]:
 
 
 def scale_to_extent(width_m: float, height_m: float) -> tuple[dict[str, float], dict[str, int]]:
-    """Demand and user targets for an extract, scaled from the Foundation's 1500 m square.
+    """Demand and user targets for an extract, scaled from the default 1500 m square.
 
     With f = side / 1500 m (side = sqrt(width x height), at most 1): trips start 1/f times less
-    often than the Foundation's defaults (0.6 s pedestrians, 1.5 s vehicles) and are at least
+    often than the default scenario's (0.6 s pedestrians, 1.5 s vehicles) and are at least
     0.2 x side long (at most the default 300 m). Users present grow with the start rate times the
     trip time (~ side), so about f^2; the URLLC/eMBB targets (30 + 200) scale by f^2 too, so the
-    served share of present users stays the Foundation's and the slots can fill.
+    served share of present users stays the default scenario's and the slots can fill.
     """
     side = math.sqrt(max(width_m, 1.0) * max(height_m, 1.0))
     f = min(1.0, side / PAPER_SIDE_M)

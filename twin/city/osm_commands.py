@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bbox", default=None, metavar="W,S,E,N",
                    help="crop to this box in degrees: west,south,east,north (ways touching it are kept whole)")
     p.add_argument("--duration-s", type=field_range(DemandConfig, "duration_s", "a duration in seconds"), default=None,
-                   help="recorded traffic duration [s] (default: the Foundation's demand.duration_s, 1800)")
+                   help="recorded traffic duration [s] (default: the default scenario's demand.duration_s, 1800)")
     p.add_argument("--force", action="store_true", help="replace a user scenario of the same name")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--cache-dir", default=None, help="bundle cache (default $TWIN_CACHE_DIR or ~/.cache/twin)")
