@@ -166,12 +166,23 @@ class PlanningConfig:
                             "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "
                             "(the same Gaussian through twin.coverage.estimators.pis)",
                             choices=("auto", "mdn", "builtin", "coverage"))
+    pis_region: str = _f("street", "the region C of the env's coverage check (pis, fa): street (the disc of reach cut "
+                         "to the street area, twin.coverage.street: nobody stands inside a building) | disc (the "
+                         "paper's worst case, building interiors included)", choices=("street", "disc"))
     action: str = _f("delta", "what an action in [-1, 1]^3 means: delta (the paper's displacement dp = a v_max "
-                     "Delta t) | waypoint (a point of the flight box, flown towards at up to v_max)",
-                     choices=("delta", "waypoint"))
+                     "Delta t) | waypoint (a point of the flight box, flown towards at up to v_max) | cluster "
+                     "(a waypoint whose x, y are an offset of up to v_max Delta t from the UAV's own demand-cluster "
+                     "centre, the k-means planner's target)", choices=("delta", "waypoint", "cluster"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
     observe_xy: bool = _f(False, "observation: the UAV's own absolute x, y (false, the default: zeros there, so "
                           "that a policy places itself relative to users and UAVs and cannot memorise places)")
+    observe_cluster: bool = _f(True, "observation: the offset to the UAV's own demand cluster (the weighted "
+                               "k-means centroid that Lloyd's iterations from the UAVs' positions give it, URLLC "
+                               "users weighted 2) and the cluster's share of the users")
+    observe_probes: bool = _f(True, "observation: LoS probes, the twin's ray casting as a sensor: at the UAV, at "
+                              "probe_m along 8 bearings and above it at h_max, the URLLC users in range with LoS "
+                              "there that no other UAV covers")
+    probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)
     grid_cell_m: float = _f(120.0, "egocentric observation grid cell size [m]", lo=1.0)
@@ -187,8 +198,9 @@ class PlanningConfig:
     w_bal: float = _f(0.1, "fixed weight of Phi_bal", lo=0.0)
     w_energy: float = _f(0.1, "fixed weight of Phi_energy", lo=0.0)
     w_coll: float = _f(0.1, "fixed weight of Phi_coll", lo=0.0)
-    d_shift_m: float = _f(350.0, "Phi_coll: pair distance d_shift where the term peaks [m]", lo=0.0)
-    k_scale_m: float = _f(150.0, "Phi_coll: decay length k_scale [m]", lo=0.0, lo_open=True)
+    d_shift_m: float = _f(20.0, "Phi_coll: a UAV pair closer than d_shift costs the full penalty [m]", lo=0.0)
+    k_scale_m: float = _f(30.0, "Phi_coll: decay length k_scale of the penalty beyond d_shift [m]", lo=0.0,
+                          lo_open=True)
     weight_lr: float = _f(3e-3, "WeightNet learning rate", lo=0.0, lo_open=True, hi=1.0)
     weight_sigma: float = _f(0.5, "WeightNet exploration: std of the Gaussian on its logits", lo=0.0, lo_open=True)
     # learners

@@ -27,9 +27,11 @@ def test_known_values() -> None:
     assert rw.phi_bal(np.array([12, 0, 0])) == 0.0
     assert rw.phi_energy(np.zeros(5), 30.0, 10.0) == 1.0
     assert math.isclose(rw.phi_energy(np.full(5, 300.0), 30.0, 10.0), 0.0)
-    p = np.array([[0.0, 0, 100], [350.0, 0, 100]])
-    assert math.isclose(rw.phi_coll(p, 350.0, 150.0), 1.0)
-    assert math.isclose(rw.phi_coll(np.array([[0.0, 0, 100], [500.0, 0, 100]]), 350.0, 150.0), math.exp(-1))
+    p = np.array([[0.0, 0, 100], [10.0, 0, 100]])
+    assert rw.phi_coll(p, 20.0, 30.0) == 0.0  # closer than d_shift: the full penalty
+    assert math.isclose(rw.phi_coll(np.array([[0.0, 0, 100], [50.0, 0, 100]]), 20.0, 30.0), 1 - math.exp(-1))
+    far = [rw.phi_coll(np.array([[0.0, 0, 100], [d, 0, 100]]), 20.0, 30.0) for d in (100.0, 300.0, 900.0)]
+    assert far == sorted(far) and far[-1] > 1 - 1e-12  # never pays for a formation: farther is never worse
     assert rw.jain(np.array([1.0, 1.0, 1.0])) == 1.0
     assert math.isclose(rw.jain(np.array([1.0, 0.0, 0.0, 0.0])), 0.25)
 

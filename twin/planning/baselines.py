@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.planning.heuristic import kmeans
+from twin.planning.heuristic import URLLC_WEIGHT, kmeans
 from twin.planning.kernels import fly
 
 KMEANS_ALTITUDES = (0.0, 0.25, 0.5, 0.6, 0.75, 1.0)
@@ -98,7 +98,7 @@ class KMeansPlanner(Planner):
 
     name = "kmeans"
 
-    def __init__(self, env: Any, altitude_fraction: float = 0.6, urllc_weight: float = 2.0) -> None:
+    def __init__(self, env: Any, altitude_fraction: float = 0.6, urllc_weight: float = URLLC_WEIGHT) -> None:
         super().__init__(env)
         self.altitude_fraction = float(altitude_fraction)
         self.urllc_weight = float(urllc_weight)

@@ -38,6 +38,7 @@ from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
 from twin.planning.energy import step_energy_j
+from twin.planning.heuristic import URLLC_WEIGHT, kmeans
 from twin.planning.kernels import ego_counts
 from twin.planning.pis import MdnTracker, resolve_estimator
 from twin.planning.world import Move, UavWorld, Users
@@ -45,6 +46,10 @@ from twin.radio.channel import Channel
 
 OBS_GLOBAL_CELLS = 4
 """Cells per side of the coarse global grid in every agent's observation."""
+PROBES = 8
+"""Bearings of the LoS probes in the observation (``observe_probes``)."""
+PROBE_SCALE = 10.0
+"""A probe's user count is observed over this many users (clipped to 1)."""
 
 
 def segments_clear(los: Any, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
@@ -75,6 +80,26 @@ class _StepRays:
 
     def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
         return ~segments_clear(self.los, points, uavs)
+
+
+class _StreetRays(_StepRays):
+    """``_StepRays`` for C = disc ∩ street (:mod:`twin.coverage.street`): a sample off the street
+    raster is no failure and costs no ray (the caller divides P_f by the disc's street share);
+    ``traced`` counts the rays actually cast."""
+
+    def __init__(self, los: Any, street: Any) -> None:
+        super().__init__(los)
+        self.street = street
+        self.traced = 0
+
+    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        on = self.street.contains(points[:, :2])
+        out = np.zeros(len(points), dtype=bool)
+        idx = np.flatnonzero(on)
+        self.traced += len(idx)
+        if len(idx):
+            out[idx] = ~segments_clear(self.los, points[idx], uavs[idx])
+        return out
 
 
 @dataclass(frozen=True)
@@ -114,7 +139,7 @@ class CoverageCheck:
     """
 
     def __init__(self, los: Any, coverage_cfg: Any, dt_s: float, user_height: float, mode: str,
-                 engine: str = "builtin", coarse: Any = None) -> None:
+                 engine: str = "builtin", coarse: Any = None, street: Any = None) -> None:
         self.los, self.mode, self.dt_s, self.user_height = los, mode, float(dt_s), float(user_height)
         self.engine = engine
         if mode == "fa" and coarse is None:
@@ -124,7 +149,9 @@ class CoverageCheck:
         self.n = int(coverage_cfg.samples)
         self.epsilon = float(coverage_cfg.epsilon)
         self.min_radius = float(coverage_cfg.min_radius_m)
-        self._rays = _StepRays(los)
+        self.street = street
+        """A :class:`twin.coverage.street.StreetMask`: C = disc ∩ street (None: the paper's disc)."""
+        self._rays = _StepRays(los) if street is None else _StreetRays(los, street)
 
     def __call__(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, los_now: np.ndarray,
                  rng: np.random.Generator, mixture: Any = None,
@@ -136,6 +163,23 @@ class CoverageCheck:
         k = len(xy)
         if self.mode == "snapshot" or k == 0:
             return los_now.copy(), (~los_now).astype(np.float64), 0
+        if self.street is None:
+            return self._estimate(xy, vel, uav_xyz, rng, mixture, speeds)
+        self._rays.traced = 0
+        _, p_fail, _ = self._estimate(xy, vel, uav_xyz, rng, mixture, speeds)
+        if self.engine == "mdn" and self.mode != "fa":
+            from twin.coverage.region import mobility_radius
+
+            r = mobility_radius(speeds, self.dt_s, self.min_radius)
+        else:
+            r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)
+        share = self.street.share(xy, r)
+        p_fail = np.where(share > 0.0, p_fail / np.where(share > 0.0, share, 1.0), p_fail)
+        return p_fail < self.epsilon, p_fail, self._rays.traced
+
+    def _estimate(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, rng: np.random.Generator,
+                  mixture: Any, speeds: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
+        k = len(xy)
         if self.mode == "fa":
             return self._failure_aware(xy, vel, uav_xyz, rng)
         if self.engine == "mdn":
@@ -166,7 +210,7 @@ class CoverageCheck:
             pts = np.empty((len(rows), 3))
             pts[:, :2] = z[rows, cols]
             pts[:, 2] = self.user_height
-            blocked[rows, cols] = ~segments_clear(self.los, pts, uav_xyz[rows])
+            blocked[rows, cols] = self._rays.segments_blocked(pts, uav_xyz[rows])
         p_fail = (w * blocked).sum(1) / n
         return p_fail < self.epsilon, p_fail, len(rows)
 
@@ -183,7 +227,7 @@ class CoverageCheck:
         r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)
         mean = (xy + 0.5 * self.dt_s * vel)[:, None, :]
         sig = np.repeat((r / 3.0)[:, None, None], 2, axis=2)
-        est = pis(self.los, Discs(xy, r), GaussianMixture(np.ones((len(xy), 1)), mean, sig), self.alpha, self.n,
+        est = pis(self._rays, Discs(xy, r), GaussianMixture(np.ones((len(xy), 1)), mean, sig), self.alpha, self.n,
                   rng, uav_xyz, self.user_height, epsilon=self.epsilon)
         return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
 
@@ -242,14 +286,20 @@ class UavCoverageEnv(ParallelEnv):
             from twin.coverage.guide import CoarseCity
 
             coarse = CoarseCity.of(scenario)
+        street = None
+        if mode in ("pis", "fa") and self.config.pis_region == "street":
+            from twin.coverage.street import StreetMask
+
+            street = StreetMask.of(scenario)
         self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.dt_s,
-                                      self.world.user_height, mode, self.pis_estimator, coarse=coarse)
+                                      self.world.user_height, mode, self.pis_estimator, coarse=coarse, street=street)
         self._mdn = MdnTracker(predictor, self.world.traffic, self.world.stride) if predictor is not None else None
         m = self.world.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
         G, S = self.config.grid_cells, self.config.state_cells
         self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1 + 4 * self.config.near_users + 5
+        self.obs_dim += (3 if self.config.observe_cluster else 0) + (PROBES + 2 if self.config.observe_probes else 0)
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (self.state_dim,), np.float32)
         self.observation_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
@@ -259,6 +309,7 @@ class UavCoverageEnv(ParallelEnv):
         self._rng_window = self._rng_channel = self._rng_cover = np.random.default_rng()
         self._service: Service | None = None
         self._uncovered = np.zeros(0, dtype=bool)
+        self._centre = np.zeros((m, 2))
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -282,13 +333,18 @@ class UavCoverageEnv(ParallelEnv):
 
         ``action = "delta"``: the actions themselves. ``"waypoint"``: an action is a point of the
         flight box (-1 -> the low bound, +1 -> the high bound, per axis; NaN -> stay); the UAV flies
-        straight towards it, at most v_max Delta t per step (the world's flight rules apply)."""
+        straight towards it, at most v_max Delta t per step (the world's flight rules apply).
+        ``"cluster"``: as waypoint, but x, y are an offset from the UAV's own demand-cluster centre
+        (``_cluster``) of up to v_max Delta t per axis: the zero offset is the k-means planner's
+        target, so the policy learns where to stand relative to its users, not where they are."""
         if self.config.action == "delta":
             return actions
         w = self.world
         a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
         lo, hi = w._lo, w._hi
         target = lo + (a + 1.0) * 0.5 * (hi - lo)
+        if self.config.action == "cluster":
+            target[:, :2] = self._centre + a[:, :2] * (w.v_max * w.dt_s)
         target = np.where(np.isfinite(target), target, w.pos)
         dp = target - w.pos
         reach = w.v_max * w.dt_s
@@ -298,9 +354,13 @@ class UavCoverageEnv(ParallelEnv):
     def action_toward(self, target: np.ndarray) -> np.ndarray:
         """(m, 3) env actions flying every UAV straight towards ``target`` (m, 3) [m] (at most v_max)."""
         w = self.world
-        if self.config.action == "waypoint":
+        if self.config.action in ("waypoint", "cluster"):
             lo, hi = w._lo, w._hi
-            return np.clip(2.0 * (np.asarray(target, dtype=np.float64) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+            t = np.asarray(target, dtype=np.float64)
+            a = 2.0 * (t - lo) / (hi - lo) - 1.0
+            if self.config.action == "cluster":
+                a[:, :2] = (t[:, :2] - self._centre) / (w.v_max * w.dt_s)
+            return np.clip(a, -1.0, 1.0)
         return np.clip((np.asarray(target, dtype=np.float64) - w.pos) / (w.v_max * w.dt_s), -1.0, 1.0)
 
     def _hold(self) -> np.ndarray:
@@ -457,6 +517,52 @@ class UavCoverageEnv(ParallelEnv):
             out[:, :k, 3] = (owner >= 0) & (owner != rows)
         return out.reshape(m, 4 * K)
 
+    def _cluster(self) -> np.ndarray:
+        """(m, 3): each UAV's offset to its own demand cluster (the weighted k-means centroid of
+        :func:`twin.planning.heuristic.kmeans` from the UAVs' positions, the k-means planner's
+        target) over the city's larger side, and the cluster's share of the users' weight; keeps
+        the centres in ``_centre`` (m, 2) for the ``cluster`` action."""
+        w, u = self.world, self._service.users
+        m = w.n_uavs
+        if len(u.index) == 0:
+            self._centre = w.pos[:, :2].copy()
+            return np.zeros((m, 3))
+        wt = np.where(u.urllc, URLLC_WEIGHT, 1.0)
+        c = kmeans(u.xyz[:, :2], wt, w.pos[:, :2])
+        label = ((u.xyz[:, None, :2] - c[None, :, :]) ** 2).sum(-1).argmin(1)
+        share = np.bincount(label, weights=wt, minlength=m) / wt.sum()
+        self._centre = c
+        return np.column_stack([(c - w.pos[:, :2]) / max(w.size), share])
+
+    def _probes(self) -> np.ndarray:
+        """(m, PROBES + 2): the twin's ray casting as a sensor. For each UAV, at its own pose, at
+        ``probe_m`` along PROBES bearings (same altitude) and straight above at h_max: the URLLC
+        users in radio range of that point with LoS to it that no other UAV covers now, over
+        PROBE_SCALE (clipped to 1). Relative to the UAV, so a policy learns where LoS is better
+        from geometry it can see, not from places it remembers."""
+        w, svc, c = self.world, self._service, self.config
+        m = w.n_uavs
+        out = np.zeros((m, PROBES + 2))
+        u = svc.users
+        sel = np.flatnonzero(u.urllc)
+        if len(sel) == 0:
+            return out
+        ang = 2.0 * np.pi * np.arange(PROBES) / PROBES
+        off = np.zeros((PROBES + 2, 3))
+        off[1:PROBES + 1, 0], off[1:PROBES + 1, 1] = c.probe_m * np.cos(ang), c.probe_m * np.sin(ang)
+        cand = w.pos[:, None, :] + off[None, :, :]  # (m, P, 3)
+        cand[:, -1, 2] = w.h_max
+        cand = np.clip(cand, w._lo, w._hi)
+        xyz = u.xyz[sel]
+        owner = np.where(svc.q_u, svc.uav[sel], -1)
+        d = np.sqrt(((cand[:, :, None, :] - xyz[None, None, :, :]) ** 2).sum(-1))  # (m, P, n)
+        want = (d <= self.channel.radio.range_m) & ~((owner >= 0) & (owner != np.arange(m)[:, None]))[:, None, :]
+        mi, pi, ui = np.nonzero(want)
+        if len(mi):
+            ok = segments_clear(w.los, xyz[ui], cand[mi, pi])
+            np.add.at(out, (mi[ok], pi[ok]), 1.0)
+        return np.minimum(out / PROBE_SCALE, 1.0)
+
     def _covered_load(self, svc: Service) -> np.ndarray:
         """(m,) users each UAV covers (served with LoS and SNR >= snr_min_db): Phi_bal's loads."""
         return np.bincount(svc.uav[svc.covered], minlength=self.world.n_uavs)
@@ -507,8 +613,13 @@ class UavCoverageEnv(ParallelEnv):
         n2 = OBS_GLOBAL_CELLS**2
         glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
         load = svc.load / max(1, len(u.index))
+        cluster = self._cluster()
+        extra = [cluster] if c.observe_cluster else []
+        if c.observe_probes:
+            extra.append(self._probes())
         out = np.concatenate([pose, rel.reshape(m, -1), *ego, np.broadcast_to(glob, (m, len(glob))),
-                              load[:, None], self._nearest_urllc(), np.broadcast_to(self.omega, (m, 5))], axis=1)
+                              load[:, None], self._nearest_urllc(), np.broadcast_to(self.omega, (m, 5)),
+                              *extra], axis=1)
         out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
         return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
 

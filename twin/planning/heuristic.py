@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+URLLC_WEIGHT = 2.0
+"""A URLLC user's weight in the demand clusters (an eMBB user's is 1)."""
+
 
 def kmeans(points: np.ndarray, weights: np.ndarray, init: np.ndarray, iters: int = 10) -> np.ndarray:
     """Weighted Lloyd iterations from ``init`` (k, 2); returns (k, 2) centroids (an empty cluster

@@ -71,10 +71,12 @@ def phi_energy(distance_m: np.ndarray, v_max_mps: float, dt_s: float) -> float:
 
 
 def phi_coll(uav_xyz: np.ndarray, d_shift_m: float, k_scale_m: float) -> float:
-    """Mean over UAV pairs of exp(-|d_ij - d_shift| / k_scale) (1 with fewer than two UAVs).
+    """1 - mean over UAV pairs of exp(-max(0, d_ij - d_shift) / k_scale) (1 with fewer than two UAVs).
 
-    Peaks when a pair is d_shift apart: it keeps UAVs spread out (no collisions, little overlap)
-    without flying them to the city's corners.
+    A penalty as a "1 - cost" utility, like Phi_energy: a pair closer than d_shift costs 1, the
+    cost decays over k_scale beyond it. (The paper's exp(-|d_ij - d_shift| / k_scale) peaks at
+    d_shift; as a utility it pays the fleet for holding a d_shift formation, which outweighed
+    the whole coverage term between a learner and k-means, docs/PLANNING.md.)
     """
     p = np.asarray(uav_xyz, dtype=np.float64).tolist()  # a handful of UAVs: plain floats are faster
     m = len(p)
@@ -86,8 +88,8 @@ def phi_coll(uav_xyz: np.ndarray, d_shift_m: float, k_scale_m: float) -> float:
         for j in range(i + 1, m):
             xj, yj, zj = p[j]
             d = math.sqrt((xi - xj) ** 2 + (yi - yj) ** 2 + (zi - zj) ** 2)
-            total += math.exp(-abs(d - d_shift_m) / k_scale_m)
-    return total / (m * (m - 1) // 2)
+            total += math.exp(-max(0.0, d - d_shift_m) / k_scale_m)
+    return 1.0 - total / (m * (m - 1) // 2)
 
 
 def jain(x: np.ndarray) -> float:

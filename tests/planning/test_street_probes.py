@@ -1,0 +1,118 @@
+"""The env's street region for Algorithm 1, its LoS-probe observation and its cluster action."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from tests.conftest import tiny_config
+from twin.coverage.street import StreetMask
+from twin.planning import planning_config
+from twin.planning.env import PROBE_SCALE, PROBES, UavCoverageEnv, segments_clear
+from twin.scenario import Scenario
+
+CFG = planning_config(episode_steps=5, weights="fixed")
+
+
+@pytest.fixture(scope="module")
+def scn(tiny_scenario: Scenario) -> Scenario:
+    return Scenario(tiny_config(uavs={"count": 3, "decision_interval_s": 2.0}), tiny_scenario.folder)
+
+
+@pytest.fixture(scope="module")
+def mask(scn: Scenario) -> StreetMask:
+    return StreetMask.rasterise(scn.city)
+
+
+def test_mask_cells_are_the_street_polygons(scn: Scenario, mask: StreetMask) -> None:
+    street = shapely.union_all([scn.city.walkable, scn.city.drivable])
+    h, w = mask.mask.shape
+    j, i = np.mgrid[0:h:7, 0:w:7]
+    centres = np.stack([mask.origin[0] + (i.ravel() + 0.5) * mask.cell, mask.origin[1] + (j.ravel() + 0.5) * mask.cell], 1)
+    want = shapely.contains_xy(street, centres[:, 0], centres[:, 1])
+    assert want.any() and not want.all()
+    assert np.array_equal(mask.contains(centres), want)
+    assert not mask.contains(np.array([[-1e4, -1e4]])).any()  # off the raster: not street
+
+
+def test_share_counts_the_street_cells_of_a_disc(mask: StreetMask) -> None:
+    rng = np.random.default_rng(0)
+    h, w = mask.mask.shape
+    centres = np.stack([rng.uniform(0, w * mask.cell, 40), rng.uniform(0, h * mask.cell, 40)], 1) + mask.origin
+    radii = rng.uniform(2.0, 30.0, 40)
+    got = mask.share(centres, radii)
+    ys, xs = np.mgrid[0:h, 0:w]
+    cx, cy = mask.origin[0] + (xs + 0.5) * mask.cell, mask.origin[1] + (ys + 0.5) * mask.cell
+    for k in range(40):
+        inside = (cx - centres[k, 0]) ** 2 + (cy - centres[k, 1]) ** 2 <= radii[k] ** 2
+        street = (inside & mask.mask).sum()
+        want = street / inside.sum() if street else -1.0
+        assert got[k] == pytest.approx(want, abs=1e-12), k
+
+
+def test_street_pis_estimates_the_street_share_of_failures(scn: Scenario) -> None:
+    """Unbiased for P(NLoS | the user's reach on the street): means over seeds against a dense
+    uniform reference over the same disc and raster."""
+    env = UavCoverageEnv(scn, CFG, coverage="pis")
+    assert env.coverage.street is not None
+    for seed in range(20):
+        env.reset(seed=seed)
+        svc, w = env.service, env.world
+        sel = np.flatnonzero(svc.users.urllc & (svc.uav >= 0))
+        if len(sel):
+            break
+    assert len(sel), "no served URLLC user in 20 resets"
+    xy, vel, uav = svc.users.xyz[sel, :2], svc.users.velocity[sel], w.pos[svc.uav[sel]]
+    est = np.array([env.coverage(xy, vel, uav, svc.los[sel], np.random.default_rng(k))[1] for k in range(80)])
+    st, cov = env.coverage.street, env.coverage
+    r = np.maximum(np.linalg.norm(vel, axis=1) * cov.dt_s, cov.min_radius)
+    rng = np.random.default_rng(99)
+    for i in range(len(sel)):
+        a, t = rng.random(20000), rng.uniform(0, 2 * np.pi, 20000)
+        z = xy[i] + r[i] * np.sqrt(a)[:, None] * np.stack([np.cos(t), np.sin(t)], 1)
+        on = st.contains(z)
+        if not on.any():
+            continue
+        pts = np.column_stack([z[on], np.full(on.sum(), w.user_height)])
+        want = (~segments_clear(w.los, pts, np.repeat(uav[i][None], len(pts), 0))).mean()
+        se = est[:, i].std() / np.sqrt(len(est))
+        assert abs(est[:, i].mean() - want) <= 4 * se + 0.03, (i, est[:, i].mean(), want)
+
+
+def test_probes_count_uncovered_users_with_los(scn: Scenario) -> None:
+    env = UavCoverageEnv(scn, planning_config(episode_steps=5, weights="fixed", probe_m=40.0), coverage="snapshot")
+    env.reset(seed=1)
+    got = env._probes()
+    assert got.shape == (env.world.n_uavs, PROBES + 2)
+    svc, w = env.service, env.world
+    sel = np.flatnonzero(svc.users.urllc)
+    owner = np.where(svc.q_u, svc.uav[sel], -1)
+    for i in range(w.n_uavs):
+        here = w.pos[i]
+        n = 0
+        for k, j in enumerate(sel):
+            if owner[k] >= 0 and owner[k] != i:
+                continue
+            if np.linalg.norm(svc.users.xyz[j] - here) > env.channel.radio.range_m:
+                continue
+            n += bool(w.los.visible(svc.users.xyz[j][None], here)[0])
+        assert got[i, 0] == pytest.approx(min(n / PROBE_SCALE, 1.0))
+    assert env.observation_space("uav_0").shape == (env.obs_dim,)
+
+
+def test_cluster_action_zero_offset_flies_to_the_kmeans_target(scn: Scenario) -> None:
+    from twin.planning.baselines import KMeansPlanner
+
+    env = UavCoverageEnv(scn, planning_config(episode_steps=5, weights="fixed", action="cluster"),
+                         coverage="snapshot")
+    env.reset(seed=2)
+    km = KMeansPlanner(env, altitude_fraction=1.0)
+    a = km.act(None, None)
+    assert np.allclose(a[:, :2], 0.0)  # the k-means planner's target is the zero offset
+    dp = env.displacement(a) * env.world.v_max * env.world.dt_s
+    target = np.column_stack([env._centre, np.full(len(a), env.world.h_max)])
+    step = target - env.world.pos
+    reach = env.world.v_max * env.world.dt_s
+    want = step * np.minimum(1.0, reach / np.linalg.norm(step, axis=1, keepdims=True))
+    assert np.allclose(dp, want)

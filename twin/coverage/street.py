@@ -1,0 +1,136 @@
+"""The street area as a raster: Algorithm 1's region C cut to where users can be.
+
+A user's disc of reach (radius |v| Delta t) is the paper's worst case: it reaches into building
+interiors and private lots, where nobody walks or drives, and every such point is NLoS. On
+``manhattan`` 12 % of a covered pedestrian's disc lies inside buildings, and only 7.5 % of the
+users with LoS at the decision instant have a disc P_f below 1 % (the median is 0.23); over the
+disc cut to the street area (walkable or drivable) the median is 0 and 55 % pass. The env's
+check therefore uses C = disc ∩ street (``planning.pis_region = "street"``, the default).
+
+The street area (the city's walkable ∪ drivable polygons) is rasterised once per bundle at
+``CELL_M`` (cell centres inside the polygons) and cached in the bundle folder. For a disc the
+share of its cells that are street is counted exactly on the raster (row prefix sums), so the
+estimate P_f(C ∩ S) = sum over draws in C ∩ S of w 1_F / (N share) is unbiased for the rastered
+region up to the raster's resolution at the disc's rim (w = p_disc / q; draws outside S count 0
+and still count in N). A disc with no street cell centre (a user just off the rastered area, or a
+disc smaller than a cell) is used whole, as the paper's disc.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.jit import compiled
+
+CELL_M = 1.0
+"""Raster cell size [m]."""
+FILE = "street-mask.npz"
+
+
+class StreetMask:
+    """The street raster of a city: ``mask`` (H, W) bool over cells of ``cell`` m from ``origin``."""
+
+    def __init__(self, mask: np.ndarray, origin: tuple[float, float], cell: float) -> None:
+        self.mask = np.ascontiguousarray(mask, dtype=np.bool_)
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.cell = float(cell)
+        cum = np.zeros((mask.shape[0], mask.shape[1] + 1), dtype=np.int32)
+        np.cumsum(self.mask, axis=1, out=cum[:, 1:])
+        self.cum = cum
+
+    @classmethod
+    def of(cls, scenario: Any, cell: float = CELL_M) -> StreetMask:
+        """The scenario's street raster, read from its bundle or rasterised (and saved) now."""
+        path = Path(scenario.folder) / FILE
+        if path.is_file():
+            try:
+                with np.load(path) as d:
+                    if float(d["cell"]) == cell:
+                        return cls(d["mask"], tuple(d["origin"]), cell)
+            except (OSError, ValueError, KeyError):
+                pass  # damaged or older: rasterise again
+        m = cls.rasterise(scenario.city, cell)
+        tmp = path.with_name(f".{FILE}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as f:
+                np.savez(f, mask=m.mask, origin=np.array(m.origin), cell=np.array(cell))
+            os.replace(tmp, path)
+        except OSError:
+            tmp.unlink(missing_ok=True)  # a read-only bundle: keep it in memory only
+        return m
+
+    @classmethod
+    def rasterise(cls, city: Any, cell: float = CELL_M) -> StreetMask:
+        """Cells whose centre lies in the city's walkable or drivable area."""
+        import shapely
+
+        x0, y0, x1, y1 = (float(v) for v in city.bounds)
+        w, h = max(1, int(np.ceil((x1 - x0) / cell))), max(1, int(np.ceil((y1 - y0) / cell)))
+        mask = np.zeros((h, w), dtype=bool)
+        for area in (city.walkable, city.drivable):
+            for part in shapely.get_parts(area):
+                bx0, by0, bx1, by1 = part.bounds
+                i0, i1 = max(0, int((bx0 - x0) / cell)), min(w, int(np.ceil((bx1 - x0) / cell)))
+                j0, j1 = max(0, int((by0 - y0) / cell)), min(h, int(np.ceil((by1 - y0) / cell)))
+                if i1 <= i0 or j1 <= j0:
+                    continue
+                xs = x0 + (np.arange(i0, i1) + 0.5) * cell
+                ys = y0 + (np.arange(j0, j1) + 0.5) * cell
+                X, Y = np.meshgrid(xs, ys)
+                mask[j0:j1, i0:i1] |= shapely.contains_xy(part, X, Y)
+        return cls(mask, (x0, y0), cell)
+
+    def contains(self, z: np.ndarray) -> np.ndarray:
+        """(...) bool: the points z (..., 2) lie on a street cell (outside the raster: no)."""
+        flat = np.ascontiguousarray(z, dtype=np.float64).reshape(-1, 2)
+        return _contains(flat, self.mask, self.origin[0], self.origin[1], self.cell).reshape(z.shape[:-1])
+
+    def share(self, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """(k,) the share of each disc's cells (cell centres inside it) that are street; -1.0 where
+        the disc holds no street cell (or no cell centre at all): such a disc is used whole."""
+        return _share(np.ascontiguousarray(centers, dtype=np.float64), np.ascontiguousarray(radii, dtype=np.float64),
+                      self.cum, self.origin[0], self.origin[1], self.cell)
+
+
+@compiled
+def _contains(z: np.ndarray, mask: np.ndarray, x0: float, y0: float, cell: float) -> np.ndarray:
+    h, w = mask.shape
+    out = np.zeros(z.shape[0], dtype=np.bool_)
+    for t in range(z.shape[0]):
+        fi, fj = (z[t, 0] - x0) / cell, (z[t, 1] - y0) / cell
+        if fi < 0.0 or fj < 0.0:
+            continue
+        i, j = int(fi), int(fj)
+        if i < w and j < h:
+            out[t] = mask[j, i]
+    return out
+
+
+@compiled
+def _share(centers: np.ndarray, radii: np.ndarray, cum: np.ndarray, x0: float, y0: float, cell: float) -> np.ndarray:
+    h, w = cum.shape[0], cum.shape[1] - 1
+    out = np.full(centers.shape[0], -1.0)
+    for k in range(centers.shape[0]):
+        cx, cy, r = centers[k, 0], centers[k, 1], radii[k]
+        j0 = max(0, int(np.ceil((cy - r - y0) / cell - 0.5)))
+        j1 = min(h - 1, int(np.floor((cy + r - y0) / cell - 0.5)))
+        street, total = 0, 0
+        for j in range(j0, j1 + 1):
+            dy = y0 + (j + 0.5) * cell - cy
+            rem = r * r - dy * dy
+            if rem < 0.0:
+                continue
+            half = np.sqrt(rem)
+            i0 = max(0, int(np.ceil((cx - half - x0) / cell - 0.5)))
+            i1 = min(w - 1, int(np.floor((cx + half - x0) / cell - 0.5)))
+            if i1 < i0:
+                continue
+            total += i1 - i0 + 1
+            street += cum[j, i1 + 1] - cum[j, i0]
+        if street > 0:
+            out[k] = street / total
+    return out
