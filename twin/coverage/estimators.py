@@ -332,7 +332,8 @@ def failure_aware_is(los: Any, region: Discs, coarse: Any, n: int, rng: np.rando
         raise TwinError("the compiled failure-aware guide needs disc regions; use coverage.region = 'disc'")
     u = _uav_rows(uavs, len(region))
     guide = Guide(region, coarse, u, user_height, b)
-    z, inside, q, pts, flat = guide.sample_terms(n, rng, user_height)
+    z = guide.sample(n, rng)
+    inside, q, pts, flat = guide.terms(z, user_height)
     if path_points == 0 and _one_call(los):
         f = np.zeros(inside.shape, dtype=bool)
         if len(flat):

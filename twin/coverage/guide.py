@@ -180,17 +180,6 @@ class Guide:
         return _draw(u, n, self.beta_row, self.region.centers, self.region.radii, self.row_start, self.verts,
                      self.nv, self.area, self.total, self.tri_cum).reshape(self.m, n, 2)
 
-    def sample_terms(self, n: int, rng: np.random.Generator,
-                     user_height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``sample`` and ``terms`` in one compiled pass (the same draws from the same uniforms):
-        z (m, n, 2), inside C (m, n), q_fa (m, n), the inside draws' LoS points (k, 3) and their
-        flat indices (k,)."""
-        u = rng.random((self.m * n, 4))
-        z, inside, q, pts, idx = _draw_terms(u, n, self.beta_row, self.region.centers, self.region.radii,
-                                             self.region.area, self.row_start, self.verts, self.nv, self.area,
-                                             self.total, self.tri_cum, self.bbox, float(user_height))
-        return z.reshape(self.m, n, 2), inside, q, pts, idx
-
     def counts(self, z: np.ndarray) -> np.ndarray:
         """(m, n) int: the number of the row's pieces containing each z (m, n, 2)."""
         return _count(np.ascontiguousarray(z, dtype=np.float64), self.row_start, self.verts, self.nv, self.area,
@@ -444,58 +433,48 @@ def _pieces(cu: np.ndarray, cb: np.ndarray, centers: np.ndarray, radii: np.ndarr
 
 
 @compiled
-def _draw_one(t: int, i: int, u: np.ndarray, beta: np.ndarray, centers: np.ndarray, radii: np.ndarray,
-              row_start: np.ndarray, verts: np.ndarray, nv: np.ndarray, area: np.ndarray, total: np.ndarray,
-              tri_cum: np.ndarray, out: np.ndarray) -> bool:
-    """Draw t of row i into out[t] (see ``_draw``); True when it came from q_G (it may lie
-    outside C), False for U(C) (inside C by construction)."""
-    if u[t, 0] < beta[i]:
-        target = u[t, 1] * total[i]
-        p = row_start[i]
-        acc = 0.0
-        for q in range(row_start[i], row_start[i + 1]):  # the piece, by area
-            if area[q] > 0.0:
-                p = q
-                if acc + area[q] >= target:
-                    break
-                acc += area[q]
-        target -= acc
-        j = nv[p] - 2
-        for jj in range(1, nv[p] - 1):  # its fan triangle, by area
-            if tri_cum[p, jj] >= target and tri_cum[p, jj] > tri_cum[p, jj - 1]:
-                j = jj
-                break
-        s, r2 = u[t, 2], u[t, 3]
-        if s + r2 > 1.0:
-            s, r2 = 1.0 - s, 1.0 - r2
-        ax, ay = verts[p, 0, 0], verts[p, 0, 1]
-        out[t, 0] = ax + s * (verts[p, j, 0] - ax) + r2 * (verts[p, j + 1, 0] - ax)
-        out[t, 1] = ay + s * (verts[p, j, 1] - ay) + r2 * (verts[p, j + 1, 1] - ay)
-        return True
-    # U(C): (u1, u2) as a point of the disc's square, kept when inside (pi / 4 of the time, no
-    # trigonometry); else polar from (u0 rescaled, u3), independent of the rejected (u1, u2)
-    x, y = 2.0 * u[t, 1] - 1.0, 2.0 * u[t, 2] - 1.0
-    if x * x + y * y < 1.0:
-        out[t, 0] = centers[i, 0] + radii[i] * x
-        out[t, 1] = centers[i, 1] + radii[i] * y
-    else:
-        rho = radii[i] * math.sqrt((u[t, 0] - beta[i]) / (1.0 - beta[i])) * (1.0 - 1e-12)
-        ang = 2.0 * math.pi * u[t, 3]
-        out[t, 0] = centers[i, 0] + rho * math.cos(ang)
-        out[t, 1] = centers[i, 1] + rho * math.sin(ang)
-    return False
-
-
-@compiled
 def _draw(u: np.ndarray, n: int, beta: np.ndarray, centers: np.ndarray, radii: np.ndarray, row_start: np.ndarray,
           verts: np.ndarray, nv: np.ndarray, area: np.ndarray, total: np.ndarray, tri_cum: np.ndarray) -> np.ndarray:
     """(m * n, 2) draws of q_fa from the uniforms u (m * n, 4): u0 picks the component; for q_G,
     u1 the piece and its fan triangle (by area) and u2, u3 the point in the triangle; for U(C),
-    (u1, u2) a point of the disc's bounding square, kept when inside the disc, else the polar
-    point of (u0 given u0 >= beta, u3), uniform on the disc and independent of the rejected pair."""
+    (u1, u2) a point of the disc's bounding square, kept when inside the disc (pi / 4 of the time,
+    no trigonometry), else the polar point of (u0 given u0 >= beta, u3), which is independent of
+    the rejected pair: uniform on the disc either way."""
     out = np.empty((u.shape[0], 2))
     for t in range(u.shape[0]):
-        _draw_one(t, t // n, u, beta, centers, radii, row_start, verts, nv, area, total, tri_cum, out)
+        i = t // n
+        if u[t, 0] < beta[i]:
+            target = u[t, 1] * total[i]
+            p = row_start[i]
+            acc = 0.0
+            for q in range(row_start[i], row_start[i + 1]):  # the piece, by area
+                if area[q] > 0.0:
+                    p = q
+                    if acc + area[q] >= target:
+                        break
+                    acc += area[q]
+            target -= acc
+            j = nv[p] - 2
+            for jj in range(1, nv[p] - 1):  # its fan triangle, by area
+                if tri_cum[p, jj] >= target and tri_cum[p, jj] > tri_cum[p, jj - 1]:
+                    j = jj
+                    break
+            s, r2 = u[t, 2], u[t, 3]
+            if s + r2 > 1.0:
+                s, r2 = 1.0 - s, 1.0 - r2
+            ax, ay = verts[p, 0, 0], verts[p, 0, 1]
+            out[t, 0] = ax + s * (verts[p, j, 0] - ax) + r2 * (verts[p, j + 1, 0] - ax)
+            out[t, 1] = ay + s * (verts[p, j, 1] - ay) + r2 * (verts[p, j + 1, 1] - ay)
+            continue
+        x, y = 2.0 * u[t, 1] - 1.0, 2.0 * u[t, 2] - 1.0
+        if x * x + y * y < 1.0:
+            out[t, 0] = centers[i, 0] + radii[i] * x
+            out[t, 1] = centers[i, 1] + radii[i] * y
+        else:
+            rho = radii[i] * math.sqrt((u[t, 0] - beta[i]) / (1.0 - beta[i])) * (1.0 - 1e-12)
+            ang = 2.0 * math.pi * u[t, 3]
+            out[t, 0] = centers[i, 0] + rho * math.cos(ang)
+            out[t, 1] = centers[i, 1] + rho * math.sin(ang)
     return out
 
 
@@ -562,35 +541,3 @@ def _terms(z: np.ndarray, centers: np.ndarray, radii: np.ndarray, area_c: np.nda
             k += 1
     return inside, q, pts[:k], idx[:k]
 
-
-@compiled
-def _draw_terms(u: np.ndarray, n: int, beta: np.ndarray, centers: np.ndarray, radii: np.ndarray, area_c: np.ndarray,
-                row_start: np.ndarray, verts: np.ndarray, nv: np.ndarray, area: np.ndarray, total: np.ndarray,
-                tri_cum: np.ndarray, bbox: np.ndarray, user_height: float) -> tuple:
-    """``_draw`` then ``_terms`` per draw, in one pass (Guide.sample_terms)."""
-    m = centers.shape[0]
-    z = np.empty((m * n, 2))
-    inside = np.zeros((m, n), dtype=np.bool_)
-    q = np.zeros((m, n))
-    pts = np.empty((m * n, 3))
-    idx = np.empty(m * n, dtype=np.int64)
-    k = 0
-    for i in range(m):
-        cx, cy, r2 = centers[i, 0], centers[i, 1], radii[i] * radii[i]
-        b = beta[i]
-        base = (1.0 - b) / area_c[i]
-        for j in range(n):
-            t = i * n + j
-            if _draw_one(t, i, u, beta, centers, radii, row_start, verts, nv, area, total, tri_cum, z):
-                ex, ey = z[t, 0] - cx, z[t, 1] - cy
-                if ex * ex + ey * ey > r2:
-                    continue
-            inside[i, j] = True
-            qq = base
-            if b > 0.0:
-                qq += b * _count_one(z[t, 0], z[t, 1], row_start[i], row_start[i + 1], verts, nv, area, bbox) / total[i]
-            q[i, j] = qq
-            pts[k, 0], pts[k, 1], pts[k, 2] = z[t, 0], z[t, 1], user_height
-            idx[k] = t
-            k += 1
-    return z, inside, q, pts[:k], idx[:k]
