@@ -198,6 +198,10 @@ class PlanningConfig:
     w_bal: float = _f(0.1, "fixed weight of Phi_bal", lo=0.0)
     w_energy: float = _f(0.1, "fixed weight of Phi_energy", lo=0.0)
     w_coll: float = _f(0.1, "fixed weight of Phi_coll", lo=0.0)
+    energy_term: str = _f("distance", "Phi_energy: distance (the paper's 1 - sum |dp| / (N v_max dt)) | propulsion "
+                          "(1 - the fleet's propulsion energy between the cheapest cruise and a full climb: the energy "
+                          "metric's own model, where hovering costs more than cruising near 10 m/s)",
+                          choices=("distance", "propulsion"))
     d_shift_m: float = _f(20.0, "Phi_coll: a UAV pair closer than d_shift costs the full penalty [m]", lo=0.0)
     k_scale_m: float = _f(30.0, "Phi_coll: decay length k_scale of the penalty beyond d_shift [m]", lo=0.0,
                           lo_open=True)

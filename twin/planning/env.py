@@ -37,7 +37,7 @@ from pettingzoo import ParallelEnv
 from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
-from twin.planning.energy import step_energy_j
+from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
 from twin.planning.heuristic import URLLC_WEIGHT, kmeans
 from twin.planning.kernels import ego_counts
 from twin.planning.pis import MdnTracker, resolve_estimator
@@ -310,6 +310,7 @@ class UavCoverageEnv(ParallelEnv):
         self._service: Service | None = None
         self._uncovered = np.zeros(0, dtype=bool)
         self._centre = np.zeros((m, 2))
+        self._energy_bounds = step_energy_bounds_j(self.world.v_max, self.world.dt_s)
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -469,6 +470,16 @@ class UavCoverageEnv(ParallelEnv):
         q_u = q_all[users.urllc]
         return Service(users, assoc.uav, assoc.rate_bps, assoc.snr_db, los_now, covered, q_u, assoc.load, rays)
 
+    def _phi_energy(self, move: Move) -> float:
+        """Phi_energy of a step: the paper's distance form (the longer of the commanded leg and the
+        path flown) or, with ``energy_term = "propulsion"``, the propulsion model's energy of the
+        flown leg, at least that of the commanded horizontal leg."""
+        w = self.world
+        if self.config.energy_term == "distance":
+            return rw.phi_energy(np.maximum(move.flown_m, move.commanded_m), w.v_max, w.dt_s)
+        e = np.maximum(step_energy_j(move.dp, w.dt_s), propulsion_power_w(move.commanded_m / w.dt_s) * w.dt_s)
+        return rw.phi_energy_propulsion(e, *self._energy_bounds)
+
     def _terms(self, svc: Service, move: Move) -> tuple[np.ndarray, dict[str, Any]]:
         w, c = self.world, self.config
         served = svc.uav >= 0
@@ -476,7 +487,7 @@ class UavCoverageEnv(ParallelEnv):
             rw.phi_thr(svc.snr_db[served], len(svc.users.index), self.snr_max_db),
             rw.phi_cov(svc.q_u),
             rw.phi_bal(self._covered_load(svc)),
-            rw.phi_energy(np.maximum(move.flown_m, move.commanded_m), w.v_max, w.dt_s),
+            self._phi_energy(move),
             rw.phi_coll(w.pos, c.d_shift_m, c.k_scale_m),
         ])
         u = svc.users.urllc
