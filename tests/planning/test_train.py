@@ -138,3 +138,16 @@ def test_sigint_checkpoints_and_exits_cleanly(scn: Scenario, tmp_path: Path) -> 
     r = train(scn, "maddpg", episodes=3, seed=0, out=out, resume=True)
     assert not r.interrupted and [x["episode"] for x in RunDir(out).read_metrics()] == [1, 2, 3]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_budget_inside_the_critic_warm_up_says_the_actor_will_not_train(caplog) -> None:
+    from twin.planning.train import check_budget
+
+    cfg = planning_config(episode_steps=10, warmup_steps=1000, critic_warmup_updates=500, update_every=2)
+    with caplog.at_level("WARNING", logger="twin.planning.train"):
+        check_budget("maddpg", 150, cfg)  # 250 updates, all critic-only
+    assert "actor will not train" in caplog.text and "at least 201 episodes" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="twin.planning.train"):
+        check_budget("maddpg", 250, cfg)
+    assert caplog.text == ""

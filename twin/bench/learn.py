@@ -44,6 +44,10 @@ RUNG_NAMES = {1: "reward sanity", 2: "tiny, 1 UAV, 150 episodes", 3: "manhattan 
 TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10}}
 """Rung 2's world: tiny with one UAV, 5 s decisions and 10-step episodes (tiny's training part
 holds 120 s of traffic)."""
+TINY_WARMUP = ("warmup_steps=300", "critic_warmup_updates=100")
+"""Rung 2's warm-ups, sized to its 1 500 transitions (the defaults, 1 000 random transitions and
+500 critic-only updates, are sized for 50 000: at 150 x 10 steps they left 250 updates, all
+critic-only, and the evaluated actor was its random initialisation)."""
 
 
 def t_bound(values: list[float], lower: bool = True) -> float:
@@ -220,7 +224,8 @@ def _plain(cfg: Any) -> dict[str, Any]:
 def rung2(ladder: Ladder) -> dict[str, Any]:
     scn = ladder.scenario_file("tiny", "tiny-1uav", TINY_1UAV)
     fixed = ("weights=fixed",)
-    res = ladder.runs(2, [Run(scn, "maddpg", s, 150, fixed) for s in SEEDS] + [Run(scn, "climb", 0, 1, fixed)])
+    res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *TINY_WARMUP)) for s in SEEDS]
+                      + [Run(scn, "climb", 0, 1, fixed)])
     lo = t_bound(_mean(res["maddpg"], "utility"))
     climb = res["climb"][0]["utility"]
     sat = max(_mean(res["maddpg"], "saturated"))

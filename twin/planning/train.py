@@ -110,6 +110,12 @@ def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
         raise TwinError(f"{episodes} episodes x {config.episode_steps} steps = {steps} transitions do not pass the "
                         f"{config.warmup_steps}-step warm-up, so {algo} would learn nothing; ask for at least {need} "
                         "episodes or lower planning.warmup_steps (--set warmup_steps=N)")
+    updates = max(0, steps - config.warmup_steps) // config.update_every
+    if algo.startswith("maddpg") and updates <= config.critic_warmup_updates:
+        need = (config.warmup_steps + (config.critic_warmup_updates + 1) * config.update_every) // config.episode_steps + 1
+        log.warning("%d episodes give %d updates, within the %d critic-only updates, so %s's actor will not train; "
+                    "ask for at least %d episodes or lower planning.critic_warmup_updates (--set "
+                    "critic_warmup_updates=N)", episodes, updates, config.critic_warmup_updates, algo, need)
 
 
 def learns(agent: Any) -> bool:
