@@ -24,7 +24,7 @@ from twin.config import NAME_RULE, ScenarioConfig, check_name, load_config, reso
 from twin.errors import TwinError
 from twin.traffic.demand import demand_files, make_demand
 from twin.traffic.simulate import record_traffic
-from twin.traffic.store import TrajectoryStore
+from twin.traffic.store import STORE_FORMAT, TrajectoryStore
 from twin.traffic.tools import sumo_version
 
 log = logging.getLogger(__name__)
@@ -89,10 +89,13 @@ def resolve(name_or_path: str | Path) -> Path:
 
 # ---------------------------------------------------------------------- building
 def bundle_path(cfg: ScenarioConfig, cache: str | Path | None = None) -> Path:
-    """``<cache>/<name>-<hash>``; TwinError when the name would place it anywhere else."""
+    """``<cache>/<name>-<hash>-s<store format>``; TwinError when the name would place it anywhere else.
+
+    The store format is part of the key: a twin with a new trajectory layout builds its own
+    bundle beside the old ones and never reads them."""
     root = cache_dir(cache)
     check_name(cfg.name, "scenario name")
-    path = root / f"{cfg.name}-{cfg.build_hash()}"
+    path = root / f"{cfg.name}-{cfg.build_hash()}-s{STORE_FORMAT}"
     if path.parent != root or path.name in (".", "..") or os.sep in path.name:
         raise TwinError(f"scenario name {cfg.name!r} would place its bundle outside {root}; {NAME_RULE}")
     return path
@@ -268,8 +271,8 @@ def summary(scn: Scenario) -> dict[str, Any]:
         "vehicles": by_kind["vehicle"],
         "urllc": by_class["urllc"],
         "embb": by_class["embb"],
-        "present_min": int(tr.present.sum(1).min()),
-        "present_max": int(tr.present.sum(1).max()),
+        "present_min": int(tr.present_count.min()),
+        "present_max": int(tr.present_count.max()),
         "urllc_present_min": int(pc[:, 0].min()),
         "embb_present_min": int(pc[:, 1].min()),
         "duration_s": tr.duration_s,

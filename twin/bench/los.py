@@ -32,8 +32,8 @@ def _settings(scenario: Any) -> tuple[float, float, float, float]:
 
 def _user_points(traffic: Any, user_height: float, rng: np.random.Generator, steps: int = 50) -> np.ndarray:
     """(k, 3) positions of the users present at up to ``steps`` recorded steps [m]."""
-    present = np.asarray(traffic.present)
-    rows = np.flatnonzero(present.any(axis=1))
+    present = traffic.present  # (T, U) bool, dense or a store's view
+    rows = np.flatnonzero([present[t].any() for t in range(len(present))])
     rows = rng.choice(rows, size=min(steps, len(rows)), replace=False) if len(rows) else rows
     xy = np.concatenate([np.asarray(traffic.xy[t][present[t]], dtype=np.float64) for t in rows]) if len(rows) \
         else np.zeros((0, 2))

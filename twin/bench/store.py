@@ -32,7 +32,8 @@ def run(scn: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> dict[
     hist_s = per_call_s(lambda: tr.velocity_history(users, int(steps[0]), scn.config.coverage.history), repeats=5)
     return {
         "scenario": scn.config.name, "load_s": load_s, "rss_mb": rss1, "rss_bundle_mb": rss1 - rss0,
-        "users_per_step_mean": float(tr.present.sum(1).mean()), "at_us": at_s * 1e6,
+        "users_per_step_mean": float(tr.present_count.mean()),
+        "samples": tr.n_samples, "store_mb": tr.nbytes / 1e6, "at_us": at_s * 1e6,
         "velocity_history_us": hist_s * 1e6, "buildings": len(city.footprints),
         "target_at_us": 50.0, "target_rss_mb": 500.0,
     }

@@ -18,8 +18,20 @@ def record_traffic(net: Path, routes: list[Path], demand: DemandConfig, users: U
                    *, additional: list[Path] | None = None, log_file: Path | None = None,
                    progress: Callable[[float], None] | None = None) -> tuple[TrajectoryStore, np.ndarray]:
     """Simulate warm-up plus duration; record the duration. Returns the store and the class shortfall."""
+    times, keys, rows = record_samples(net, routes, demand, seed, additional=additional, log_file=log_file,
+                                       progress=progress)
+    return store_from_samples(times, keys, rows, users, demand.step_s, seed)
+
+
+Rows = list[tuple[np.ndarray, np.ndarray]]  # per step: user columns (n,), (n, 4) x, y, speed, angle_deg
+
+
+def record_samples(net: Path, routes: list[Path], demand: DemandConfig, seed: int, *,
+                   additional: list[Path] | None = None, log_file: Path | None = None,
+                   progress: Callable[[float], None] | None = None) -> tuple[list[float], list, Rows]:
+    """The recorded steps' times [s], the users' (kind, SUMO id) keys by column, and each step's rows."""
     index: dict[tuple[int, str], int] = {}
-    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per step: columns, (n, 4) values
+    rows: Rows = []
     times: list[float] = []
 
     def on_step(t: float, domains: list) -> None:
@@ -33,21 +45,25 @@ def record_traffic(net: Path, routes: list[Path], demand: DemandConfig, users: U
     with SumoRun(net, routes, step_s=demand.step_s, seed=seed, end_s=end, begin_s=begin,
                  additional=additional, log_file=log_file) as sim:
         sim.run(begin + demand.warmup_s + demand.step_s / 2, on_step, progress)
-    T, U = len(times), len(index)
+    return times, list(index), rows
+
+
+def store_from_samples(times: list[float], keys: list, rows: Rows, users: UsersConfig, step_s: float,
+                       seed: int) -> tuple[TrajectoryStore, np.ndarray]:
+    """The store (times from 0) and the class shortfall (T, 2) from :func:`record_samples`' output."""
+    T, U = len(times), len(keys)
     if U == 0:
         raise TwinError("SUMO produced no users in the recorded window; raise the demand rates or duration")
-    xy = np.full((T, U, 2), np.nan, dtype=np.float32)
-    vel = np.full((T, U, 2), np.nan, dtype=np.float32)
-    heading = np.full((T, U), np.nan, dtype=np.float32)
-    for k, (cols, vals) in enumerate(rows):
-        vx, vy, h = velocity(vals[:, 2], vals[:, 3])
-        xy[k, cols] = vals[:, :2]
-        vel[k, cols, 0], vel[k, cols, 1] = vx, vy
-        heading[k, cols] = h
-    keys = list(index)
     ids = np.array([oid for _, oid in keys], dtype=str)
     kind = np.array([kd for kd, _ in keys], dtype=np.int8)
-    present = ~np.isnan(xy[..., 0])
-    user_class, shortfall = assign_classes(present, kind, users, demand.step_s, np.random.default_rng(seed))
+    step = np.repeat(np.arange(T), [len(cols) for cols, _ in rows])
+    user = np.concatenate([cols for cols, _ in rows])
+    xy = np.concatenate([vals[:, :2] for _, vals in rows]).astype(np.float32)
+    parts = [velocity(vals[:, 2], vals[:, 3]) for _, vals in rows]  # per step, as recorded
+    vel = np.concatenate([np.stack([vx, vy], axis=1) for vx, vy, _ in parts]).astype(np.float32)
+    heading = np.concatenate([h for _, _, h in parts]).astype(np.float32)
     t0 = times[0]
-    return TrajectoryStore(np.asarray(times) - t0, ids, kind, user_class, xy, vel, heading), shortfall
+    store = TrajectoryStore.from_samples(np.asarray(times) - t0, ids, kind, np.full(U, -1, np.int8),
+                                         step, user, xy, vel, heading)
+    user_class, shortfall = assign_classes(store, users, step_s, np.random.default_rng(seed))
+    return store.with_classes(user_class), shortfall

@@ -7,12 +7,12 @@ import logging
 import numpy as np
 
 from twin.config import UsersConfig
-from twin.traffic.store import EMBB, KINDS, NONE, URLLC
+from twin.traffic.store import EMBB, KINDS, NONE, URLLC, TrajectoryStore
 
 log = logging.getLogger(__name__)
 
 
-def assign_classes(present: np.ndarray, kind: np.ndarray, cfg: UsersConfig, dt_s: float,
+def assign_classes(store: TrajectoryStore, cfg: UsersConfig, dt_s: float,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Fill cfg.urllc and cfg.embb slots at every step; a user keeps its class over its whole stay.
 
@@ -26,11 +26,9 @@ def assign_classes(present: np.ndarray, kind: np.ndarray, cfg: UsersConfig, dt_s
 
     Returns ``user_class`` (U,) int8 and ``shortfall`` (T, 2) int (URLLC, eMBB missing per step).
     """
-    T, U = present.shape
+    T, U, kind = store.n_steps, store.n_users, store.kind
     user_class = np.full(U, NONE, dtype=np.int8)
-    anyp = present.any(0)
-    first = np.where(anyp, present.argmax(0), T)
-    last = np.where(anyp, T - 1 - present[::-1].argmax(0), -1)
+    first, last = store.first_step, store.last_step
     min_steps = int(np.ceil(cfg.min_presence_s / dt_s))
     eligible = {URLLC: np.isin(kind, [KINDS.index(k) for k in cfg.urllc_kinds]),
                 EMBB: np.isin(kind, [KINDS.index(k) for k in cfg.embb_kinds])}
@@ -38,12 +36,12 @@ def assign_classes(present: np.ndarray, kind: np.ndarray, cfg: UsersConfig, dt_s
     counts = np.zeros((2, T), dtype=np.int64)
     tiebreak = rng.permutation(U)
     for k in range(T):
-        p = present[k]
+        here = store.users_at_step(k)  # ascending columns
         for c in (URLLC, EMBB):
             need = want[c] - counts[c, k]
             if need <= 0:
                 continue
-            cand = np.flatnonzero(p & (user_class == NONE) & eligible[c])
+            cand = here[(user_class[here] == NONE) & eligible[c][here]]
             if not len(cand):
                 continue
             stays = (last[cand] - k) >= min_steps
