@@ -88,6 +88,10 @@ class DemandConfig:
     min_trip_m: float = _f(300.0, "shortest straight-line trip [m]", lo=0.0)
     pedestrians: bool = _f(True, "generate pedestrian trips")
     vehicles: bool = _f(True, "generate vehicle trips")
+    pedestrian_model: str = _f("striping", "SUMO's --pedestrian.model: striping (pedestrians keep stripes on "
+                                           "sidewalks and queue at crossings; jams in crowds) | nonInteracting "
+                                           "(each walks at its own speed, passing through others; ~10x faster "
+                                           "for crowds); see docs/TRAFFIC.md", choices=("striping", "nonInteracting"))
 
 
 @dataclass(frozen=True)
@@ -279,6 +283,8 @@ class ScenarioConfig:
         d = to_dict(self)
         for k in ("radio", "coverage", "uavs", "planning", "name", "source_dir"):
             d.pop(k, None)
+        if d["demand"]["pedestrian_model"] == "striping":  # SUMO's default: the hash of every earlier config
+            del d["demand"]["pedestrian_model"]
         refs = ([self.network.file] if self.network.source in ("file", "osm") else [])
         if self.demand.source == "files":
             refs += list(self.demand.files) + list(self.demand.additional)

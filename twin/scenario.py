@@ -177,6 +177,7 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
             "created_unix": time.time(), "timings": timings,
             "shortfall_max": {"urllc": int(shortfall[:, 0].max()), "embb": int(shortfall[:, 1].max())},
             "shortfall_steps": int((shortfall.sum(1) > 0).sum()),
+            "sumo_warnings": sumo_warnings(tmp / "sumo.log"),
             **extra,
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
@@ -195,6 +196,20 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def sumo_warnings(log: Path) -> dict[str, int]:
+    """Counts of SUMO's warnings in a run's log: persons jammed (and moved on), vehicle teleports."""
+    jammed = teleports = 0
+    try:
+        with open(log, errors="replace") as f:
+            for line in f:
+                if line.startswith("Warning: "):
+                    jammed += "is jammed" in line
+                    teleports += line.startswith("Warning: Teleporting vehicle")
+    except OSError:
+        pass
+    return {"persons_jammed": jammed, "vehicle_teleports": teleports}
 
 
 # ---------------------------------------------------------------------- loading

@@ -43,7 +43,7 @@ def record_samples(net: Path, routes: list[Path], demand: DemandConfig, seed: in
     begin = demand.begin_s
     end = begin + demand.warmup_s + demand.duration_s + demand.step_s  # one extra step: duration is the span
     with SumoRun(net, routes, step_s=demand.step_s, seed=seed, end_s=end, begin_s=begin,
-                 additional=additional, log_file=log_file) as sim:
+                 additional=additional, log_file=log_file, pedestrian_model=demand.pedestrian_model) as sim:
         sim.run(begin + demand.warmup_s + demand.step_s / 2, on_step, progress)
     return times, list(index), rows
 

@@ -1,13 +1,15 @@
 """TrajectoryStore: every user's position and velocity over its stay, stored per user.
 
-Layout (store format 2). Each user ``u`` owns one contiguous segment of ``last_step[u] -
-first_step[u] + 1`` samples starting at ``seg_start[u]`` in the sample arrays ``xy`` (M, 2),
-``velocity`` (M, 2) and ``heading`` (M,) (NaN in the rare gaps where a user is absent inside its
-stay). A per-step index (CSR: ``step_offsets`` (T + 1,), ``step_users`` (N,), ``step_pos`` (N,))
-lists the users present at each step, in ascending column order, with the sample each one has
-there. Memory is proportional to the user-samples present (M >= N, M - N the gaps), not to
-steps x users; the bundle's ``traffic.npz`` is stored uncompressed and its sample arrays are
-memory-mapped on load, so pages are read from disk only when a query touches them.
+Layout (store format 2). The samples are kept step by step: ``xy`` (N, 2), ``velocity`` (N, 2)
+and ``heading`` (N,) hold the N user-samples present, step 0's first, then step 1's, each step's
+users in ascending column order; ``step_offsets`` (T + 1,) and ``step_users`` (N,) say which step
+and user each sample is (CSR). So ``at(t)`` is a contiguous slice. Each user ``u`` also owns one
+segment of ``last_step[u] - first_step[u] + 1`` entries from ``seg_start[u]`` in ``user_pos``
+(M,), the sample index at each step of its stay (-1 in the rare gaps where it is absent inside
+it), so that a user's history is found without searching. Memory is proportional to the
+user-samples present (N values, N + M indices, M - N the gaps), not to steps x users; the
+bundle's ``traffic.npz`` is stored uncompressed and its per-sample arrays are memory-mapped on
+load, so pages are read from disk only when a query touches them.
 
 The dense (T, U) views of earlier versions remain as read-only views: ``store.xy[k, users]``,
 ``store.velocity[steps, users]``, ``store.present[k]`` index like the (T, U, 2) / (T, U) arrays
@@ -27,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from twin.errors import TwinError
+from twin.traffic.kernels import gather_outer, gather_samples, velocity_window
 
 KINDS = ("pedestrian", "vehicle")
 CLASSES = ("urllc", "embb")  # user_class codes 0, 1; -1 = not served
@@ -34,8 +37,8 @@ NONE, URLLC, EMBB = -1, 0, 1
 STORE_FORMAT = 2  # part of the bundle's cache key: a new layout never reads an old bundle
 _PER_USER = ("ids", "kind", "user_class", "first_step", "last_step", "seg_start")
 _SAMPLES = ("xy", "velocity", "heading")
-_INDEX = ("step_offsets", "step_users", "step_pos")
-_MAPPED = (*_SAMPLES, "step_users", "step_pos")  # memory-mapped on load
+_INDEX = ("step_offsets", "step_users", "user_pos")
+_MAPPED = (*_SAMPLES, "step_users", "user_pos")  # memory-mapped on load
 
 
 @dataclass(frozen=True)
@@ -63,10 +66,10 @@ class StepUserView:
     ``fill``. ``np.asarray(view)`` builds the whole dense array (T x U: small scenarios only).
     """
 
-    def __init__(self, store: TrajectoryStore, data: np.ndarray, fill: Any):
-        self._store, self._data, self._fill = store, data, fill
-        self.shape = (store.n_steps, store.n_users, *data.shape[1:])
-        self.dtype = data.dtype
+    def __init__(self, store: TrajectoryStore, data: np.ndarray | None, fill: Any):
+        self._store, self._data, self._fill = store, data, fill  # data None: presence (bool)
+        self.shape = (store.n_steps, store.n_users, *(() if data is None else data.shape[1:]))
+        self.dtype = np.dtype(bool) if data is None else data.dtype
         self.ndim = len(self.shape)
 
     def __len__(self) -> int:
@@ -81,7 +84,11 @@ class StepUserView:
             return self._store._gather(self._data, self._fill, *np.nonzero(key))
         key = key if isinstance(key, tuple) else (key,)
         a, b = (key + (slice(None),))[:2] if len(key) < 2 else key[:2]
-        out = self._store._gather_key(self._data, self._fill, a, b)
+        rows = self._store._step_rows(a, b) if self._data is not None else None
+        if rows is not None:  # view[k, users_at_step(k)]: the step's own contiguous samples
+            out = np.array(self._data[rows])
+        else:
+            out = self._store._gather_key(self._data, self._fill, a, b)
         return out[(slice(None),) * (out.ndim - self.ndim + 2) + key[2:]] if len(key) > 2 else out
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
@@ -101,7 +108,7 @@ class TrajectoryStore:
     def __init__(self, times: np.ndarray, ids: np.ndarray, kind: np.ndarray, user_class: np.ndarray, *,
                  first_step: np.ndarray, last_step: np.ndarray, seg_start: np.ndarray,
                  xy: np.ndarray, velocity: np.ndarray, heading: np.ndarray,
-                 step_offsets: np.ndarray, step_users: np.ndarray, step_pos: np.ndarray):
+                 step_offsets: np.ndarray, step_users: np.ndarray, user_pos: np.ndarray):
         self.times = np.asarray(times, dtype=np.float64)
         self.ids = np.asarray(ids, dtype=str)
         self.kind = np.asarray(kind, dtype=np.int8)
@@ -111,22 +118,22 @@ class TrajectoryStore:
         self.seg_start = np.asarray(seg_start, dtype=np.int64)
         self._xy, self._velocity, self._heading = xy, velocity, heading
         self.step_offsets = np.asarray(step_offsets, dtype=np.int64)
-        self.step_users, self.step_pos = step_users, step_pos
+        self.step_users, self.user_pos = step_users, user_pos
         self._check()
         T = len(self.times)
         self.dt = float(self.times[1] - self.times[0]) if T > 1 else 1.0
         self.xy = StepUserView(self, self._xy, np.nan)
         self.velocity = StepUserView(self, self._velocity, np.nan)
         self.heading = StepUserView(self, self._heading, np.nan)
-        self._present: StepUserView | None = None
+        self.present = StepUserView(self, None, False)
 
     def _check(self) -> None:
-        T, U, M, N = len(self.times), len(self.ids), len(self._xy), len(self.step_users)
+        T, U, M, N = len(self.times), len(self.ids), len(self.user_pos), len(self.step_users)
         ok = (all(len(getattr(self, a)) == U for a in _PER_USER)
-              and self._xy.shape == (M, 2) and self._velocity.shape == (M, 2) and self._heading.shape == (M,)
-              and self.step_offsets.shape == (T + 1,) and self.step_pos.shape == (N,)
+              and self._xy.shape == (N, 2) and self._velocity.shape == (N, 2) and self._heading.shape == (N,)
+              and self.step_offsets.shape == (T + 1,) and self.user_pos.ndim == 1
               and self._xy.dtype == self._velocity.dtype == self._heading.dtype == np.float32
-              and self.step_users.dtype == self.step_pos.dtype == np.int64)
+              and self.step_users.dtype == self.user_pos.dtype == np.int64)
         if ok and T:
             off = self.step_offsets
             span = np.where(self.first_step >= 0, self.last_step - self.first_step + 1, 0)
@@ -134,7 +141,7 @@ class TrajectoryStore:
                   and bool((span >= 0).all()) and bool((self.last_step < T).all())
                   and bool(((self.seg_start >= 0) & (self.seg_start + span <= M)).all()))
             if ok and N:  # the index itself is checked lazily where it is read (it may be mapped)
-                ok = bool(0 <= self.step_users[0] < U and 0 <= self.step_pos[-1] < M)
+                ok = bool(0 <= self.step_users[0] < U and -1 <= self.user_pos[-1] < N)
         if not ok:
             raise ValueError("trajectory arrays disagree in shape or range")
 
@@ -155,17 +162,14 @@ class TrajectoryStore:
         span = np.where(seen, last - first + 1, 0)
         seg_start = np.concatenate([[0], np.cumsum(span)[:-1]]).astype(np.int64)
         M = int(span.sum())
-        pos = seg_start[user] + step - first[user]
-        seg = []
-        for vals, shape in ((xy, (M, 2)), (velocity, (M, 2)), (heading, (M,))):
-            a = np.full(shape, np.nan, np.float32)
-            a[pos] = vals
-            seg.append(a)
         order = np.lexsort((user, step))  # step-major, ascending columns within a step
+        user_pos = np.full(M, -1, np.int64)
+        user_pos[seg_start[user[order]] + step[order] - first[user[order]]] = np.arange(len(order))
         offsets = np.searchsorted(step[order], np.arange(T + 1)).astype(np.int64)
+        vals = [np.ascontiguousarray(np.asarray(v, np.float32)[order]) for v in (xy, velocity, heading)]
         return cls(times, ids, kind, user_class, first_step=first, last_step=last, seg_start=seg_start,
-                   xy=seg[0], velocity=seg[1], heading=seg[2], step_offsets=offsets,
-                   step_users=np.ascontiguousarray(user[order]), step_pos=np.ascontiguousarray(pos[order]))
+                   xy=vals[0], velocity=vals[1], heading=vals[2], step_offsets=offsets,
+                   step_users=np.ascontiguousarray(user[order]), user_pos=user_pos)
 
     @classmethod
     def from_dense(cls, times: np.ndarray, ids: np.ndarray, kind: np.ndarray, user_class: np.ndarray,
@@ -183,7 +187,7 @@ class TrajectoryStore:
     def _layout(self) -> dict[str, np.ndarray]:
         return {"first_step": self.first_step, "last_step": self.last_step, "seg_start": self.seg_start,
                 "xy": self._xy, "velocity": self._velocity, "heading": self._heading,
-                "step_offsets": self.step_offsets, "step_users": self.step_users, "step_pos": self.step_pos}
+                "step_offsets": self.step_offsets, "step_users": self.step_users, "user_pos": self.user_pos}
 
     # ------------------------------------------------------------------ queries
     @property
@@ -214,13 +218,6 @@ class TrajectoryStore:
         """(T,) int64 users present at each step."""
         return np.diff(self.step_offsets)
 
-    @property
-    def present(self) -> StepUserView:
-        """(T, U) bool view: user present at step."""
-        if self._present is None:
-            self._present = StepUserView(self, ~np.isnan(self._xy[:, 0]), False)
-        return self._present
-
     def step_index(self, t: float) -> int:
         """The step at time t [s] (nearest sample); TwinError outside the recorded span."""
         k = int(round((t - self.times[0]) / self.dt))
@@ -235,9 +232,9 @@ class TrajectoryStore:
 
     def snapshot(self, k: int) -> Snapshot:
         a, b = self.step_offsets[k], self.step_offsets[k + 1]
-        idx, pos = self.step_users[a:b], self.step_pos[a:b]
-        return Snapshot(k, float(self.times[k]), idx, self.ids[idx], self._xy[pos], self._velocity[pos],
-                        self.kind[idx], self.user_class[idx])
+        idx = self.step_users[a:b]
+        return Snapshot(k, float(self.times[k]), idx, self.ids[idx], np.array(self._xy[a:b]),
+                        np.array(self._velocity[a:b]), self.kind[idx], self.user_class[idx])
 
     def at(self, t: float) -> Snapshot:
         """The users present at time t [s]."""
@@ -249,20 +246,23 @@ class TrajectoryStore:
         Returns ``(n, H, 2)`` float32 (oldest first; zeros where the user was not yet present) and
         ``(n,)`` int64 counts of real samples.
         """
-        users = np.asarray(users, dtype=np.int64)
-        lo = max(0, step - H + 1)
+        users = np.ascontiguousarray(users, dtype=np.int64)
         hist = np.zeros((len(users), H, 2), dtype=np.float32)
-        if not len(self._velocity):
-            return hist, np.zeros(len(users), np.int64)
-        first = self.first_step[users][:, None]
-        s = np.arange(lo, step + 1)[None, :]  # (1, h)
-        ok = (s >= first) & (s <= self.last_step[users][:, None]) & (first >= 0)  # (n, h)
-        pos = np.where(ok, self.seg_start[users][:, None] + s - first, 0)
-        win = self._velocity[pos]  # (n, h, 2)
-        ok &= ~np.isnan(win[..., 0])  # gaps inside a stay
-        win[~ok] = 0.0
-        hist[:, H - (step + 1 - lo):] = win
-        return hist, ok.sum(axis=1).astype(np.int64)
+        counts = np.zeros(len(users), dtype=np.int64)
+        if len(users):
+            velocity_window(self._velocity, self.first_step, self.last_step, self.seg_start, self.user_pos,
+                            users, int(step), int(H), hist, counts)
+        return hist, counts
+
+    def _step_rows(self, k: Any, users: Any) -> slice | None:
+        """The sample rows of step k when ``users`` is ``users_at_step(k)`` itself (that very memory), else None."""
+        if not (isinstance(k, (int, np.integer)) and isinstance(users, np.ndarray) and users.dtype == np.int64
+                and users.ndim == 1 and users.strides == (8,) and len(users) and -self.n_steps <= k < self.n_steps):
+            return None
+        k = int(k) % self.n_steps
+        i, rem = divmod(users.ctypes.data - self.step_users.ctypes.data, 8)
+        a, b = self.step_offsets[k], self.step_offsets[k + 1]
+        return slice(a, b) if rem == 0 and i == a and len(users) == b - a else None
 
     def _gather_key(self, data: np.ndarray, fill: Any, a: Any, b: Any) -> np.ndarray:
         """Index (a, b) on the (T, U) axes with numpy's rules for ints, slices and int/bool arrays."""
@@ -270,18 +270,25 @@ class TrajectoryStore:
 
         def norm(x: Any, n: int) -> np.ndarray:
             if isinstance(x, slice):
-                return np.arange(n)[x]
+                return np.arange(*x.indices(n))
+            if isinstance(x, (int, np.integer)):
+                i = int(x) + n if x < 0 else int(x)
+                if not 0 <= i < n:
+                    raise IndexError(f"index {int(x)} is out of bounds for an axis of {n}")
+                return np.array(i, np.int64)
             x = np.asarray(x)
             if x.dtype == bool:
                 if x.shape != (n,):
                     raise IndexError(f"boolean index of length {x.shape} on an axis of {n}")
                 return np.flatnonzero(x)
-            if not np.issubdtype(x.dtype, np.integer):
+            if x.dtype.kind not in "iu":
                 raise IndexError("only integers, slices and integer or boolean arrays are valid indices")
-            x = x.astype(np.int64)
-            x = np.where(x < 0, x + n, x)
-            if x.size and (x.min() < 0 or x.max() >= n):
-                raise IndexError(f"index out of bounds for an axis of {n}")
+            x = x.astype(np.int64, copy=False)
+            if x.size:
+                if x.min() < 0:
+                    x = np.where(x < 0, x + n, x)
+                if x.min() < 0 or x.max() >= n:
+                    raise IndexError(f"index out of bounds for an axis of {n}")
             return x
 
         s, u = norm(a, T), norm(b, U)
@@ -291,16 +298,27 @@ class TrajectoryStore:
             s = s.reshape(s.shape + (1,))
         return self._gather(data, fill, s, u)
 
-    def _gather(self, data: np.ndarray, fill: Any, s: np.ndarray, u: np.ndarray) -> np.ndarray:
-        s, u = np.broadcast_arrays(np.asarray(s, np.int64), np.asarray(u, np.int64))
-        first = self.first_step[u]
-        ok = (s >= first) & (s <= self.last_step[u]) & (first >= 0)
-        pos = self.seg_start[u] + s - first
-        if ok.all():
-            return data[pos]
-        out = np.full(s.shape + data.shape[1:], fill, data.dtype)
-        out[ok] = data[pos[ok]]
-        return out
+    def _gather(self, data: np.ndarray | None, fill: Any, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        s, u = np.asarray(s, np.int64), np.asarray(u, np.int64)
+        outer = s.ndim == 2 and s.shape[1] == 1 and u.ndim == 1  # view[a:b, users]: every pair
+        if outer:
+            shape = (len(s), len(u))
+        elif s.ndim and u.ndim and s.shape != u.shape:
+            shape = np.broadcast_shapes(s.shape, u.shape)
+            s, u = np.broadcast_to(s, shape), np.broadcast_to(u, shape)
+        else:
+            shape = s.shape if s.ndim else u.shape
+        src = np.zeros((len(self._xy), 0), np.float32) if data is None else data.reshape(len(data), -1)
+        K = int(np.prod(shape))
+        out = np.full((K, src.shape[1]), fill, src.dtype)
+        ok = np.zeros(K, dtype=bool)
+        if K:
+            kernel = gather_outer if outer else gather_samples
+            kernel(src, self.first_step, self.last_step, self.seg_start, self.user_pos,
+                   np.ascontiguousarray(s).reshape(-1), np.ascontiguousarray(u).reshape(-1), out, ok)
+        if data is None:  # the presence view
+            return ok.reshape(shape)
+        return out.reshape(shape + data.shape[1:])
 
     def count_by_class(self) -> dict[str, int]:
         return {c: int((self.user_class == i).sum()) for i, c in enumerate(CLASSES)}

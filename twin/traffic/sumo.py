@@ -42,8 +42,10 @@ class SumoRun:
     _active = False  # libsumo allows one simulation per process
 
     def __init__(self, net: Path, routes: list[Path], *, step_s: float, seed: int, end_s: float,
-                 begin_s: float = 0.0, additional: list[Path] | None = None, log_file: Path | None = None):
+                 begin_s: float = 0.0, additional: list[Path] | None = None, log_file: Path | None = None,
+                 pedestrian_model: str = "striping"):
         self.net, self.routes, self.step_s, self.seed, self.end_s = net, routes, step_s, seed, end_s
+        self.pedestrian_model = pedestrian_model
         self.begin_s, self.additional = begin_s, additional or []
         self.log_file = log_file
         self._ls = None
@@ -62,12 +64,13 @@ class SumoRun:
         libsumo = import_libsumo()
         cmd = ["sumo", "-n", str(self.net), "--step-length", f"{self.step_s}", "--seed", str(self.seed),
                "--begin", f"{self.begin_s}", "--end", f"{self.end_s}", "--no-step-log", "true", "--no-warnings", "true",
-               "--duration-log.disable", "true", "--time-to-teleport", "120", "--collision.action", "none"]
+               "--duration-log.disable", "true", "--time-to-teleport", "120", "--collision.action", "none",
+               "--pedestrian.model", self.pedestrian_model]
         if self.routes:
             cmd += ["-r", ",".join(str(r) for r in self.routes)]
         if self.additional:
             cmd += ["--additional-files", ",".join(str(a) for a in self.additional)]
-        if self.log_file:
+        if self.log_file:  # warnings (jams, teleports) still reach the log with --no-warnings
             cmd += ["--log", str(self.log_file), "--error-log", str(self.log_file)]
         try:
             libsumo.start(cmd)
