@@ -84,3 +84,29 @@ def test_cache_hit_and_miss(tiny_scenario, cache_root) -> None:
     folder2, built2 = build_bundle(changed, cache=cache_root)
     assert built2 and folder2 != folder and (folder / "manifest.json").is_file()
     assert Scenario(changed, folder2).city.heights.max() <= 40.0
+
+
+def test_pedestrian_model_is_validated_and_keeps_the_default_hash() -> None:
+    from twin.errors import TwinError
+
+    base = tiny_config()
+    assert base.demand.pedestrian_model == "striping"
+    from twin.config import load_config
+    from twin.scenario import resolve
+
+    assert load_config(resolve("manhattan")).build_hash() == "a10815fd6b01e2d4"  # as before the key existed
+    other = tiny_config(demand={"pedestrian_model": "nonInteracting"})
+    assert other.build_hash() != base.build_hash()
+    with pytest.raises(TwinError, match=r"pedestrian_model.*not one of \['striping', 'nonInteracting'\]"):
+        tiny_config(demand={"pedestrian_model": "social-force"})
+
+
+def test_nonInteracting_pedestrians_walk_through_each_other(tiny_scenario, tmp_path) -> None:
+    folder, built = build_bundle(tiny_config(demand={"pedestrian_model": "nonInteracting"}), cache=tmp_path)
+    assert built
+    tr = Scenario(tiny_config(demand={"pedestrian_model": "nonInteracting"}), folder).traffic
+    assert tr != tiny_scenario.traffic  # SUMO ran another model on the same demand
+    import json
+
+    warnings = json.loads((folder / "manifest.json").read_text())["sumo_warnings"]
+    assert warnings["persons_jammed"] == 0

@@ -18,13 +18,15 @@ BENCHES = {
     "step": "twin.bench.step",
     "reference": "twin.bench.reference",
     "learn": "twin.bench.learn",
+    "scale": "twin.bench.scale",
 }
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="run a benchmark: " + ", ".join(BENCHES))
     p.add_argument("name", help="which benchmark: " + ", ".join(BENCHES))
-    p.add_argument("scenario", nargs="?", default="manhattan")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="the scenario (default manhattan); scale: sizes, e.g. small,medium,large")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.add_argument("--seed", type=SEED, default=0)
@@ -39,10 +41,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.name not in BENCHES:
         raise TwinError(f"unknown benchmark {args.name!r}; choose one of {', '.join(BENCHES)}")
     mod = importlib.import_module(BENCHES[args.name])
+    name = args.scenario if args.scenario is not None else getattr(mod, "DEFAULT_SCENARIO", "manhattan")
     if getattr(mod, "NEEDS_SCENARIO", True):
-        scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
+        scn, _ = open_scenario(name, args.cache_dir, quiet=args.json)
     else:
-        scn = args.scenario
+        scn = name
     extra = {"rung": args.rung, "out": args.out, "jobs": args.jobs} if args.name == "learn" else {}
     result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir, **extra)
     emit_result(result, args.json)

@@ -35,6 +35,9 @@ def record_samples(net: Path, routes: list[Path], demand: DemandConfig, seed: in
     times: list[float] = []
 
     def on_step(t: float, domains: list) -> None:
+        # an object between teleport ends has no position (SUMO's INVALID_DOUBLE_VALUE, -2^30): absent
+        domains = [(kind, ids, vals) if (keep := np.abs(vals[:, 0]) < 1e9).all()
+                   else (kind, [oid for oid, ok in zip(ids, keep) if ok], vals[keep]) for kind, ids, vals in domains]
         cols = [np.fromiter((index.setdefault((kind, oid), len(index)) for oid in ids), np.int64, len(ids))
                 for kind, ids, _ in domains]
         rows.append((np.concatenate(cols), np.vstack([vals for _, _, vals in domains])))
