@@ -13,10 +13,11 @@ ROW_KEYS = {"users", "buildings", "present_mean", "build_s", "bundle_mb", "store
             "users_per_step", "env_step_ms", "pis_rays_per_step", "los_ms_per_step", "cost_per_pair_us"}
 
 
-def test_quick_json_has_one_row_of_every_figure(tmp_path) -> None:
-    r = twin("bench", "scale", "--quick", "--json", env={"TWIN_CACHE_DIR": str(tmp_path / "cache")})
-    assert r.returncode == 0, r.stderr
-    out = json.loads(r.stdout.strip().splitlines()[-1])
+def test_quick_json_has_one_row_of_every_figure(tmp_path, capsys) -> None:
+    from twin.cli import main
+
+    assert main(["bench", "scale", "--quick", "--json", "--cache-dir", str(tmp_path / "cache")]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(out) == {"rows", "per_pair_cost_ratio"} and len(out["rows"]) == 1
     row = out["rows"][0]
     assert set(row) == ROW_KEYS
@@ -37,4 +38,4 @@ def test_sizes_grow_as_the_table_says() -> None:
     medium, large = size_config(2300), size_config(10000)
     assert medium.uavs.count == 20 and large.uavs.count == 50
     assert medium.network.blocks_x ** 2 * 4 == 2500 and large.users.urllc + large.users.embb == 10000
-    assert estimate_peak_mb(large) < 4096  # what a 10 000-user city needs here, with room to spare
+    assert estimate_peak_mb(10000) < 4096  # what a 10 000-user city needs here, with room to spare

@@ -62,14 +62,14 @@ def size_config(users: int, quick: bool = False) -> ScenarioConfig:
     }, origin=f"scale-{users}")
 
 
-def estimate_peak_mb(cfg: ScenarioConfig) -> float:
-    """Peak resident memory of building and loading ``cfg`` [MB]: SUMO's persons and vehicles
-    (~0.1 MB each alive), the recorded samples (~80 B each while recording and storing), the
-    city (~20 kB per building lot, mesh and shapes), and the interpreter with its libraries."""
-    users = cfg.users.urllc + cfg.users.embb
+def estimate_peak_mb(users: int, quick: bool = False) -> float:
+    """Peak resident memory of building and loading the size for ``users`` served users [MB]:
+    SUMO's persons and vehicles (~0.1 MB each alive), the recorded samples (~80 B each while
+    recording and storing), the city (~20 kB per building lot, mesh and shapes), and the
+    interpreter with its libraries."""
     present = 1.5 * users
-    steps = cfg.demand.duration_s / cfg.demand.step_s + 1
-    lots = cfg.network.blocks_x * cfg.network.blocks_y * cfg.buildings.lots_x * cfg.buildings.lots_y
+    steps = (QUICK_DURATION_S if quick else DURATION_S) + 1
+    lots = users * 250 / 230
     return 600.0 + 0.1 * present + 80e-6 * present * steps + 0.02 * lots
 
 
@@ -175,10 +175,11 @@ def run(sizes: str | None = None, *, quick: bool = False, seed: int = 0, cache: 
     users = sorted(parse_sizes(sizes, quick))
     avail = available_mb()
     for u in users:
-        need = estimate_peak_mb(size_config(u, quick))
+        need = estimate_peak_mb(u, quick)
         if need > 0.8 * avail:
             raise TwinError(f"bench scale: {u} users need about {need / 1024:.1f} GB, this machine has "
                             f"{avail / 1024:.1f} GB available; pick a smaller size")
+        size_config(u, quick)  # a size the generated grid cannot reach fails here, before any build
     rows = []
     with tempfile.TemporaryDirectory(prefix="twin-scale-") as tmp:
         for u in users:
