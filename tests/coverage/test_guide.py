@@ -158,10 +158,11 @@ def test_cross_entropy_is_unbiased(city: dict, kind: str) -> None:
 def test_planning_coverage_check_fa_mode(city: dict) -> None:
     from types import SimpleNamespace
 
-    from twin.planning.env import CoverageCheck
+    from twin.coverage.check import CoverageCheck, Prediction
+    from twin.coverage.proposals import constant_velocity
 
     cfg = SimpleNamespace(alpha=0.6, samples=100, epsilon=0.01, min_radius_m=0.5)
-    check = CoverageCheck(city["emb"], cfg, 10.0, H, "fa", coarse=city["coarse"])
+    check = CoverageCheck(city["emb"], cfg, H, "fa", q_pred=object(), coarse=city["coarse"])
     d, uavs = _cases(np.random.default_rng(8), 200)
     p = exact(city["exact"], d, uavs, H).p_fail
     sel = np.flatnonzero((p > 0.01) & (p < 0.5))[:6]
@@ -169,11 +170,13 @@ def test_planning_coverage_check_fa_mode(city: dict) -> None:
     vel = np.column_stack([d.radii[sel] / 10.0, np.zeros(len(sel))])  # |v| dt = the disc's radius
     r = 200
     rep = np.repeat(np.arange(len(sel)), r)
-    q, pf, rays = check(d.centers[sel][rep], vel[rep], uavs[sel][rep], np.ones(len(rep), bool),
-                        np.random.default_rng(9))
+    xy = d.centers[sel][rep]
+    pred = Prediction(constant_velocity(xy, vel[rep], 10.0, 0.5), d.radii[sel][rep])
+    res = check(xy, uavs[sel][rep], np.random.default_rng(9), prediction=pred)
+    q, pf, rays = res.q_u, res.p_fail, res.total_rays
     est = pf.reshape(len(sel), r)
     se = est.std(1, ddof=1) / np.sqrt(r)
     assert np.all(np.abs(est.mean(1) - p[sel]) <= 4 * se + 2e-3), (est.mean(1), p[sel])
     assert q.dtype == bool and np.array_equal(q, pf < 0.01) and 0 < rays <= 100 * len(rep)
     with pytest.raises(TwinError, match="coarse city"):
-        CoverageCheck(city["emb"], cfg, 10.0, H, "fa")
+        CoverageCheck(city["emb"], cfg, H, "fa", q_pred=object())

@@ -131,9 +131,9 @@ def test_pis_stricter_than_snapshot(scn: Scenario) -> None:
         assert not (svc.q_u & ~svc.los[svc.users.urllc]).any()
 
 
-def test_builtin_pis_agrees_with_the_coverage_package(scn: Scenario) -> None:
-    """Both estimators are unbiased for the same P_f: their means over many seeds agree."""
-    pytest.importorskip("twin.coverage.estimators")
+def test_fixed_and_random_allocation_agree(scn: Scenario) -> None:
+    """pis_estimator builtin (fixed allocation) and coverage (a component per draw) are both
+    unbiased for the same P_f: their means over many seeds agree."""
     env = UavCoverageEnv(scn, CFG, coverage="pis")
     for seed in range(20):
         env.reset(seed=seed)
@@ -142,12 +142,14 @@ def test_builtin_pis_agrees_with_the_coverage_package(scn: Scenario) -> None:
         if len(sel):
             break
     assert len(sel), "no served URLLC user in 20 resets"
-    args = (svc.users.xyz[sel, :2], svc.users.velocity[sel], w.pos[svc.uav[sel]], svc.los[sel])
+    pred = env.coverage.q_pred.advance(w.sample, svc.users.index[sel])
     runs = {}
-    for engine in ("builtin", "coverage"):
-        env.coverage.engine = engine
-        runs[engine] = np.array([env.coverage(*args, np.random.default_rng(k))[1] for k in range(60)])
-    a, b = runs["builtin"], runs["coverage"]
+    for allocation in ("fixed", "random"):
+        env.coverage.allocation = allocation
+        runs[allocation] = np.array([env.coverage(svc.users.xyz[sel, :2], w.pos[svc.uav[sel]],
+                                                  np.random.default_rng(k), prediction=pred).p_fail
+                                     for k in range(60)])
+    a, b = runs["fixed"], runs["random"]
     se = np.sqrt(a.var(0) / len(a) + b.var(0) / len(b))
     assert (np.abs(a.mean(0) - b.mean(0)) <= 4 * se + 0.02).all()
 

@@ -1,4 +1,4 @@
-"""MADDPG-PIS with the LSTM-MDN q_pred: planning.pis_estimator = mdn | auto (twin.planning.pis)."""
+"""MADDPG-PIS with the LSTM-MDN q_pred: planning.pis_estimator = mdn | auto (twin.coverage.check)."""
 
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ def test_mdn_env_runs_and_q_u_is_binary(trained: Scenario) -> None:
         rays += infos["uav_0"]["rays"]
     assert seen > 0 and rays > 0  # Algorithm 1 ran on served URLLC users
     # one streaming state per URLLC user present, advanced to the current step
-    mdn = env._mdn
+    mdn = env.coverage.q_pred
     users = env.world.users()
     assert set(mdn.tracked.tolist()) == set(users.index[users.urllc].tolist())
     assert (mdn.stream.last[mdn.tracked] == env.world.sample).all()
@@ -98,7 +98,7 @@ def test_auto_uses_the_checkpoint_when_there_is_one(trained: Scenario) -> None:
 
 def test_auto_falls_back_to_builtin_without_a_checkpoint(bare: Scenario) -> None:
     env = UavCoverageEnv(bare, CFG, coverage="pis")
-    assert env.pis_estimator == "builtin" and env._mdn is None
+    assert env.pis_estimator == "builtin" and env.coverage.q_pred.name == "constant-velocity"
     _, info = env.reset(seed=0)
     assert info["uav_0"]["pis_mdn"] == 0.0
     _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})
@@ -121,14 +121,15 @@ def test_auto_refuses_a_mismatched_checkpoint_quietly_but_mdn_loudly(trained: Sc
 def test_streaming_tracker_equals_a_full_replay(trained: Scenario, monkeypatch: pytest.MonkeyPatch) -> None:
     """Advancing once per decision step (users entering and leaving) gives the mixtures a fresh
     StreamingPredictor.warm replay gives at every step (with the replay uncapped)."""
-    from twin.coverage.predictor import StreamingPredictor, load_predictor
-    from twin.planning import pis
+    from twin.coverage import check
+    from twin.coverage.predictor import StreamingPredictor, checkpoint_file, load_predictor
 
-    monkeypatch.setattr(pis, "WARM_STEPS", None)
-    pred = load_predictor(Path(trained.folder) / "predictor.pt", scenario=trained)
+    monkeypatch.setattr(check, "WARM_STEPS", None)
+    pred = load_predictor(checkpoint_file(trained), scenario=trained)
     env = UavCoverageEnv(trained, CFG, coverage="pis")
     tr, s = trained.traffic, env.world.stride
-    tracker = pis.MdnTracker(pred, tr, s)
+    dt, r_min = trained.config.uavs.decision_interval_s, trained.config.coverage.min_radius_m
+    tracker = check.MdnTracker(pred, tr, s, dt, r_min)
     start = env.world.window_lo + 3 * s
     changed = 0
     prev: set = set()
@@ -138,23 +139,25 @@ def test_streaming_tracker_equals_a_full_replay(trained: Scenario, monkeypatch: 
         cols = users.index[users.urllc]
         changed += len(prev ^ set(cols.tolist()))
         prev = set(cols.tolist())
-        got, speeds = tracker.advance(step, cols)
+        got = tracker.advance(step, cols)
         want, _ = StreamingPredictor(pred, tr.n_users, s).warm(tr, step, cols)
-        np.testing.assert_allclose(got.means, want.means, rtol=1e-5, atol=1e-5)
-        np.testing.assert_allclose(got.sigmas, want.sigmas, rtol=1e-5, atol=1e-5)
+        want = want.proposal(tr.xy[step, cols].astype(np.float64))
+        np.testing.assert_allclose(got.mixture.means, want.means, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got.mixture.sigmas, want.sigmas, rtol=1e-5, atol=1e-5)
         hist, _ = tr.velocity_history(cols, step, pred.history)
-        np.testing.assert_allclose(speeds.max(1), np.linalg.norm(hist, axis=-1).max(1), rtol=1e-5, atol=1e-6)
+        radius = np.maximum(np.linalg.norm(hist, axis=-1).max(1) * dt, r_min)
+        np.testing.assert_allclose(got.radius, radius, rtol=1e-5, atol=1e-6)
     assert changed > 0  # users entered or left along the way
 
 
 def test_tracker_with_no_urllc_user_present(trained: Scenario) -> None:
-    from twin.coverage.predictor import load_predictor
-    from twin.planning import pis
+    from twin.coverage.check import MdnTracker
+    from twin.coverage.predictor import checkpoint_file, load_predictor
 
-    pred = load_predictor(Path(trained.folder) / "predictor.pt", scenario=trained)
-    tracker = pis.MdnTracker(pred, trained.traffic, 2)
-    params, speeds = tracker.advance(10, np.zeros(0, np.int64))
-    assert params.means.shape == (0, pred.components, 2) and speeds.shape == (0, pred.history)
+    pred = load_predictor(checkpoint_file(trained), scenario=trained)
+    tracker = MdnTracker(pred, trained.traffic, 2, 10.0, 0.5)
+    got = tracker.advance(10, np.zeros(0, np.int64))
+    assert got.mixture.means.shape == (0, pred.components, 2) and got.radius.shape == (0,)
 
 
 def test_pis_rays_in_one_call_equal_one_visible_call_per_uav(trained: Scenario) -> None:
@@ -163,8 +166,8 @@ def test_pis_rays_in_one_call_equal_one_visible_call_per_uav(trained: Scenario) 
     cfg = planning_config(episode_steps=5, pis_estimator="mdn")
     a = rollout(UavCoverageEnv(trained, cfg, coverage="pis"), 11)
     env = UavCoverageEnv(trained, cfg, coverage="pis")
-    assert hasattr(env.coverage._rays, "segments_blocked")
-    env.coverage._rays = env.world.los  # the plain engine: one visible call per UAV
+    assert hasattr(env.coverage.los, "segments_blocked")
+    env.coverage.los = env.world.los  # the plain engine: one visible call per UAV
     b = rollout(env, 11)
     assert len(a) == len(b)
     for x, y in zip(a, b):

@@ -63,10 +63,10 @@ def test_street_pis_estimates_the_street_share_of_failures(scn: Scenario) -> Non
         if len(sel):
             break
     assert len(sel), "no served URLLC user in 20 resets"
-    xy, vel, uav = svc.users.xyz[sel, :2], svc.users.velocity[sel], w.pos[svc.uav[sel]]
-    est = np.array([env.coverage(xy, vel, uav, svc.los[sel], np.random.default_rng(k))[1] for k in range(80)])
-    st, cov = env.coverage.street, env.coverage
-    r = np.maximum(np.linalg.norm(vel, axis=1) * cov.dt_s, cov.min_radius)
+    xy, uav = svc.users.xyz[sel, :2], w.pos[svc.uav[sel]]
+    pred = env.coverage.q_pred.advance(w.sample, svc.users.index[sel])
+    est = np.array([env.coverage(xy, uav, np.random.default_rng(k), prediction=pred).p_fail for k in range(80)])
+    st, r = env.coverage.street, pred.radius
     rng = np.random.default_rng(99)
     for i in range(len(sel)):
         a, t = rng.random(20000), rng.uniform(0, 2 * np.pi, 20000)

@@ -37,6 +37,7 @@ from twin.coverage.region import Discs, Region
 from twin.errors import TwinError
 
 TRUNCATIONS = ("zero", "renormalise")
+ALLOCATIONS = ("random", "fixed")
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,10 @@ class Estimate:
     p_fail: P_f estimate; std_err: its standard error (sample std of the N terms / sqrt(N));
     rays: LoS rays cast; q_u: 1[p_fail < epsilon]; p_pred: the predictive P_f (P_f under the
     predicted mobility density within C, self-normalised from the same rays), NaN if not asked.
+
+    The sampling estimators also keep their draws: ``samples`` (m, N, 2) [m], ``inside`` (m, N)
+    (the draw lies in C and cast a ray) and ``nlos`` (m, N) (that ray was blocked; with path
+    points, the path was); None for the exact forms.
     """
 
     p_fail: np.ndarray
@@ -53,6 +58,9 @@ class Estimate:
     rays: np.ndarray
     q_u: np.ndarray
     p_pred: np.ndarray
+    samples: np.ndarray | None = None
+    inside: np.ndarray | None = None
+    nlos: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.p_fail)
@@ -156,7 +164,8 @@ def _failures(los: Any, region: Region, z: np.ndarray, mask: np.ndarray, uavs: n
     return hit.reshape(m, n, path_points).any(2)
 
 
-def _result(y: np.ndarray, rays: np.ndarray, epsilon: float, p_pred: np.ndarray | None = None) -> Estimate:
+def _result(y: np.ndarray, rays: np.ndarray, epsilon: float, p_pred: np.ndarray | None = None,
+            draws: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Estimate:
     n = y.shape[1]
     p = y.sum(1) / n
     if n > 1:  # y.std(1, ddof=1) / sqrt(n), the same operations in the same order
@@ -166,7 +175,7 @@ def _result(y: np.ndarray, rays: np.ndarray, epsilon: float, p_pred: np.ndarray 
     else:
         se = np.full(len(p), np.inf)
     pp = np.full(len(p), np.nan) if p_pred is None else p_pred
-    return Estimate(p, se, rays.astype(np.int64), p < epsilon, pp)
+    return Estimate(p, se, rays.astype(np.int64), p < epsilon, pp, *(draws or ()))
 
 
 def uniform_mc(los: Any, region: Region, n: int, rng: np.random.Generator, uavs: Any, user_height: float,
@@ -179,7 +188,7 @@ def uniform_mc(los: Any, region: Region, n: int, rng: np.random.Generator, uavs:
     p = f.mean(1)
     se = np.sqrt(p * (1.0 - p) / (n - 1)) if n > 1 else np.full(len(p), np.inf)  # the sample std of 0/1 terms
     rays = np.full(len(region), n * max(1, path_points), np.int64)
-    return Estimate(p, se, rays, p < epsilon, np.full(len(p), np.nan))
+    return Estimate(p, se, rays, p < epsilon, np.full(len(p), np.nan), z, np.ones(f.shape, dtype=bool), f)
 
 
 def _draw(proposal: Any, region: Region, n: int, rng: np.random.Generator,
@@ -237,21 +246,32 @@ def importance_sampling(los: Any, region: Region, proposal: Any, n: int, rng: np
 
 def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, rng: np.random.Generator,
         uavs: Any, user_height: float, *, epsilon: float = 0.01, truncation: str = "zero",
-        path_points: int = 0) -> Estimate:
+        path_points: int = 0, allocation: str = "random") -> Estimate:
     """Algorithm 1: IS with q_pis = alpha q_pred + (1 - alpha) U(C); also the predictive P_f.
 
-    The same draws and weights as ``importance_sampling(..., defensive_mixture(pred, region,
-    alpha), target=pred)``, with q_pred evaluated once per draw.
+    ``allocation="random"``: each draw picks its component (q_pred with probability alpha): the
+    same draws and weights as ``importance_sampling(..., defensive_mixture(pred, region, alpha),
+    target=pred)``, with q_pred evaluated once per draw. ``"fixed"`` (disc regions, truncation
+    "zero"): round(alpha N) draws from q_pred, the other N - round(alpha N) from U(C), every one
+    weighted by p / q_pis (the deterministic mixture: unbiased, never worse than the random pick).
     """
     a = check_alpha(alpha)
     n = check_samples(n)
     if truncation not in TRUNCATIONS:
         raise TwinError(f"truncation {truncation!r}: use one of {', '.join(TRUNCATIONS)}")
+    if allocation not in ALLOCATIONS:
+        raise TwinError(f"allocation {allocation!r}: use one of {', '.join(ALLOCATIONS)}")
     u = _uav_rows(uavs, len(region))
-    if truncation == "zero" and path_points == 0 and type(region) is Discs and type(pred) is GaussianMixture \
-            and _one_call(los):
+    if allocation == "random" and truncation == "zero" and path_points == 0 and type(region) is Discs \
+            and type(pred) is GaussianMixture and _one_call(los):
         return _pis_discs(los, region, pred, a, n, rng, u, user_height, epsilon)
-    if truncation == "zero":
+    if allocation == "fixed":
+        if not isinstance(region, Discs) or truncation != "zero":
+            raise TwinError("allocation 'fixed' needs disc regions and truncation 'zero'")
+        z = _fixed_draw(pred, region, a, n, rng)
+        inside = region.contains(z)
+        scale = 1.0
+    elif truncation == "zero":
         z = _defensive_draw(pred, region, a, n, rng)
         inside = region.contains(z)
         scale = 1.0
@@ -272,7 +292,7 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
     den = wt.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
         p_pred = np.where(den > 0, np.where(f, wt, 0.0).sum(1) / den, np.nan)
-    return _result(y, inside.sum(1) * max(1, path_points), epsilon, p_pred)
+    return _result(y, inside.sum(1) * max(1, path_points), epsilon, p_pred, draws=(z, inside, f))
 
 
 def _pis_discs(los: Any, region: Discs, pred: GaussianMixture, a: float, n: int, rng: np.random.Generator,
@@ -286,7 +306,28 @@ def _pis_discs(los: Any, region: Discs, pred: GaussianMixture, a: float, n: int,
     if len(flat):
         fail.reshape(-1)[flat] = _segments_blocked(los, pts, u.take(flat // n, axis=0))
     p, se, rays, pp = kernels.pis_reduce(inside, g, fail, a, region.area)
-    return Estimate(p, se, rays, p < epsilon, pp)
+    return Estimate(p, se, rays, p < epsilon, pp, z, inside, fail)
+
+
+def _fixed_draw(pred: GaussianMixture, region: Discs, alpha: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(m, n, 2): ``pis``'s fixed allocation. The N - round(alpha N) uniform draws in each disc
+    come first from the generator (float64 polar form), then the round(alpha N) draws from
+    q_pred (a component per draw where K > 1, then standard normals); q_pred's draws fill the
+    first columns."""
+    m = len(region)
+    ng = int(round(alpha * n))
+    uv = rng.random((m, n - ng, 2))
+    rho = region.radii[:, None] * np.sqrt(uv[..., 0])
+    theta = 2.0 * np.pi * uv[..., 1]
+    unif = region.centers[:, None, :] + np.stack([rho * np.cos(theta), rho * np.sin(theta)], axis=-1)
+    if pred.weights.shape[1] == 1:
+        mean, sigma = pred.means[:, :1, :], pred.sigmas[:, :1, :]
+    else:
+        comp = (rng.random((m, ng))[..., None] > pred._cum[:, None, :-1]).sum(-1)  # (m, ng)
+        rows = np.arange(m)[:, None]
+        mean, sigma = pred.means[rows, comp], pred.sigmas[rows, comp]
+    gauss = mean + sigma * rng.standard_normal((m, ng, 2))
+    return np.concatenate([gauss, unif], axis=1)
 
 
 def _defensive_draw(pred: Any, region: Region, alpha: float, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -342,7 +383,7 @@ def failure_aware_is(los: Any, region: Discs, coarse: Any, n: int, rng: np.rando
         f = _failures(los, region, z, inside, u, user_height, path_points)
     y = np.zeros(inside.shape)
     np.divide(1.0 / region.area[:, None], q, out=y, where=f)
-    return _result(y, inside.sum(1) * max(1, path_points), epsilon)
+    return _result(y, inside.sum(1) * max(1, path_points), epsilon, draws=(z, inside, f))
 
 
 def failure_probability(los: Any, region: Region, proposal: Any, n: int, rng: np.random.Generator, uav: Any,

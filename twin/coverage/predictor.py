@@ -44,6 +44,8 @@ VEL_SCALE = 10.0
 SIGMA_MIN_M = 0.1
 """Floor on every component's standard deviation [m] (SUMO users stand exactly still)."""
 FORMAT = "twin-lstm-mdn-3"
+CHECKPOINT_NAME = "predictor.pt"
+"""A scenario's trained LSTM-MDN: ``<bundle>/predictor.pt`` (what ``twin train-predictor`` writes)."""
 TURNS = 2
 TURN_MIN_K = 4
 """With K >= TURN_MIN_K components the last TURNS are anchored at a quarter turn to the left and to
@@ -340,6 +342,11 @@ def load_predictor(path: str | Path, *, scenario: Any = None, hint: str = "NAME"
             raise TwinError(f"{p} predicts over {meta.get('interval_s')} s but uavs.decision_interval_s = "
                             f"{scenario.config.uavs.decision_interval_s}; {fix} --force")
     return Predictor(model, meta)
+
+
+def checkpoint_file(scenario: Any) -> Path:
+    """``<bundle>/predictor.pt``: where a scenario's trained LSTM-MDN lives."""
+    return Path(scenario.folder) / CHECKPOINT_NAME
 
 
 def auto_predictor(path: str | Path, scenario: Any, hint: str = "NAME") -> tuple[Predictor | None, str | None]:

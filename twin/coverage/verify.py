@@ -11,29 +11,21 @@ import numpy as np
 
 from twin.coverage.adaptive import cross_entropy
 from twin.coverage.cases import Cases, decision_steps, step_cases, store_step, stride
-from twin.coverage.estimators import (
-    check_samples,
-    exact,
-    exact_path,
-    failure_aware_is,
-    importance_sampling,
-    pis,
-    uniform_mc,
-)
+from twin.coverage.check import ConstantVelocity, CoverageCheck
+from twin.coverage.estimators import check_samples, exact, exact_path, importance_sampling
 from twin.coverage.guide import CoarseCity
-from twin.coverage.predictor import Predictor, StreamingPredictor, auto_predictor, load_predictor
-from twin.coverage.proposals import check_alpha, coarse_city, constant_velocity, failure_aware, guide_regions
+from twin.coverage.predictor import Predictor, StreamingPredictor, auto_predictor, checkpoint_file, load_predictor
+from twin.coverage.proposals import check_alpha, coarse_city, failure_aware, guide_regions
 from twin.coverage.region import Discs, Region, street_regions
 from twin.errors import TwinError
 
 METHODS = ("uniform", "is", "pis", "fa", "ce", "exact")
 log = logging.getLogger(__name__)
-CHECKPOINT_NAME = "predictor.pt"
 
 
 def checkpoint_path(scn: Any, explicit: str | Path | None = None) -> Path:
     """The predictor checkpoint: ``explicit``, else ``<bundle>/predictor.pt``."""
-    return Path(explicit) if explicit else Path(scn.folder) / CHECKPOINT_NAME
+    return Path(explicit) if explicit else checkpoint_file(scn)
 
 
 def make_region(scn: Any, cases: Cases, kind: str | None = None) -> Region:
@@ -63,11 +55,8 @@ def predicted_mixtures(scn: Any, predictor: Predictor | None, cases: Cases) -> t
     """The end-position mixtures for the cases: the LSTM-MDN's (state replayed up to their step),
     or the constant-velocity Gaussian when ``predictor`` is None (no short histories then)."""
     if predictor is None:
-        tr, cov = scn.traffic, scn.config.coverage
-        xy = tr.xy[cases.step, cases.users].astype(np.float64)
-        vel = tr.velocity[cases.step, cases.users].astype(np.float64)
-        mix = constant_velocity(xy, vel, scn.config.uavs.decision_interval_s, cov.min_radius_m)
-        return mix, np.zeros(len(cases), bool)
+        cv = ConstantVelocity(scn.traffic, scn.config.uavs.decision_interval_s, scn.config.coverage.min_radius_m)
+        return cv.advance(cases.step, cases.users).mixture, np.zeros(len(cases), bool)
     sp = StreamingPredictor(predictor, scn.traffic.n_users, stride(scn))
     users, inv = np.unique(cases.users, return_inverse=True)
     params, short = sp.warm(scn.traffic, cases.step, users)
@@ -104,19 +93,20 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
     disc_fa = method == "fa" and isinstance(reg, Discs) and truncation == "zero"
     coarse = (CoarseCity.of(scn) if disc_fa else _coarse_los(scn)) if method == "fa" else None
     short = np.zeros(len(cases), bool)
+    checked = method in ("uniform", "pis") or disc_fa  # the coverage check the planner runs
+    check = CoverageCheck(los, cov, h, method, coarse=coarse, samples=n, alpha=a) if checked else None
     t0 = time.perf_counter()
     if method == "uniform":
-        est = uniform_mc(los, reg, n, rng, cases.uavs, h, epsilon=cov.epsilon, path_points=path_points)
+        est = check.estimate(reg, None, cases.uavs, rng, path_points=path_points)
     elif method in ("is", "pis"):
         mix, short = predicted_mixtures(scn, pred, cases)
         if method == "pis":
-            est = pis(los, reg, mix, a, n, rng, cases.uavs, h, epsilon=cov.epsilon, truncation=truncation,
-                      path_points=path_points)
+            est = check.estimate(reg, mix, cases.uavs, rng, truncation=truncation, path_points=path_points)
         else:
             est = importance_sampling(los, reg, mix, n, rng, cases.uavs, h, epsilon=cov.epsilon,
                                       truncation=truncation, target=mix, path_points=path_points)
     elif disc_fa:
-        est = failure_aware_is(los, reg, coarse, n, rng, cases.uavs, h, epsilon=cov.epsilon, path_points=path_points)
+        est = check.estimate(reg, None, cases.uavs, rng, path_points=path_points)
     elif method == "ce":
         if not isinstance(reg, Discs):
             raise TwinError("--method ce needs disc regions; use --region disc")

@@ -43,13 +43,6 @@ def planning_config(data: dict[str, Any] | None = None, *, origin: str = "planni
     return cfg
 
 
-def load_pilot(run_dir: Any, scenario: Any) -> Any:
-    """A trained run as a ``twin.viz`` pilot (see :class:`twin.planning.evaluate.TrainedPilot`)."""
-    from twin.planning.evaluate import load_pilot as _load
-
-    return _load(run_dir, scenario)
-
-
 def config_dict(cfg: PlanningConfig) -> dict[str, Any]:
     """The config as plain data (what run.json stores)."""
     return to_dict(cfg)
@@ -60,4 +53,4 @@ def replace_config(cfg: PlanningConfig, **kwargs: Any) -> PlanningConfig:
     return planning_config({**to_dict(cfg), **kwargs})
 
 
-__all__ = ["ALGOS", "TERMS", "PlanningConfig", "planning_config", "config_dict", "replace_config", "load_pilot"]
+__all__ = ["ALGOS", "TERMS", "PlanningConfig", "planning_config", "config_dict", "replace_config"]

@@ -34,13 +34,12 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from twin.errors import TwinError
+from twin.coverage.check import Check, CoverageCheck, q_pred_source
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
 from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
 from twin.planning.heuristic import URLLC_WEIGHT, kmeans
 from twin.planning.kernels import ego_counts
-from twin.planning.pis import MdnTracker, resolve_estimator
 from twin.planning.world import Move, UavWorld, Users
 from twin.radio.channel import Channel
 
@@ -68,7 +67,7 @@ def segments_clear(los: Any, points: np.ndarray, uavs: np.ndarray) -> np.ndarray
 
 
 class _StepRays:
-    """The world's LoS engine as ``estimators.pis`` sees it in the env: ``segments_blocked``
+    """The world's LoS engine as the coverage check sees it in the env: ``segments_blocked``
     traces all rays of a check in one ``segments_clear`` call (each sample to its own serving
     UAV), instead of one ``visible`` call per UAV; the same rays, so the same flags."""
 
@@ -80,26 +79,6 @@ class _StepRays:
 
     def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
         return ~segments_clear(self.los, points, uavs)
-
-
-class _StreetRays(_StepRays):
-    """``_StepRays`` for C = disc ∩ street (:mod:`twin.coverage.street`): a sample off the street
-    raster is no failure and costs no ray (the caller divides P_f by the disc's street share);
-    ``traced`` counts the rays actually cast."""
-
-    def __init__(self, los: Any, street: Any) -> None:
-        super().__init__(los)
-        self.street = street
-        self.traced = 0
-
-    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
-        on = self.street.contains(points[:, :2])
-        out = np.zeros(len(points), dtype=bool)
-        idx = np.flatnonzero(on)
-        self.traced += len(idx)
-        if len(idx):
-            out[idx] = ~segments_clear(self.los, points[idx], uavs[idx])
-        return out
 
 
 @dataclass(frozen=True)
@@ -115,143 +94,8 @@ class Service:
     q_u: np.ndarray  # (k,) bool for the k URLLC users: Algorithm 1's Q_u (or snapshot)
     load: np.ndarray  # (m,) int
     rays: int  # LoS rays spent on coverage verification
-
-
-class CoverageCheck:
-    """Q_u for the URLLC users of a step, in one batched LoS call.
-
-    ``mode="pis"``: Algorithm 1 over each user's mobility disc C (radius |v| Delta t, at least
-    ``min_radius_m``) seen from its serving UAV's waypoint, with the defensive mixture
-    q = alpha q_pred + (1 - alpha) U(C); N samples per user, drawn as a deterministic mixture
-    (round(alpha N) from q_pred, the rest from U(C), all weighted by p / q: unbiased, and never
-    worse than drawing the component at random); samples outside C count as 0;
-    Q_u = served and P_f_hat < epsilon. q_pred here is a constant-velocity Gaussian
-    (mean u + v Delta t / 2, std r / 3): the planner's own kinematic stand-in for the LSTM-MDN
-    (``engine="builtin"`` or ``"coverage"``).
-    ``engine="mdn"``: q_pred is the LSTM-MDN's predicted mixture of end positions (the user's
-    position plus the predicted displacement over Delta t, ``mixture`` in ``__call__``), through
-    ``twin.coverage.estimators.pis`` over the disc of ``twin.coverage.region.mobility_radius`` (max
-    speed over the last H samples, ``speeds``), all users of the step in one call (twin.planning.pis).
-    ``mode="fa"``: the failure-aware estimate (``twin.coverage.estimators.failure_aware_is``) over
-    the disc of radius max(|v| Delta t, ``min_radius_m``), its guide built from ``coarse`` (a
-    ``twin.coverage.guide.CoarseCity`` of the scenario), N samples per user, one batched call.
-    ``mode="snapshot"``: Q_u = served with LoS at the decision instant (the baselines' check).
-    """
-
-    def __init__(self, los: Any, coverage_cfg: Any, dt_s: float, user_height: float, mode: str,
-                 engine: str = "builtin", coarse: Any = None, street: Any = None) -> None:
-        self.los, self.mode, self.dt_s, self.user_height = los, mode, float(dt_s), float(user_height)
-        self.engine = engine
-        if mode == "fa" and coarse is None:
-            raise TwinError("coverage 'fa' needs the scenario's coarse city (twin.coverage.guide.CoarseCity.of)")
-        self.coarse = coarse
-        self.alpha = float(coverage_cfg.alpha)
-        self.n = int(coverage_cfg.samples)
-        self.epsilon = float(coverage_cfg.epsilon)
-        self.min_radius = float(coverage_cfg.min_radius_m)
-        self.street = street
-        """A :class:`twin.coverage.street.StreetMask`: C = disc ∩ street (None: the paper's disc)."""
-        self._rays = _StepRays(los) if street is None else _StreetRays(los, street)
-
-    def __call__(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, los_now: np.ndarray,
-                 rng: np.random.Generator, mixture: Any = None,
-                 speeds: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
-        """(Q_u (k,) bool, P_f_hat (k,), rays) for k *served* users at ``xy`` (k, 2) moving at
-        ``vel`` (k, 2), served by UAVs at ``uav_xyz`` (k, 3), with instant LoS ``los_now`` (k,).
-        (An unserved user has Q_u = 0 and needs no rays.) ``engine="mdn"`` also takes the users'
-        predicted ``mixture`` (MixtureParams, k rows) and ``speeds`` (k, H) [m/s]."""
-        k = len(xy)
-        if self.mode == "snapshot" or k == 0:
-            return los_now.copy(), (~los_now).astype(np.float64), 0
-        if self.street is None:
-            return self._estimate(xy, vel, uav_xyz, rng, mixture, speeds)
-        self._rays.traced = 0
-        _, p_fail, _ = self._estimate(xy, vel, uav_xyz, rng, mixture, speeds)
-        if self.engine == "mdn" and self.mode != "fa":
-            from twin.coverage.region import mobility_radius
-
-            r = mobility_radius(speeds, self.dt_s, self.min_radius)
-        else:
-            r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)
-        share = self.street.share(xy, r)
-        p_fail = np.where(share > 0.0, p_fail / np.where(share > 0.0, share, 1.0), p_fail)
-        return p_fail < self.epsilon, p_fail, self._rays.traced
-
-    def _estimate(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray, rng: np.random.Generator,
-                  mixture: Any, speeds: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
-        k = len(xy)
-        if self.mode == "fa":
-            return self._failure_aware(xy, vel, uav_xyz, rng)
-        if self.engine == "mdn":
-            return self._mdn(xy, mixture, speeds, uav_xyz, rng)
-        if self.engine == "coverage":
-            return self._coverage_package(xy, vel, uav_xyz, rng)
-        r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)  # (k,)
-        area = np.pi * r * r
-        n = self.n
-        ng = int(round(self.alpha * n))  # deterministic mixture: ng from q_pred, n - ng from U(C)
-        mean = xy + 0.5 * self.dt_s * vel
-        sigma = r / 3.0
-        u = rng.random((k, n - ng, 2))
-        rho = r[:, None] * np.sqrt(u[..., 0])
-        theta = 2.0 * np.pi * u[..., 1]
-        unif = xy[:, None, :] + np.stack([rho * np.cos(theta), rho * np.sin(theta)], axis=-1)
-        gauss = mean[:, None, :] + sigma[:, None, None] * rng.standard_normal((k, ng, 2))
-        z = np.concatenate([gauss, unif], axis=1)  # (k, n, 2)
-        dz = z - xy[:, None, :]
-        inside = (dz * dz).sum(-1) <= (r * r)[:, None]
-        dm = z - mean[:, None, :]
-        s2 = (sigma * sigma)[:, None]
-        q = self.alpha * np.exp(-0.5 * (dm * dm).sum(-1) / s2) / (2.0 * np.pi * s2) + (1.0 - self.alpha) / area[:, None]
-        w = (1.0 / area[:, None]) / q
-        rows, cols = np.nonzero(inside)
-        blocked = np.zeros((k, n), dtype=bool)
-        if len(rows):
-            pts = np.empty((len(rows), 3))
-            pts[:, :2] = z[rows, cols]
-            pts[:, 2] = self.user_height
-            blocked[rows, cols] = self._rays.segments_blocked(pts, uav_xyz[rows])
-        p_fail = (w * blocked).sum(1) / n
-        return p_fail < self.epsilon, p_fail, len(rows)
-
-
-    def _coverage_package(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray,
-                          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
-        """The same proposal through ``twin.coverage.estimators.pis`` (one Gaussian component)."""
-        try:
-            from twin.coverage.estimators import pis
-            from twin.coverage.proposals import GaussianMixture
-            from twin.coverage.region import Discs
-        except ModuleNotFoundError:
-            raise TwinError("planning.pis_estimator = 'coverage' needs twin.coverage; use 'builtin'") from None
-        r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)
-        mean = (xy + 0.5 * self.dt_s * vel)[:, None, :]
-        sig = np.repeat((r / 3.0)[:, None, None], 2, axis=2)
-        est = pis(self._rays, Discs(xy, r), GaussianMixture(np.ones((len(xy), 1)), mean, sig), self.alpha, self.n,
-                  rng, uav_xyz, self.user_height, epsilon=self.epsilon)
-        return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
-
-    def _failure_aware(self, xy: np.ndarray, vel: np.ndarray, uav_xyz: np.ndarray,
-                       rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
-        """The failure-aware estimate over each user's disc, one batched call."""
-        from twin.coverage.estimators import failure_aware_is
-        from twin.coverage.region import Discs
-
-        r = np.maximum(np.sqrt((vel * vel).sum(1)) * self.dt_s, self.min_radius)
-        est = failure_aware_is(self._rays, Discs(xy, r), self.coarse, self.n, rng, uav_xyz, self.user_height,
-                               epsilon=self.epsilon)
-        return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
-
-    def _mdn(self, xy: np.ndarray, mixture: Any, speeds: np.ndarray, uav_xyz: np.ndarray,
-             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
-        """Algorithm 1 with q_pred = the LSTM-MDN's mixture, one batched ``pis`` call."""
-        from twin.coverage.estimators import pis
-        from twin.coverage.region import Discs, mobility_radius
-
-        r = mobility_radius(speeds, self.dt_s, self.min_radius)
-        est = pis(self._rays, Discs(xy, r), mixture.proposal(xy), self.alpha, self.n, rng, uav_xyz,
-                  self.user_height, epsilon=self.epsilon)
-        return np.asarray(est.q_u, dtype=bool), np.asarray(est.p_fail), int(np.sum(est.rays))
+    checked: np.ndarray  # (c,) int: the served URLLC users (rows of ``users``) in the check's order
+    check: Check  # their coverage check (c rows): P_f, std. error, Q_u, the draws and their LoS
 
 
 class UavCoverageEnv(ParallelEnv):
@@ -275,9 +119,14 @@ class UavCoverageEnv(ParallelEnv):
         self.channel = Channel(scenario.config.radio)
         self.snr_max_db = self.channel.snr_max_db(self.world.h_min)
         mode = coverage or self.config.coverage
-        self.pis_estimator, predictor = resolve_estimator(scenario, self.config.pis_estimator,
-                                                          "snapshot" if mode == "fa" else mode)
-        """The PIS engine that runs: mdn | builtin | coverage (none in snapshot mode)."""
+        if mode == "snapshot":
+            self.pis_estimator, q_pred = "none", None
+        else:  # fa needs the users' mobility discs only: constant velocity gives them
+            self.pis_estimator, q_pred = q_pred_source(scenario, self.config.pis_estimator if mode == "pis"
+                                                       else "builtin", self.world.stride)
+            if mode != "pis":
+                self.pis_estimator = "none"
+        """The q_pred engine that runs: mdn | builtin | coverage (none outside pis mode)."""
         self._pis_mdn = 1.0 if self.pis_estimator == "mdn" else 0.0
         """``info["pis_mdn"]``: 1.0 when q_pred is the LSTM-MDN (infos hold numbers only, so that RL
         libraries' PettingZoo wrappers can stack them; the engine's name is ``pis_estimator``)."""
@@ -291,9 +140,10 @@ class UavCoverageEnv(ParallelEnv):
             from twin.coverage.street import StreetMask
 
             street = StreetMask.of(scenario)
-        self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.dt_s,
-                                      self.world.user_height, mode, self.pis_estimator, coarse=coarse, street=street)
-        self._mdn = MdnTracker(predictor, self.world.traffic, self.world.stride) if predictor is not None else None
+        self.coverage = CoverageCheck(_StepRays(self.world.los), scenario.config.coverage, self.world.user_height,
+                                      mode, q_pred=q_pred, coarse=coarse, street=street,
+                                      allocation="fixed" if self.pis_estimator == "builtin" else "random")
+        """The coverage check of every step (:class:`twin.coverage.check.CoverageCheck`)."""
         m = self.world.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
@@ -306,7 +156,7 @@ class UavCoverageEnv(ParallelEnv):
                                    for a in self.possible_agents}
         self.action_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents}
         self.omega = np.asarray(self.config.fixed_weights, dtype=np.float64)
-        self._rng_window = self._rng_channel = self._rng_cover = np.random.default_rng()
+        self._seed_streams(0)  # reset(seed=...) reseeds them
         self._service: Service | None = None
         self._uncovered = np.zeros(0, dtype=bool)
         self._centre = np.zeros((m, 2))
@@ -375,12 +225,10 @@ class UavCoverageEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """New window and poses. ``options={"start": sample}`` picks the window (evaluation)."""
         if seed is not None:
-            streams = np.random.SeedSequence(seed).spawn(3)
-            self._rng_window, self._rng_channel, self._rng_cover = (np.random.default_rng(s) for s in streams)
+            self._seed_streams(seed)
         self.world.reset(self._rng_window, start=(options or {}).get("start"))
         self.omega = np.asarray(self.config.fixed_weights, dtype=np.float64)
-        if self._mdn is not None:
-            self._mdn.reset()
+        self.coverage.reset()
         self.agents = list(self.possible_agents)
         self._service = self._serve()
         m = self.world.n_uavs
@@ -434,16 +282,24 @@ class UavCoverageEnv(ParallelEnv):
         return None
 
     # ------------------------------------------------------------------ internals
+    def _seed_streams(self, seed: int) -> None:
+        """Three independent generators from ``seed``: the traffic window and poses, the channel's
+        fading, the coverage check's draws."""
+        streams = np.random.SeedSequence(seed).spawn(3)
+        self._rng_window, self._rng_channel, self._rng_cover = (np.random.default_rng(s) for s in streams)
+
     def _serve(self) -> Service:
         w = self.world
         users = w.users()
         n = len(users.index)
-        # LSTM-MDN: every URLLC user present moves on one decision step (served or not)
-        mix = self._mdn.advance(w.sample, users.index[users.urllc]) if self._mdn is not None else None
+        # q_pred: every URLLC user present moves on one decision step (served or not)
+        pred = self.coverage.predict(w.sample, users.index[users.urllc])
         if n == 0:
             e = np.zeros(0)
+            none = np.zeros(0, dtype=np.int64)
             return Service(users, e.astype(int), e, e, e.astype(bool), e.astype(bool), e.astype(bool),
-                           np.zeros(w.n_uavs, dtype=int), 0)
+                           np.zeros(w.n_uavs, dtype=int), 0, none,
+                           self.coverage(np.zeros((0, 2)), np.zeros((0, 3)), self._rng_cover))
         # LoS only where it matters: links within range (the others cannot be associated)
         dist = np.sqrt(((users.xyz[:, None, :] - w.pos[None, :, :]) ** 2).sum(-1))
         in_range = dist <= self.channel.radio.range_m
@@ -458,17 +314,14 @@ class UavCoverageEnv(ParallelEnv):
         covered = los_now & (assoc.snr_db >= self.config.snr_min_db)
         ur = np.flatnonzero(users.urllc & served)
         order = ur[np.argsort(serving[ur], kind="stable")]  # group rays by UAV
-        mixture = speeds = None
-        if mix is not None and len(order):
-            sel = (np.cumsum(users.urllc) - 1)[order]  # user -> row of the URLLC mixtures
-            p, sp = mix
-            mixture, speeds = type(p)(p.weights[sel], p.means[sel], p.sigmas[sel]), sp[sel]
-        q_sorted, _, rays = self.coverage(users.xyz[order, :2], users.velocity[order], w.pos[serving[order]],
-                                          los_now[order], self._rng_cover, mixture, speeds)
+        rows = (np.cumsum(users.urllc) - 1)[order]  # user -> row of the URLLC predictions
+        check = self.coverage(users.xyz[order, :2], w.pos[serving[order]], self._rng_cover,
+                              prediction=pred.take(rows) if pred is not None else None, los_now=los_now[order])
         q_all = np.zeros(n, dtype=bool)
-        q_all[order] = q_sorted
+        q_all[order] = check.q_u
         q_u = q_all[users.urllc]
-        return Service(users, assoc.uav, assoc.rate_bps, assoc.snr_db, los_now, covered, q_u, assoc.load, rays)
+        return Service(users, assoc.uav, assoc.rate_bps, assoc.snr_db, los_now, covered, q_u, assoc.load,
+                       check.total_rays, order, check)
 
     def _phi_energy(self, move: Move) -> float:
         """Phi_energy of a step: the paper's distance form (the longer of the commanded leg and the
@@ -635,4 +488,4 @@ class UavCoverageEnv(ParallelEnv):
         return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
 
 
-__all__ = ["TERMS", "UavCoverageEnv", "CoverageCheck", "Service"]
+__all__ = ["TERMS", "UavCoverageEnv", "Service"]

@@ -135,38 +135,3 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10) -> dict[
                 "dense_rays": gap.rays})
     (Path(run_dir) / "evaluation.json").write_text(json.dumps(out, indent=2))
     return out
-
-
-class TrainedPilot:
-    """A trained run flying the UAVs of ``twin.viz`` (its ``Pilot`` protocol): poses in, poses out.
-
-    At each decision the pilot places the env's world at time ``t_s`` with the given UAV poses,
-    builds the observations the policy was trained on (the users come from the scenario's own
-    trajectories, so ``users_xy``/``user_class`` are not needed) and flies one decision step.
-    """
-
-    def __init__(self, run_dir: str | Path, scenario: Any) -> None:
-        self.run, self.env, self.agent, self.weights, self.checkpoint = load_policy(run_dir, scenario)
-        self.name = f"{self.run['algo']} ({Path(run_dir).name}, {self.checkpoint.name})"
-
-    def reset(self, scenario: Any) -> np.ndarray:
-        """(m, 3) starting poses [m]: the env's random poses for seed 0."""
-        self.env.world.reset(np.random.default_rng(0), start=self.env.world.window_lo)
-        return self.env.world.pos.copy()
-
-    def act(self, t_s: float, uavs: np.ndarray, users_xy: np.ndarray, user_class: np.ndarray) -> np.ndarray:
-        """(m, 3) poses [m] after one decision step of the policy from poses ``uavs`` at ``t_s``."""
-        env, w = self.env, self.env.world
-        step = w.traffic.step_index(t_s)
-        w.start, w.k = step, 0
-        w.pos = w._push_up(np.asarray(uavs, dtype=np.float64).reshape(w.n_uavs, 3))
-        env._service = env._serve()
-        obs = env._observations()
-        o = np.stack([obs[a] for a in env.possible_agents])
-        w.move(env.displacement(self.agent.act(o, env.state(), noise=0.0)))
-        return w.pos.copy()
-
-
-def load_pilot(run_dir: str | Path, scenario: Any) -> TrainedPilot:
-    """The viz entry point: a :class:`TrainedPilot` for the latest checkpoint of ``run_dir``."""
-    return TrainedPilot(run_dir, scenario)

@@ -1,0 +1,338 @@
+"""The coverage check: P_f, its standard error and Q_u for the URLLC users of a decision step.
+
+One object, :class:`CoverageCheck`, answers for the planning env (every step), for ``twin
+verify`` and, through the env's trace (``twin.planning.rollout``), for the recorder and the
+viewer. Its parts:
+
+- a q_pred source (:func:`q_pred_source`): :class:`ConstantVelocity` or :class:`MdnTracker`, both
+  answering ``advance(step, users) -> Prediction``: a :class:`twin.coverage.proposals.GaussianMixture`
+  of end positions over Delta t and the radius of each user's mobility disc C;
+- the estimator of ``method`` over the discs, with every ray of the step in one LoS call:
+  ``"pis"`` (Algorithm 1, :func:`twin.coverage.estimators.pis`), ``"fa"`` (the failure-aware
+  estimate, :func:`twin.coverage.estimators.failure_aware_is`, its guide from the scenario's
+  coarse city), ``"uniform"`` (Monte Carlo) or ``"snapshot"`` (LoS at the decision instant, no
+  samples: Q_u = LoS, P_f = 1 - LoS).
+
+The estimators' compiled paths run unchanged behind it (``tests/coverage``).
+
+q_pred, one rule for every caller (``planning.pis_estimator``): ``"auto"`` uses the LSTM-MDN when
+``<bundle>/predictor.pt`` loads for the scenario, else constant velocity with one notice line;
+``"mdn"`` requires the checkpoint; ``"builtin"`` is constant velocity with the fixed allocation
+(round(alpha N) draws from q_pred, the rest from U(C)); ``"coverage"`` is constant velocity with
+a component drawn per sample, as ``twin verify`` draws.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from twin.coverage.estimators import Estimate, _segments_blocked, check_samples, failure_aware_is, pis, uniform_mc
+from twin.coverage.proposals import GaussianMixture, check_alpha, constant_velocity
+from twin.coverage.region import Discs, mobility_radius
+from twin.errors import TwinError
+
+METHODS = ("pis", "fa", "uniform", "snapshot")
+ENGINES = ("auto", "mdn", "builtin", "coverage")
+"""``planning.pis_estimator`` values (module doc)."""
+WARM_STEPS: int | None = 12
+"""Replay at most this many decision steps (120 s at Delta t = 10 s) of a user's unseen history
+(None: all of it, as ``StreamingPredictor.warm``); docs/PLANNING.md has the measured deviation."""
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """q_pred for m users: ``mixture`` (m rows, end positions over Delta t, world frame [m]) and
+    ``radius`` (m,) [m], the radius of each user's mobility disc C."""
+
+    mixture: GaussianMixture
+    radius: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.radius)
+
+    def take(self, index: Any) -> Prediction:
+        i = np.asarray(index, dtype=np.int64)
+        return Prediction(self.mixture.take(i), self.radius[i])
+
+
+class ConstantVelocity:
+    """q_pred without a trained model: one Gaussian at u + v Delta t / 2 with standard deviation
+    r / 3 (:func:`twin.coverage.proposals.constant_velocity`), r = max(|v| Delta t,
+    ``min_radius_m``) from the user's velocity at the step, which is also C's radius.
+
+    Args:
+        store: the scenario's TrajectoryStore.
+        interval_s: Delta t [s].
+        min_radius_m: C's radius floor [m].
+    """
+
+    name = "constant-velocity"
+
+    def __init__(self, store: Any, interval_s: float, min_radius_m: float) -> None:
+        self.store, self.interval_s, self.min_radius_m = store, float(interval_s), float(min_radius_m)
+
+    def reset(self) -> None:
+        """No state."""
+
+    def advance(self, step: int, users: np.ndarray) -> Prediction:
+        """The prediction for ``users`` (store columns) at store step ``step``."""
+        xy = self.store.xy[step, users].astype(np.float64)
+        v = self.store.velocity[step, users].astype(np.float64)
+        r = np.maximum(np.sqrt((v * v).sum(1)) * self.interval_s, self.min_radius_m)
+        return Prediction(constant_velocity(xy, v, self.interval_s, self.min_radius_m), r)
+
+
+class MdnTracker:
+    """The LSTM-MDN's streaming state for the URLLC users of an episode.
+
+    At each decision step the users present are advanced once (one batched call); a user not
+    advanced at the previous decision step (new in the window, or every user after ``reset``)
+    is first replayed over its earlier decision steps (at most ``WARM_STEPS``; as in training,
+    each sequence starts at the user's first decision step); users that left are dropped. No
+    randomness. C's radius is :func:`twin.coverage.region.mobility_radius` of the speeds fed in.
+
+    Args:
+        predictor: the loaded :class:`twin.coverage.predictor.Predictor`.
+        store: the scenario's TrajectoryStore.
+        stride: store steps per decision step.
+        interval_s, min_radius_m: Delta t [s] and C's radius floor [m].
+    """
+
+    name = "lstm-mdn"
+
+    def __init__(self, predictor: Any, store: Any, stride: int, interval_s: float, min_radius_m: float) -> None:
+        from twin.coverage.predictor import StreamingPredictor
+
+        self.predictor, self.store, self.stride = predictor, store, int(stride)
+        self.interval_s, self.min_radius_m = float(interval_s), float(min_radius_m)
+        self.stream = StreamingPredictor(predictor, store.n_users, stride)
+        self.tracked = np.zeros(0, np.int64)
+        self._present = np.zeros(store.n_users, dtype=bool)  # scratch, all False between calls
+
+    def reset(self) -> None:
+        """Forget every user (a new window)."""
+        self.stream.last[self.tracked] = -(10**9)
+        self.tracked = np.zeros(0, np.int64)
+
+    def advance(self, step: int, users: np.ndarray) -> Prediction:
+        """The prediction for ``users`` (store columns) at store step ``step``; each user's state
+        moves on once. Short histories are padded with the first sample (their maximum speed,
+        C's radius, is unchanged)."""
+        from twin.coverage.predictor import VEL_SCALE, features
+
+        users = np.asarray(users, np.int64)
+        st, s = self.stream, self.stride
+        flag = self._present
+        flag[users] = True
+        st.last[self.tracked[~flag[self.tracked]]] = -(10**9)  # drop users that left
+        flag[users] = False
+        self.tracked = users
+        if len(users) == 0:
+            k = self.predictor.components
+            return Prediction(GaussianMixture(np.zeros((0, k)), np.zeros((0, k, 2)), np.ones((0, k, 2))), np.zeros(0))
+        # users carried on from the last decision step, or whose first decision step is this one,
+        # continue (or start from zero) in the single batched call below; users with unseen
+        # history (every user at reset, a user back after a gap) are replayed up to step - stride
+        cont = (st.last[users] == step - s) | (self.store.first_step[users] > step - s)
+        if not cont.all():
+            self._replay(step, users[~cont])
+        x, _ = features(self.store, users, step, self.predictor.history)
+        h, c = st.h[:, users], st.c[:, users]
+        fresh = st.last[users] != step - s
+        h[:, fresh] = 0.0
+        c[:, fresh] = 0.0
+        params, h, c = self.predictor.step_numpy(x, h, c)
+        st.h[:, users], st.c[:, users], st.last[users] = h, c, step
+        xy = x.reshape(len(users), -1, 2)
+        speeds = np.sqrt((xy * xy).sum(-1), dtype=np.float64) * VEL_SCALE
+        centers = self.store.xy[step, users].astype(np.float64)
+        return Prediction(params.proposal(centers), mobility_radius(speeds, self.interval_s, self.min_radius_m))
+
+    def _replay(self, step: int, users: np.ndarray) -> None:
+        """Advance ``users`` through their decision steps before ``step`` (from each one's first
+        decision step, at most ``WARM_STEPS`` of them), one batched call per decision step."""
+        s = self.stride
+        first = self.store.first_step[users]
+        start = step - s * ((step - first) // s)  # each user's first decision step (<= step - s here)
+        if WARM_STEPS is not None:
+            start = np.maximum(start, step - s * WARM_STEPS)
+        for k in range(int(start.min()), step, s):
+            self.stream.advance(self.store, k, users[start <= k], head=False)  # the state only
+
+
+def q_pred_source(scenario: Any, choice: str, stride: int) -> tuple[str, ConstantVelocity | MdnTracker]:
+    """(engine that runs, q_pred source) for ``planning.pis_estimator = choice`` (module doc)."""
+    from twin.coverage.predictor import auto_predictor, checkpoint_file, load_predictor
+
+    if choice not in ENGINES:
+        raise TwinError(f"planning.pis_estimator = {choice!r}: use one of {', '.join(ENGINES)}")
+    cfg = scenario.config
+    dt, r_min = float(cfg.uavs.decision_interval_s), float(cfg.coverage.min_radius_m)
+    cv = ConstantVelocity(scenario.traffic, dt, r_min)
+    if choice in ("builtin", "coverage"):
+        return choice, cv
+    name = cfg.name
+    path = checkpoint_file(scenario)
+    if choice == "mdn":
+        if not path.is_file():
+            raise TwinError(f"no trained predictor for scenario {name}; run 'twin train-predictor {name}' first")
+        pred = load_predictor(path, scenario=scenario, hint=name)
+    else:
+        pred, notice = auto_predictor(path, scenario, name)
+        if pred is None:
+            log.warning("pis_estimator auto: %s", notice)
+            return "builtin", cv
+    return "mdn", MdnTracker(pred, scenario.traffic, stride, dt, r_min)
+
+
+@dataclass(frozen=True)
+class Check:
+    """The coverage check of k users (rows in the order given).
+
+    p_fail (k,): the P_f estimate; std_err (k,); q_u (k,) bool: P_f estimate < epsilon (snapshot:
+    LoS at the instant); rays (k,) int; p_pred (k,): the predictive P_f (NaN where not estimated);
+    radius (k,) [m]: C's radius; samples (k, N, 2) [m], inside (k, N), nlos (k, N): the draws, the
+    ones in C (each cast a ray) and the blocked ones (None in snapshot mode).
+    """
+
+    method: str
+    p_fail: np.ndarray
+    std_err: np.ndarray
+    q_u: np.ndarray
+    rays: np.ndarray
+    p_pred: np.ndarray
+    radius: np.ndarray
+    samples: np.ndarray | None = None
+    inside: np.ndarray | None = None
+    nlos: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.p_fail)
+
+    @property
+    def total_rays(self) -> int:
+        return int(self.rays.sum())
+
+
+class _OnStreet:
+    """A LoS engine for C = disc ∩ street: a point off the street raster is no failure and casts
+    no ray; ``on`` keeps which of the last call's points were on the street."""
+
+    def __init__(self, los: Any, street: Any) -> None:
+        self.los, self.street = los, street
+        self.on = np.zeros(0, dtype=bool)
+
+    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        on = self.street.contains(points[:, :2])
+        out = np.zeros(len(points), dtype=bool)
+        idx = np.flatnonzero(on)
+        if len(idx):
+            out[idx] = _segments_blocked(self.los, points[idx], uavs[idx])
+        self.on = on
+        return out
+
+
+class CoverageCheck:
+    """P_f, std. error and Q_u of URLLC users against their serving UAVs (module doc).
+
+    Args:
+        los: the LoS engine (rays of a call go to it together, a UAV per ray where it can).
+        coverage_cfg: the scenario's ``[coverage]`` (samples N, alpha, epsilon).
+        user_height: user antenna height [m].
+        method: pis | fa | uniform | snapshot.
+        q_pred: the q_pred source (:class:`ConstantVelocity` or :class:`MdnTracker`; it also gives
+            C's radius) that :meth:`predict` advances; None where the caller brings its own
+            predictions (``twin verify``) or in snapshot mode.
+        allocation: ``pis``'s draws, "random" or "fixed" (:func:`twin.coverage.estimators.pis`).
+        coarse: the scenario's :class:`twin.coverage.guide.CoarseCity` (method "fa").
+        street: a :class:`twin.coverage.street.StreetMask`: C = disc ∩ street (None: the disc). A
+            draw off the street raster is no failure and casts no ray; P_f and its standard error
+            are divided by the disc's street share.
+        samples, alpha: override N and alpha (default: ``coverage_cfg``'s).
+    """
+
+    def __init__(self, los: Any, coverage_cfg: Any, user_height: float, method: str, *, q_pred: Any = None,
+                 allocation: str = "random", coarse: Any = None, street: Any = None, samples: int | None = None,
+                 alpha: float | None = None) -> None:
+        if method not in METHODS:
+            raise TwinError(f"coverage {method!r}: use one of {', '.join(METHODS)}")
+        if method == "fa" and coarse is None:
+            raise TwinError("coverage 'fa' needs the scenario's coarse city (twin.coverage.guide.CoarseCity.of)")
+        self.los, self.method, self.user_height = los, method, float(user_height)
+        self.q_pred, self.allocation, self.coarse, self.street = q_pred, allocation, coarse, street
+        self.n = check_samples(int(coverage_cfg.samples) if samples is None else samples)
+        self.alpha = check_alpha(float(coverage_cfg.alpha) if alpha is None else alpha)
+        self.epsilon = float(coverage_cfg.epsilon)
+
+    def reset(self) -> None:
+        """A new window: the q_pred source forgets its users."""
+        if self.q_pred is not None:
+            self.q_pred.reset()
+
+    def predict(self, step: int, users: np.ndarray) -> Prediction | None:
+        """Advance q_pred for ``users`` (store columns; every URLLC user present, served or not) to
+        store step ``step``; None in snapshot mode."""
+        if self.method == "snapshot":
+            return None
+        if self.q_pred is None:
+            raise TwinError(f"coverage {self.method!r}: this check was made without a q_pred source")
+        return self.q_pred.advance(step, users)
+
+    def __call__(self, xy: np.ndarray, uavs: np.ndarray, rng: np.random.Generator, *,
+                 prediction: Prediction | None = None, los_now: np.ndarray | None = None) -> Check:
+        """The check of k users at ``xy`` (k, 2) [m] against ``uavs`` (k, 3) [m] (each its serving
+        UAV's waypoint), with their ``prediction`` (k rows; not in snapshot mode) and the LoS at the
+        instant ``los_now`` (k,) bool (snapshot mode)."""
+        k = len(xy)
+        if self.method == "snapshot" or k == 0:
+            now = np.zeros(k, dtype=bool) if los_now is None else np.asarray(los_now, dtype=bool)
+            r = prediction.radius if prediction is not None else np.zeros(k)
+            return Check("snapshot" if self.method == "snapshot" else self.method, (~now).astype(np.float64),
+                         np.zeros(k), now.copy(), np.zeros(k, np.int64), np.full(k, np.nan), r)
+        if prediction is None or len(prediction) != k:
+            raise TwinError(f"coverage {self.method!r} needs a prediction for each of the {k} users")
+        r = prediction.radius
+        if self.street is None:
+            est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng)
+            return Check(self.method, est.p_fail, est.std_err, np.asarray(est.q_u, dtype=bool), est.rays,
+                         est.p_pred, r, est.samples, est.inside, est.nlos)
+        los, self.los = self.los, _OnStreet(self.los, self.street)
+        try:
+            est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng)
+            on = self.los.on
+        finally:
+            self.los = los
+        share = self.street.share(xy, r)
+        scale = np.where(share > 0.0, 1.0 / np.where(share > 0.0, share, 1.0), 1.0)
+        p = np.where(share > 0.0, est.p_fail / np.where(share > 0.0, share, 1.0), est.p_fail)
+        rays = np.zeros(k, np.int64)
+        if est.inside is not None and len(on):
+            flat = np.flatnonzero(est.inside)
+            np.add.at(rays, flat[on] // est.inside.shape[1], 1)
+        return Check(self.method, p, est.std_err * scale, p < self.epsilon, rays, est.p_pred, r, est.samples,
+                     est.inside, est.nlos)
+
+    def estimate(self, region: Any, mixture: GaussianMixture | None, uavs: np.ndarray, rng: np.random.Generator,
+                 *, truncation: str = "zero", path_points: int = 0) -> Estimate:
+        """The estimator of ``method`` over ``region`` (m rows) with q_pred ``mixture`` (pis):
+        what :meth:`__call__` runs, open to other regions, truncations and path checks (``twin
+        verify``)."""
+        h = self.user_height
+        if self.method == "pis":
+            return pis(self.los, region, mixture, self.alpha, self.n, rng, uavs, h, epsilon=self.epsilon,
+                       truncation=truncation, path_points=path_points, allocation=self.allocation)
+        if self.method == "fa":
+            return failure_aware_is(self.los, region, self.coarse, self.n, rng, uavs, h, epsilon=self.epsilon,
+                                    path_points=path_points)
+        if self.method == "uniform":
+            return uniform_mc(self.los, region, self.n, rng, uavs, h, epsilon=self.epsilon, path_points=path_points)
+        raise TwinError("the snapshot check has no estimator; use pis, fa or uniform")
+
+
+__all__ = ["ENGINES", "METHODS", "Check", "ConstantVelocity", "CoverageCheck", "MdnTracker", "Prediction",
+           "q_pred_source"]
