@@ -15,7 +15,7 @@ import pytest
 
 from tests.conftest import TINY
 from twin.errors import TwinError
-from twin.viz.episode import CentroidPilot, run_episode
+from twin.viz.episode import run_episode
 
 needs_rerun_cli = pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun CLI (rerun-sdk) is not on PATH")
 
@@ -42,12 +42,15 @@ def episode(tiny_scenario):  # noqa: ANN001, ANN201
     return run_episode(tiny_scenario, 3, seed=1)
 
 
-def test_episode_heuristic_is_deterministic_and_flies_within_limits(tiny_scenario, episode) -> None:  # noqa: ANN001
+def test_episode_is_deterministic_and_flies_within_limits(tiny_scenario, episode) -> None:  # noqa: ANN001
     u = tiny_scenario.config.uavs
+    stride = round(u.decision_interval_s / tiny_scenario.traffic.dt)
     again = run_episode(tiny_scenario, 3, seed=1)
-    assert len(episode.frames) == len(again.frames) == 3 * round(u.decision_interval_s / tiny_scenario.traffic.dt)
+    assert len(episode.frames) == len(again.frames) == 3 * stride + 1  # three legs, then the last decision
     for a, b in zip(episode.frames, again.frames):
         assert np.array_equal(a.uavs, b.uavs) and np.array_equal(a.serving, b.serving)
+    for a, b in zip(episode.checks, again.checks):
+        assert np.array_equal(a.p_fail, b.p_fail) and np.array_equal(a.samples, b.samples)
     poses = np.stack([f.uavs for f in episode.frames])
     assert poses.shape[1] == u.count
     assert ((poses[..., 2] >= u.altitude_min_m) & (poses[..., 2] <= u.altitude_max_m)).all()
@@ -55,20 +58,44 @@ def test_episode_heuristic_is_deterministic_and_flies_within_limits(tiny_scenari
     assert per_frame.max() <= u.max_speed_mps * tiny_scenario.traffic.dt + 1e-6
     # radio and coverage layers are filled: served users have a UAV, URLLC users are checked
     assert any((f.serving >= 0).any() for f in episode.frames)
-    assert len(episode.checks) == 3 and all(len(c.users) for c in episode.checks)
+    assert len(episode.checks) == 4 and all(len(c.users) for c in episode.checks)
     c = episode.checks[0]
-    assert c.samples.shape[:2] == c.samples_los.shape and np.allclose(c.p_fail, 1 - c.samples_los.mean(1))
+    assert c.samples.shape[:2] == c.samples_los.shape == c.inside.shape and c.samples.shape[1] > 0
+    assert episode.method == "pis" and episode.pilot == "kmeans"
     ts, ps = episode.pf_history(int(c.users[0]))
-    assert len(ts) >= 1 and 0.0 <= ps.min() <= ps.max() <= 1.0
-    assert set(episode.metrics) >= {"throughput_mbps", "served_urllc", "served_embb", "verified_urllc"}
+    assert len(ts) >= 1 and 0.0 <= ps.min()
+    assert set(episode.metrics) >= {"throughput_mbps", "served_urllc", "served_embb", "verified_urllc", "reward"}
 
 
-def test_centroid_pilot_moves_toward_users(tiny_scenario) -> None:  # noqa: ANN001
-    pilot = CentroidPilot()
-    start = pilot.reset(tiny_scenario)
-    xy = np.array([[10.0, 10.0]] * 5, dtype=np.float32)
-    nxt = pilot.act(0.0, start, xy, np.zeros(5, dtype=np.int8))
-    assert (np.linalg.norm(nxt[:, :2] - [10, 10], axis=1) <= np.linalg.norm(start[:, :2] - [10, 10], axis=1)).all()
+def test_the_sinks_show_the_envs_p_f(tiny_scenario, episode) -> None:  # noqa: ANN001
+    """What the recorder and the viewer draw for a user at a step is what the env computed for the
+    same seed: its P_f, Q_u, radius, draws and their LoS, and the association."""
+    from twin.planning.baselines import KMeansPlanner
+    from twin.planning.rollout import fitting_env
+
+    env = fitting_env(tiny_scenario, tiny_scenario.config.planning, "pis", 3)
+    planner = KMeansPlanner(env)
+    rng = np.random.default_rng([1, 1])
+    obs, _ = env.reset(seed=1, options={"start": int(env.world.eval_starts(1)[0])})
+    seen = 0
+    for k in range(4):
+        svc = env.service
+        chk = episode.checks[k]
+        frame = next(f for f in episode.frames if f.decision == k)
+        for j, row in enumerate(svc.checked):
+            col = int(svc.users.index[row])
+            i = int(np.flatnonzero(chk.users == col)[0])
+            assert chk.p_fail[i] == svc.check.p_fail[j] and chk.q_u[i] == svc.check.q_u[j]
+            assert chk.radius[i] == svc.check.radius[j] and chk.uav[i] == svc.uav[row]
+            assert np.array_equal(chk.samples_los[i], ~svc.check.nlos[j])
+            assert np.array_equal(chk.samples[i], svc.check.samples[j].astype(np.float32))
+            f = int(np.flatnonzero(frame.users == col)[0])
+            assert frame.serving[f] == svc.uav[row] and frame.los[f] == svc.los[row]
+            seen += 1
+        if k < 3:
+            act = planner.act(np.stack([obs[a] for a in env.possible_agents]), env.state(), noise=0.0, rng=rng)
+            obs, *_ = env.step({a: act[i].astype(np.float32) for i, a in enumerate(env.possible_agents)})
+    assert seen > 0
 
 
 @needs_rerun_cli
@@ -144,6 +171,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(tiny_scenario, cache_root: Path, t
         (("record", str(scn), "--out", str(tmp_path / "x.txt")), ".rrd suffix"),
         (("record", str(scn), "--out", str(tmp_path / "no" / "x.rrd")), "does not exist"),
         (("record", str(scn), "--steps", "0", *cache), "positive number"),
+        (("record", str(scn), "--method", "exact", "--out", str(tmp_path / "m.rrd"), *cache), "--method 'exact'"),
     ]
     for args, msg in cases:
         rc, _, err = cli(capsys, *args)
@@ -155,14 +183,12 @@ def test_record_flies_a_trained_policy(tiny_scenario, tmp_path: Path) -> None:  
     planning = pytest.importorskip("twin.planning.train", reason="twin.planning is not part of this build")
     from twin.planning import planning_config, replace_config
     from twin.viz.recorder import record
-    from twin.viz.runs import PolicyPilot
 
     run = tmp_path / "run"
     cfg = replace_config(planning_config(), episode_steps=2)
     planning.Trainer(tiny_scenario, "kmeans", episodes=1, seed=0, out=run, config=cfg).run()
-    pilot = PolicyPilot(run, tiny_scenario, steps=2)
-    ep = run_episode(tiny_scenario, 2, pilot=pilot)
-    assert ep.pilot.startswith("kmeans policy") and len(ep.metrics["reward"]) == len(ep.metric_times) == 2
-    assert np.allclose(ep.frames[0].uavs, pilot.poses[0])
+    ep = run_episode(tiny_scenario, 2, policy=run)
+    assert ep.pilot.startswith("kmeans policy") and len(ep.metrics["reward"]) == len(ep.metric_times) == 3
+    assert ep.method == "snapshot"  # the run's own check (k-means is rewarded by LoS at the instant)
     facts = record(tiny_scenario, ep, tmp_path / "policy.rrd")
-    assert facts["decision_steps"] == 2
+    assert facts["decision_steps"] == 3

@@ -139,6 +139,11 @@ class Learner:
     _pending: list[dict[str, Any]] = field(default_factory=list)
     _rng: Any = None
 
+    @property
+    def warming_up(self) -> bool:
+        """Whether the transitions seen so far (buffered or pending) are still in the warm-up."""
+        return self.buffer is not None and self.total_steps + len(self._pending) < self.config.warmup_steps
+
     def episode(self, rng: np.random.Generator | None) -> None:
         """Start an episode whose minibatches are drawn from ``rng``."""
         self._pending = []
@@ -207,8 +212,7 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
     steps = 0
     while env.agents:
         o = np.stack([obs[a] for a in agents])
-        warm = learner is not None and learner.buffer is not None and \
-            learner.total_steps + len(learner._pending) < learner.config.warmup_steps
+        warm = learner is not None and learner.warming_up
         if warm and explore:
             action = rng.uniform(-1.0, 1.0, (m, 3))
         else:

@@ -21,9 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", help="a scenario name (see 'twin scenarios') or a .toml path")
     p.add_argument("--steps", type=STEPS, default=100, help="decision steps to record (default 100)")
     p.add_argument("--out", default=None, help="the .rrd to write (default NAME.rrd)")
-    p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: heuristic UAVs)")
-    p.add_argument("--method", default="pis", help="coverage estimator for P_f (default pis)")
-    p.add_argument("--seed", type=SEED, default=0, help="seed of the coverage samples")
+    p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: k-means UAVs)")
+    p.add_argument("--method", default=None, help="the env's coverage check: pis | fa | uniform | snapshot "
+                   "(default: the run's own, else pis)")
+    p.add_argument("--seed", type=SEED, default=0, help="the env's seed (poses, fading, coverage samples)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_record)
 
@@ -32,9 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=PORT, default=8080, help="port to listen on (default 8080)")
     p.add_argument("--steps", type=STEPS, default=60, help="decision steps to show (default 60)")
-    p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: heuristic UAVs)")
-    p.add_argument("--method", default="pis", help="coverage estimator for P_f (default pis)")
-    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: k-means UAVs)")
+    p.add_argument("--method", default=None, help="the env's coverage check: pis | fa | uniform | snapshot "
+                   "(default: the run's own, else pis)")
+    p.add_argument("--seed", type=SEED, default=0, help="the env's seed (poses, fading, coverage samples)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_view)
 
@@ -52,13 +54,12 @@ def _loopback(host: str) -> bool:
 
 def _episode(args: argparse.Namespace, target: str, policy: str | None) -> tuple[Any, Any]:
     from twin.viz.episode import run_episode
-    from twin.viz.runs import PolicyPilot, check_run_dir
+    from twin.viz.runs import check_run_dir
 
     if policy:
         check_run_dir(policy)  # fail on a bad folder before building anything
     scn, _ = open_scenario(target, args.cache_dir)
-    pilot = PolicyPilot(policy, scn, args.steps) if policy else None
-    return scn, run_episode(scn, args.steps, pilot=pilot, method=args.method, seed=args.seed)
+    return scn, run_episode(scn, args.steps, policy=policy, method=args.method, seed=args.seed)
 
 
 def cmd_record(args: argparse.Namespace) -> int:

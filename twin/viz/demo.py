@@ -28,7 +28,7 @@ def verify_rrd(path: str | Path, timeout_s: float = 120.0) -> str:
 
 
 def demo_stage(scenario: Any, out_dir: Path, quick: bool) -> dict:
-    """Record ``scenario`` (heuristic UAVs) to out_dir/NAME.rrd, verify it, report the facts."""
+    """Record ``scenario`` (k-means UAVs) to out_dir/NAME.rrd, verify it, report the facts."""
     from twin.viz.episode import run_episode
     from twin.viz.recorder import record
 

@@ -1,31 +1,29 @@
-"""What the sinks show: a short run of the twin turned into frames, with no rerun or viser inside.
+"""What the sinks show: the env's trace (:mod:`twin.planning.rollout`) turned into frames.
 
-An :class:`Episode` holds, for each recorded traffic sample, the users present, the UAV poses,
-each served user's link (serving UAV, LoS or not, rate), and for each decision step the URLLC
-users' mobility regions with their LoS samples and P_f estimates, and the step's metrics.
-The recorder (rerun) and the viewer (viser) both draw an Episode; neither computes anything.
-
-UAVs move by a :class:`Pilot`: a trained policy (``twin.planning``, when installed and given a
-run folder) or :class:`CentroidPilot`, a deterministic heuristic that flies each UAV toward the
-weighted centroid of the users nearest to it, at most ``v_max * dt`` per decision step, at mid
-altitude. Between decision steps the UAVs move in straight lines.
-
-Optional layers follow what is installed: radio (LoS, channel, association) from ``twin.radio``;
-P_f from ``twin.coverage`` when it is importable (else a uniform Monte Carlo estimate on the
-mobility disc, marked ``method = "mc"``).
+An :class:`Episode` holds, for each traffic sample of the run, the users present, the UAV poses
+and each served user's link, and for each decision step the URLLC users' mobility discs with the
+coverage check's draws, their LoS and the P_f estimates, and the step's metrics. Every value is
+the env's: :func:`episode_of` only rearranges a trace. Between decision steps the UAVs fly their
+leg in a straight line at constant speed (as the env's energy model assumes), the users are at
+their recorded positions, and the links are the association of the decision step (the env
+serves the interval from it). The recorder (rerun) and the viewer (viser) both draw an Episode.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from twin.coverage.check import METHODS
 from twin.errors import TwinError
 from twin.traffic.store import EMBB, URLLC
-from twin.viz.coverage_layer import CoverageLayer
+
+METHOD_ALIASES = {"mc": "uniform"}
+"""``--method`` spellings kept for the env's checks (``mc``: uniform Monte Carlo)."""
 
 log = logging.getLogger(__name__)
 
@@ -52,16 +50,17 @@ class Verification:
     """The URLLC users' coverage check at one decision step (u users, N samples each)."""
 
     t_s: float
-    users: np.ndarray  # (u,) int64 store columns
+    users: np.ndarray  # (u,) int64 store columns (the served URLLC users)
     center: np.ndarray  # (u, 2) float64 [m]
     radius: np.ndarray  # (u,) float64 [m]
-    uav: np.ndarray  # (u,) int64 UAV the region was checked against
+    uav: np.ndarray  # (u,) int64 serving UAV the region was checked against
     samples: np.ndarray  # (u, N, 2) float32 [m]
     samples_los: np.ndarray  # (u, N) bool
     p_fail: np.ndarray  # (u,) float64 estimated failure (NLoS) probability
     q_u: np.ndarray  # (u,) bool: verified covered (p_fail < epsilon)
     method: str
     inside: np.ndarray  # (u, N) bool: sample inside the region (a Gaussian proposal may fall outside)
+    std_err: np.ndarray  # (u,) float64 standard error of p_fail
 
 
 @dataclass
@@ -69,8 +68,8 @@ class Episode:
     """Frames, verifications and per-decision metrics of one run, plus what made them."""
 
     scenario_name: str
-    pilot: str  # "heuristic" or the policy's description
-    method: str  # coverage estimator used ("pis", "mc", ... or "none")
+    pilot: str  # the policy that flew (a planner's name or a run's description)
+    method: str  # the env's coverage check: pis | fa | uniform | snapshot
     dt_s: float  # traffic sample period [s]
     decision_s: float  # decision interval [s]
     user_height_m: float
@@ -94,180 +93,77 @@ class Episode:
         return np.asarray(ts, dtype=np.float64), np.asarray(ps, dtype=np.float64)
 
 
-# ---------------------------------------------------------------------- pilots
-class Pilot(Protocol):
-    """Decides the UAVs' next poses from what the UAVs see at a decision step."""
-
-    name: str
-
-    def reset(self, scenario: Any) -> np.ndarray:
-        """The (m, 3) starting poses [m]."""
-        ...
-
-    def act(self, t_s: float, uavs: np.ndarray, users_xy: np.ndarray, user_class: np.ndarray) -> np.ndarray:
-        """The (m, 3) poses [m] at the next decision step."""
-        ...
-
-
-class CentroidPilot:
-    """Deterministic heuristic: each UAV flies toward the weighted centroid of its nearest users.
-
-    A few Lloyd (k-means) iterations seeded with the current UAV positions give one centroid per
-    UAV (URLLC users weigh ``urllc_weight``, eMBB users 1); each UAV then moves toward its
-    centroid by at most ``v_max * decision_interval``, at the middle of [h_min, h_max].
-    """
-
-    name = "heuristic"
-
-    def __init__(self, urllc_weight: float = 4.0, iterations: int = 4) -> None:
-        self.urllc_weight = float(urllc_weight)
-        self.iterations = int(iterations)
-
-    def reset(self, scenario: Any) -> np.ndarray:
-        u = scenario.config.uavs
-        x0, y0, x1, y1 = scenario.city.bounds
-        m = int(u.count)
-        ang = 2.0 * np.pi * np.arange(m) / m
-        r = 0.25 * min(x1 - x0, y1 - y0)
-        self._alt = 0.5 * (u.altitude_min_m + u.altitude_max_m)
-        self._step_m = u.max_speed_mps * u.decision_interval_s
-        self._bounds = (x0, y0, x1, y1)
-        return np.column_stack([0.5 * (x0 + x1) + r * np.cos(ang), 0.5 * (y0 + y1) + r * np.sin(ang),
-                                np.full(m, self._alt)])
-
-    def act(self, t_s: float, uavs: np.ndarray, users_xy: np.ndarray, user_class: np.ndarray) -> np.ndarray:
-        served = user_class >= 0
-        xy = np.asarray(users_xy, dtype=np.float64)[served]
-        w = np.where(user_class[served] == URLLC, self.urllc_weight, 1.0)
-        c = np.array(uavs[:, :2], dtype=np.float64)
-        if len(xy):
-            for _ in range(self.iterations):
-                a = ((xy[:, None, :] - c[None, :, :]) ** 2).sum(-1).argmin(1)
-                ws = np.bincount(a, weights=w, minlength=len(c))
-                for d in range(2):
-                    s = np.bincount(a, weights=w * xy[:, d], minlength=len(c))
-                    c[:, d] = np.where(ws > 0, s / np.maximum(ws, 1e-12), c[:, d])
-        move = c - uavs[:, :2]
-        dist = np.linalg.norm(move, axis=1, keepdims=True)
-        move *= np.minimum(1.0, self._step_m / np.maximum(dist, 1e-12))
-        x0, y0, x1, y1 = self._bounds
-        nxt = uavs[:, :2] + move
-        nxt[:, 0] = np.clip(nxt[:, 0], x0, x1)
-        nxt[:, 1] = np.clip(nxt[:, 1], y0, y1)
-        return np.column_stack([nxt, np.full(len(nxt), self._alt)])
-
-
-# ---------------------------------------------------------------------- radio layer
-class _Radio:
-    """LoS, channel and association for one frame, or nothing when twin.radio is missing."""
-
-    def __init__(self, scenario: Any) -> None:
-        self.ok = False
-        try:
-            from twin.radio.channel import Channel
-        except ImportError:
-            log.warning("twin.radio is not installed: no LoS links or association layers")
-            return
-        self.los = scenario.los
-        self.channel = Channel(scenario.config.radio)
-        self.h = float(scenario.config.radio.user_height_m)
-        self.ok = True
-
-    def link(self, xy: np.ndarray, served: np.ndarray, uavs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n = len(xy)
-        serving = np.full(n, -1, dtype=np.int64)
-        los_s = np.zeros(n, dtype=bool)
-        rate = np.zeros(n, dtype=np.float64)
-        idx = np.flatnonzero(served)
-        if not self.ok or not idx.size:
-            return serving, los_s, rate
-        pts = np.column_stack([xy[idx].astype(np.float64), np.full(idx.size, self.h)])
-        los = np.asarray(self.los.visible_pairs(pts, uavs), dtype=bool)
-        snr = self.channel.snr_db(pts, uavs, los)
-        a = self.channel.associate(snr, self.channel.in_range(pts, uavs))
-        serving[idx] = a.uav
-        ok = a.uav >= 0
-        los_s[idx[ok]] = los[np.flatnonzero(ok), a.uav[ok]]
-        rate[idx] = a.rate_bps
-        return serving, los_s, rate
-
-
-# ---------------------------------------------------------------------- building an episode
-def run_episode(scenario: Any, steps: int, *, pilot: Pilot | None = None, method: str = "pis",
-                seed: int = 0, frames_per_decision: int | None = None, predictor: str | None = None) -> Episode:
-    """Fly ``steps`` decision steps over the scenario's traffic and collect what the sinks draw.
-
-    Args:
-        scenario: a loaded :class:`twin.scenario.Scenario`.
-        steps: decision steps (each ``uavs.decision_interval_s`` long); clipped to the traffic.
-        pilot: moves the UAVs; :class:`CentroidPilot` by default.
-        method: coverage estimator for P_f: "pis" (Algorithm 1, needs twin.coverage and a trained
-            predictor) or "mc" (uniform Monte Carlo); see :mod:`twin.viz.coverage_layer`.
-        seed: seeds the coverage samples.
-        frames_per_decision: traffic samples drawn per decision step (default: all of them).
-        predictor: an LSTM-MDN checkpoint for PIS (default: the scenario's trained one, if any).
-    """
-    if steps <= 0:
-        raise TwinError(f"--steps {steps}: give a positive number of decision steps")
-    tr = scenario.traffic
-    cfg = scenario.config
-    pilot = pilot or CentroidPilot()
-    stride = max(1, int(round(cfg.uavs.decision_interval_s / tr.dt)))
-    start = int(getattr(pilot, "start_step", 0) or 0)
-    max_steps = max(1, (tr.n_steps - 1 - start) // stride)
-    if hasattr(pilot, "steps"):
-        max_steps = min(max_steps, int(pilot.steps))
-    if steps > max_steps:
-        log.warning("the run holds %d decision steps; recording %d instead of %d", max_steps, max_steps, steps)
-        steps = max_steps
+# ---------------------------------------------------------------------- a trace as frames
+def episode_of(trace: Any, traffic: Any, frames_per_decision: int | None = None) -> Episode:
+    """The frames of ``trace`` (a :class:`twin.planning.rollout.Trace`) over ``traffic`` (the
+    scenario's TrajectoryStore): ``frames_per_decision`` traffic samples per decision step
+    (default: all of them); the last decision step gets one frame."""
+    stride = int(trace.stride)
     per = stride if frames_per_decision is None else max(1, min(stride, int(frames_per_decision)))
     sub = np.unique(np.linspace(0, stride, per, endpoint=False).astype(int))
-    radio = _Radio(scenario)
-    coverage = CoverageLayer(scenario, method, predictor) if radio.ok else None
-    used = coverage.method if coverage is not None else "none"
-    rng = np.random.default_rng([seed, 6])
-    ep = Episode(cfg.name, pilot.name, used, tr.dt, cfg.uavs.decision_interval_s, float(cfg.radio.user_height_m))
-    uavs = np.asarray(pilot.reset(scenario), dtype=np.float64)
-    names = ("throughput_mbps", "served_urllc", "served_embb", "los_share", "verified_urllc", "mean_pf_urllc")
+    ep = Episode(trace.scenario, trace.policy, trace.coverage, trace.sample_dt_s, trace.interval_s,
+                 trace.user_height_m)
+    names = ("throughput_mbps", "served_urllc", "served_embb", "los_share", "verified_urllc", "mean_pf_urllc",
+             "urllc_cr", "reward")
     ep.metrics = {k: [] for k in names}
-    for d in range(steps):
-        k0 = start + d * stride
-        snap = tr.snapshot(k0)
-        nxt = np.asarray(pilot.act(snap.time_s, uavs, snap.xy, snap.user_class), dtype=np.float64)
-        for s in sub:
-            k = k0 + int(s)
-            sn = snap if s == 0 else tr.snapshot(k)
-            pose = uavs + (nxt - uavs) * (float(s) / stride)
-            served = sn.user_class >= 0
-            serving, los_s, rate = radio.link(sn.xy, served, pose)
-            ep.frames.append(Frame(sn.time_s, k, d, sn.index, sn.xy, sn.kind, sn.user_class, pose,
-                                   serving, los_s, rate))
-        f0 = ep.frames[-len(sub)]
-        _decision_metrics(ep, f0, uavs, coverage, rng)
-        rewards = getattr(pilot, "rewards", None)
-        if rewards is not None and d < len(rewards):
-            ep.metrics.setdefault("reward", []).append(float(rewards[d]))
-        uavs = nxt
+    steps = trace.steps
+    for i, st in enumerate(steps):
+        nxt = steps[i + 1] if i + 1 < len(steps) else None
+        cols = np.full(traffic.n_users, -1, np.int64)
+        cols[st.users] = np.arange(len(st.users))
+        for s in (sub if nxt is not None else sub[:1]):
+            k = st.sample + int(s)
+            sn = traffic.snapshot(k)
+            pose = st.uavs if nxt is None else st.uavs + (nxt.uavs - st.uavs) * (float(s) / stride)
+            row = cols[sn.index]
+            known = row >= 0
+            serving = np.where(known, st.serving[np.maximum(row, 0)], -1).astype(np.int64)
+            los = known & st.los[np.maximum(row, 0)]
+            rate = np.where(known, st.rate_bps[np.maximum(row, 0)], 0.0)
+            ep.frames.append(Frame(sn.time_s, k, i, sn.index, sn.xy, sn.kind, sn.user_class, pose, serving, los,
+                                   rate))
+        ep.checks.append(_verification(st, trace.coverage))
+        _decision_metrics(ep, st, traffic)
     return ep
 
 
-def _decision_metrics(ep: Episode, f: Frame, uavs: np.ndarray, coverage: CoverageLayer | None,
-                      rng: np.random.Generator) -> None:
-    cls = f.user_class
+def _verification(st: Any, method: str) -> Verification:
+    c, rows = st.check, st.checked
+    u = len(rows)
+    if c.samples is None:
+        z, none = np.zeros((u, 0, 2), np.float32), np.zeros((u, 0), bool)
+        samples, seen, inside = z, none, none
+    else:
+        samples, seen, inside = c.samples.astype(np.float32), ~c.nlos, c.inside
+    return Verification(st.t_s, st.users[rows].astype(np.int64), st.xy[rows], c.radius, st.serving[rows].astype(np.int64),
+                        samples, seen, c.p_fail, c.q_u, method, inside, c.std_err)
+
+
+def _decision_metrics(ep: Episode, st: Any, traffic: Any) -> None:
+    cls = traffic.user_class[st.users]
     ur, em = cls == URLLC, cls == EMBB
-    served = f.serving >= 0
-    m = ep.metrics
-    m["throughput_mbps"].append(float(f.rate_bps.sum()) / 1e6)
+    served = st.serving >= 0
+    m, c = ep.metrics, st.check
+    m["throughput_mbps"].append(st.metrics["throughput_mbps"])
     m["served_urllc"].append(float(served[ur].mean()) if ur.any() else 0.0)
     m["served_embb"].append(float(served[em].mean()) if em.any() else 0.0)
-    m["los_share"].append(float(f.los[served].mean()) if served.any() else 0.0)
-    ep.metric_times.append(f.t_s)
-    if coverage is not None:
-        sel = np.flatnonzero(ur)
-        chk = coverage.check(f.step, f.t_s, f.users[sel], f.xy[sel], f.serving[sel], uavs, rng)
-        ep.checks.append(chk)
-        m["verified_urllc"].append(float(chk.q_u.mean()) if len(chk.q_u) else 0.0)
-        m["mean_pf_urllc"].append(float(chk.p_fail.mean()) if len(chk.p_fail) else 0.0)
-    else:
-        m["verified_urllc"].append(0.0)
-        m["mean_pf_urllc"].append(0.0)
+    m["los_share"].append(float(st.los[served].mean()) if served.any() else 0.0)
+    m["verified_urllc"].append(st.metrics["q_u_rate"] / 100.0)
+    m["mean_pf_urllc"].append(float(c.p_fail.mean()) if len(c) else 0.0)
+    m["urllc_cr"].append(st.metrics["urllc_cr"] / 100.0)
+    m["reward"].append(st.reward)
+    ep.metric_times.append(st.t_s)
+
+
+def run_episode(scenario: Any, steps: int, *, policy: str | Path | None = None, algo: str = "kmeans",
+                method: str | None = None, seed: int = 0, frames_per_decision: int | None = None) -> Episode:
+    """Play ``steps`` decision steps on the planning env (:func:`twin.planning.rollout.play`: a
+    trained run's policy from the folder ``policy``, else the planner ``algo``; the env's coverage
+    check ``method``, default the run's own or pis) and turn its trace into an Episode."""
+    from twin.planning.rollout import play
+
+    method = METHOD_ALIASES.get(method, method)
+    if method is not None and method not in METHODS:
+        raise TwinError(f"--method {method!r}: use pis, fa, uniform (mc) or snapshot")
+    trace = play(scenario, steps, run_dir=policy, algo=algo, coverage=method, seed=seed)
+    return episode_of(trace, scenario.traffic, frames_per_decision)
