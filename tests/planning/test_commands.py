@@ -11,9 +11,9 @@ import torch
 
 from tests.conftest import TINY, tiny_config
 from twin.cli import main
+from twin.geometry import kmeans
 from twin.planning import planning_config
 from twin.planning.evaluate import KEYS, evaluate
-from twin.planning.heuristic import kmeans
 from twin.planning.report import report
 from twin.planning.train import train
 from twin.scenario import Scenario

@@ -27,6 +27,7 @@ import shapely
 
 from twin.coverage.region import Discs, mobility_radius
 from twin.errors import TwinError
+from twin.geometry import kmeans, kmeans_pp
 from twin.traffic.store import URLLC
 
 
@@ -57,9 +58,15 @@ class Cases:
         return Discs(self.centers, self.radii)
 
 
+def decision_stride(interval_s: float, sample_dt_s: float) -> int:
+    """Traffic samples per decision interval: round(Delta t / dt), at least 1 (every consumer of
+    the decision grid, the planning env included, takes it from here)."""
+    return max(1, int(round(float(interval_s) / float(sample_dt_s))))
+
+
 def stride(scn: Any) -> int:
-    """Store steps per decision interval."""
-    return max(1, int(round(scn.config.uavs.decision_interval_s / scn.traffic.dt)))
+    """Store steps per decision interval of a scenario."""
+    return decision_stride(scn.config.uavs.decision_interval_s, scn.traffic.dt)
 
 
 def decision_steps(scn: Any) -> np.ndarray:
@@ -87,7 +94,7 @@ def place_uavs(scn: Any, step: int) -> np.ndarray:
     if len(xy) == 0:
         cen = rng.uniform([xmin, ymin], [xmax, ymax], size=(k, 2))
     else:
-        cen = _kmeans(xy, k, rng)
+        cen = kmeans(xy, None, kmeans_pp(xy, k, rng), early_stop=False)
     z = 0.5 * (cfg.uavs.altitude_min_m + cfg.uavs.altitude_max_m)
     out = np.column_stack([cen, np.full(k, z)])
     fp = np.asarray(scn.city.footprints, dtype=object)
@@ -96,23 +103,6 @@ def place_uavs(scn: Any, step: int) -> np.ndarray:
         tall = np.where(hit, np.asarray(scn.city.heights)[None, :], 0.0).max(1)
         out[:, 2] = np.minimum(np.maximum(z, tall + 5.0), max(cfg.uavs.altitude_max_m, tall.max() + 5.0))
     return out
-
-
-def _kmeans(xy: np.ndarray, k: int, rng: np.random.Generator, iters: int = 10) -> np.ndarray:
-    n = len(xy)
-    cen = np.empty((k, 2))
-    cen[0] = xy[rng.integers(n)]
-    d2 = ((xy - cen[0]) ** 2).sum(1)
-    for j in range(1, k):
-        p = d2 / d2.sum() if d2.sum() > 0 else np.full(n, 1.0 / n)
-        cen[j] = xy[rng.choice(n, p=p)]
-        d2 = np.minimum(d2, ((xy - cen[j]) ** 2).sum(1))
-    for _ in range(iters):
-        lab = ((xy[:, None, :] - cen[None]) ** 2).sum(-1).argmin(1)
-        for j in range(k):
-            if (lab == j).any():
-                cen[j] = xy[lab == j].mean(0)
-    return cen
 
 
 NEAR_PER_USER = 3

@@ -47,10 +47,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     prepare_out(out, jobs, args.resume)
     # build the bundles once, here, before the workers start
     from twin.commands.common import open_scenario
+    from twin.coverage.predictor import checkpoint_file
 
     for name in sorted({j.scenario for j in jobs}):
         scn, _ = open_scenario(name, args.cache_dir)
-        if not (scn.folder / "predictor.pt").is_file():  # MADDPG-PIS's q_pred: the LSTM-MDN
+        if not checkpoint_file(scn).is_file():  # MADDPG-PIS's q_pred: the LSTM-MDN
             print(f"training the LSTM-MDN predictor of {name} (twin train-predictor {name})", flush=True)
             _train_predictor(name, args.cache_dir)
     done = [0]

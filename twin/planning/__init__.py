@@ -6,7 +6,8 @@ Layout (PettingZoo MPE's world / scenario / env split):
 - :mod:`energy`   rotary-wing propulsion power (Zeng, Xu & Zhang 2019);
 - :mod:`reward`   the five normalised Phi terms and the WeightNet;
 - :mod:`env`      ``UavCoverageEnv`` (ParallelEnv) wiring world, radio, coverage and reward;
-- :mod:`buffer`, :mod:`maddpg`, :mod:`sac`, :mod:`bo`, :mod:`heuristic`  the planners;
+- :mod:`buffer`, :mod:`maddpg`, :mod:`sac`, :mod:`bo`, :mod:`baselines`  the planners;
+- :mod:`rollout`  one traced episode of any planner (what the recorder and the viewer draw);
 - :mod:`train`, :mod:`evaluate`, :mod:`report`, :mod:`commands`  runs, metrics and the CLI.
 
 :class:`PlanningConfig` is the ``[planning]`` section of a scenario file (defined in

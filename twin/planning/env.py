@@ -35,10 +35,11 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from twin.coverage.check import Check, CoverageCheck, q_pred_source
+from twin.geometry import kmeans
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
+from twin.planning.baselines import URLLC_WEIGHT
 from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
-from twin.planning.heuristic import URLLC_WEIGHT, kmeans
 from twin.planning.kernels import ego_counts
 from twin.planning.world import Move, UavWorld, Users
 from twin.radio.channel import Channel
@@ -383,7 +384,7 @@ class UavCoverageEnv(ParallelEnv):
 
     def _cluster(self) -> np.ndarray:
         """(m, 3): each UAV's offset to its own demand cluster (the weighted k-means centroid of
-        :func:`twin.planning.heuristic.kmeans` from the UAVs' positions, the k-means planner's
+        :func:`twin.geometry.kmeans` from the UAVs' positions, the k-means planner's
         target) over the city's larger side, and the cluster's share of the users' weight; keeps
         the centres in ``_centre`` (m, 2) for the ``cluster`` action."""
         w, u = self.world, self._service.users

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from twin.coverage.cases import decision_stride
 from twin.errors import TwinError
 from twin.planning import PlanningConfig
 from twin.planning.kernels import fly, roof_heights
@@ -132,7 +133,7 @@ class UavWorld:
         self._hi = np.array([self.bounds[2], self.bounds[3], self.h_max])
         self.heightmap = Heightmap(city.footprints, city.heights, self.bounds)
         self.los = scenario.los
-        self.stride = max(1, int(round(self.dt_s / self.traffic.dt)))
+        self.stride = decision_stride(self.dt_s, self.traffic.dt)
         self.served = self.traffic.user_class >= 0
         self.window_lo, self.window_hi = self._window_range()
         self.start = self.window_lo
