@@ -6,7 +6,8 @@ Layout (PettingZoo MPE's world / scenario / env split):
 - :mod:`energy`   rotary-wing propulsion power (Zeng, Xu & Zhang 2019);
 - :mod:`reward`   the five normalised Phi terms and the WeightNet;
 - :mod:`env`      ``UavCoverageEnv`` (ParallelEnv) wiring world, radio, coverage and reward;
-- :mod:`buffer`, :mod:`maddpg`, :mod:`sac`, :mod:`bo`, :mod:`heuristic`  the planners;
+- :mod:`buffer`, :mod:`maddpg`, :mod:`sac`, :mod:`bo`, :mod:`baselines`  the planners;
+- :mod:`rollout`  one traced episode of any planner (what the recorder and the viewer draw);
 - :mod:`train`, :mod:`evaluate`, :mod:`report`, :mod:`commands`  runs, metrics and the CLI.
 
 :class:`PlanningConfig` is the ``[planning]`` section of a scenario file (defined in
@@ -43,13 +44,6 @@ def planning_config(data: dict[str, Any] | None = None, *, origin: str = "planni
     return cfg
 
 
-def load_pilot(run_dir: Any, scenario: Any) -> Any:
-    """A trained run as a ``twin.viz`` pilot (see :class:`twin.planning.evaluate.TrainedPilot`)."""
-    from twin.planning.evaluate import load_pilot as _load
-
-    return _load(run_dir, scenario)
-
-
 def config_dict(cfg: PlanningConfig) -> dict[str, Any]:
     """The config as plain data (what run.json stores)."""
     return to_dict(cfg)
@@ -60,4 +54,4 @@ def replace_config(cfg: PlanningConfig, **kwargs: Any) -> PlanningConfig:
     return planning_config({**to_dict(cfg), **kwargs})
 
 
-__all__ = ["ALGOS", "TERMS", "PlanningConfig", "planning_config", "config_dict", "replace_config", "load_pilot"]
+__all__ = ["ALGOS", "TERMS", "PlanningConfig", "planning_config", "config_dict", "replace_config"]
