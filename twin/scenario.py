@@ -12,7 +12,7 @@ import zlib
 from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -22,6 +22,10 @@ from twin.city.model import City
 from twin.city.network import generate_network, parse_network
 from twin.config import NAME_RULE, ScenarioConfig, check_name, load_config, resolve_path, to_dict
 from twin.errors import TwinError
+from twin.radio.embree import EmbreeLos
+from twin.radio.engines import make_los
+from twin.radio.los import LosEngine
+from twin.radio.shadows import ShadowLos
 from twin.traffic.demand import demand_files, make_demand
 from twin.traffic.simulate import record_traffic
 from twin.traffic.store import TrajectoryStore
@@ -228,13 +232,19 @@ class Scenario:
             raise self._damaged("traffic file", e) from None
 
     @cached_property
-    def los(self) -> Any:
+    def los(self) -> EmbreeLos:
         """The default LoS engine (Embree) on this city."""
         return self.los_engine("embree")
 
-    def los_engine(self, engine: str = "embree") -> Any:
-        from twin.radio.los import make_los
+    @overload
+    def los_engine(self, engine: Literal["embree"] = "embree") -> EmbreeLos: ...
+    @overload
+    def los_engine(self, engine: Literal["exact"]) -> ShadowLos: ...
+    @overload
+    def los_engine(self, engine: str) -> LosEngine: ...
 
+    def los_engine(self, engine: str = "embree") -> LosEngine:
+        """A new LoS engine ``engine`` ("embree" | "exact") on this city."""
         return make_los(self.city, engine=engine)
 
     def __repr__(self) -> str:

@@ -30,7 +30,7 @@ from twin.coverage.proposals import (
 )
 from twin.coverage.region import Disc, Discs, mobility_radius, street_regions
 from twin.errors import TwinError
-from twin.radio.los import EmbreeLos
+from twin.radio.embree import EmbreeLos
 from twin.radio.shadows import ShadowLos
 
 BOX = [shapely.box(10.0, -5.0, 20.0, 5.0)]

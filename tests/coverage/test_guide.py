@@ -13,7 +13,7 @@ from twin.coverage.estimators import exact, failure_aware_is
 from twin.coverage.guide import MAX_VERTICES, CoarseCity, Guide
 from twin.coverage.region import Discs
 from twin.errors import TwinError
-from twin.radio.los import EmbreeLos
+from twin.radio.embree import EmbreeLos
 from twin.radio.shadows import ShadowLos
 
 H = 1.5

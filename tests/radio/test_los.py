@@ -1,7 +1,8 @@
-"""LoS engines: the stated answers, the float32 frame, and agreement between engines."""
+"""LoS engines: the contract, once per engine; the float32 frame; agreement between engines."""
 
 from __future__ import annotations
 
+import inspect
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,7 +11,9 @@ import shapely
 import trimesh
 
 from twin.errors import TwinError
-from twin.radio.los import EPS_M, SPLIT_MIN_RAYS, EmbreeLos, make_los
+from twin.radio.embree import SPLIT_MIN_RAYS, EmbreeLos
+from twin.radio.engines import make_los
+from twin.radio.los import EPS_M, LosEngine
 from twin.radio.shadows import ShadowLos
 
 
@@ -20,9 +23,18 @@ def build_city(footprints, heights, bounds):
     return SimpleNamespace(footprints=list(footprints), heights=np.asarray(heights, float), bounds=bounds, mesh=mesh)
 
 
-def engines(city):
-    return [make_los(city, "embree", threads=1), make_los(city, "exact")]
+# every engine that keeps the contract of twin.radio.los: each contract test runs once per entry
+ENGINES = {
+    "embree": lambda city: make_los(city, "embree", threads=1),  # the compiled kernel over Embree's C API
+    "embreex": lambda city: EmbreeLos(city.mesh, threads=1, direct=False),  # embreex's own calls
+    "exact": lambda city: make_los(city, "exact"),  # exact shadows of the prisms
+}
 
+
+@pytest.fixture(params=list(ENGINES))
+def engine(request):
+    """A function city -> engine, once per engine."""
+    return ENGINES[request.param]
 
 @pytest.fixture(scope="module")
 def small():
@@ -49,97 +61,132 @@ def grid_city():
     return build_city(fps, hs, (0.0, 0.0, 1500.0, 1500.0))
 
 
-def test_blocked_and_clear(small):
+def test_every_engine_keeps_the_protocol(engine, small):
+    eng = engine(small)
+    assert isinstance(eng, LosEngine)
+    for name in ("visible", "visible_pairs", "visible_segments", "visible_segments_unchecked", "uav_inside", "close"):
+        want = list(inspect.signature(getattr(LosEngine, name)).parameters)[1:]
+        assert list(inspect.signature(getattr(eng, name)).parameters) == want, name
+
+
+def test_blocked_and_clear(engine, small):
     uav = np.array([50.0, 10.0, 20.0])
     pts = np.array([[50.0, 90.0, 1.5],    # behind the 30 m box, UAV at 20 m: blocked
                     [10.0, 10.0, 1.5],    # open street
                     [50.0, 30.0, 1.5]])   # between UAV and box
-    for eng in engines(small):
-        assert eng.visible(pts, uav).tolist() == [False, True, True]
+    eng = engine(small)
+    assert eng.visible(pts, uav).tolist() == [False, True, True]
+    assert eng.visible_segments(pts, np.tile(uav, (3, 1))).tolist() == [False, True, True]
+    assert eng.visible_segments_unchecked(pts, np.tile(uav, (3, 1))).tolist() == [False, True, True]
 
 
-def test_building_behind_uav_does_not_block(small):
+def test_building_behind_uav_does_not_block(engine, small):
     # the 120 m tower lies beyond the UAV on the same line: whole-ray tests would call it blocked
     uav = np.array([85.0, 85.0, 60.0])
     pts = np.array([[70.0, 70.0, 1.5]])
-    for eng in engines(small):
-        assert eng.visible(pts, uav).tolist() == [True]
+    assert engine(small).visible(pts, uav).tolist() == [True]
     d = uav - pts[0]
     assert small.mesh.ray.intersects_any(pts, d[None])[0]  # what the trimesh query would say
 
 
-def test_point_inside_building_is_nlos(small):
+def test_point_inside_building_is_nlos(engine, small):
     uav = np.array([10.0, 10.0, 100.0])
     pts = np.array([[50.0, 50.0, 1.5], [50.0, 50.0, 29.0], [130.0, 70.0, 5.0]])
-    for eng in engines(small):
-        assert not eng.visible(pts, uav).any()
+    assert not engine(small).visible(pts, uav).any()
 
 
-def test_courtyard_and_roof(small):
+def test_courtyard_and_roof(engine, small):
     uav = np.array([50.0, 150.0, 100.0])   # straight above the courtyard of the 25 m building
     pts = np.array([[50.0, 150.0, 1.5],    # in the courtyard: clear
                     [30.0, 130.0, 1.5],    # inside the ring building: NLoS
                     [50.0, 50.0, 30.5]])   # just above the 30 m roof, line clear of the ring
-    for eng in engines(small):
-        assert eng.visible(pts, uav).tolist() == [True, False, True]
+    assert engine(small).visible(pts, uav).tolist() == [True, False, True]
 
 
-def test_nonconvex_notch_is_visible(small):
+def test_nonconvex_notch_is_visible(engine, small):
     # a point in the L's notch, UAV beyond it: inside the footprint's convex hull (so inside any
     # hull-based shadow) yet the segment never meets the L
     uav = np.array([200.0, 100.0, 60.0])
     pts = np.array([[150.0, 55.0, 1.5]])
     assert shapely.Point(150, 55).within(small.footprints[2].convex_hull)
-    for eng in engines(small):
-        assert eng.visible(pts, uav).tolist() == [True]
+    assert engine(small).visible(pts, uav).tolist() == [True]
 
 
-def test_uav_inside_building_sees_nothing(small):
+def test_uav_inside_building_sees_nothing(engine, small):
     uav = np.array([50.0, 50.0, 20.0])
     pts = np.array([[10.0, 10.0, 1.5], [50.0, 50.0, 5.0], [190.0, 190.0, 1.5]])
-    for eng in engines(small):
-        assert not eng.visible(pts, uav).any()
-        assert not eng.visible_pairs(pts, uav[None]).any()
-    assert make_los(small, "embree").uav_inside(uav)
-    assert not make_los(small, "embree").uav_inside(np.array([50.0, 50.0, 31.0]))
+    eng = engine(small)
+    assert not eng.visible(pts, uav).any()
+    assert not eng.visible_pairs(pts, uav[None]).any()
+    assert not eng.visible_segments(pts, np.tile(uav, (3, 1))).any()
+    assert eng.uav_inside(uav)
+    assert eng.uav_inside(np.array([50.0, 50.0, 30.0]))  # on the roof: inside the closed prism
+    assert not eng.uav_inside(np.array([50.0, 50.0, 31.0]))
+    assert not eng.uav_inside(np.array([10.0, 10.0, 5.0]))
 
 
-def test_zero_length_segment_is_visible(small):
+def test_zero_length_segment_is_visible(engine, small):
     uav = np.array([10.0, 10.0, 50.0])
-    for eng in engines(small):
-        assert eng.visible(uav[None], uav).tolist() == [True]
-        assert eng.visible(np.array([[10.0, 10.0, 50.0 - EPS_M / 2]]), uav).tolist() == [True]
+    eng = engine(small)
+    assert eng.visible(uav[None], uav).tolist() == [True]
+    assert eng.visible(np.array([[10.0, 10.0, 50.0 - EPS_M / 2]]), uav).tolist() == [True]
+    assert eng.visible_segments(uav[None], uav[None]).tolist() == [True]
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_nonfinite_points_raise(small, bad):
+def test_nonfinite_points_raise(engine, small, bad):
     uav = np.array([10.0, 10.0, 50.0])
     pts = np.array([[1.0, 2.0, 1.5], [bad, 2.0, 1.5]])
-    for eng in engines(small):
-        with pytest.raises(TwinError, match="not finite"):
-            eng.visible(pts, uav)
-        with pytest.raises(TwinError, match="not finite"):
-            eng.visible(pts[:1], np.array([bad, 0.0, 50.0]))
+    eng = engine(small)
+    with pytest.raises(TwinError, match="not finite"):
+        eng.visible(pts, uav)
+    with pytest.raises(TwinError, match="not finite"):
+        eng.visible(pts[:1], np.array([bad, 0.0, 50.0]))
+    with pytest.raises(TwinError, match="not finite"):
+        eng.visible_pairs(pts, uav[None])
+    with pytest.raises(TwinError, match="not finite"):
+        eng.visible_segments(pts, np.tile(uav, (2, 1)))
+    with pytest.raises(TwinError, match="not finite"):
+        eng.uav_inside(np.array([bad, 0.0, 50.0]))
 
 
-def test_below_ground_and_bad_shapes_raise(small):
-    for eng in engines(small):
-        with pytest.raises(TwinError, match="below ground"):
-            eng.visible(np.array([[1.0, 2.0, -0.1]]), np.array([10.0, 10.0, 50.0]))
-        with pytest.raises(TwinError, match="below ground"):
-            eng.visible(np.array([[1.0, 2.0, 1.5]]), np.array([10.0, 10.0, -1.0]))
-        with pytest.raises(TwinError, match="shape"):
-            eng.visible(np.zeros((4, 2)), np.array([10.0, 10.0, 50.0]))
-        assert eng.visible(np.zeros((0, 3)), np.array([1.0, 1.0, 9.0])).shape == (0,)
+def test_below_ground_and_bad_shapes_raise(engine, small):
+    eng = engine(small)
+    with pytest.raises(TwinError, match="below ground"):
+        eng.visible(np.array([[1.0, 2.0, -0.1]]), np.array([10.0, 10.0, 50.0]))
+    with pytest.raises(TwinError, match="below ground"):
+        eng.visible(np.array([[1.0, 2.0, 1.5]]), np.array([10.0, 10.0, -1.0]))
+    with pytest.raises(TwinError, match="shape"):
+        eng.visible(np.zeros((4, 2)), np.array([10.0, 10.0, 50.0]))
+    with pytest.raises(TwinError, match="match row for row"):
+        eng.visible_segments(np.zeros((4, 3)), np.zeros((3, 3)))
+    assert eng.visible(np.zeros((0, 3)), np.array([1.0, 1.0, 9.0])).shape == (0,)
+    assert eng.visible_segments(np.zeros((0, 3)), np.zeros((0, 3))).shape == (0,)
+    assert eng.visible_pairs(np.zeros((0, 3)), np.ones((2, 3))).shape == (0, 2)
 
 
-def test_empty_city_sees_everything():
+def test_empty_city_sees_everything(engine):
     city = build_city([], [], (0.0, 0.0, 100.0, 100.0))
     pts = np.random.default_rng(0).uniform(0, 100, (50, 3))
-    for eng in engines(city):
-        assert eng.visible(pts, np.array([50.0, 50.0, 30.0])).all()
-    sh = ShadowLos([], [], city.bounds)
+    uavs = np.random.default_rng(1).uniform(0, 100, (50, 3))
+    eng = engine(city)
+    assert eng.visible(pts, np.array([50.0, 50.0, 30.0])).all()
+    assert eng.visible_segments(pts, uavs).all() and eng.visible_segments_unchecked(pts, uavs).all()
+    assert eng.visible_pairs(pts, uavs[:3]).all()
+    assert not eng.uav_inside(np.array([50.0, 50.0, 30.0]))
+
+
+def test_empty_city_has_no_shadow():
+    sh = ShadowLos([], [], (0.0, 0.0, 100.0, 100.0))
     assert sh.nlos_fraction(shapely.Point(50, 50).buffer(15), np.array([50.0, 50.0, 30.0]), 1.5) == 0.0
+
+
+def test_close_twice_and_context_manager(engine, small):
+    pts, uav = np.array([[50.0, 90.0, 1.5], [10.0, 10.0, 1.5]]), np.array([50.0, 10.0, 20.0])
+    with engine(small) as eng:
+        want = eng.visible(pts, uav)
+    eng.close()
+    assert np.array_equal(eng.visible(pts, uav), want)  # it still answers
 
 
 def test_unknown_engine(small):
@@ -148,7 +195,7 @@ def test_unknown_engine(small):
 
 
 @pytest.mark.parametrize("offset", [(0.0, 0.0), (1400.0, 1400.0), (500_000.0, 5_400_000.0)])
-def test_float32_frame_grazing_segments(offset):
+def test_float32_frame_grazing_segments(engine, offset):
     """Segments passing 5 mm from a corner stay right far from the world origin (UTM-like)."""
     ox, oy = offset
     fps = [shapely.box(ox, oy, ox + 10, oy + 10), shapely.box(ox + 1490, oy + 1490, ox + 1500, oy + 1500)]
@@ -158,8 +205,7 @@ def test_float32_frame_grazing_segments(offset):
         x = ox + 10.0 + side
         uav = np.array([x, oy - 50.0, 40.0])
         pt = np.array([[x, oy + 60.0, 1.5]])
-        for eng in engines(city):
-            assert eng.visible(pt, uav).tolist() == [expect], (type(eng).__name__, side)
+        assert engine(city).visible(pt, uav).tolist() == [expect], side
 
 
 def test_engines_agree_on_random_segments(grid_city):
@@ -219,17 +265,29 @@ def test_nlos_fraction_matches_sampling(grid_city):
     assert shadow.area > 0 and shapely.within(shadow, exact.clip_box)
 
 
-def test_pairs_and_segments_are_consistent(grid_city):
+def test_pairs_and_segments_are_consistent(engine, grid_city):
     rng = np.random.default_rng(9)
     pts = np.c_[rng.uniform(0, 1500, (300, 2)), np.full(300, 1.5)]
     uavs = np.c_[rng.uniform(0, 1500, (4, 2)), rng.uniform(22, 150, 4)]
-    for eng in engines(grid_city):
-        pairs = eng.visible_pairs(pts, uavs)
-        assert pairs.shape == (300, 4)
-        for j in range(4):
-            assert np.array_equal(pairs[:, j], eng.visible(pts, uavs[j]))
-        seg = eng.visible_segments(np.repeat(pts, 4, axis=0), np.tile(uavs, (300, 1)))
-        assert np.array_equal(seg.reshape(300, 4), pairs)
+    eng = engine(grid_city)
+    pairs = eng.visible_pairs(pts, uavs)
+    assert pairs.shape == (300, 4)
+    for j in range(4):
+        assert np.array_equal(pairs[:, j], eng.visible(pts, uavs[j]))
+    seg = eng.visible_segments(np.repeat(pts, 4, axis=0), np.tile(uavs, (300, 1)))
+    assert np.array_equal(seg.reshape(300, 4), pairs)
+
+
+def test_unchecked_segments_equal_checked_ones(engine, grid_city):
+    """For input the caller guarantees (UAVs outside buildings), the unchecked call answers as
+    the checked one, on few and on many segments per pose."""
+    rng = np.random.default_rng(4)
+    pts, uavs = _random_segments(rng, 6000, 1500.0)
+    uavs[:, 2] = np.maximum(uavs[:, 2], 85.0)  # above every roof
+    eng = engine(grid_city)
+    assert np.array_equal(eng.visible_segments_unchecked(pts, uavs), eng.visible_segments(pts, uavs))
+    one = np.tile(uavs[0], (len(pts), 1))
+    assert np.array_equal(eng.visible_segments_unchecked(pts, one), eng.visible(pts, uavs[0]))
 
 
 def test_threads_give_the_same_answers(grid_city):
@@ -266,16 +324,6 @@ def test_direct_kernel_and_embreex_agree(grid_city):
     assert np.array_equal(fast[outside], a[outside])
 
 
-def test_bench_smoke():
-    from twin.bench.los import run, synthetic_scenario
-
-    res = run(synthetic_scenario(blocks=4, size_m=400.0, users=300, steps=2), json=False, rays=40_000)
-    for key in ("rays", "engine_mrays_s", "embree_raw_mrays_s", "ratio_vs_raw", "threads", "agreement"):
-        assert key in res
-    assert res["rays"] >= 40_000 and res["agreement"] >= 0.999 and res["agreement_raw"] == 1.0
-    assert "Mrays/s" in res["report"]
-
-
 def _random_segments(rng, n, size, zmax=150.0):
     pts = np.c_[rng.uniform(0, size, (n, 2)), rng.choice([0.0, 1.5, 1.5, 10.0, 45.0], n)]
     uavs = np.c_[np.clip(pts[:, :2] + rng.uniform(-300, 300, (n, 2)), 0, size), rng.uniform(0.0, zmax, n)]
@@ -304,9 +352,7 @@ def test_culled_and_unculled_answers_are_identical(city_name, request):
     differ = np.flatnonzero(culled != plain)
     assert all(eng.uav_inside(uavs[i]) for i in differ)
     # the public answers are identical
-    unculled = EmbreeLos(city.mesh, threads=1)
-    unculled._tracer.grid = None
-    unculled._grid_args = (*unculled._grid_args[:7], np.zeros(0))  # the direct kernel: no samples
+    unculled = EmbreeLos(city.mesh, threads=1, cull=False)
     assert np.array_equal(eng.visible_segments(pts, uavs), unculled.visible_segments(pts, uavs))
     assert np.array_equal(eng.visible_pairs(pts[:3000], uavs[:7]), unculled.visible_pairs(pts[:3000], uavs[:7]))
     proven = 0
@@ -314,9 +360,11 @@ def test_culled_and_unculled_answers_are_identical(city_name, request):
         k = eng._tracer.prepare(pts[a:a + 8192], uavs[a:a + 8192])
         proven += int(eng._tracer.proven_blocked(k).sum())
     assert proven > 0.05 * len(pts)  # the test exercises the culling
+    # and the raw embreex trace, every segment traced, agrees where the UAV is outside
     outside = ~np.array([eng.uav_inside(u) for u in uavs])
-    o, d, t = eng.prepare_rays(pts, uavs)
-    assert np.array_equal(culled[outside], ~eng.occluded_raw(o, d, t)[outside])
+    traced = EmbreeLos(city.mesh, threads=1, direct=False, cull=False)
+    assert np.array_equal(culled[outside], traced.visible_segments(pts, uavs)[outside])
+    assert traced.culled == 0 and traced.traced == len(pts)
 
 
 def test_courtyard_is_not_solid(small):

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 import shapely
 
-from twin.radio.los import EmbreeLos
+from twin.radio.embree import EmbreeLos
+from twin.radio.embreex_tracer import CHUNK, EmbreexTracer
 from twin.radio.shadows import ShadowLos
 
 
@@ -68,20 +69,41 @@ def make_segments(scenario: Any, rays: int, seed: int = 0) -> tuple[np.ndarray, 
     return np.concatenate(pts), np.concatenate(uvs), poses
 
 
-def _culled_share(engine: Any, points: np.ndarray, uavs: np.ndarray) -> float | None:
+def _culled_share(engine: EmbreeLos, points: np.ndarray, uavs: np.ndarray) -> float:
     """The fraction of segments that the engine proves blocked without tracing them."""
-    if engine.kernel == "direct":
-        before_c, before_t = engine.culled, engine.traced
-        engine.visible_segments(points, uavs)
-        return (engine.culled - before_c) / max(engine.traced - before_t, 1)
-    tracer = engine._tracer
-    if tracer.grid is None:
-        return 0.0
-    proven = 0
-    for a in range(0, len(points), 8192):
-        k = tracer.prepare(points[a:a + 8192], uavs[a:a + 8192])
-        proven += int(tracer.proven_blocked(k).sum())
-    return proven / max(len(points), 1)
+    before_c, before_t = engine.culled, engine.traced
+    engine.visible_segments(points, uavs)
+    return (engine.culled - before_c) / max(engine.traced - before_t, 1)
+
+
+def prepare_rays(engine: EmbreeLos, points: np.ndarray, uavs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The float32 rays that embreex traces for segments ``points`` (n, 3) -> ``uavs``
+    ((n, 3) or (3,)) [m] on ``engine``'s scene: (origins (n, 3), directions (n, 3), tfar (n,)),
+    scene frame.
+
+    Each ray starts at the UAV and runs along point - UAV (not normalised) up to
+    ``tfar = 1 - eps/length``, i.e. it stops ``eps_m`` short of the point; segments shorter
+    than ``eps_m`` get tfar = 0 (clear).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    q = np.broadcast_to(np.asarray(uavs, dtype=np.float64), p.shape)
+    n = len(p)
+    o, d, t = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.float32)
+    tr = EmbreexTracer(engine.embreex_scene, engine.origin, engine.eps_m, None)
+    for a in range(0, n, CHUNK):
+        b = min(a + CHUNK, n)
+        k = tr.prepare(p[a:b], q[a:b])
+        o[a:b], d[a:b], t[a:b] = tr.oc[:, :k].T, tr.dc[:, :k].T, tr.t[:k]
+    return o, d, t
+
+
+def occluded_raw(engine: EmbreeLos, origins: np.ndarray, directions: np.ndarray, tfar: np.ndarray) -> np.ndarray:
+    """One single-threaded embreex OCCLUDED call on rays from :func:`prepare_rays`: the floor
+    that the engine's ``visible`` stands on. Returns (n,) bool blocked."""
+    scene = engine.embreex_scene
+    if scene is None:
+        return np.zeros(len(origins), dtype=bool)
+    return scene.run(origins, directions, dists=tfar, query="OCCLUDED") == 0
 
 
 def _rate(fn: Any, n: int, repeat: int = 3) -> tuple[float, Any]:
@@ -113,8 +135,8 @@ def run(scenario: Any, json: bool = True, *, quick: bool = False, seed: int = 0,
     engine.visible_segments(points[:50_000], uavs[:50_000])  # compile the kernel, start the threads
     res["loadavg_1m"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     res["engine_mrays_s"], vis = _rate(lambda: engine.visible_segments(points, uavs), n)
-    o, d, t = engine.prepare_rays(points, uavs)
-    res["embree_raw_mrays_s"], raw_blocked = _rate(lambda: engine.occluded_raw(o, d, t), n)
+    o, d, t = prepare_rays(engine, points, uavs)
+    res["embree_raw_mrays_s"], raw_blocked = _rate(lambda: occluded_raw(engine, o, d, t), n)
     res["ratio_vs_raw"] = res["engine_mrays_s"] / res["embree_raw_mrays_s"]
     res["agreement_raw"] = float(np.mean(vis == ~raw_blocked))
     # where the engine's time goes: one lane, and the share of rays culled before tracing

@@ -2,7 +2,10 @@
 
 from twin.radio.association import Association, associate
 from twin.radio.channel import Channel
-from twin.radio.los import EPS_M, EmbreeLos, LosEngine, make_los
+from twin.radio.embree import EmbreeLos
+from twin.radio.engines import ENGINES, make_los
+from twin.radio.los import EPS_M, LosEngine
 from twin.radio.shadows import ShadowLos
 
-__all__ = ["EPS_M", "Association", "Channel", "EmbreeLos", "LosEngine", "ShadowLos", "associate", "make_los"]
+__all__ = ["ENGINES", "EPS_M", "Association", "Channel", "EmbreeLos", "LosEngine", "ShadowLos", "associate",
+           "make_los"]

@@ -11,7 +11,7 @@ float64 segment and culls the segments that a solid-column sample proves blocked
 
 Each segment is cast from the point towards the UAV, starting ``eps`` [m] from the point
 (``tnear = eps / length``) and ending at the UAV (``tfar = 1``): the same segment that
-:class:`twin.radio.los.EmbreeLos` defines (clear of a surface the point lies on), traced from the
+:class:`twin.radio.embree.EmbreeLos` defines (clear of a surface the point lies on), traced from the
 end where blockers are (a street canyon around the user), which finds them sooner.
 
 :func:`load` returns None (with the reason) when the library or numba is missing; the engine then

@@ -1,8 +1,8 @@
 """The fallback tracer: embreex's own OCCLUDED calls on one core, with numpy ray preparation
 and culling in reused chunk buffers.
 
-Used where the direct Embree kernel (:mod:`twin.radio.embree_direct`) is unavailable, and by the
-benchmark to prepare the rays of the raw embreex floor.
+Used where the direct Embree kernel (:mod:`twin.radio.embree_direct`) is unavailable, and by
+``twin bench los`` to prepare the rays of the raw embreex floor.
 """
 
 from __future__ import annotations
@@ -105,9 +105,11 @@ class EmbreexTracer:
         hit &= tmp
         return hit
 
-    def trace(self, points: np.ndarray, uavs: np.ndarray, out: np.ndarray, cull: bool = True) -> None:
-        """Write clear flags of segments ``points`` (n, 3) -> ``uavs`` (n, 3) [m] into ``out`` (n,)."""
+    def trace(self, points: np.ndarray, uavs: np.ndarray, out: np.ndarray, cull: bool = True) -> int:
+        """Write clear flags of segments ``points`` (n, 3) -> ``uavs`` (n, 3) [m] into ``out`` (n,);
+        returns how many were proven blocked without tracing."""
         run = self.scene.run
+        culled = 0
         for a in range(0, len(points), CHUNK):
             b = min(a + CHUNK, len(points))
             k = self.prepare(points[a:b], uavs[a:b])
@@ -117,11 +119,11 @@ class EmbreexTracer:
                 out[a:b] = run(o, d, dists=t, query="OCCLUDED") != 0
                 continue
             keep = np.flatnonzero(~hit)
+            culled += k - len(keep)
             res = out[a:b]
             res[...] = False
             if len(keep):
                 # gather along the contiguous columns (5x faster than rows of the transposed views)
                 res[keep] = run(np.take(self.oc[:, :k], keep, axis=1).T, np.take(self.dc[:, :k], keep, axis=1).T,
                                 dists=np.take(t, keep), query="OCCLUDED") != 0
-
-
+        return culled

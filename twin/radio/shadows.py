@@ -17,8 +17,10 @@ bounds grown by ``margin_m``): beyond scale R / dist(c, F), R = the farthest box
 nothing new falls inside the box. Shadows are kept per building (not unioned) in an STRtree and
 cached per UAV pose, so that a small region only touches the few shadows near it.
 
-Conventions as in :mod:`twin.radio.los`: a point inside a building is NLoS; a UAV inside a
-building (closed prism) sees nothing; points on shadow boundaries count as NLoS.
+The engine keeps the contract of :mod:`twin.radio.los` (the methods of ``LosEngine`` and the
+stated answers): a point inside a building is NLoS; a UAV inside a building (closed prism) sees
+nothing; points on shadow boundaries count as NLoS. Beyond the contract it gives the shadow
+itself (:meth:`ShadowLos.shadow`) and exact NLoS area fractions (:meth:`ShadowLos.nlos_fraction`).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import shapely
 from shapely import STRtree
 
 from twin.errors import TwinError
-from twin.radio.los import check_points, check_uav
+from twin.radio.los import check_points, check_segments, check_uav
 
 _MAX_SCALE = 1e7  # a sweep is never scaled further (only reached when c is within ~0.2 mm of F)
 
@@ -157,10 +159,27 @@ class ShadowLos:
     def visible_segments(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
         """(n,) bool: True where the segment from ``points[i]`` to ``uavs[i]`` (both (n, 3) [m])
         is clear; rows are grouped by UAV pose."""
-        p = check_points(points)
-        q = check_points(uavs, "UAV positions")
-        if p.shape != q.shape:
-            raise TwinError(f"points {p.shape} and uavs {q.shape} must match row for row")
+        return self._segments(*check_segments(points, uavs))
+
+    def visible_segments_unchecked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        """:meth:`visible_segments` for input the caller guarantees (finite (n, 3) float64 rows,
+        z >= 0, every UAV outside buildings), without the input checks."""
+        return self._segments(np.asarray(points, dtype=np.float64), np.asarray(uavs, dtype=np.float64))
+
+    def uav_inside(self, uav: np.ndarray) -> bool:
+        """Whether ``uav`` (3,) [m] lies in a building's closed prism (roof included)."""
+        return self._uav_inside(check_uav(uav))
+
+    def close(self) -> None:
+        """Nothing to release (no threads); part of the engine contract."""
+
+    def __enter__(self) -> ShadowLos:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _segments(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         out = np.ones(len(p), dtype=bool)
         if len(p) == 0:
             return out
