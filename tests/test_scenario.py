@@ -8,7 +8,7 @@ import pytest
 from tests.conftest import tiny_config
 from twin.errors import TwinError
 from twin.scenario import build_bundle, resolve, summary
-from twin.traffic.tools import run_tool
+from twin.sumo_tools import run_tool
 
 
 def test_summary_keys(tiny_scenario) -> None:
@@ -56,7 +56,7 @@ def test_broken_network_file(tmp_path: Path) -> None:
 
 
 def test_sumo_missing_is_one_clear_line(monkeypatch) -> None:
-    import twin.traffic.tools as tools
+    import twin.sumo_tools as tools
 
     tools.sumo_home.cache_clear()
     monkeypatch.setitem(__import__("sys").modules, "sumo", None)

@@ -1,6 +1,6 @@
 """twin: an urban digital twin for multi-UAV millimetre-wave networks."""
 
-__version__ = "0.1.0"
+from twin.version import __version__
 
 
 def load_scenario(name_or_path, **kwargs):  # noqa: ANN001, ANN201 - re-exported, documented there

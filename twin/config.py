@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.errors import TwinError
+from twin.sumo_tools import sumo_home
 
 SEED_MAX = 2**31 - 1  # the largest seed anywhere in twin (scenario seed, --seed flags)
 
@@ -317,8 +318,6 @@ def resolve_path(ref: str, source_dir: str) -> Path:
     """A file named in a scenario: 'sumo:<p>' inside SUMO_HOME, 'assets:<p>' in twin's assets,
     else relative to the scenario file's folder (or absolute)."""
     if ref.startswith("sumo:"):
-        from twin.traffic.tools import sumo_home
-
         return sumo_home() / ref[5:]
     if ref.startswith("assets:"):
         here = Path(__file__).resolve().parent

@@ -16,20 +16,22 @@ from typing import Any, Literal, overload
 
 import numpy as np
 
-from twin import __version__
 from twin.city.buildings import make_buildings
 from twin.city.model import City
-from twin.city.network import generate_network, parse_network
+from twin.city.netgen import generate_network
+from twin.city.network import parse_network
+from twin.city.osm import osm_buildings
 from twin.config import NAME_RULE, ScenarioConfig, check_name, load_config, resolve_path, to_dict
 from twin.errors import TwinError
 from twin.radio.embree import EmbreeLos
 from twin.radio.engines import make_los
 from twin.radio.los import LosEngine
 from twin.radio.shadows import ShadowLos
+from twin.sumo_tools import sumo_version
 from twin.traffic.demand import demand_files, make_demand
 from twin.traffic.simulate import record_traffic
 from twin.traffic.store import TrajectoryStore
-from twin.traffic.tools import sumo_version
+from twin.version import __version__
 
 log = logging.getLogger(__name__)
 
@@ -148,8 +150,6 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
         rng = np.random.default_rng([cfg.seed, 1])
         extra: dict[str, Any] = {}
         if cfg.buildings.source == "osm":
-            from twin.city.osm import osm_buildings
-
             footprints, heights, extra["height_sources"] = osm_buildings(
                 resolve_path(cfg.network.file, cfg.source_dir), net_file, geom, cfg.buildings, rng)
         else:

@@ -16,12 +16,13 @@ import shapely
 
 from twin.city import osm_extract
 from twin.city.network import parse_network
-from twin.city.osm import EXTRACT_NAME, import_osm, osm_buildings, osm_network, scale_to_extent, walkable_lanes
+from twin.city.osm import EXTRACT_NAME, osm_buildings, osm_network, walkable_lanes
 from twin.city.osm_buildings import parse_height, parse_levels
 from twin.city.osm_commands import parse_bbox, register
 from twin.city.osm_extract import check_input, write_extract
 from twin.config import BuildingsConfig, NetworkConfig
 from twin.errors import TwinError
+from twin.osm_import import import_osm, scale_to_extent
 from twin.scenario import list_scenarios, load_scenario, summary, user_scenario_dir
 
 LAT0, LON0 = 52.5200, 13.4000
@@ -265,7 +266,7 @@ def test_scaling_to_extent() -> None:
 def test_spreewaldring_through_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
     """eclipse-sumo's race-track extract: service and tertiary roads give sidewalks, three buildings."""
     from twin.cli import _Parser
-    from twin.traffic.tools import sumo_home
+    from twin.sumo_tools import sumo_home
 
     src = sumo_home() / "tools" / "game" / "racing" / "spreewaldring.osm"
     parser = _Parser(prog="twin")
@@ -420,3 +421,19 @@ def test_cli_error_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str
     err = capsys.readouterr().err.strip()
     assert err.startswith("twin: error: ") and "not an OSM file" in err and "\n" not in err
     no_half_written("notes")
+
+
+def test_synthetic_extract_reads_back(tmp_path):
+    """The generator behind docs/OSM.md's import figures writes what it says: deterministic XML
+    whose buildings osmium reads back, the unclosed multipolygon counted as broken."""
+    from tests.city.osm_synth import write_synthetic_osm
+    from twin.city.osm_buildings import read_buildings
+
+    a, b = tmp_path / "a.osm", tmp_path / "b.osm"
+    counts = write_synthetic_osm(a, blocks_x=3, blocks_y=3, courtyard_every=4)
+    write_synthetic_osm(b, blocks_x=3, blocks_y=3, courtyard_every=4)
+    assert a.read_bytes() == b.read_bytes()
+    extract = tmp_path / EXTRACT_NAME
+    write_extract(check_input(a), extract, None)
+    shapes, tags, broken = read_buildings(extract)
+    assert len(shapes) == counts["buildings"] and broken["broken_multipolygons"] == counts["broken"] == 1

@@ -84,3 +84,20 @@ def test_cache_hit_and_miss(tiny_scenario, cache_root) -> None:
     folder2, built2 = build_bundle(changed, cache=cache_root)
     assert built2 and folder2 != folder and (folder / "manifest.json").is_file()
     assert Scenario(changed, folder2).city.heights.max() <= 40.0
+
+
+def test_one_simulation_at_a_time_asked_of_libsumo(tiny_scenario) -> None:
+    """libsumo holds one simulation per process: a second run while one is loaded is a one-line
+    error, the first still steps, and after close() (safe twice) the next run starts."""
+    from twin.errors import TwinError
+    from twin.traffic.sumo import SumoRun
+
+    net = tiny_scenario.folder / "net.net.xml"
+    first = SumoRun(net, [], step_s=1.0, seed=0, end_s=5.0)
+    with first:
+        with pytest.raises(TwinError, match="already running"):
+            SumoRun(net, [], step_s=1.0, seed=0, end_s=5.0).start()
+        assert first.step()[0] == 1.0
+    first.close()
+    with SumoRun(net, [], step_s=1.0, seed=0, end_s=5.0) as again:
+        assert again.step()[0] == 1.0

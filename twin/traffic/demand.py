@@ -6,7 +6,7 @@ from pathlib import Path
 
 from twin.config import DemandConfig, resolve_path
 from twin.errors import TwinError
-from twin.traffic.tools import run_tool
+from twin.sumo_tools import run_tool
 
 
 def demand_files(cfg: DemandConfig, source_dir: str) -> tuple[list[Path], list[Path]]:

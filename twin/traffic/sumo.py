@@ -1,4 +1,8 @@
-"""The one module that owns libsumo. Nothing happens at import; one simulation at a time."""
+"""The one module that owns libsumo. Nothing happens at import; one simulation at a time.
+
+libsumo holds a single simulation per process. Whether one is running is asked of libsumo itself
+(``simulation.isLoaded()``), so twin keeps no flag of its own that could disagree with it.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.errors import TwinError
-from twin.traffic.tools import sumo_home
+from twin.sumo_tools import sumo_home
 
 log = logging.getLogger(__name__)
 
@@ -36,10 +40,9 @@ class SumoRun:
     """A libsumo simulation used as a context manager; ``close()`` is safe twice.
 
     Positions, speeds and angles of all persons and vehicles are read each step through two
-    context subscriptions (one call per domain per step), not one getter per object.
+    context subscriptions (one call per domain per step), not one getter per object. Starting a
+    second run while one is loaded in the process (libsumo holds one) is a TwinError.
     """
-
-    _active = False  # libsumo allows one simulation per process
 
     def __init__(self, net: Path, routes: list[Path], *, step_s: float, seed: int, end_s: float,
                  begin_s: float = 0.0, additional: list[Path] | None = None, log_file: Path | None = None):
@@ -56,10 +59,12 @@ class SumoRun:
         self.close()
 
     def start(self) -> None:
-        if SumoRun._active:
-            raise TwinError("a SUMO simulation is already running in this process; close it first")
+        if self._ls is not None:
+            return  # started already
         sumo_home()  # a clear error when SUMO is missing
         libsumo = import_libsumo()
+        if libsumo.simulation.isLoaded():
+            raise TwinError("a SUMO simulation is already running in this process; close it first")
         cmd = ["sumo", "-n", str(self.net), "--step-length", f"{self.step_s}", "--seed", str(self.seed),
                "--begin", f"{self.begin_s}", "--end", f"{self.end_s}", "--no-step-log", "true", "--no-warnings", "true",
                "--duration-log.disable", "true", "--time-to-teleport", "120", "--collision.action", "none"]
@@ -74,7 +79,6 @@ class SumoRun:
         except Exception as e:  # noqa: BLE001 - libsumo raises its own error types
             raise TwinError(f"SUMO could not start: {str(e).strip().splitlines()[0][:300]}; "
                             "check the network and route files") from None
-        SumoRun._active = True
         self._ls = libsumo
         tc = libsumo.constants
         self._vars = [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ANGLE]
@@ -85,7 +89,6 @@ class SumoRun:
                 self._ls.close()
             finally:
                 self._ls = None
-                SumoRun._active = False
 
     def step(self) -> tuple[float, list[tuple[int, list[str], np.ndarray]]]:
         """Advance one step; returns (time [s], [(kind, ids, (n, 4) x, y, speed, angle_deg)]).

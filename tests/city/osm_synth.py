@@ -1,8 +1,8 @@
 """A deterministic synthetic OpenStreetMap extract: a street grid with buildings, for tests and benchmarks.
 
 No real extract ships with twin's dependencies that has both streets and many buildings, so the
-tests and ``twin bench``-style measurements of ``twin import-osm`` run on this generator. It writes
-plain OSM XML (version 0.6) around a chosen origin:
+import figures in docs/OSM.md are measured on this generator. It writes plain OSM XML (version
+0.6) around a chosen origin:
 
 - a ``blocks_x`` x ``blocks_y`` grid of ``highway=residential`` streets (the outer ring and every
   third street ``secondary``), ``block_m`` apart, plus a ``footway`` across the first block;
@@ -13,7 +13,7 @@ plain OSM XML (version 0.6) around a chosen origin:
   courtyard hole) instead of its lots;
 - ``broken`` multipolygon relations whose outer ring does not close.
 
-Run ``python -m twin.city.osm_synth OUT.osm [--blocks N]`` to write one.
+Run ``python -m tests.city.osm_synth OUT.osm [--blocks N]`` (from the repository root) to write one.
 """
 
 from __future__ import annotations

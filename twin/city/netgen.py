@@ -1,0 +1,48 @@
+"""Making a scenario's road network: netgenerate (grid, spider, random), a copied .net.xml, or an
+OpenStreetMap extract through netconvert (:func:`twin.city.osm.osm_network`)."""
+
+from __future__ import annotations
+
+import gzip
+import shutil
+from pathlib import Path
+
+from twin.city.osm import osm_network
+from twin.config import NetworkConfig, resolve_path
+from twin.errors import TwinError
+from twin.sumo_tools import run_tool
+
+
+def generate_network(cfg: NetworkConfig, out: Path, seed: int, source_dir: str = "") -> Path:
+    """Write ``out`` (a .net.xml) with netgenerate, or copy the configured file."""
+    if cfg.source == "file":
+        src = resolve_path(cfg.file, source_dir)
+        if not src.is_file():
+            raise TwinError(f"network.file: {src} does not exist; give the path to a .net.xml "
+                            "(relative to the scenario file)")
+        if src.suffix == ".gz":
+            with gzip.open(src, "rb") as fin, open(out, "wb") as fout:
+                shutil.copyfileobj(fin, fout)
+        else:
+            shutil.copyfile(src, out)
+        return out
+    if cfg.source == "osm":
+        return osm_network(cfg, resolve_path(cfg.file, source_dir), out)
+    common = [
+        f"--default.lanenumber={cfg.lanes}", f"--default.speed={cfg.speed_mps}",
+        "--sidewalks.guess", "--sidewalks.guess.max-speed=1000", "--sidewalks.guess.min-speed=0",
+        "--crossings.guess", "--no-turnarounds", f"--seed={seed}", "--output-file", str(out),
+    ]
+    if cfg.source == "grid":
+        args = ["--grid", f"--grid.x-number={cfg.blocks_x + 1}", f"--grid.y-number={cfg.blocks_y + 1}",
+                f"--grid.x-length={cfg.width_m / cfg.blocks_x}", f"--grid.y-length={cfg.height_m / cfg.blocks_y}"]
+    elif cfg.source == "spider":
+        radius = min(cfg.width_m, cfg.height_m) / 2 / cfg.spider_circles
+        args = ["--spider", f"--spider.arm-number={cfg.spider_arms}",
+                f"--spider.circle-number={cfg.spider_circles}", f"--spider.space-radius={radius}"]
+    else:  # random
+        args = ["--rand", f"--rand.iterations={cfg.random_iterations}",
+                f"--rand.max-distance={max(cfg.width_m, cfg.height_m) / 6}",
+                f"--rand.min-distance={max(cfg.width_m, cfg.height_m) / 20}", "--rand.grid"]
+    run_tool("netgenerate", args + common)
+    return out
