@@ -18,8 +18,8 @@ from twin.city import osm_extract
 from twin.city.network import parse_network
 from twin.city.osm import EXTRACT_NAME, osm_buildings, osm_network, walkable_lanes
 from twin.city.osm_buildings import parse_height, parse_levels
-from twin.city.osm_commands import parse_bbox, register
 from twin.city.osm_extract import check_input, write_extract
+from twin.cli.osm import parse_bbox, register
 from twin.config import BuildingsConfig, NetworkConfig
 from twin.errors import TwinError
 from twin.osm_import import import_osm, scale_to_extent
@@ -265,7 +265,7 @@ def test_scaling_to_extent() -> None:
 # ---------------------------------------------------------------------- a file from a dependency
 def test_spreewaldring_through_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
     """eclipse-sumo's race-track extract: service and tertiary roads give sidewalks, three buildings."""
-    from twin.cli import _Parser
+    from twin.cli.main import _Parser
     from twin.sumo_tools import sumo_home
 
     src = sumo_home() / "tools" / "game" / "racing" / "spreewaldring.osm"

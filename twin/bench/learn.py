@@ -86,7 +86,7 @@ class Ladder:
 
     # ------------------------------------------------------------------ runs
     def _cli(self, *args: str) -> subprocess.CompletedProcess:
-        cmd = [sys.executable, "-c", "from twin.cli import entry; entry()", *args]
+        cmd = [sys.executable, "-c", "from twin.cli.main import entry; entry()", *args]
         if self.cache:
             cmd += ["--cache-dir", self.cache]
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -171,15 +171,15 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
     """Reward sanity: paired utilities of oracle > k-means > hover > random, > 2 SE each."""
     import torch
 
-    import twin
     from twin.planning import planning_config
     from twin.planning.baselines import HoverPlanner, KMeansPlanner, OraclePlanner, RandomPlanner
     from twin.planning.env import UavCoverageEnv
     from twin.planning.reward import AdaptiveWeights
     from twin.planning.train import episode_rngs, play_episode
+    from twin.scenario import load_scenario
 
     torch.set_num_threads(1)
-    scn = twin.load_scenario("manhattan", cache_dir=ladder.cache) if ladder.cache else twin.load_scenario("manhattan")
+    scn = load_scenario("manhattan", cache=ladder.cache)
     cfg = planning_config({**_plain(scn.config.planning), "weights": "fixed"})
     order = ("oracle", "kmeans", "hover", "random")
     detail, worst = {}, math.inf

@@ -8,8 +8,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from twin.commands.args import SEED, THREADS, check_out_dir, int_range
-from twin.commands.common import add_cache_arg, emit_result, open_scenario
+from twin.cli.args import SEED, THREADS, check_out_dir, int_range
+from twin.cli.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 from twin.planning import ALGOS
 

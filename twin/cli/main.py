@@ -1,7 +1,8 @@
 """One command line over all of twin: ``twin <command> ...``.
 
-Each command group lives in its own module with a ``register(subparsers)`` function; this file
-only wires them, sets up logging and turns every TwinError into one line and exit code 2.
+Each command group lives in its own module of :mod:`twin.cli` (the planning group in
+``twin.planning.commands``) with a ``register(subparsers)`` function; this file only wires them,
+sets up logging and turns every TwinError into one line and exit code 2.
 """
 
 from __future__ import annotations
@@ -16,17 +17,17 @@ import signal
 import sys
 import warnings
 
-from twin import __version__
 from twin.errors import TwinError
+from twin.version import __version__
 
 COMMAND_MODULES = (
-    "twin.commands.core",
-    "twin.commands.bench",
-    "twin.coverage.commands",
+    "twin.cli.core",
+    "twin.cli.bench",
+    "twin.cli.coverage",
     "twin.planning.commands",
-    "twin.viz.commands",
-    "twin.city.osm_commands",
-    "twin.experiments.commands",
+    "twin.cli.viz",
+    "twin.cli.osm",
+    "twin.cli.experiment",
 )
 
 

@@ -7,8 +7,8 @@ import math
 import time
 from typing import Any
 
-from twin.commands.args import field_range
-from twin.commands.common import stage_progress
+from twin.cli.args import field_range
+from twin.cli.common import emit_json, stage_progress
 from twin.config import DemandConfig
 from twin.errors import TwinError
 
@@ -60,8 +60,6 @@ def cmd_import_osm(args: argparse.Namespace) -> int:
         "shortfall_max": m.get("shortfall_max", {}),
     }
     if args.json:
-        from twin.commands.common import emit_json
-
         emit_json(out)
         return 0
     hs = out["height_sources"]

@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from twin.commands.args import STEPS, float_range
-from twin.commands.common import add_cache_arg, emit_json, emit_table, open_scenario
+from twin.cli.args import STEPS, float_range
+from twin.cli.common import add_cache_arg, emit_json, emit_table, open_scenario
 from twin.config import load_config
 from twin.errors import TwinError
 from twin.scenario import bundle_path, list_scenarios, summary
@@ -114,6 +114,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from twin.demo import run_demo
+    from twin.cli.demo import run_demo
 
     return run_demo(args)

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from twin.commands.args import PORT, SEED, STEPS, check_out_file
-from twin.commands.common import add_cache_arg, emit_table, open_scenario
+from twin.cli.args import PORT, SEED, STEPS, check_out_file
+from twin.cli.common import add_cache_arg, emit_table, open_scenario
 from twin.errors import TwinError
 
 log = logging.getLogger(__name__)

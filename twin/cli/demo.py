@@ -6,8 +6,8 @@ import argparse
 import importlib
 import time
 
-from twin.commands.args import check_out_dir
-from twin.commands.common import emit_table, open_scenario
+from twin.cli.args import check_out_dir
+from twin.cli.common import emit_table, open_scenario
 from twin.scenario import summary
 
 # Each later stage is a module with ``demo_stage(scenario, out_dir, quick) -> dict``, run in order

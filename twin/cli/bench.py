@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
-from twin.commands.args import SEED
-from twin.commands.common import add_cache_arg, emit_result, open_scenario
+from twin.cli.args import SEED
+from twin.cli.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 
 # name -> module with run(scenario, **options) -> dict

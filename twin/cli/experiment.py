@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from twin.commands.args import check_out_dir, int_range
-from twin.commands.common import add_cache_arg
+from twin.cli.args import check_out_dir, int_range
+from twin.cli.common import add_cache_arg, open_scenario
 from twin.errors import TwinError
 
 
@@ -46,8 +46,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     out = check_out_dir(args.out)
     prepare_out(out, jobs, args.resume)
     # build the bundles once, here, before the workers start
-    from twin.commands.common import open_scenario
-
     for name in sorted({j.scenario for j in jobs}):
         scn, _ = open_scenario(name, args.cache_dir)
         if not (scn.folder / "predictor.pt").is_file():  # MADDPG-PIS's q_pred: the LSTM-MDN
@@ -86,10 +84,7 @@ def _train_predictor(name: str, cache: str | None) -> None:
 
 def _estimator_rows(scenario: str, cache: str | None, seed: int = 0) -> dict[str, dict]:
     """Var(P_f) and latency per user for each ablation configuration, from `twin bench verify`."""
-    try:
-        from twin.bench.verify import run
-    except ImportError:
-        return {}
+    from twin.bench.verify import run
     from twin.scenario import load_scenario
 
     res = run(load_scenario(scenario, cache=cache), quick=True, seed=seed)
@@ -135,16 +130,13 @@ def write_report(out: Path, args: argparse.Namespace, jobs: list, outcomes: list
     failed = [o for o in outcomes if o.status == "failed"]
     if failed:
         lines += ["## Failed runs", ""] + [f"- {o.job.id}: {o.error}" for o in failed] + [""]
-    try:
-        from twin.planning.report import report
+    from twin.planning.report import report
 
-        runs = sorted(p.parent / "train" for p in (out / "runs").glob("comparison-*-s0-*/result.json")
-                      if f"-{args.scenario}-" in p.parent.name)
-        figs = report(runs, out / "figures") if runs else []
-        if figs:
-            lines += ["## Fig. 3 (seed 0)", ""] + [f"![{f.stem}](figures/{f.name})" for f in figs if f.suffix == ".png"]
-    except ImportError:
-        pass
+    runs = sorted(p.parent / "train" for p in (out / "runs").glob("comparison-*-s0-*/result.json")
+                  if f"-{args.scenario}-" in p.parent.name)
+    figs = report(runs, out / "figures") if runs else []
+    if figs:
+        lines += ["## Fig. 3 (seed 0)", ""] + [f"![{f.stem}](figures/{f.name})" for f in figs if f.suffix == ".png"]
     path = out / "EXPERIMENTS.md"
     tmp = out / "EXPERIMENTS.md.tmp"
     tmp.write_text("\n".join(lines) + "\n")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from twin.commands.args import SEED, check_out_file, field_range, float_range, int_range
-from twin.commands.common import add_cache_arg, emit_json, emit_result, emit_table, open_scenario, scalars
+from twin.cli.args import SEED, check_out_file, field_range, float_range, int_range
+from twin.cli.common import add_cache_arg, emit_json, emit_result, emit_table, open_scenario, scalars
 from twin.config import CoverageConfig
 from twin.errors import TwinError
 
