@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from twin.planning.env import UavCoverageEnv
 from twin.scenario import Scenario
 
 
-def _env_rate(env: Any, steps: int, rng: np.random.Generator) -> tuple[float, dict[str, float]]:
+def _env_rate(env: UavCoverageEnv, steps: int, rng: np.random.Generator) -> tuple[float, dict[str, float]]:
     env.reset(seed=int(rng.integers(1 << 31)))
     users = rays = 0
     t0 = time.perf_counter()
@@ -38,7 +39,6 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
 
     from twin.planning import planning_config
     from twin.planning.buffer import ReplayBuffer
-    from twin.planning.env import UavCoverageEnv
     from twin.planning.train import Learner, make_agent
 
     torch.set_num_threads(1)

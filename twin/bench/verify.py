@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,7 @@ from twin.coverage.adaptive import cross_entropy
 from twin.coverage.cases import Cases, decision_steps, step_cases
 from twin.coverage.estimators import exact_path, failure_aware_is, importance_sampling, pis, uniform_mc
 from twin.coverage.guide import CoarseCity, Guide
-from twin.coverage.predictor import StreamingPredictor, load_predictor
+from twin.coverage.predictor import Predictor, StreamingPredictor, load_predictor
 from twin.coverage.proposals import (
     GaussianMixture,
     PolygonUniform,
@@ -40,6 +41,9 @@ from twin.coverage.proposals import (
 )
 from twin.coverage.region import Discs
 from twin.coverage.verify import _coarse_los, checkpoint_path, predicted_mixtures
+from twin.radio.los import LosEngine
+from twin.radio.shadows import ShadowLos
+from twin.scenario import Scenario
 
 log = logging.getLogger(__name__)
 NEEDS_SCENARIO = True
@@ -55,7 +59,7 @@ def _stratum(p: np.ndarray) -> np.ndarray:
     return np.searchsorted([0.0, 1e-3, 1e-2, 0.1], p, side="left")
 
 
-def _predictor(scn: Any, quick: bool, checkpoint: Any = None) -> tuple[Any, str]:
+def _predictor(scn: Scenario, quick: bool, checkpoint: str | Path | None = None) -> tuple[Predictor, str]:
     path = checkpoint_path(scn, checkpoint)
     if path.is_file():
         return load_predictor(path, scenario=scn, hint=scn.config.name), str(path)
@@ -68,7 +72,7 @@ def _predictor(scn: Any, quick: bool, checkpoint: Any = None) -> tuple[Any, str]
     return pred, "trained now for this run (quick; not saved)"
 
 
-def _candidates(scn: Any, quick: bool) -> list[Cases]:
+def _candidates(scn: Scenario, quick: bool) -> list[Cases]:
     """Every (URLLC user, UAV) case of a spread of decision steps."""
     steps = decision_steps(scn)
     lo = min(len(steps) - 1, 2)
@@ -77,7 +81,7 @@ def _candidates(scn: Any, quick: bool) -> list[Cases]:
     return [c for c in parts if len(c)]
 
 
-def _select(scn: Any, parts: list[Cases], per: int, seed: int) -> tuple[list[tuple[Cases, np.ndarray]], dict]:
+def _select(scn: Scenario, parts: list[Cases], per: int, seed: int) -> tuple[list[tuple[Cases, np.ndarray]], dict]:
     """Screen, compute exact P_f where useful, stratify. Returns [(cases, exact P)] per step."""
     rng = np.random.default_rng([scn.config.seed, 21, seed])
     ex_los = scn.los_engine("exact")
@@ -123,7 +127,8 @@ def _concat_mix(mixes: list[GaussianMixture]) -> GaussianMixture:
                            np.concatenate([m.sigmas for m in mixes]))
 
 
-def run(scenario: Any, *, quick: bool = False, seed: int = 0, checkpoint: Any = None, **_: Any) -> dict:
+def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, checkpoint: str | Path | None = None,
+        **_: Any) -> dict:
     """The benchmark (module docstring); ``quick``: a few cases and repeats (smoke tests).
 
     The LSTM-MDN comes from ``checkpoint`` (default ``<bundle>/predictor.pt``); without one it is
@@ -206,7 +211,7 @@ MATCH_GRID = (5, 10, 15, 20, 25, 30, 40, 50, 70, 100, 150, 200, 300, 500, 700, 1
 """The N tried for the adaptive methods' rays-to-match (their terms are not iid)."""
 
 
-def _adaptive(name: str, los: Any, reg: Discs, cc: CoarseCity, n: int, rng: np.random.Generator, uavs: np.ndarray,
+def _adaptive(name: str, los: LosEngine, reg: Discs, cc: CoarseCity, n: int, rng: np.random.Generator, uavs: np.ndarray,
               h: float, eps: float) -> Any:
     if name == "fa":
         return failure_aware_is(los, reg, cc, n, rng, uavs, h, beta=FA_BETA, epsilon=eps)
@@ -278,9 +283,9 @@ def _row(label: str, n: int, a: Any, stratum: str, e: dict, th: dict, p: np.ndar
             "qu_agreement": float(((est < eps) == (pe < eps)[:, None]).mean())}
 
 
-def _extras(scn: Any, discs: Discs, uavs: np.ndarray, mix: GaussianMixture, fail: np.ndarray, p: np.ndarray,
+def _extras(scn: Scenario, discs: Discs, uavs: np.ndarray, mix: GaussianMixture, fail: np.ndarray, p: np.ndarray,
             theory: dict, methods: list, est: dict, rng: np.random.Generator, repeats: int, quick: bool,
-            ex_los: Any) -> dict:
+            ex_los: ShadowLos) -> dict:
     """Theorem 2, the predictive P_f and the continuous-time variant."""
     h = scn.config.radio.user_height_m
     uni = next(j for j, mm in enumerate(methods) if mm[:2] == ("uniform", 100))
@@ -320,7 +325,7 @@ def _extras(scn: Any, discs: Discs, uavs: np.ndarray, mix: GaussianMixture, fail
     return {"theorem2": thm, "predictive": pred, "continuous_time": cont}
 
 
-def _latency(scn: Any, pred: Any, quick: bool, seed: int) -> dict[str, dict[int, float]]:
+def _latency(scn: Scenario, pred: Predictor, quick: bool, seed: int) -> dict[str, dict[int, float]]:
     """Median us per user over consecutive decision steps, all URLLC users of a step batched."""
     cov, tr = scn.config.coverage, scn.traffic
     steps = decision_steps(scn)
@@ -360,7 +365,7 @@ def _latency(scn: Any, pred: Any, quick: bool, seed: int) -> dict[str, dict[int,
     return {k: {n: float(np.median(v) * 1e6) for n, v in d.items() if v} for k, d in times.items()}
 
 
-def _rays_to_match(scn: Any, discs: Discs, uavs: np.ndarray, cc: CoarseCity, p: np.ndarray, theory: dict,
+def _rays_to_match(scn: Scenario, discs: Discs, uavs: np.ndarray, cc: CoarseCity, p: np.ndarray, theory: dict,
                    methods: list, est: dict, rng: np.random.Generator, repeats: int, quick: bool) -> dict:
     """Per method and stratum of exact P_f: the smallest N whose RMSE is at or below uniform
     N = 1000's. Fixed-N methods (iid terms, MSE = Var1 / N exactly): N = ceil(1000 sum Var1 /

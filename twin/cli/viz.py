@@ -7,11 +7,15 @@ import logging
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from twin.cli.args import PORT, SEED, STEPS, check_out_file
 from twin.cli.common import add_cache_arg, emit_table, open_scenario
 from twin.errors import TwinError
+from twin.scenario import Scenario
+
+if TYPE_CHECKING:  # the viz stack loads only when a command runs, not for 'twin --help'
+    from twin.viz.episode import Episode
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +54,7 @@ def _loopback(host: str) -> bool:
         return False
 
 
-def _episode(args: argparse.Namespace, target: str, policy: str | None) -> tuple[Any, Any]:
+def _episode(args: argparse.Namespace, target: str, policy: str | None) -> tuple[Scenario, Episode]:
     from twin.viz.episode import run_episode
     from twin.viz.runs import PolicyPilot, check_run_dir
 

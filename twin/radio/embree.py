@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import trimesh
 
 from twin.errors import TwinError
@@ -184,7 +185,7 @@ class EmbreeLos:
         above it faces up. Cached per pose."""
         return self._pose(uav).inside
 
-    def _pose(self, uav: Any) -> _Pose:
+    def _pose(self, uav: npt.ArrayLike) -> _Pose:
         """The validated, cached facts about one UAV position (the last 256 poses)."""
         key = uav.tobytes() if isinstance(uav, np.ndarray) and uav.dtype == np.float64 else None
         pose = self._poses.get(key) if key is not None else None
@@ -202,7 +203,7 @@ class EmbreeLos:
                 self._poses.popitem(last=False)
         return pose
 
-    def _visible_checked(self, points: np.ndarray, uav: Any) -> np.ndarray:
+    def _visible_checked(self, points: np.ndarray, uav: npt.ArrayLike) -> np.ndarray:
         p = check_points(points)
         pose = self._pose(uav)
         if self._scene is None or len(p) == 0:

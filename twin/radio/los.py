@@ -30,9 +30,10 @@ This module holds the contract and the input checks only; it imports no engine.
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
+import numpy.typing as npt
 
 from twin.errors import TwinError
 
@@ -74,7 +75,7 @@ class LosEngine(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
 
-def check_points(points: Any, what: str = "points") -> np.ndarray:
+def check_points(points: npt.ArrayLike, what: str = "points") -> np.ndarray:
     """``points`` as a (n, 3) float64 array [m]; TwinError for a bad shape, NaN/inf or z < 0."""
     a = np.asarray(points, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3:
@@ -92,7 +93,7 @@ def check_points(points: Any, what: str = "points") -> np.ndarray:
     return a
 
 
-def check_uav(uav: Any) -> np.ndarray:
+def check_uav(uav: npt.ArrayLike) -> np.ndarray:
     """``uav`` as a (3,) float64 position [m]; TwinError for a bad shape, NaN/inf or z < 0."""
     a = np.asarray(uav, dtype=np.float64)
     if a.shape != (3,):
@@ -104,7 +105,7 @@ def check_uav(uav: Any) -> np.ndarray:
     return a
 
 
-def check_segments(points: Any, uavs: Any) -> tuple[np.ndarray, np.ndarray]:
+def check_segments(points: npt.ArrayLike, uavs: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """``points`` and ``uavs`` as matching (n, 3) float64 arrays [m], row i to row i; TwinError
     for a bad shape, NaN/inf, z < 0, or rows that do not match."""
     p = check_points(points)

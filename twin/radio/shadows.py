@@ -26,10 +26,11 @@ itself (:meth:`ShadowLos.shadow`) and exact NLoS area fractions (:meth:`ShadowLo
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import shapely
 from shapely import STRtree
 
@@ -45,7 +46,7 @@ class _Shadow:
 
     pieces: np.ndarray
     tree: STRtree
-    union: Any = None
+    union: shapely.Geometry | None = None
 
 
 class ShadowLos:
@@ -60,8 +61,8 @@ class ShadowLos:
         cache_size: UAV poses whose shadows are kept.
     """
 
-    def __init__(self, footprints: Any, heights: Any, bounds: Any, margin_m: float = 300.0,
-                 cache_size: int = 64) -> None:
+    def __init__(self, footprints: Sequence[shapely.Geometry], heights: npt.ArrayLike, bounds: Sequence[float],
+                 margin_m: float = 300.0, cache_size: int = 64) -> None:
         polys, hs = [], []
         heights = np.asarray(heights, dtype=np.float64).reshape(-1)
         if len(footprints) != len(heights):
@@ -92,12 +93,12 @@ class ShadowLos:
         self._cache_size = int(cache_size)
 
     # ------------------------------------------------------------------ public
-    def prepare(self, uav: Any, user_height: float) -> int:
+    def prepare(self, uav: npt.ArrayLike, user_height: float) -> int:
         """Build (or find cached) the shadows for ``uav`` (3,) [m] on the plane z = ``user_height``;
         returns the number of shadow pieces."""
         return len(self._shadow(check_uav(uav), float(user_height)).pieces)
 
-    def shadow(self, uav: Any, user_height: float) -> Any:
+    def shadow(self, uav: npt.ArrayLike, user_height: float) -> shapely.Geometry:
         """The NLoS region of the plane z = ``user_height`` [m] for ``uav`` (3,) [m], as one
         shapely geometry within the clip box (cached per pose)."""
         sh = self._shadow(check_uav(uav), float(user_height))
@@ -105,7 +106,7 @@ class ShadowLos:
             sh.union = shapely.union_all(sh.pieces) if len(sh.pieces) else shapely.Polygon()
         return sh.union
 
-    def nlos_fraction(self, region: Any, uav: Any, user_height: float) -> float:
+    def nlos_fraction(self, region: shapely.Geometry, uav: npt.ArrayLike, user_height: float) -> float:
         """Exact NLoS share of the area of ``region`` (shapely polygon(s), [m]) on the plane
         z = ``user_height`` for ``uav`` (3,) [m]; in [0, 1]."""
         area = float(region.area) if region is not None else 0.0
@@ -311,7 +312,7 @@ def _segments(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _sweep(poly: shapely.Polygon, c: np.ndarray, s: float) -> Any:
+def _sweep(poly: shapely.Polygon, c: np.ndarray, s: float) -> shapely.Geometry:
     """``poly`` swept by homothety about ``c`` (2,) from scale 1 to ``s``: the polygon, its
     scaled copy and every ring edge's swept quadrilateral."""
     scaled = shapely.transform(poly, lambda xy: c + s * (xy - c))
