@@ -110,3 +110,20 @@ def test_nonInteracting_pedestrians_walk_through_each_other(tiny_scenario, tmp_p
 
     warnings = json.loads((folder / "manifest.json").read_text())["sumo_warnings"]
     assert warnings["persons_jammed"] == 0
+
+
+def test_one_simulation_at_a_time_asked_of_libsumo(tiny_scenario) -> None:
+    """libsumo holds one simulation per process: a second run while one is loaded is a one-line
+    error, the first still steps, and after close() (safe twice) the next run starts."""
+    from twin.errors import TwinError
+    from twin.traffic.sumo import SumoRun
+
+    net = tiny_scenario.folder / "net.net.xml"
+    first = SumoRun(net, [], step_s=1.0, seed=0, end_s=5.0)
+    with first:
+        with pytest.raises(TwinError, match="already running"):
+            SumoRun(net, [], step_s=1.0, seed=0, end_s=5.0).start()
+        assert first.step()[0] == 1.0
+    first.close()
+    with SumoRun(net, [], step_s=1.0, seed=0, end_s=5.0) as again:
+        assert again.step()[0] == 1.0

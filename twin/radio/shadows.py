@@ -17,22 +17,25 @@ bounds grown by ``margin_m``): beyond scale R / dist(c, F), R = the farthest box
 nothing new falls inside the box. Shadows are kept per building (not unioned) in an STRtree and
 cached per UAV pose, so that a small region only touches the few shadows near it.
 
-Conventions as in :mod:`twin.radio.los`: a point inside a building is NLoS; a UAV inside a
-building (closed prism) sees nothing; points on shadow boundaries count as NLoS.
+The engine keeps the contract of :mod:`twin.radio.los` (the methods of ``LosEngine`` and the
+stated answers): a point inside a building is NLoS; a UAV inside a building (closed prism) sees
+nothing; points on shadow boundaries count as NLoS. Beyond the contract it gives the shadow
+itself (:meth:`ShadowLos.shadow`) and exact NLoS area fractions (:meth:`ShadowLos.nlos_fraction`).
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import shapely
 from shapely import STRtree
 
 from twin.errors import TwinError
-from twin.radio.los import check_points, check_uav
+from twin.radio.los import check_points, check_segments, check_uav
 
 _MAX_SCALE = 1e7  # a sweep is never scaled further (only reached when c is within ~0.2 mm of F)
 
@@ -43,7 +46,7 @@ class _Shadow:
 
     pieces: np.ndarray
     tree: STRtree
-    union: Any = None
+    union: shapely.Geometry | None = None
 
 
 class ShadowLos:
@@ -58,8 +61,8 @@ class ShadowLos:
         cache_size: UAV poses whose shadows are kept.
     """
 
-    def __init__(self, footprints: Any, heights: Any, bounds: Any, margin_m: float = 300.0,
-                 cache_size: int = 64) -> None:
+    def __init__(self, footprints: Sequence[shapely.Geometry], heights: npt.ArrayLike, bounds: Sequence[float],
+                 margin_m: float = 300.0, cache_size: int = 64) -> None:
         polys, hs = [], []
         heights = np.asarray(heights, dtype=np.float64).reshape(-1)
         if len(footprints) != len(heights):
@@ -90,12 +93,12 @@ class ShadowLos:
         self._cache_size = int(cache_size)
 
     # ------------------------------------------------------------------ public
-    def prepare(self, uav: Any, user_height: float) -> int:
+    def prepare(self, uav: npt.ArrayLike, user_height: float) -> int:
         """Build (or find cached) the shadows for ``uav`` (3,) [m] on the plane z = ``user_height``;
         returns the number of shadow pieces."""
         return len(self._shadow(check_uav(uav), float(user_height)).pieces)
 
-    def shadow(self, uav: Any, user_height: float) -> Any:
+    def shadow(self, uav: npt.ArrayLike, user_height: float) -> shapely.Geometry:
         """The NLoS region of the plane z = ``user_height`` [m] for ``uav`` (3,) [m], as one
         shapely geometry within the clip box (cached per pose)."""
         sh = self._shadow(check_uav(uav), float(user_height))
@@ -103,7 +106,7 @@ class ShadowLos:
             sh.union = shapely.union_all(sh.pieces) if len(sh.pieces) else shapely.Polygon()
         return sh.union
 
-    def nlos_fraction(self, region: Any, uav: Any, user_height: float) -> float:
+    def nlos_fraction(self, region: shapely.Geometry, uav: npt.ArrayLike, user_height: float) -> float:
         """Exact NLoS share of the area of ``region`` (shapely polygon(s), [m]) on the plane
         z = ``user_height`` for ``uav`` (3,) [m]; in [0, 1]."""
         area = float(region.area) if region is not None else 0.0
@@ -157,10 +160,27 @@ class ShadowLos:
     def visible_segments(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
         """(n,) bool: True where the segment from ``points[i]`` to ``uavs[i]`` (both (n, 3) [m])
         is clear; rows are grouped by UAV pose."""
-        p = check_points(points)
-        q = check_points(uavs, "UAV positions")
-        if p.shape != q.shape:
-            raise TwinError(f"points {p.shape} and uavs {q.shape} must match row for row")
+        return self._segments(*check_segments(points, uavs))
+
+    def visible_segments_unchecked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+        """:meth:`visible_segments` for input the caller guarantees (finite (n, 3) float64 rows,
+        z >= 0, every UAV outside buildings), without the input checks."""
+        return self._segments(np.asarray(points, dtype=np.float64), np.asarray(uavs, dtype=np.float64))
+
+    def uav_inside(self, uav: np.ndarray) -> bool:
+        """Whether ``uav`` (3,) [m] lies in a building's closed prism (roof included)."""
+        return self._uav_inside(check_uav(uav))
+
+    def close(self) -> None:
+        """Nothing to release (no threads); part of the engine contract."""
+
+    def __enter__(self) -> ShadowLos:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _segments(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         out = np.ones(len(p), dtype=bool)
         if len(p) == 0:
             return out
@@ -292,7 +312,7 @@ def _segments(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _sweep(poly: shapely.Polygon, c: np.ndarray, s: float) -> Any:
+def _sweep(poly: shapely.Polygon, c: np.ndarray, s: float) -> shapely.Geometry:
     """``poly`` swept by homothety about ``c`` (2,) from scale 1 to ``s``: the polygon, its
     scaled copy and every ring edge's swept quadrilateral."""
     scaled = shapely.transform(poly, lambda xy: c + s * (xy - c))
