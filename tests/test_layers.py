@@ -41,13 +41,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 # is one (importer, imported) edge; a new violation fails, and so does an entry that no longer
 # exists (remove it here when the edge goes).
 ALLOWED: dict[tuple[str, str], str] = {
-    # planning: the package __init__ lazily loads a pilot from evaluate, which imports the
-    # __init__ back (its config types)
-    ("twin.planning", "twin.planning.evaluate"): "cycle: planning/__init__.py <-> planning/evaluate.py",
     # planning: Bayesian optimisation drives the trainer that dispatches to it
     ("twin.planning.bo", "twin.planning.train"): "cycle: planning/bo.py <-> planning/train.py",
-    # viz: the coverage layer builds the episode's Verification records, the episode owns the layer
-    ("twin.viz.coverage_layer", "twin.viz.episode"): "cycle: viz/coverage_layer.py <-> viz/episode.py",
     # the planning command group still lives in its package and uses the CLI helpers
     ("twin.planning.commands", "twin.cli.args"): "upward: planning -> cli",
     ("twin.planning.commands", "twin.cli.common"): "upward: planning -> cli",

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+URLLC_WEIGHT = 2.0
+"""A URLLC user's weight in the demand clusters (an eMBB user's is 1): the k-means planner's and
+the env's ``observe_cluster`` / ``cluster`` action's."""
+
 
 def kmeans_pp(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """(k, 2) k-means++ seeds among ``points`` (n, 2) [m], n >= 1: the first uniformly, each next

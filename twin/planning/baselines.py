@@ -28,12 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from twin.geometry import kmeans
+from twin.geometry import URLLC_WEIGHT, kmeans
 from twin.planning.kernels import fly
 
-URLLC_WEIGHT = 2.0
-"""A URLLC user's weight in the demand clusters (an eMBB user's is 1): the k-means planner's and
-the env's ``observe_cluster`` / ``cluster`` action's."""
 KMEANS_ALTITUDES = (0.0, 0.25, 0.5, 0.6, 0.75, 1.0)
 """k-means altitude sweep: fractions of [h_min, h_max]."""
 KMEANS_SWEEP_EPISODES = 4

@@ -35,10 +35,9 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from twin.coverage.check import Check, CoverageCheck, q_pred_source
-from twin.geometry import kmeans
+from twin.geometry import URLLC_WEIGHT, kmeans
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
-from twin.planning.baselines import URLLC_WEIGHT
 from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
 from twin.planning.kernels import ego_counts
 from twin.planning.world import Move, UavWorld, Users
