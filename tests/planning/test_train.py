@@ -127,6 +127,7 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(scn: Scenario, tmp_path: 
 
 def test_sigint_checkpoints_and_exits_cleanly(scn: Scenario, tmp_path: Path) -> None:
     out = tmp_path / "run"
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN in a background job, the default in a terminal
 
     def on_episode(rec: dict, total: int) -> None:
         if rec["episode"] == 1:
@@ -137,7 +138,7 @@ def test_sigint_checkpoints_and_exits_cleanly(scn: Scenario, tmp_path: Path) -> 
     assert [e for e, _ in RunDir(out).checkpoints()] == [1]
     r = train(scn, "maddpg", episodes=3, seed=0, out=out, resume=True)
     assert not r.interrupted and [x["episode"] for x in RunDir(out).read_metrics()] == [1, 2, 3]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before  # train puts back the handler it found
 
 
 def test_a_budget_inside_the_critic_warm_up_says_the_actor_will_not_train(caplog) -> None:
