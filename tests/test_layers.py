@@ -37,15 +37,9 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("twin",),  # the package root: the public facade (load_scenario)
 )
 
-# Edges that break the rules today, inside packages whose owners are reworking them. Each entry
-# is one (importer, imported) edge; a new violation fails, and so does an entry that no longer
-# exists (remove it here when the edge goes).
+# Edges allowed to break the rules, each with its reason: (importer, imported) -> why. Empty: every
+# import points down and no two modules import each other. An entry that no longer exists fails.
 ALLOWED: dict[tuple[str, str], str] = {
-    # planning: Bayesian optimisation drives the trainer that dispatches to it
-    ("twin.planning.bo", "twin.planning.train"): "cycle: planning/bo.py <-> planning/train.py",
-    # the planning command group still lives in its package and uses the CLI helpers
-    ("twin.planning.commands", "twin.cli.args"): "upward: planning -> cli",
-    ("twin.planning.commands", "twin.cli.common"): "upward: planning -> cli",
 }
 
 

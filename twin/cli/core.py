@@ -87,12 +87,14 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from twin.coverage.cases import decision_stride
+
     if args.steps <= 0:
         raise TwinError(f"--steps {args.steps}: give a positive number of steps")
     scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     tr = scn.traffic
     every = args.every if args.every is not None else scn.config.uavs.decision_interval_s
-    stride = max(1, int(round(every / tr.dt)))
+    stride = decision_stride(every, tr.dt)
     steps = list(range(0, tr.n_steps, stride))[: args.steps]
     if not args.json:
         print(f"{'t [s]':>7} {'persons':>8} {'vehicles':>8} {'urllc':>6} {'embb':>6} {'ped m/s':>8} {'veh m/s':>8}")

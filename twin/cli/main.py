@@ -1,7 +1,7 @@
 """One command line over all of twin: ``twin <command> ...``.
 
 Each command group lives in its own module of :mod:`twin.cli` (the planning group in
-``twin.planning.commands``) with a ``register(subparsers)`` function; this file only wires them,
+``twin.cli.planning``) with a ``register(subparsers)`` function; this file only wires them,
 sets up logging and turns every TwinError into one line and exit code 2.
 """
 
@@ -24,7 +24,7 @@ COMMAND_MODULES = (
     "twin.cli.core",
     "twin.cli.bench",
     "twin.cli.coverage",
-    "twin.planning.commands",
+    "twin.cli.planning",
     "twin.cli.viz",
     "twin.cli.osm",
     "twin.cli.experiment",

@@ -52,58 +52,29 @@ def trial_config(config: PlanningConfig) -> PlanningConfig:
                           critic_warmup_updates=min(config.critic_warmup_updates, steps // 4))
 
 
-def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
-    """Train a fresh MADDPG for ``config.bo_episodes`` episodes on the *fit* windows, then score its
-    deterministic policy (no noise, the WeightNet's mean) by the mean reference utility over
-    ``bo_eval_episodes`` *val* windows: traffic the trial never trained on (``world.SPLITS``)."""
-    import torch
-
-    from twin.planning.buffer import ReplayBuffer
-    from twin.planning.maddpg import noise_std
-    from twin.planning.reward import AdaptiveWeights
-    from twin.planning.train import Learner, episode_rngs, make_agent, make_env, play_episode
-
-    config = trial_config(config)
-    env = make_env(scenario, "maddpg", config, split="fit")
-    agent = make_agent("maddpg", env, config, seed)
-    weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
-    buffer = ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
-    learner = Learner(agent, buffer, config)
-    for episode in range(1, config.bo_episodes + 1):
-        env_seed, rng, sample_rng = episode_rngs(seed, episode)
-        record, _ = play_episode(env, agent, weights, env_seed=env_seed, explore=True,
-                                 noise=noise_std(config, episode), rng=rng, learner=learner, sample_rng=sample_rng)
-        weights.update(record["utility"])
-    val = make_env(scenario, "maddpg", config, split="val")
-    scores = []
-    for k, start in enumerate(val.world.eval_starts(config.bo_eval_episodes)):
-        env_seed, rng, _ = episode_rngs(seed + VAL_SEED_OFFSET, k + 1)
-        record, _ = play_episode(val, agent, weights, env_seed=env_seed, explore=False, noise=0.0, rng=rng,
-                                 start=int(start))
-        scores.append(record["utility"])
-    return float(np.mean(scores))
-
-
-def search(scenario: Any, config: PlanningConfig, seed: int, *, trials_log: Path | None = None,
+def search(scenario: Any, config: PlanningConfig, seed: int, *,
+           objective: Callable[[Any, PlanningConfig, int], float], failures: tuple[type[BaseException], ...] = (),
+           trials_log: Path | None = None,
            on_trial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Run the BO search; returns the best config overrides (keys of :data:`BO_KEYS` + noise_end)."""
+    """Run the BO search; returns the best config overrides (keys of :data:`BO_KEYS` + noise_end).
+
+    ``objective(scenario, trial config, trial seed)`` scores one trial (the trainer's
+    :func:`twin.planning.train.trial_utility`); an exception in ``failures`` scores it -inf."""
     try:
         import optuna
     except ModuleNotFoundError:
         raise TwinError("MADDPG-BO needs optuna; install it with 'pip install \"optuna>=3.6\"'") from None
-    from twin.planning.train import NanLoss
-
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=min(3, config.bo_trials))
     study = optuna.create_study(direction="maximize", sampler=sampler)
     if trials_log is not None:
         Path(trials_log).write_text("")
 
-    def objective(trial: Any) -> float:
+    def score(trial: Any) -> float:
         params = _suggest(trial, config)
         try:
-            value = trial_utility(scenario, replace_config(config, **params), seed * 1000 + trial.number)
-        except NanLoss:
+            value = objective(scenario, replace_config(config, **params), seed * 1000 + trial.number)
+        except failures:
             value = float("-inf")
         row = {"trial": trial.number, "value": value, **params}
         if trials_log is not None:
@@ -113,5 +84,5 @@ def search(scenario: Any, config: PlanningConfig, seed: int, *, trials_log: Path
             on_trial(row)
         return value if np.isfinite(value) else -1e9
 
-    study.optimize(objective, n_trials=config.bo_trials)
+    study.optimize(score, n_trials=config.bo_trials)
     return _suggest(optuna.trial.FixedTrial(study.best_trial.params), config)

@@ -43,6 +43,7 @@ import torch
 from twin.config import SEED_MAX
 from twin.errors import TwinError
 from twin.planning import ALGOS, PlanningConfig, config_dict, planning_config, replace_config
+from twin.planning.bo import VAL_SEED_OFFSET, trial_config
 from twin.planning.buffer import ReplayBuffer
 from twin.planning.env import UavCoverageEnv
 from twin.planning.maddpg import noise_std
@@ -383,7 +384,8 @@ class Trainer:
                 raise TwinError(f"{path}: damaged ({str(e)[:80]}); delete it to run the search again") from None
         else:
             self.on_status(f"MADDPG-BO: {self.config.bo_trials} trials x {self.config.bo_episodes} episodes")
-            best = search(self.scenario, self.config, self.seed, trials_log=self.dir.root / "bo_trials.jsonl",
+            best = search(self.scenario, self.config, self.seed, objective=trial_utility, failures=(NanLoss,),
+                          trials_log=self.dir.root / "bo_trials.jsonl",
                           on_trial=lambda t: self.on_status(f"BO trial {t['trial']}: utility {t['value']:.3f}"))
             self.dir.write_json(path, {"best": best, "keys": list(BO_KEYS)})
         return replace_config(self.config, **best)
@@ -500,3 +502,29 @@ def train(scenario: Any, algo: str, *, episodes: int, seed: int, out: str | Path
     """Train ``algo`` for ``episodes`` episodes (in total, counting resumed ones) into ``out``."""
     return Trainer(scenario, algo, episodes=episodes, seed=seed, out=out, resume=resume, config=config,
                    **callbacks).run()
+
+
+def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
+    """Train a fresh MADDPG for ``config.bo_episodes`` episodes on the *fit* windows, then score its
+    deterministic policy (no noise, the WeightNet's mean) by the mean reference utility over
+    ``bo_eval_episodes`` *val* windows: traffic the trial never trained on (``world.SPLITS``).
+    MADDPG-BO's objective (:func:`twin.planning.bo.search`)."""
+    config = trial_config(config)
+    env = make_env(scenario, "maddpg", config, split="fit")
+    agent = make_agent("maddpg", env, config, seed)
+    weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
+    buffer = ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
+    learner = Learner(agent, buffer, config)
+    for episode in range(1, config.bo_episodes + 1):
+        env_seed, rng, sample_rng = episode_rngs(seed, episode)
+        record, _ = play_episode(env, agent, weights, env_seed=env_seed, explore=True,
+                                 noise=noise_std(config, episode), rng=rng, learner=learner, sample_rng=sample_rng)
+        weights.update(record["utility"])
+    val = make_env(scenario, "maddpg", config, split="val")
+    scores = []
+    for k, start in enumerate(val.world.eval_starts(config.bo_eval_episodes)):
+        env_seed, rng, _ = episode_rngs(seed + VAL_SEED_OFFSET, k + 1)
+        record, _ = play_episode(val, agent, weights, env_seed=env_seed, explore=False, noise=0.0, rng=rng,
+                                 start=int(start))
+        scores.append(record["utility"])
+    return float(np.mean(scores))
