@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from twin.jit import compiled
+
 URLLC_WEIGHT = 2.0
 """A URLLC user's weight in the demand clusters (an eMBB user's is 1): the k-means planner's and
 the env's ``observe_cluster`` / ``cluster`` action's."""
@@ -35,17 +37,44 @@ def kmeans(points: np.ndarray, weights: np.ndarray | None, init: np.ndarray, ite
     c = np.asarray(init, dtype=np.float64).copy()
     if len(points) == 0:
         return c
-    w = np.ones(len(points)) if weights is None else weights
+    w = np.ones(len(points)) if weights is None else np.asarray(weights, dtype=np.float64)
+    return _lloyd(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(w), c, int(iters),
+                  bool(early_stop))
+
+
+@compiled
+def _lloyd(points: np.ndarray, w: np.ndarray, c: np.ndarray, iters: int, early_stop: bool) -> np.ndarray:
+    """``kmeans``'s iterations as one compiled loop (the same sums in the same order)."""
+    n, k = points.shape[0], c.shape[0]
+    label = np.empty(n, dtype=np.int64)
     for _ in range(iters):
-        d = ((points[:, None, :] - c[None, :, :]) ** 2).sum(-1)
-        label = d.argmin(1)
-        wsum = np.bincount(label, weights=w, minlength=len(c))
-        sx = np.bincount(label, weights=w * points[:, 0], minlength=len(c))
-        sy = np.bincount(label, weights=w * points[:, 1], minlength=len(c))
-        ok = wsum > 0
+        for i in range(n):
+            best, arg = np.inf, 0
+            for j in range(k):
+                dx, dy = points[i, 0] - c[j, 0], points[i, 1] - c[j, 1]
+                d = dx * dx + dy * dy
+                if d < best:
+                    best, arg = d, j
+            label[i] = arg
+        wsum = np.zeros(k)
+        sx = np.zeros(k)
+        sy = np.zeros(k)
+        for i in range(n):
+            j = label[i]
+            wsum[j] += w[i]
+            sx[j] += w[i] * points[i, 0]
+            sy[j] += w[i] * points[i, 1]
         new = c.copy()
-        new[ok] = np.column_stack([sx[ok], sy[ok]]) / wsum[ok, None]
-        if early_stop and np.allclose(new, c):
-            break
+        for j in range(k):
+            if wsum[j] > 0:
+                new[j, 0], new[j, 1] = sx[j] / wsum[j], sy[j] / wsum[j]
+        if early_stop:
+            close = True
+            for j in range(k):
+                for a in range(2):
+                    if abs(new[j, a] - c[j, a]) > 1e-8 + 1e-5 * abs(c[j, a]):
+                        close = False
+            if close:
+                break
         c = new
     return c

@@ -124,3 +124,28 @@ def test_demo_stage(scn: Scenario, tmp_path: Path) -> None:
 
     out = demo_stage(scn, tmp_path, quick=True)
     assert out["episodes"] == 3 and Path(out["report"]).is_file()
+
+
+def _kmeans_numpy(points, w, c, iters=10):
+    c = c.copy()
+    for _ in range(iters):
+        label = ((points[:, None, :] - c[None, :, :]) ** 2).sum(-1).argmin(1)
+        wsum = np.bincount(label, weights=w, minlength=len(c))
+        sx = np.bincount(label, weights=w * points[:, 0], minlength=len(c))
+        sy = np.bincount(label, weights=w * points[:, 1], minlength=len(c))
+        ok = wsum > 0
+        new = c.copy()
+        new[ok] = np.column_stack([sx[ok], sy[ok]]) / wsum[ok, None]
+        if np.allclose(new, c):
+            break
+        c = new
+    return c
+
+
+def test_compiled_kmeans_is_the_numpy_lloyd() -> None:
+    rng = np.random.default_rng(0)
+    for n, k in ((1, 1), (7, 3), (230, 5), (500, 20)):
+        pts = rng.uniform(0, 1500, (n, 2))
+        w = np.where(rng.random(n) < 0.15, 2.0, 1.0)
+        init = rng.uniform(0, 1500, (k, 2))
+        assert np.array_equal(kmeans(pts, w, init), _kmeans_numpy(pts, w, init))
