@@ -7,6 +7,7 @@ import pytest
 from pettingzoo.test import parallel_api_test
 
 from tests.conftest import tiny_config
+from tests.planning.served import reset_until_served
 from twin.errors import TwinError
 from twin.planning import planning_config
 from twin.planning.env import UavCoverageEnv
@@ -135,13 +136,8 @@ def test_fixed_and_random_allocation_agree(scn: Scenario) -> None:
     """pis_estimator builtin (fixed allocation) and coverage (a component per draw) are both
     unbiased for the same P_f: their means over many seeds agree."""
     env = UavCoverageEnv(scn, CFG, coverage="pis")
-    for seed in range(20):
-        env.reset(seed=seed)
-        svc, w = env.service, env.world
-        sel = np.flatnonzero(svc.users.urllc & (svc.uav >= 0))
-        if len(sel):
-            break
-    assert len(sel), "no served URLLC user in 20 resets"
+    sel = reset_until_served(env)
+    svc, w = env.service, env.world
     pred = env.coverage.q_pred.advance(w.sample, svc.users.index[sel])
     runs = {}
     for allocation in ("fixed", "random"):

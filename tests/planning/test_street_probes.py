@@ -7,6 +7,7 @@ import pytest
 import shapely
 
 from tests.conftest import tiny_config
+from tests.planning.served import reset_until_served
 from twin.coverage.street import StreetMask
 from twin.planning import planning_config
 from twin.planning.env import PROBE_SCALE, PROBES, UavCoverageEnv, segments_clear
@@ -56,13 +57,8 @@ def test_street_pis_estimates_the_street_share_of_failures(scn: Scenario) -> Non
     uniform reference over the same disc and raster."""
     env = UavCoverageEnv(scn, CFG, coverage="pis")
     assert env.coverage.street is not None
-    for seed in range(20):
-        env.reset(seed=seed)
-        svc, w = env.service, env.world
-        sel = np.flatnonzero(svc.users.urllc & (svc.uav >= 0))
-        if len(sel):
-            break
-    assert len(sel), "no served URLLC user in 20 resets"
+    sel = reset_until_served(env)
+    svc, w = env.service, env.world
     xy, uav = svc.users.xyz[sel, :2], w.pos[svc.uav[sel]]
     pred = env.coverage.q_pred.advance(w.sample, svc.users.index[sel])
     est = np.array([env.coverage(xy, uav, np.random.default_rng(k), prediction=pred).p_fail for k in range(80)])

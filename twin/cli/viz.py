@@ -20,16 +20,21 @@ if TYPE_CHECKING:  # the viz stack loads only when a command runs, not for 'twin
 log = logging.getLogger(__name__)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("record", help="record a run of a scenario into a Rerun .rrd file (headless)")
-    p.add_argument("scenario", help="a scenario name (see 'twin scenarios') or a .toml path")
-    p.add_argument("--steps", type=STEPS, default=100, help="decision steps to record (default 100)")
-    p.add_argument("--out", default=None, help="the .rrd to write (default NAME.rrd)")
+def _add_rollout_args(p: argparse.ArgumentParser) -> None:
+    """What ``record`` and ``view`` both fly: the policy, the coverage check, the seed, the cache."""
     p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: k-means UAVs)")
     p.add_argument("--method", default=None, help="the env's coverage check: pis | fa | uniform | snapshot "
                    "(default: the run's own, else pis)")
     p.add_argument("--seed", type=SEED, default=0, help="the env's seed (poses, fading, coverage samples)")
     add_cache_arg(p)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help="record a run of a scenario into a Rerun .rrd file (headless)")
+    p.add_argument("scenario", help="a scenario name (see 'twin scenarios') or a .toml path")
+    p.add_argument("--steps", type=STEPS, default=100, help="decision steps to record (default 100)")
+    p.add_argument("--out", default=None, help="the .rrd to write (default NAME.rrd)")
+    _add_rollout_args(p)
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("view", help="open a scenario or a run in a web viewer (viser)")
@@ -37,11 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=PORT, default=8080, help="port to listen on (default 8080)")
     p.add_argument("--steps", type=STEPS, default=60, help="decision steps to show (default 60)")
-    p.add_argument("--policy", default=None, metavar="RUN_DIR", help="fly a trained policy (default: k-means UAVs)")
-    p.add_argument("--method", default=None, help="the env's coverage check: pis | fa | uniform | snapshot "
-                   "(default: the run's own, else pis)")
-    p.add_argument("--seed", type=SEED, default=0, help="the env's seed (poses, fading, coverage samples)")
-    add_cache_arg(p)
+    _add_rollout_args(p)
     p.set_defaults(func=cmd_view)
 
 

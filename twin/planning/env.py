@@ -477,7 +477,7 @@ class UavCoverageEnv(ParallelEnv):
         n2 = OBS_GLOBAL_CELLS**2
         glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
         load = svc.load / max(1, len(u.index))
-        cluster = self._cluster()
+        cluster = self._cluster() if c.observe_cluster or c.action == "cluster" else None
         extra = [cluster] if c.observe_cluster else []
         if c.observe_probes:
             extra.append(self._probes())
