@@ -225,6 +225,8 @@ class PlanningConfig:
     warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0)
     update_every: int = _f(2, "one gradient update of every network per this many env steps (2: 0.5 updates "
                            "per step)", lo=1, hi=1000)
+    updates_per_round: int = _f(1, "gradient updates of every network in each update round (one round per update_every "
+                                "env steps; updates per env step = updates_per_round / update_every)", lo=1, hi=1000)
     share_parameters: bool = _f(True, "MADDPG: one actor for every UAV (its input gains the agent's one-hot id) "
                                 "and one centralised critic pair (the reward is common), else one of each per UAV")
     critic: str = _f("factored", "MADDPG's centralised critic: factored (sum over UAVs of a shared q(o_i, id_i, "

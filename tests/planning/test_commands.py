@@ -90,6 +90,23 @@ def test_evaluate_is_deterministic_and_needs_a_run(scn: Scenario, tmp_path: Path
         evaluate(tmp_path / "run", scn, episodes=0)
 
 
+def test_evaluate_scores_a_planner_under_another_coverage_check(scn: Scenario, tmp_path: Path) -> None:
+    from twin.errors import TwinError
+
+    cfg = planning_config(episode_steps=3, weights="fixed")
+    train(scn, "kmeans", episodes=1, seed=0, out=tmp_path / "run", config=cfg)
+    own = evaluate(tmp_path / "run", scn, episodes=2)
+    pis = evaluate(tmp_path / "run", scn, episodes=2, coverage="pis")
+    assert own["coverage"] == "snapshot" and pis["coverage"] == "pis"
+    assert json.loads((tmp_path / "run" / "evaluation.json").read_text())["coverage"] == "snapshot"
+    assert json.loads((tmp_path / "run" / "evaluation-pis.json").read_text())["coverage"] == "pis"
+    # the same flights (k-means reads the same traffic), another Phi_cov (Q_u from Algorithm 1
+    # over the interval instead of LoS at the instant)
+    assert pis["urllc_cr"] == own["urllc_cr"] and pis["utility"] != own["utility"]
+    with pytest.raises(TwinError, match="coverage"):
+        evaluate(tmp_path / "run", scn, episodes=1, coverage="dense")
+
+
 def test_report_compares_runs(scn: Scenario, tmp_path: Path) -> None:
     cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4)
     runs = []

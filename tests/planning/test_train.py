@@ -14,7 +14,7 @@ import torch
 
 from tests.conftest import tiny_config
 from twin.errors import TwinError
-from twin.planning import planning_config
+from twin.planning import planning_config, replace_config
 from twin.planning.train import METRIC_KEYS, RunDir, Trainer, train
 from twin.scenario import Scenario
 
@@ -152,3 +152,26 @@ def test_a_budget_inside_the_critic_warm_up_says_the_actor_will_not_train(caplog
     with caplog.at_level("WARNING", logger="twin.planning.train"):
         check_budget("maddpg", 250, cfg)
     assert caplog.text == ""
+
+
+def test_updates_per_round_multiplies_the_updates_and_the_warm_up_advice(caplog) -> None:
+    from twin.planning.train import check_budget
+
+    cfg = planning_config(episode_steps=10, warmup_steps=1000, critic_warmup_updates=500, update_every=2,
+                          updates_per_round=4)
+    with caplog.at_level("WARNING", logger="twin.planning.train"):
+        check_budget("maddpg", 150, cfg)  # 250 rounds x 4 = 1000 updates: past the 500 critic-only ones
+    assert caplog.text == ""
+    with caplog.at_level("WARNING", logger="twin.planning.train"):
+        check_budget("maddpg", 120, cfg)  # 100 rounds x 4 = 400 updates
+    assert "actor will not train" in caplog.text and "at least 126 episodes" in caplog.text
+
+
+def test_updates_per_round_runs_that_many_updates(scn: Scenario, tmp_path: Path) -> None:
+    counts = {}
+    for k in (1, 3):
+        trainer = Trainer(scn, "maddpg", episodes=3, seed=0, out=tmp_path / f"k{k}",
+                          config=replace_config(CFG, updates_per_round=k))
+        trainer.run()
+        counts[k] = trainer.agent.updates
+    assert counts[1] > 0 and counts[3] == 3 * counts[1]

@@ -71,6 +71,7 @@ class Run:
     episodes: int
     sets: tuple[str, ...] = ()
     label: str = ""
+    coverage: str | None = None  # score under this coverage check (twin evaluate --coverage)
 
     @property
     def name(self) -> str:
@@ -93,8 +94,10 @@ class Ladder:
         return subprocess.run(cmd, capture_output=True, text=True, env=env)
 
     def _one(self, rung: int, run: Run) -> dict[str, Any]:
+        from twin.planning.evaluate import evaluation_file
+
         folder = self.out / f"rung{rung}" / run.name
-        done = folder / "evaluation.json"
+        done = folder / evaluation_file(run.coverage)
         if done.is_file():
             return json.loads(done.read_text())
         resume = ["--resume"] if (folder / "run.json").is_file() else []
@@ -104,7 +107,8 @@ class Ladder:
         if p.returncode != 0:
             raise TwinError(f"ladder run {folder} failed to train: {p.stderr.strip().splitlines()[-1:]}; see "
                             f"'twin train' on it")
-        p = self._cli("evaluate", str(folder), "--episodes", str(EVAL_EPISODES), "--json")
+        cov = ["--coverage", run.coverage] if run.coverage else []
+        p = self._cli("evaluate", str(folder), "--episodes", str(EVAL_EPISODES), "--json", *cov)
         if p.returncode != 0:
             raise TwinError(f"ladder run {folder} failed to evaluate: {p.stderr.strip().splitlines()[-1:]}")
         return json.loads(done.read_text())
@@ -250,17 +254,22 @@ def rung3(ladder: Ladder) -> dict[str, Any]:
 def rung4(ladder: Ladder) -> dict[str, Any]:
     fixed = ("weights=fixed",)
     res = ladder.runs(4, [Run("manhattan", a, s, 2000, fixed) for a in ("maddpg", "maddpg-pis") for s in SEEDS]
-                      + [Run("manhattan", "kmeans", 0, 1, fixed)])
-    km = res["kmeans"][0]
-    figures, ok = {}, True
+                      + [Run("manhattan", "kmeans", 0, 1, fixed),
+                         Run("manhattan", "kmeans", 0, 1, fixed, label="kmeans-pis", coverage="pis")])
+    # each learner against k-means scored by the learner's own reward (Phi_cov from its coverage
+    # check): MADDPG-PIS's utility counts only the users that Algorithm 1 verifies
+    kms = {"maddpg": res["kmeans"][0], "maddpg-pis": res["kmeans-pis"][0]}
+    figures, ok, worst = {}, True, math.inf
     for a in ("maddpg", "maddpg-pis"):
         for key in ("urllc_cr", "utility"):
             lo = t_bound(_mean(res[a], key))
-            figures[f"{a}.{key}"] = round(lo, 4)
-            ok = ok and lo >= km[key]
-    worst = min(figures[f"{a}.urllc_cr"] - km["urllc_cr"] for a in ("maddpg", "maddpg-pis"))
+            figures[f"{a}.{key}"] = {"lower": round(lo, 4), "kmeans": round(kms[a][key], 4),
+                                     "seeds": [round(x, 4) for x in _mean(res[a], key)]}
+            ok = ok and lo >= kms[a][key]
+        worst = min(worst, figures[f"{a}.urllc_cr"]["lower"] - kms[a]["urllc_cr"])
     return _row(4, worst, 0.0, ok, unit="lower 95% bound minus k-means, URLLC CR points (worst learner)",
-                lower_bounds=figures, kmeans={k: round(km[k], 4) for k in ("urllc_cr", "utility", "jain")})
+                learners=figures, kmeans={k: round(kms["maddpg"][k], 4) for k in ("urllc_cr", "utility", "jain")},
+                kmeans_pis_utility=round(kms["maddpg-pis"]["utility"], 4))
 
 
 def rung5(ladder: Ladder) -> dict[str, Any]:

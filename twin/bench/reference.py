@@ -156,7 +156,8 @@ def train_one(scenario: Any, cfg: Any, seed: int, episodes: int, *, log: Any = N
         buffer.extend(data)
         frames += data.numel()
         returns.append(float(data["next", GROUP, "reward"][:, 0].sum()))
-        due = frames // cfg.update_every - cfg.warmup_steps // cfg.update_every if frames > cfg.warmup_steps else 0
+        due = (frames // cfg.update_every - cfg.warmup_steps // cfg.update_every) * cfg.updates_per_round \
+            if frames > cfg.warmup_steps else 0
         while updates < due and len(buffer) >= cfg.batch_size:
             vals = loss(buffer.sample())
             for name in ("loss_actor", "loss_value"):
@@ -267,7 +268,7 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, **_: Any) -> dict[
                "wall_s": round(time.perf_counter() - t, 1), "loadavg": [round(x, 2) for x in os.getloadavg()]}
         per_seed.append(row)
         _log("seed result " + json.dumps(row))
-    keys = ("episodes", "action", "episode_steps", "warmup_steps", "update_every", "batch_size", "buffer_size",
+    keys = ("episodes", "action", "episode_steps", "warmup_steps", "update_every", "updates_per_round", "batch_size", "buffer_size",
             "gamma", "tau", "actor_lr", "critic_lr", "hidden", "grad_clip", "noise_start", "noise_end",
             "noise_decay_episodes", "train_fraction")
     hp = {k: (episodes if k == "episodes" else getattr(cfg, k)) for k in keys}

@@ -34,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="evaluation episodes (windows)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--scenario", default=None, help="the scenario (default: the one recorded in run.json)")
+    p.add_argument("--coverage", choices=("pis", "fa", "snapshot"), default=None,
+                   help="score the policy under this coverage check instead of its own (written to "
+                        "evaluation-<coverage>.json)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -132,7 +135,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if not isinstance(ref, str) or not ref:
         raise TwinError(f"{args.run}: run.json names no scenario; pass --scenario NAME")
     scn, _ = open_scenario(ref, args.cache_dir, quiet=args.json)
-    result = evaluate(args.run, scn, episodes=args.episodes)
+    result = evaluate(args.run, scn, episodes=args.episodes, coverage=args.coverage)
     emit_result(result, args.json)
     return 0
 

@@ -26,6 +26,7 @@ Metrics (means over episodes; per-step values averaged over the episode's steps)
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -76,9 +77,10 @@ class GapCounter:
         self.dense_ok += int((~lost).sum())
 
 
-def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval") -> tuple[dict, UavCoverageEnv, Any,
-                                                                                   AdaptiveWeights, Path]:
-    """(run.json, env, agent, weights, checkpoint path) of the latest checkpoint of a run."""
+def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval", coverage: str | None = None
+                ) -> tuple[dict, UavCoverageEnv, Any, AdaptiveWeights, Path]:
+    """(run.json, env, agent, weights, checkpoint path) of the latest checkpoint of a run; the env
+    checks coverage as the run's algorithm does, or by ``coverage`` (pis | fa | snapshot)."""
     rd = RunDir(run_dir)
     run = rd.read_run()
     scfg = scenario.config
@@ -98,7 +100,8 @@ def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval") -> tupl
     if latest is None:
         raise TwinError(f"{rd.root}: the run has no checkpoint yet; train it first (twin train ... --resume)")
     payload = rd.load_checkpoint(latest[1])
-    env = make_env(scenario, algo, config, split=split)
+    env = make_env(scenario, algo, config, split=split) if coverage is None else \
+        UavCoverageEnv(scenario, config, split=split, coverage=coverage)
     agent = make_agent(algo, env, config, int(run.get("seed", 0)))
     weights = AdaptiveWeights(env.state_dim, config if algo != "kmeans" else replace_config(config, weights="fixed"),
                               torch.Generator().manual_seed(0))
@@ -111,11 +114,26 @@ def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval") -> tupl
     return run, env, agent, weights, latest[1]
 
 
-def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10) -> dict[str, Any]:
-    """The metrics (module doc) of a run's latest checkpoint over ``episodes`` held-out windows."""
+COVERAGES = ("pis", "fa", "snapshot")
+
+
+def evaluation_file(coverage: str | None = None) -> str:
+    """The file an evaluation writes into the run folder: ``evaluation.json`` with the run's own
+    coverage check, ``evaluation-<coverage>.json`` with another one."""
+    return "evaluation.json" if coverage is None else f"evaluation-{coverage}.json"
+
+
+def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage: str | None = None) -> dict[str, Any]:
+    """The metrics (module doc) of a run's latest checkpoint over ``episodes`` held-out windows.
+
+    ``coverage`` scores the same policy under another coverage check (Phi_cov from pis, fa or the
+    snapshot LoS), so that planners trained on different checks are compared by one reward; the
+    result goes to :func:`evaluation_file` of it."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
         raise TwinError(f"--episodes {episodes!r} must be a positive integer; evaluate at least 1 episode")
-    run, env, agent, weights, ckpt = load_policy(run_dir, scenario)
+    if coverage is not None and coverage not in COVERAGES:
+        raise TwinError(f"--coverage {coverage!r} is not a coverage check; use one of {', '.join(COVERAGES)}")
+    run, env, agent, weights, ckpt = load_policy(run_dir, scenario, coverage=coverage)
     gap = GapCounter(env.config.dense_substeps)
     records = []
     for k, start in enumerate(env.world.eval_starts(episodes)):
@@ -130,8 +148,11 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10) -> dict[
     for k in ("reward", "utility", "blocked", "detoured", "saturated", "edge", "q_u_rate"):
         out[k] = float(np.mean([r[k] for r in records]))
     out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
-    out.update({"algo": run["algo"], "episodes": len(records), "checkpoint": ckpt.name,
+    out.update({"algo": run["algo"], "coverage": env.coverage.method, "episodes": len(records), "checkpoint": ckpt.name,
                 "episode_steps": env.config.episode_steps, "windows": [int(s) for s in env.world.eval_starts(episodes)],
                 "dense_rays": gap.rays})
-    (Path(run_dir) / "evaluation.json").write_text(json.dumps(out, indent=2))
+    path = Path(run_dir) / evaluation_file(coverage)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(out, indent=2))
+    os.replace(tmp, path)
     return out

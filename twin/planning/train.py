@@ -111,9 +111,11 @@ def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
         raise TwinError(f"{episodes} episodes x {config.episode_steps} steps = {steps} transitions do not pass the "
                         f"{config.warmup_steps}-step warm-up, so {algo} would learn nothing; ask for at least {need} "
                         "episodes or lower planning.warmup_steps (--set warmup_steps=N)")
-    updates = max(0, steps - config.warmup_steps) // config.update_every
+    rounds = config.updates_per_round
+    updates = max(0, steps - config.warmup_steps) // config.update_every * rounds
     if algo.startswith("maddpg") and updates <= config.critic_warmup_updates:
-        need = (config.warmup_steps + (config.critic_warmup_updates + 1) * config.update_every) // config.episode_steps + 1
+        need = (config.warmup_steps + (config.critic_warmup_updates // rounds + 1) * config.update_every) \
+            // config.episode_steps + 1
         log.warning("%d episodes give %d updates, within the %d critic-only updates, so %s's actor will not train; "
                     "ask for at least %d episodes or lower planning.critic_warmup_updates (--set "
                     "critic_warmup_updates=N)", episodes, updates, config.critic_warmup_updates, algo, need)
@@ -180,11 +182,12 @@ class Learner:
         self.total_steps += 1
         if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
                 and self.total_steps % c.update_every == 0:
-            losses = self.agent.update(self.buffer.sample(c.batch_size, self._rng))
-            bad = [k for k, v in losses.items() if not math.isfinite(v)]
-            if bad:
-                raise NanLoss(bad[0])
-            self.last_losses = {**self.last_losses, **losses}
+            for _ in range(c.updates_per_round):
+                losses = self.agent.update(self.buffer.sample(c.batch_size, self._rng))
+                bad = [k for k, v in losses.items() if not math.isfinite(v)]
+                if bad:
+                    raise NanLoss(bad[0])
+                self.last_losses = {**self.last_losses, **losses}
 
 
 def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, env_seed: int,
