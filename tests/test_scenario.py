@@ -82,3 +82,19 @@ def test_other_network_generators(tmp_path: Path, source: str) -> None:
                       demand={"duration_s": 5.0, "warmup_s": 5.0})
     folder, built = build_bundle(cfg, cache=tmp_path)
     assert built and (folder / "manifest.json").is_file()
+
+
+def test_every_bundled_scenario_validates_and_metropolis_is_city_scale() -> None:
+    from twin.config import load_config
+    from twin.scenario import bundled_scenario_dir, list_scenarios
+
+    bundled = sorted(p.stem for p in bundled_scenario_dir().glob("*.toml"))
+    assert {"tiny", "manhattan", "manhattan-sparse", "braunschweig", "metropolis"} <= set(bundled)
+    assert set(bundled) <= set(list_scenarios())
+    for name in bundled:
+        load_config(resolve(name))  # every key known, every value in range
+    m = load_config(resolve("metropolis"))
+    n, b = m.network, m.buildings
+    assert n.width_m >= 4000 and n.height_m >= 4000
+    assert n.blocks_x * n.blocks_y * b.lots_x * b.lots_y >= 5000  # one building per lot
+    assert m.demand.pedestrian_model == "nonInteracting" and m.uavs.count >= 20
