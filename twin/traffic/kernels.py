@@ -9,6 +9,16 @@ from twin.jit import compiled
 
 
 @compiled
+def sample_of(first: np.ndarray, last: np.ndarray, seg_start: np.ndarray, user_pos: np.ndarray, u: int,
+              s: int) -> int:
+    """Row of user ``u``'s sample at step ``s`` in the sample arrays, -1 where it is absent then."""
+    f = first[u]
+    if f < 0 or s < f or s > last[u]:
+        return -1
+    return user_pos[seg_start[u] + s - f]
+
+
+@compiled
 def gather_samples(data: np.ndarray, first: np.ndarray, last: np.ndarray, seg_start: np.ndarray,
                    user_pos: np.ndarray, steps: np.ndarray, users: np.ndarray, out: np.ndarray,
                    ok: np.ndarray) -> None:
@@ -21,11 +31,7 @@ def gather_samples(data: np.ndarray, first: np.ndarray, last: np.ndarray, seg_st
     C = data.shape[1]
     ds, du = int(len(steps) > 1), int(len(users) > 1)
     for i in range(len(out)):
-        u, s = users[i * du], steps[i * ds]
-        f = first[u]
-        if f < 0 or s < f or s > last[u]:
-            continue
-        p = user_pos[seg_start[u] + s - f]
+        p = sample_of(first, last, seg_start, user_pos, users[i * du], steps[i * ds])
         if p < 0:
             continue
         for c in range(C):
@@ -66,11 +72,7 @@ def gather_outer(data: np.ndarray, first: np.ndarray, last: np.ndarray, seg_star
     for r in range(len(steps)):  # step-major: one step's samples are one contiguous block
         s = steps[r]
         for j in range(n):
-            u = users[j]
-            f = first[u]
-            if f < 0 or s < f or s > last[u]:
-                continue
-            p = user_pos[seg_start[u] + s - f]
+            p = sample_of(first, last, seg_start, user_pos, users[j], s)
             if p < 0:
                 continue
             i = r * n + j
