@@ -78,3 +78,19 @@ def _lloyd(points: np.ndarray, w: np.ndarray, c: np.ndarray, iters: int, early_s
                 break
         c = new
     return c
+
+
+def nearest_k(d2: np.ndarray, k: int) -> np.ndarray:
+    """(m, k) column indices of the k smallest entries of each row of ``d2`` (m, n), ascending,
+    ties in column order: ``np.argsort(d2, axis=1, kind="stable")[:, :k]``, found by a partition
+    (linear in n) and a sort of the k (and any tied with the k-th) only."""
+    n = d2.shape[1]
+    if k >= n:
+        return np.argsort(d2, axis=1, kind="stable")
+    part = np.argpartition(d2, k - 1, axis=1)[:, :k]
+    cut = d2[np.arange(len(d2))[:, None], part].max(1)
+    out = np.empty((len(d2), k), dtype=np.int64)
+    for i, (row, c) in enumerate(zip(d2, cut)):
+        cand = np.flatnonzero(row <= c)
+        out[i] = cand[np.argsort(row[cand], kind="stable")][:k]
+    return out

@@ -166,3 +166,14 @@ def test_compiled_kmeans_is_the_numpy_lloyd() -> None:
         w = np.where(rng.random(n) < 0.15, 2.0, 1.0)
         init = rng.uniform(0, 1500, (k, 2))
         assert np.array_equal(kmeans(pts, w, init), _kmeans_numpy(pts, w, init))
+
+
+def test_nearest_k_is_the_stable_sorts_head() -> None:
+    from twin.geometry import nearest_k
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        m, n, k = int(rng.integers(1, 6)), int(rng.integers(1, 40)), int(rng.integers(1, 8))
+        d2 = rng.integers(0, 6, (m, n)).astype(float)  # many ties
+        want = np.argsort(d2, axis=1, kind="stable")[:, :min(k, n)]
+        assert np.array_equal(nearest_k(d2, min(k, n)), want)

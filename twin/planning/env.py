@@ -35,7 +35,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from twin.coverage.check import Check, CoverageCheck, q_pred_source
-from twin.geometry import URLLC_WEIGHT, kmeans
+from twin.geometry import URLLC_WEIGHT, kmeans, nearest_k
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
 from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
@@ -373,15 +373,8 @@ class UavCoverageEnv(ParallelEnv):
             xy = u.xyz[sel, :2]
             d = xy[None, :, :] - w.pos[:, None, :2]  # (m, n, 2)
             k = min(K, len(sel))
-            d2 = (d * d).sum(-1)
+            near = nearest_k((d * d).sum(-1), k)  # (m, k)
             rows = np.arange(m)[:, None]
-            if k < len(sel):  # the k nearest in linear time, then ordered (ties by user order, as a stable sort)
-                part = np.argpartition(d2, k - 1, axis=1)[:, :k]
-                cut = d2[rows, part].max(1, keepdims=True)
-                cand = [np.flatnonzero(r <= c0) for r, c0 in zip(d2, cut[:, 0])]
-                near = np.stack([c_[np.argsort(d2[i, c_], kind="stable")][:k] for i, c_ in enumerate(cand)])
-            else:
-                near = np.argsort(d2, axis=1, kind="stable")  # (m, k)
             out[:, :k, :2] = np.clip(d[rows, near] / self.channel.radio.range_m, -1.0, 1.0)
             owner = np.where(svc.q_u, svc.uav[sel], -1)[near]  # (m, k) the UAV covering it, -1 none
             out[:, :k, 2] = owner == rows
