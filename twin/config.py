@@ -93,6 +93,11 @@ class DemandConfig:
                                            "sidewalks and queue at crossings; jams in crowds) | nonInteracting "
                                            "(each walks at its own speed, passing through others; ~10x faster "
                                            "for crowds); see docs/TRAFFIC.md", choices=("striping", "nonInteracting"))
+    pedestrian_router: str = _f("duarouter", "how random pedestrian trips are routed: duarouter (randomTrips.py "
+                                             "and SUMO's intermodal router, ~10 ms per person on a 25 x 25-block "
+                                             "grid) | twin (drawn by randomTrips.py's rules and routed on the "
+                                             "sidewalk graph in-process, ~1 ms per person; for crowds and large "
+                                             "cities); see docs/TRAFFIC.md", choices=("duarouter", "twin"))
 
 
 @dataclass(frozen=True)
@@ -288,6 +293,8 @@ class ScenarioConfig:
             d.pop(k, None)
         if d["demand"]["pedestrian_model"] == "striping":  # SUMO's default: the hash of every earlier config
             del d["demand"]["pedestrian_model"]
+        if d["demand"]["pedestrian_router"] == "duarouter":  # likewise
+            del d["demand"]["pedestrian_router"]
         refs = ([self.network.file] if self.network.source in ("file", "osm") else [])
         if self.demand.source == "files":
             refs += list(self.demand.files) + list(self.demand.additional)

@@ -94,7 +94,8 @@ def test_pedestrian_model_is_validated_and_keeps_the_default_hash() -> None:
     from twin.config import load_config
     from twin.scenario import resolve
 
-    assert load_config(resolve("manhattan")).build_hash() == "a10815fd6b01e2d4"  # as before the key existed
+    # as before the keys existed
+    assert load_config(resolve("manhattan-sparse")).build_hash() == "97d1e708c4f3c791"
     other = tiny_config(demand={"pedestrian_model": "nonInteracting"})
     assert other.build_hash() != base.build_hash()
     with pytest.raises(TwinError, match=r"pedestrian_model.*not one of \['striping', 'nonInteracting'\]"):

@@ -2,7 +2,7 @@
 
 Each size is a generated grid city (187.5 m blocks, 2 x 2 lots, so about 250 buildings per 230
 users) with random demand sized so that about 1.5 x the served users are present after a
-300 s warm-up, SUMO's nonInteracting pedestrians (docs/TRAFFIC.md), and a fleet of
+300 s warm-up, SUMO's nonInteracting pedestrians routed in-process (docs/TRAFFIC.md), and a fleet of
 5 (U / 230)^0.61 UAVs: 230 users / 5 UAVs / 256 buildings (small), 2 300 / 20 / 2 500 (medium),
 10 000 / 50 / 10 816 (large). Per size: the build from nothing, the bundle on disk, the store's
 resident memory after a pass over every step, and the planning env (PIS coverage, random
@@ -56,7 +56,7 @@ def size_config(users: int, quick: bool = False) -> ScenarioConfig:
                       "height_max_m": 80.0},
         "demand": {"warmup_s": warmup, "duration_s": duration, "step_s": 1.0,
                    "pedestrian_period_s": round(ped_period, 4), "vehicle_period_s": round(veh_period, 4),
-                   "min_trip_m": 400.0, "pedestrian_model": "nonInteracting"},
+                   "min_trip_m": 400.0, "pedestrian_model": "nonInteracting", "pedestrian_router": "twin"},
         "users": {"urllc": urllc, "embb": users - urllc},
         "uavs": {"count": max(2, round(5 * (users / 230) ** 0.61))},
     }, origin=f"scale-{users}")

@@ -1,7 +1,8 @@
-"""SUMO demand from the seed: pedestrian and vehicle trips through eclipse-sumo's randomTrips.py."""
+"""SUMO demand from the seed: trips through eclipse-sumo's randomTrips.py (pedestrians optionally\nrouted in-process, :mod:`twin.traffic.walks`)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from twin.config import DemandConfig, resolve_path
@@ -21,6 +22,12 @@ def demand_files(cfg: DemandConfig, source_dir: str) -> tuple[list[Path], list[P
     return out[0], out[1]
 
 
+def _threads() -> list[str]:
+    """duarouter's routing threads: one per core (the same routes for any count: measured)."""
+    n = os.cpu_count() or 1
+    return ["--threads", str(n)] if n > 1 else []
+
+
 def make_demand(net: Path, out_dir: Path, cfg: DemandConfig, seed: int) -> list[Path]:
     """Write the route files for the configured random demand; returns their paths (pedestrians first)."""
     end = cfg.begin_s + cfg.warmup_s + cfg.duration_s
@@ -28,13 +35,20 @@ def make_demand(net: Path, out_dir: Path, cfg: DemandConfig, seed: int) -> list[
     if cfg.pedestrians:
         ped = out_dir / "pedestrians.rou.xml"
         ped_trips = out_dir / "pedestrians.trips.xml"
-        run_tool("randomTrips.py", [
-            "-n", str(net), "-o", str(ped_trips), "-r", str(ped), "--pedestrians", "-b", f"{cfg.begin_s}", "-e", f"{end}",
-            "-p", f"{cfg.pedestrian_period_s}", "--min-distance", f"{cfg.min_trip_m}",
-            "--seed", str(seed), "--prefix", "p", "--validate",
-        ], python_tool=True, cwd=out_dir)
-        ped_trips.unlink(missing_ok=True)
-        files.append(ped)
+        if cfg.pedestrian_router == "twin":
+            from twin.traffic.walks import write_walks
+
+            write_walks(net, ped, begin_s=cfg.begin_s, end_s=end, period_s=cfg.pedestrian_period_s,
+                        min_m=cfg.min_trip_m, seed=seed)
+            files.append(ped)
+        else:
+            run_tool("randomTrips.py", [
+                "-n", str(net), "-o", str(ped_trips), "-r", str(ped), "--pedestrians", "-b", f"{cfg.begin_s}",
+                "-e", f"{end}", "-p", f"{cfg.pedestrian_period_s}", "--min-distance", f"{cfg.min_trip_m}",
+                "--seed", str(seed), "--prefix", "p", "--validate", *_threads(),
+            ], python_tool=True, cwd=out_dir)
+            ped_trips.unlink(missing_ok=True)
+            files.append(ped)
     if cfg.vehicles:
         veh = out_dir / "vehicles.rou.xml"
         trips = out_dir / "vehicles.trips.xml"
@@ -42,7 +56,7 @@ def make_demand(net: Path, out_dir: Path, cfg: DemandConfig, seed: int) -> list[
             "-n", str(net), "-o", str(trips), "-r", str(veh), "-b", f"{cfg.begin_s}", "-e", f"{end}",
             "-p", f"{cfg.vehicle_period_s}", "--min-distance", f"{cfg.min_trip_m}",
             "--seed", str(seed + 1), "--prefix", "v", "--validate", "--fringe-factor", "5",
-            "--trip-attributes", 'departLane="best" departSpeed="max"',
+            "--trip-attributes", 'departLane="best" departSpeed="max"', *_threads(),
         ], python_tool=True, cwd=out_dir)
         trips.unlink(missing_ok=True)
         files.append(veh)
