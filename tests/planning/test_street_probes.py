@@ -37,6 +37,35 @@ def test_mask_cells_are_the_street_polygons(scn: Scenario, mask: StreetMask) -> 
     assert not mask.contains(np.array([[-1e4, -1e4]])).any()  # off the raster: not street
 
 
+def test_the_scanline_fill_is_the_cell_centre_test_on_every_cell() -> None:
+    """Holes, overlapping parts, slanted and axis-parallel edges, two cell sizes: every cell as
+    shapely.contains_xy says for its centre (no centre lies exactly on an edge here: there the
+    two may differ by rounding)."""
+    from types import SimpleNamespace
+
+    from shapely.geometry import Polygon
+
+    rng = np.random.default_rng(1)
+    outer = shapely.box(0.0, 0.0, 60.0, 40.0)
+    holes = shapely.union_all([shapely.box(5.0, 5.0, 15.0, 12.5), shapely.Point(40.3, 20.1).buffer(7.3)])
+    road = outer.difference(holes)  # one polygon with two holes
+    lane = Polygon([(3.5, 30.5), (57.2, 33.7), (55.0, 38.9), (2.0, 35.5)])  # overlaps the road
+    star = Polygon([(70 + 9 * np.cos(a) * (1 + (k % 2)), 20 + 9 * np.sin(a) * (1 + (k % 2)))
+                    for k, a in enumerate(np.linspace(0, 2 * np.pi, 14, endpoint=False))])
+    bits = shapely.union_all([shapely.Point(rng.uniform(0, 90), rng.uniform(0, 40)).buffer(rng.uniform(0.4, 3))
+                              for _ in range(25)])
+    city = SimpleNamespace(bounds=(-0.25, -0.75, 90.0, 41.0), walkable=shapely.union_all([lane, bits]),
+                           drivable=shapely.MultiPolygon([road, star]))
+    for cell, x0, y0 in ((1.0, -0.25, -0.75), (0.7, -0.2513, -0.7513)):
+        city.bounds = (x0, y0, 90.0, 41.0)
+        m = StreetMask.rasterise(city, cell)
+        h, w = m.mask.shape
+        X, Y = np.meshgrid(m.origin[0] + (np.arange(w) + 0.5) * cell, m.origin[1] + (np.arange(h) + 0.5) * cell)
+        want = shapely.contains_xy(shapely.union_all([city.walkable, city.drivable]), X, Y)
+        assert want.sum() > 1000
+        assert np.array_equal(m.mask, want)
+
+
 def test_share_counts_the_street_cells_of_a_disc(mask: StreetMask) -> None:
     rng = np.random.default_rng(0)
     h, w = mask.mask.shape

@@ -65,23 +65,58 @@ class StreetMask:
 
     @classmethod
     def rasterise(cls, city: Any, cell: float = CELL_M) -> StreetMask:
-        """Cells whose centre lies in the city's walkable or drivable area."""
+        """Cells whose centre lies in the city's walkable or drivable area.
+
+        A scanline fill: every ring edge of a polygon gives its crossings with the rows of cell
+        centres, each row's crossings of one polygon pair up (even-odd: holes are rings too) into
+        runs of cells. Linear in the cells plus the rings' length in rows; testing every cell
+        against the polygons costs ~2 us a cell (a 4 km city: 16 M cells). A centre exactly on a
+        polygon's boundary may fall either way (contains_xy: outside); elsewhere the two agree."""
         import shapely
 
         x0, y0, x1, y1 = (float(v) for v in city.bounds)
         w, h = max(1, int(np.ceil((x1 - x0) / cell))), max(1, int(np.ceil((y1 - y0) / cell)))
-        mask = np.zeros((h, w), dtype=bool)
-        for area in (city.walkable, city.drivable):
-            for part in shapely.get_parts(area):
-                bx0, by0, bx1, by1 = part.bounds
-                i0, i1 = max(0, int((bx0 - x0) / cell)), min(w, int(np.ceil((bx1 - x0) / cell)))
-                j0, j1 = max(0, int((by0 - y0) / cell)), min(h, int(np.ceil((by1 - y0) / cell)))
-                if i1 <= i0 or j1 <= j0:
-                    continue
-                xs = x0 + (np.arange(i0, i1) + 0.5) * cell
-                ys = y0 + (np.arange(j0, j1) + 0.5) * cell
-                X, Y = np.meshgrid(xs, ys)
-                mask[j0:j1, i0:i1] |= shapely.contains_xy(part, X, Y)
+        starts, stops = [], []  # flat (row, column) indices where a run of street cells starts / ends
+        parts = [p for area in (city.walkable, city.drivable) for p in shapely.get_parts(area) if not p.is_empty]
+        for part in parts:
+            a, b = [], []
+            for ring in shapely.get_rings(part):
+                xy = shapely.get_coordinates(ring)
+                a.append(xy[:-1])
+                b.append(xy[1:])
+            if not a:
+                continue
+            pa, pb = np.concatenate(a), np.concatenate(b)
+            lo, hi = np.minimum(pa[:, 1], pb[:, 1]), np.maximum(pa[:, 1], pb[:, 1])
+            # rows whose centre y_c = y0 + (j + 0.5) cell lies in [lo, hi): half-open, so a vertex
+            # shared by two edges is crossed once
+            r0 = np.clip(np.ceil((lo - y0) / cell - 0.5).astype(np.int64), 0, h)
+            r1 = np.clip(np.ceil((hi - y0) / cell - 0.5).astype(np.int64), 0, h)
+            n = r1 - r0
+            if n.sum() == 0:
+                continue
+            e = np.repeat(np.arange(len(pa)), n)
+            row = r0[e] + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+            yc = y0 + (row + 0.5) * cell
+            t = (yc - pa[e, 1]) / (pb[e, 1] - pa[e, 1])
+            xc = pa[e, 0] + t * (pb[e, 0] - pa[e, 0])
+            order = np.lexsort((xc, row))
+            row, xc = row[order], xc[order]
+            if len(row) % 2:  # an open ring (not a valid polygon): leave this part out
+                continue
+            r_in, x_in, x_out = row[0::2], xc[0::2], xc[1::2]
+            # cells whose centre lies between the two crossings
+            c_in = np.clip(np.floor((x_in - x0) / cell - 0.5).astype(np.int64) + 1, 0, w)
+            c_out = np.clip(np.ceil((x_out - x0) / cell - 0.5).astype(np.int64), 0, w)
+            keep = c_out > c_in
+            starts.append(r_in[keep] * (w + 1) + c_in[keep])
+            stops.append(r_in[keep] * (w + 1) + c_out[keep])
+        size = h * (w + 1)
+        runs = np.zeros(size, dtype=np.int32)
+        if starts:
+            runs += np.bincount(np.concatenate(starts), minlength=size).astype(np.int32)
+            runs -= np.bincount(np.concatenate(stops), minlength=size).astype(np.int32)
+        mask = np.cumsum(runs.reshape(h, w + 1), axis=1)[:, :w] > 0
         return cls(mask, (x0, y0), cell)
 
     def contains(self, z: np.ndarray) -> np.ndarray:
