@@ -84,8 +84,6 @@ class StreetMask:
                 xy = shapely.get_coordinates(ring)
                 a.append(xy[:-1])
                 b.append(xy[1:])
-            if not a:
-                continue
             pa, pb = np.concatenate(a), np.concatenate(b)
             lo, hi = np.minimum(pa[:, 1], pb[:, 1]), np.maximum(pa[:, 1], pb[:, 1])
             # rows whose centre y_c = y0 + (j + 0.5) cell lies in [lo, hi): half-open, so a vertex

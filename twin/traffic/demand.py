@@ -1,4 +1,5 @@
-"""SUMO demand from the seed: trips through eclipse-sumo's randomTrips.py (pedestrians optionally\nrouted in-process, :mod:`twin.traffic.walks`)."""
+"""SUMO demand from the seed: trips through eclipse-sumo's randomTrips.py (pedestrians optionally
+routed in-process, :mod:`twin.traffic.walks`)."""
 
 from __future__ import annotations
 
@@ -34,21 +35,20 @@ def make_demand(net: Path, out_dir: Path, cfg: DemandConfig, seed: int) -> list[
     files = []
     if cfg.pedestrians:
         ped = out_dir / "pedestrians.rou.xml"
-        ped_trips = out_dir / "pedestrians.trips.xml"
         if cfg.pedestrian_router == "twin":
             from twin.traffic.walks import write_walks
 
             write_walks(net, ped, begin_s=cfg.begin_s, end_s=end, period_s=cfg.pedestrian_period_s,
                         min_m=cfg.min_trip_m, seed=seed)
-            files.append(ped)
         else:
+            ped_trips = out_dir / "pedestrians.trips.xml"
             run_tool("randomTrips.py", [
                 "-n", str(net), "-o", str(ped_trips), "-r", str(ped), "--pedestrians", "-b", f"{cfg.begin_s}",
                 "-e", f"{end}", "-p", f"{cfg.pedestrian_period_s}", "--min-distance", f"{cfg.min_trip_m}",
                 "--seed", str(seed), "--prefix", "p", "--validate", *_threads(),
             ], python_tool=True, cwd=out_dir)
             ped_trips.unlink(missing_ok=True)
-            files.append(ped)
+        files.append(ped)
     if cfg.vehicles:
         veh = out_dir / "vehicles.rou.xml"
         trips = out_dir / "vehicles.trips.xml"

@@ -103,7 +103,7 @@ def route(g: WalkGraph, origin: np.ndarray, dest: np.ndarray) -> list[list[int] 
     shortest: dict[tuple[int, int], float] = {}
     for e in range(len(g.edges)):
         a, b, L = int(g.u[e]), int(g.v[e]), float(g.length[e])
-        if L < g.length[pair_edge.get((a, b), e)] or (a, b) not in pair_edge:
+        if (a, b) not in pair_edge or L < g.length[pair_edge[(a, b)]]:
             pair_edge[(a, b)] = e
         key = (min(a, b), max(a, b))
         shortest[key] = min(L, shortest.get(key, np.inf))
