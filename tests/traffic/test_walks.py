@@ -25,7 +25,8 @@ def test_walks_join_origin_to_destination_along_shortest_sidewalks(tiny_scenario
 
     g = walk_graph(tiny_scenario.folder / "net.net.xml")
     rng = np.random.default_rng(0)
-    o, d = draw_trips(g, 300, 80.0, rng)
+    kept, o, d = draw_trips(g, 300, 80.0, rng)
+    assert np.array_equal(kept, np.unique(kept)) and len(kept) == len(o) == len(d)
     assert len(o) > 250  # few draws find no pair 80 m apart in 100 tries on a 300 m city
     gap = np.linalg.norm(g.xy[g.u[o]] - g.xy[g.v[d]], axis=1)
     assert (gap >= 80.0).all() and (o != d).all()

@@ -80,9 +80,10 @@ def walk_graph(net: Path) -> WalkGraph:
     return WalkGraph(edges, u, v, np.asarray(lengths), np.asarray(xy, dtype=np.float64).reshape(-1, 2))
 
 
-def draw_trips(g: WalkGraph, n: int, min_m: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(origin, destination) edge indices of up to ``n`` trips; trips that found no pair
-    ``min_m`` apart in MAX_TRIES draws are left out (randomTrips.py's rule)."""
+def draw_trips(g: WalkGraph, n: int, min_m: float,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kept, origin, destination): which of ``n`` trips found an edge pair ``min_m`` apart in
+    MAX_TRIES draws, and their edge indices; the others are left out (randomTrips.py's rule)."""
     E = len(g.edges)
     o = rng.integers(0, E, size=(n, MAX_TRIES))
     d = rng.integers(0, E, size=(n, MAX_TRIES))
@@ -91,7 +92,7 @@ def draw_trips(g: WalkGraph, n: int, min_m: float, rng: np.random.Generator) -> 
     first = ok.argmax(axis=1)
     found = ok[np.arange(n), first]
     rows = np.flatnonzero(found)
-    return o[rows, first[rows]], d[rows, first[rows]]
+    return rows, o[rows, first[rows]], d[rows, first[rows]]
 
 
 def route(g: WalkGraph, origin: np.ndarray, dest: np.ndarray) -> list[list[int] | None]:
@@ -156,9 +157,8 @@ def write_walks(net: Path, out: Path, *, begin_s: float, end_s: float, period_s:
     g = walk_graph(net)
     departs = begin_s + period_s * np.arange(int(np.ceil((end_s - begin_s) / period_s - 1e-9)))
     rng = np.random.default_rng(seed)
-    o, d = draw_trips(g, len(departs), min_m, rng)
-    kept = len(o)
-    departs = departs[:kept]
+    kept, o, d = draw_trips(g, len(departs), min_m, rng)
+    departs = departs[kept]  # a trip left out leaves its departure empty, as in randomTrips.py
     walks = route(g, o, d)
     tmp = out.with_name(out.name + ".tmp")
     n = 0
