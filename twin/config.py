@@ -192,6 +192,9 @@ class PlanningConfig:
     observe_probes: bool = _f(True, "observation: LoS probes, the twin's ray casting as a sensor: at the UAV, at "
                               "probe_m along 8 bearings and above it at h_max, the URLLC users in range with LoS "
                               "there that no other UAV covers")
+    observe_walls: bool = _f(False, "observation: the distance from the UAV to each of the flight box's four side "
+                             "walls over one step's reach (v_max dt), clipped to 1: egocentric, so a policy can "
+                             "tell a wall it would push into from open air without seeing its absolute x, y")
     probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)

@@ -141,3 +141,22 @@ def test_cluster_action_zero_offset_flies_to_the_kmeans_target(scn: Scenario) ->
     reach = env.world.v_max * env.world.dt_s
     want = step * np.minimum(1.0, reach / np.linalg.norm(step, axis=1, keepdims=True))
     assert np.allclose(dp, want)
+
+
+def test_wall_features_measure_the_flight_box_from_the_uav(scn: Scenario) -> None:
+    base = UavCoverageEnv(scn, planning_config(episode_steps=5, weights="fixed"), coverage="snapshot")
+    env = UavCoverageEnv(scn, planning_config(episode_steps=5, weights="fixed", observe_walls=True),
+                         coverage="snapshot")
+    assert env.obs_dim == base.obs_dim + 4
+    env.reset(seed=3)
+    w = env.world
+    reach = w.v_max * w.dt_s
+    w.pos[0, :2] = [w._lo[0] + 0.25 * reach, w._hi[1] - 0.5 * reach]  # near the west and north walls
+    w.pos[1, :2] = 0.5 * (w._lo[:2] + w._hi[:2])  # the box's centre
+    walls = env._walls()
+    assert walls[0] == pytest.approx([0.25, min(1.0, (w._hi[0] - w.pos[0, 0]) / reach),
+                                      min(1.0, (w.pos[0, 1] - w._lo[1]) / reach), 0.5])
+    half = 0.5 * (w._hi[:2] - w._lo[:2]) / reach
+    assert walls[1] == pytest.approx(np.minimum(1.0, [half[0], half[0], half[1], half[1]]))
+    ob = env._observations()
+    assert ob["uav_0"][-4:] == pytest.approx(walls[0].astype(np.float32))

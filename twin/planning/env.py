@@ -18,6 +18,9 @@ Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
 - its K nearest URLLC users: offset over the radio range, covered by i, covered by another (4 K)
 - the episode's reward weights omega (the WeightNet's choice; the reference weights until
   ``set_weights``)                                                         (5)
+- ``observe_cluster``: the offset to its own demand cluster's centre and the cluster's share (3)
+- ``observe_probes``: LoS probes around and above it (:meth:`UavCoverageEnv._probes`)  (10)
+- ``observe_walls``: its distance to the flight box's four side walls over one step's reach (4)
 
 ``state()`` (critics): all poses (3 m), global S x S grids of URLLC, eMBB and uncovered URLLC
 users (3 S^2), every UAV's load share (m), the episode's elapsed fraction (1) and omega (5).
@@ -150,6 +153,7 @@ class UavCoverageEnv(ParallelEnv):
         G, S = self.config.grid_cells, self.config.state_cells
         self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1 + 4 * self.config.near_users + 5
         self.obs_dim += (3 if self.config.observe_cluster else 0) + (PROBES + 2 if self.config.observe_probes else 0)
+        self.obs_dim += 4 if self.config.observe_walls else 0
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (self.state_dim,), np.float32)
         self.observation_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
@@ -427,6 +431,14 @@ class UavCoverageEnv(ParallelEnv):
             np.add.at(out, (mi[ok], pi[ok]), 1.0)
         return np.minimum(out / PROBE_SCALE, 1.0)
 
+    def _walls(self) -> np.ndarray:
+        """(m, 4): each UAV's distance to the flight box's west, east, south and north walls over one
+        step's reach (v_max Delta t), clipped to 1 (``observe_walls``)."""
+        w = self.world
+        xy = w.pos[:, :2]
+        d = np.concatenate([xy - w._lo[None, :2], w._hi[None, :2] - xy], axis=1)[:, [0, 2, 1, 3]]
+        return np.clip(d / (w.v_max * w.dt_s), 0.0, 1.0)
+
     def _covered_load(self, svc: Service) -> np.ndarray:
         """(m,) users each UAV covers (served with LoS and SNR >= snr_min_db): Phi_bal's loads."""
         return np.bincount(svc.uav[svc.covered], minlength=self.world.n_uavs)
@@ -481,6 +493,8 @@ class UavCoverageEnv(ParallelEnv):
         extra = [cluster] if c.observe_cluster else []
         if c.observe_probes:
             extra.append(self._probes())
+        if c.observe_walls:
+            extra.append(self._walls())
         out = np.concatenate([pose, rel.reshape(m, -1), *ego, np.broadcast_to(glob, (m, len(glob))),
                               load[:, None], self._nearest_urllc(), np.broadcast_to(self.omega, (m, 5)),
                               *extra], axis=1)
