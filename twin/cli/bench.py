@@ -19,6 +19,7 @@ BENCHES = {
     "reference": "twin.bench.reference",
     "learn": "twin.bench.learn",
     "scale": "twin.bench.scale",
+    "train": "twin.bench.train",
 }
 
 
@@ -33,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rung", type=int, default=None, help="learn: run this rung of the ladder only (1-5)")
     p.add_argument("--out", default=None, help="learn: folder of the ladder's runs (default runs/learn)")
     p.add_argument("--jobs", type=int, default=2, help="learn: runs trained in parallel")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="learn: planning config override for every rung, e.g. --set energy_term=propulsion "
+                        "(repeatable; give the ladder its own --out)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_bench)
 
@@ -40,13 +44,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.name not in BENCHES:
         raise TwinError(f"unknown benchmark {args.name!r}; choose one of {', '.join(BENCHES)}")
+    if args.set and args.name != "learn":
+        raise TwinError(f"--set applies to 'twin bench learn' only, not to {args.name!r}")
     mod = importlib.import_module(BENCHES[args.name])
     name = args.scenario if args.scenario is not None else getattr(mod, "DEFAULT_SCENARIO", "manhattan")
     if getattr(mod, "NEEDS_SCENARIO", True):
         scn, _ = open_scenario(name, args.cache_dir, quiet=args.json)
     else:
         scn = name
-    extra = {"rung": args.rung, "out": args.out, "jobs": args.jobs} if args.name == "learn" else {}
+    extra = {"rung": args.rung, "out": args.out, "jobs": args.jobs, "sets": tuple(args.set)} \
+        if args.name == "learn" else {}
     result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir, **extra)
     emit_result(result, args.json)
     return 0
