@@ -62,6 +62,9 @@ def test_scenarios_lists_bundled() -> None:
     (["simulate", "tiny", "--steps", "0"], "--steps 0"),
     (["frobnicate"], "invalid choice"),
     (["bench", "warp"], "unknown benchmark 'warp'"),
+    (["bench", "step", "--set", "hidden=8"], "--set applies to 'twin bench learn' only"),
+    (["bench", "learn", "--rung", "1", "--set", "nokey=1"], "unknown key 'nokey'"),
+    (["bench", "learn", "--rung", "1", "--set", "energy_term"], "expected KEY=VALUE"),
 ])
 def test_bad_input_one_line_exit_2(args: list[str], fragment: str) -> None:
     r = twin(*args)

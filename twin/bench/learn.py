@@ -41,13 +41,18 @@ SEEDS = (0, 1, 2)
 EVAL_EPISODES = 5
 RUNG_NAMES = {1: "reward sanity", 2: "tiny, 1 UAV, 150 episodes", 3: "manhattan MADDPG, 250 episodes",
               4: "manhattan, 2000 episodes", 5: "WeightNet MADDPG-PIS vs k-means and MADDPG"}
-TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10}}
-"""Rung 2's world: tiny with one UAV, 5 s decisions and 10-step episodes (tiny's training part
-holds 120 s of traffic)."""
+TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10, "train_fraction": 0.9},
+             "demand": {"duration_s": 1800.0}}
+"""Rung 2's world: tiny with one UAV, 5 s decisions and 10-step episodes, over 30 min of traffic
+(27 min of training windows, 3 min held out)."""
 TINY_WARMUP = ("warmup_steps=300", "critic_warmup_updates=100")
 """Rung 2's warm-ups, sized to its 1 500 transitions (the defaults, 1 000 random transitions and
 500 critic-only updates, are sized for 50 000: at 150 x 10 steps they left 250 updates, all
 critic-only, and the evaluated actor was its random initialisation)."""
+TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true")
+"""Rung 2's learner: 4 updates per env step, the small-budget practice (REDQ, DroQ), since 1 500
+transitions at the default 0.5 gave the actor 250 steps; and the wall features, since one UAV
+whose step reaches 40 % of the city cannot tell the flight box it pushes into from open air."""
 
 
 def t_bound(values: list[float], lower: bool = True) -> float:
@@ -83,6 +88,9 @@ class Ladder:
     out: Path
     jobs: int = 2
     cache: str | None = None
+    sets: tuple[str, ...] = ()
+    """``--set KEY=VALUE`` planning overrides for every rung (rung 1's config, every run's
+    ``twin train``): the ladder under another reward or learner setting, in a folder of its own."""
     log: list[str] = field(default_factory=list)
 
     # ------------------------------------------------------------------ runs
@@ -101,7 +109,7 @@ class Ladder:
         if done.is_file():
             return json.loads(done.read_text())
         resume = ["--resume"] if (folder / "run.json").is_file() else []
-        sets = [] if resume else [a for s in run.sets for a in ("--set", s)]
+        sets = [] if resume else [a for s in (*run.sets, *self.sets) for a in ("--set", s)]
         p = self._cli("train", run.scenario, "--algo", run.algo, "--episodes", str(run.episodes), "--seed",
                       str(run.seed), "--out", str(folder), *resume, *sets)
         if p.returncode != 0:
@@ -176,7 +184,7 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
     import torch
 
     from twin.planning import planning_config
-    from twin.planning.baselines import HoverPlanner, KMeansPlanner, OraclePlanner, RandomPlanner
+    from twin.planning.baselines import ClimbPlanner, HoverPlanner, KMeansPlanner, OraclePlanner, RandomPlanner
     from twin.planning.env import UavCoverageEnv
     from twin.planning.reward import AdaptiveWeights
     from twin.planning.train import episode_rngs, play_episode
@@ -184,7 +192,7 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     scn = load_scenario("manhattan", cache=ladder.cache)
-    cfg = planning_config({**_plain(scn.config.planning), "weights": "fixed"})
+    cfg = planning_config({**_plain(scn.config.planning), **_overrides(ladder.sets), "weights": "fixed"})
     order = ("oracle", "kmeans", "hover", "random")
     detail, worst = {}, math.inf
     for mode in ("snapshot", "pis"):
@@ -196,16 +204,20 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
             return play_episode(env, agent, weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)[0]
 
         km.fit(sweep, 0)
-        planners = {"oracle": OraclePlanner(env), "kmeans": km, "hover": HoverPlanner(env),
+        planners = {"oracle": OraclePlanner(env), "kmeans": km, "climb": ClimbPlanner(env), "hover": HoverPlanner(env),
                     "random": RandomPlanner(env)}
-        util = {}
-        for name in order:
-            util[name] = []
+        util, terms = {}, {}
+        for name, planner in planners.items():
+            util[name], phis, cr, per_step = [], [], [], []
             for e in range(1, episodes + 1):
                 env_seed, rng, _ = episode_rngs(12345, e)
-                rec, _ = play_episode(env, planners[name], weights, env_seed=env_seed, explore=True, noise=0.0,
-                                      rng=rng)
+                rec, phi = play_episode(env, planner, weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)
                 util[name].append(rec["utility"])
+                phis.append(phi.mean(0))
+                cr.append(rec["urllc_cr"])
+                per_step.append(rec["reward"] / rec["steps"])
+            terms[name] = {"phi": [round(float(x), 4) for x in np.mean(phis, 0)],
+                           "urllc_cr": round(float(np.mean(cr)), 2), "reward_per_step": round(float(np.mean(per_step)), 4)}
         gaps = {}
         for a, b in zip(order, order[1:]):
             d = np.asarray(util[a]) - np.asarray(util[b])
@@ -213,9 +225,23 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
             gaps[f"{a}>{b}"] = round(float(z), 2)
             worst = min(worst, float(z))
         detail[mode] = {"utility": {k: round(float(np.mean(v)), 4) for k, v in util.items()}, "z": gaps,
-                        "kmeans_altitude_fraction": km.altitude_fraction}
+                        "terms": terms, "kmeans_altitude_fraction": km.altitude_fraction}
     return _row(1, worst, 2.0, worst > 2.0, unit="smallest paired difference / SE", modes=detail,
                 episodes=episodes)
+
+
+def _overrides(sets: tuple[str, ...]) -> dict[str, Any]:
+    """``("a=1", "b=x")`` -> {"a": 1, "b": "x"}: values read as TOML, bare words as strings."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in sets:
+        key, _, value = item.partition("=")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value.strip()
+    return out
 
 
 def _plain(cfg: Any) -> dict[str, Any]:
@@ -228,7 +254,7 @@ def _plain(cfg: Any) -> dict[str, Any]:
 def rung2(ladder: Ladder) -> dict[str, Any]:
     scn = ladder.scenario_file("tiny", "tiny-1uav", TINY_1UAV)
     fixed = ("weights=fixed",)
-    res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *TINY_WARMUP)) for s in SEEDS]
+    res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *TINY_WARMUP, *TINY_LEARNER)) for s in SEEDS]
                       + [Run(scn, "climb", 0, 1, fixed)])
     lo = t_bound(_mean(res["maddpg"], "utility"))
     climb = res["climb"][0]["utility"]
@@ -297,14 +323,22 @@ RUNGS = {1: rung1, 2: rung2, 3: rung3, 4: rung4, 5: rung5}
 
 
 def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None, jobs: int = 2,
-        cache: str | None = None, quick: bool = False, **_: Any) -> dict[str, Any]:
+        cache: str | None = None, quick: bool = False, sets: tuple[str, ...] = (), **_: Any) -> dict[str, Any]:
     """The ladder's rungs (all, or ``rung``) as ``{"rungs": [{"rung", "name", "figure", "threshold",
-    "pass", ...}, ...]}``."""
+    "pass", ...}, ...]}``; ``sets`` are planning overrides (``KEY=VALUE``) for every rung."""
+    from twin.planning import planning_config
+
     if rung is not None and rung not in RUNGS:
         raise TwinError(f"unknown rung {rung}; choose one of {', '.join(map(str, RUNGS))}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise TwinError(f"--jobs {jobs!r} must be a positive integer")
-    ladder = Ladder(Path(out or "runs/learn"), jobs=jobs, cache=cache)
+    sets = tuple(sets)
+    for item in sets:
+        key, sep, _ = item.partition("=")
+        if not sep or not key.strip():
+            raise TwinError(f"--set {item!r}: expected KEY=VALUE, e.g. --set energy_term=propulsion")
+    planning_config(_overrides(sets), origin="--set")  # an unknown key or a bad value: one line, now
+    ladder = Ladder(Path(out or "runs/learn"), jobs=jobs, cache=cache, sets=sets)
     rows = []
     for k in ([rung] if rung is not None else sorted(RUNGS)):
         rows.append(rung1(ladder, episodes=4) if (k == 1 and quick) else RUNGS[k](ladder))
