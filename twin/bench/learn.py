@@ -183,7 +183,7 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
     """Reward sanity: paired utilities of oracle > k-means > hover > random, > 2 SE each."""
     import torch
 
-    from twin.planning import planning_config
+    from twin.planning import parse_overrides, planning_config
     from twin.planning.baselines import ClimbPlanner, HoverPlanner, KMeansPlanner, OraclePlanner, RandomPlanner
     from twin.planning.env import UavCoverageEnv
     from twin.planning.reward import AdaptiveWeights
@@ -192,7 +192,7 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     scn = load_scenario("manhattan", cache=ladder.cache)
-    cfg = planning_config({**_plain(scn.config.planning), **_overrides(ladder.sets), "weights": "fixed"})
+    cfg = planning_config({**_plain(scn.config.planning), **parse_overrides(ladder.sets), "weights": "fixed"})
     order = ("oracle", "kmeans", "hover", "random")
     detail, worst = {}, math.inf
     for mode in ("snapshot", "pis"):
@@ -228,20 +228,6 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
                         "terms": terms, "kmeans_altitude_fraction": km.altitude_fraction}
     return _row(1, worst, 2.0, worst > 2.0, unit="smallest paired difference / SE", modes=detail,
                 episodes=episodes)
-
-
-def _overrides(sets: tuple[str, ...]) -> dict[str, Any]:
-    """``("a=1", "b=x")`` -> {"a": 1, "b": "x"}: values read as TOML, bare words as strings."""
-    import tomllib
-
-    out: dict[str, Any] = {}
-    for item in sets:
-        key, _, value = item.partition("=")
-        try:
-            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key.strip()] = value.strip()
-    return out
 
 
 def _plain(cfg: Any) -> dict[str, Any]:
@@ -326,18 +312,14 @@ def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None
         cache: str | None = None, quick: bool = False, sets: tuple[str, ...] = (), **_: Any) -> dict[str, Any]:
     """The ladder's rungs (all, or ``rung``) as ``{"rungs": [{"rung", "name", "figure", "threshold",
     "pass", ...}, ...]}``; ``sets`` are planning overrides (``KEY=VALUE``) for every rung."""
-    from twin.planning import planning_config
+    from twin.planning import parse_overrides, planning_config
 
     if rung is not None and rung not in RUNGS:
         raise TwinError(f"unknown rung {rung}; choose one of {', '.join(map(str, RUNGS))}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise TwinError(f"--jobs {jobs!r} must be a positive integer")
     sets = tuple(sets)
-    for item in sets:
-        key, sep, _ = item.partition("=")
-        if not sep or not key.strip():
-            raise TwinError(f"--set {item!r}: expected KEY=VALUE, e.g. --set energy_term=propulsion")
-    planning_config(_overrides(sets), origin="--set")  # an unknown key or a bad value: one line, now
+    planning_config(parse_overrides(sets), origin="--set")  # a bad item, key or value: one line, now
     ladder = Ladder(Path(out or "runs/learn"), jobs=jobs, cache=cache, sets=sets)
     rows = []
     for k in ([rung] if rung is not None else sorted(RUNGS)):

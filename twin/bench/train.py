@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.bench.step import _env_rate
 from twin.planning.env import UavCoverageEnv
 from twin.scenario import Scenario
 
@@ -90,17 +91,6 @@ def _train_rate(env: UavCoverageEnv, scenario: Scenario, ratio_every: int, round
             "updates": agent.updates - updates0}
 
 
-def _env_rate(env: UavCoverageEnv, steps: int, rng: np.random.Generator) -> float:
-    env.reset(seed=int(rng.integers(1 << 31)))
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        if not env.agents:
-            env.reset(seed=int(rng.integers(1 << 31)))
-        env.step({a: rng.uniform(-1.0, 1.0, 3).astype(np.float32) for a in env.agents})
-        env.state()
-    return steps / (time.perf_counter() - t0)
-
-
 def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> dict[str, Any]:
     import torch
 
@@ -110,7 +100,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     env = UavCoverageEnv(scenario, config, coverage="pis")
     n = 100 if quick else 1000
     _env_rate(env, 20, rng)  # warm caches and compiled kernels
-    env_rate = _env_rate(env, n, rng)
+    env_rate, _ = _env_rate(env, n, rng)
     every = round(1 / REFERENCE_RATIO)
     steps = 40 if quick else 400
     ref = _train_rate(env, scenario, every, 1, steps, seed)

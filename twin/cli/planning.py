@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import argparse
 import signal
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from twin.cli.args import SEED, THREADS, check_out_dir, int_range
 from twin.cli.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
-from twin.planning import ALGOS
+from twin.planning import ALGOS, parse_overrides
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,20 +43,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("runs", nargs="+", help="run folders")
     p.add_argument("--out", required=True, help="folder for the table (md, csv) and the PNGs")
     p.set_defaults(func=cmd_report)
-
-
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``["a=1", "b=x"]`` -> {"a": 1, "b": "x"} (values read as TOML, bare words as strings)."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise TwinError(f"--set {item!r}: expected KEY=VALUE, e.g. --set episode_steps=20")
-        try:
-            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key.strip()] = value.strip()
-    return out
 
 
 def cmd_train(args: argparse.Namespace) -> int:

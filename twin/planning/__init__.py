@@ -16,6 +16,7 @@ Layout (PettingZoo MPE's world / scenario / env split):
 
 from __future__ import annotations
 
+import tomllib
 from typing import Any
 
 from twin.config import PlanningConfig, _build, to_dict
@@ -49,9 +50,24 @@ def config_dict(cfg: PlanningConfig) -> dict[str, Any]:
     return to_dict(cfg)
 
 
+def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """``["a=1", "b=x"]`` -> {"a": 1, "b": "x"} (``--set KEY=VALUE``: values read as TOML, bare words
+    as strings); TwinError on an item without ``=``."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise TwinError(f"--set {item!r}: expected KEY=VALUE, e.g. --set episode_steps=20")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value.strip()
+    return out
+
+
 def replace_config(cfg: PlanningConfig, **kwargs: Any) -> PlanningConfig:
     """A validated copy of ``cfg`` with some fields changed."""
     return planning_config({**to_dict(cfg), **kwargs})
 
 
-__all__ = ["ALGOS", "TERMS", "PlanningConfig", "planning_config", "config_dict", "replace_config"]
+__all__ = ["ALGOS", "TERMS", "PlanningConfig", "planning_config", "config_dict", "parse_overrides", "replace_config"]
