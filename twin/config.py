@@ -180,9 +180,12 @@ class PlanningConfig:
                          "to the street area, twin.coverage.street: nobody stands inside a building) | disc (the "
                          "paper's worst case, building interiors included)", choices=("street", "disc"))
     action: str = _f("delta", "what an action in [-1, 1]^3 means: delta (the paper's displacement dp = a v_max "
-                     "Delta t) | waypoint (a point of the flight box, flown towards at up to v_max) | cluster "
+                     "Delta t, its norm clipped to v_max Delta t) | ball (a displacement too, the cube [-1, 1]^3 "
+                     "mapped radially onto the ball: dp = a max_i |a_i| / |a| v_max Delta t, so the speed is "
+                     "max_i |a_i| and no action flies as far as a smaller one) | waypoint (a point of the flight box, "
+                     "flown towards at up to v_max) | cluster "
                      "(a waypoint whose x, y are an offset of up to v_max Delta t from the UAV's own demand-cluster "
-                     "centre, the k-means planner's target)", choices=("delta", "waypoint", "cluster"))
+                     "centre, the k-means planner's target)", choices=("delta", "ball", "waypoint", "cluster"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
     observe_xy: bool = _f(False, "observation: the UAV's own absolute x, y (false, the default: zeros there, so "
                           "that a policy places itself relative to users and UAVs and cannot memorise places)")
@@ -242,6 +245,10 @@ class PlanningConfig:
                      choices=("factored", "joint"))
     twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")
     policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
+    critic_init: str = _f("default", "MADDPG: where the critics' values start: default (PyTorch's initialisation, "
+                          "near 0) | return (at the first update each critic's output is shifted so that its mean "
+                          "over the minibatch is the minibatch's stationary per-term return, Phi_n / (1 - gamma^n))",
+                          choices=("default", "return"))
     critic_warmup_updates: int = _f(500, "MADDPG: critic-only updates before the actor's first step (an untrained "
                                     "critic's slope would steer the actor, at Adam's full step size)", lo=0)
     target_noise: float = _f(0.2, "MADDPG: std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)

@@ -162,3 +162,34 @@ def test_reset_and_step_infos_have_the_same_numeric_keys(tiny_scenario) -> None:
         assert set(info[agent]) == set(infos[agent])
         for v in infos[agent].values():
             assert np.issubdtype(np.asarray(v).dtype, np.number)
+
+
+def test_ball_action_maps_the_cube_onto_the_ball_one_to_one() -> None:
+    from twin.planning.env import ball_to_cube, cube_to_ball
+
+    a = np.random.default_rng(3).uniform(-1.0, 1.0, (500, 3))
+    b = cube_to_ball(a)
+    np.testing.assert_allclose(np.linalg.norm(b, axis=1), np.abs(a).max(1))  # speed = max_i |a_i|
+    np.testing.assert_allclose(b / np.linalg.norm(b, axis=1, keepdims=True),
+                               a / np.linalg.norm(a, axis=1, keepdims=True))  # direction kept
+    np.testing.assert_allclose(ball_to_cube(b), a, atol=1e-12)
+    faces = np.array([[1.0, 0.3, -0.2], [1.0, 1.0, 1.0], [-0.5, -1.0, 0.0]])
+    np.testing.assert_allclose(np.linalg.norm(cube_to_ball(faces), axis=1), 1.0)
+    np.testing.assert_array_equal(cube_to_ball(np.zeros((1, 3))), np.zeros((1, 3)))
+
+
+def test_ball_actions_fly_and_charge_max_abs_a_of_the_reach(scn: Scenario) -> None:
+    env = UavCoverageEnv(scn, planning_config(episode_steps=5, action="ball"))
+    env.reset(seed=2)
+    w = env.world
+    reach = w.v_max * w.dt_s
+    a = np.array([[0.5, 0.5, 0.0], [0.2, -0.1, 0.0], [0.0, 0.0, 0.0]])
+    move = w.move(env.displacement(a))
+    np.testing.assert_allclose(move.commanded_m, np.abs(a).max(1) * reach)  # the norm clip would charge 0.71 reach
+    # the planners' action_toward inverts the map: a target within reach is reached in one step
+    start = w.pos.copy()
+    target = start + np.array([[0.3, -0.2, 0.1]]) * reach
+    move = w.move(env.displacement(env.action_toward(target)))
+    ok = ~move.detoured & ~move.blocked & (np.clip(target, w._lo, w._hi) == target).all(1)
+    assert ok.any()
+    np.testing.assert_allclose(w.pos[ok], target[ok], atol=1e-6)

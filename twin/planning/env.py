@@ -69,6 +69,25 @@ def segments_clear(los: Any, points: np.ndarray, uavs: np.ndarray) -> np.ndarray
     return los.visible_segments(points, uavs)
 
 
+def cube_to_ball(a: np.ndarray) -> np.ndarray:
+    """(n, 3) points of the cube [-1, 1]^3 (clipped; NaN -> 0) -> the unit ball, radially: a * max_i |a_i| / |a|.
+
+    A bijection that keeps directions and makes the length max_i |a_i|: the faces of the cube go
+    to the sphere, so every action of the box has its own displacement (a norm clip instead maps
+    the 48 % of the cube outside the ball onto the sphere, where a smaller action moves as far and
+    a distance-charged energy term has no gradient)."""
+    a = np.clip(np.nan_to_num(np.asarray(a, dtype=np.float64)), -1.0, 1.0)
+    n = np.linalg.norm(a, axis=-1, keepdims=True)
+    return a * np.abs(a).max(axis=-1, keepdims=True) / np.maximum(n, 1e-12)
+
+
+def ball_to_cube(d: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`cube_to_ball`: (n, 3) points of the unit ball -> the cube."""
+    d = np.asarray(d, dtype=np.float64)
+    m = np.abs(d).max(axis=-1, keepdims=True)
+    return np.clip(d * np.linalg.norm(d, axis=-1, keepdims=True) / np.maximum(m, 1e-12), -1.0, 1.0)
+
+
 class _StepRays:
     """The world's LoS engine as the coverage check sees it in the env: ``segments_blocked``
     traces all rays of a check in one ``segments_clear`` call (each sample to its own serving
@@ -194,6 +213,8 @@ class UavCoverageEnv(ParallelEnv):
         target, so the policy learns where to stand relative to its users, not where they are."""
         if self.config.action == "delta":
             return actions
+        if self.config.action == "ball":
+            return cube_to_ball(actions)
         w = self.world
         a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
         lo, hi = w._lo, w._hi
@@ -216,11 +237,14 @@ class UavCoverageEnv(ParallelEnv):
             if self.config.action == "cluster":
                 a[:, :2] = (t[:, :2] - self._centre) / (w.v_max * w.dt_s)
             return np.clip(a, -1.0, 1.0)
-        return np.clip((np.asarray(target, dtype=np.float64) - w.pos) / (w.v_max * w.dt_s), -1.0, 1.0)
+        d = (np.asarray(target, dtype=np.float64) - w.pos) / (w.v_max * w.dt_s)
+        if self.config.action == "ball":
+            return ball_to_cube(d / np.maximum(1.0, np.linalg.norm(d, axis=1, keepdims=True)))
+        return np.clip(d, -1.0, 1.0)
 
     def _hold(self) -> np.ndarray:
         """The action of an agent missing from ``step``'s dict: stay (its current pose as waypoint)."""
-        return np.zeros(3) if self.config.action == "delta" else np.full(3, np.nan)
+        return np.zeros(3) if self.config.action in ("delta", "ball") else np.full(3, np.nan)
 
     def observations(self) -> dict[str, np.ndarray]:
         """The agents' observations at the current decision instant (as ``reset``/``step`` return)."""

@@ -31,6 +31,9 @@ What is taken from where (and why):
   overestimated (omega . Q above the bound 1 / (1 - gamma) times the best per-step reward).
 - **Pre-activation penalty 1e-3 and gradient-norm clipping 0.5** (openai/maddpg): without them
   95 % of the action components saturated the tanh.
+- **Critic start** (``critic_init``): PyTorch's near-zero values by default; ``"return"`` shifts
+  the critics to the first minibatch's stationary per-term return, so that TD learns differences
+  instead of climbing to returns of up to 1 / (1 - gamma) first (docs/PLANNING.md, rung 2).
 - **Exploration** Gaussian noise on the action then clipped to the box (CleanRL's DDPG/TD3),
   std decaying linearly from noise_start to noise_end over noise_decay_episodes (:func:`noise_std`).
 
@@ -199,6 +202,8 @@ class Maddpg:
         """One critic step (every set), and every ``policy_delay`` steps an actor step and the targets."""
         c = self.config
         obs, state, action, omega = batch["obs"], batch["state"], batch["action"], batch["omega"]
+        if self.updates == 0 and c.critic_init == "return":
+            self._init_values(batch)
         ys = self._target(batch)
         critic_losses, q_values = [], []
         for k, pair in enumerate(self.critics):
@@ -235,6 +240,23 @@ class Maddpg:
             soft_update(t, s, c.tau)
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
         return {**out, "actor_loss": float(np.mean(actor_losses)), "preact_saturated": sat}
+
+    def _init_values(self, batch: dict[str, torch.Tensor]) -> None:
+        """``critic_init = "return"``: shift every critic's output (online and target, both of a
+        twin pair) so that its mean over ``batch`` is the batch's stationary per-term return,
+        mean(Phi_n) / (1 - mean(gamma^n)). Without discounting (gamma = 1) there is no such level
+        and the critics keep their start."""
+        with torch.no_grad():
+            keep = 1.0 - float(batch["discount"].mean())
+            if keep < 1e-3:
+                return
+            level = batch["phi"].mean(0) / keep
+            for sets in (self.critics, self.target_critics):
+                for pair in sets:
+                    for q in pair:
+                        out = q(batch["state"], batch["obs"], batch["action"]).mean(0)
+                        last = (q.v if isinstance(q, FactoredCritic) else q.net)[-1]
+                        last.bias += level - out
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

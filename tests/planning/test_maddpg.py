@@ -1,0 +1,63 @@
+"""MADDPG's critic initialisation: ``critic_init = "return"`` starts every critic at the
+minibatch's stationary per-term return; the default leaves PyTorch's near-zero values."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from twin.planning import planning_config
+from twin.planning.maddpg import Maddpg
+
+M, OBS, STATE = 2, 6, 4
+PHI = torch.tensor([0.1, 0.3, 1.0, 0.5, 1.0])
+"""n-step per-term sums of the synthetic batch (constant, so the stationary return is exact)."""
+DISCOUNT = 0.8
+
+
+def batch(n: int = 64, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.rand(n, M, OBS, generator=g) * 2 - 1
+    state = torch.rand(n, STATE, generator=g) * 2 - 1
+    return {"obs": obs, "state": state, "action": torch.rand(n, M, 3, generator=g) * 2 - 1,
+            "phi": PHI.expand(n, 5).clone(), "omega": torch.full((n, 5), 0.2),
+            "next_obs": obs.flip(0), "next_state": state.flip(0), "discount": torch.full((n,), DISCOUNT)}
+
+
+def mean_values(agent: Maddpg, b: dict[str, torch.Tensor]) -> list[np.ndarray]:
+    with torch.no_grad():
+        return [q(b["state"], b["obs"], b["action"]).mean(0).numpy()
+                for sets in (agent.critics, agent.target_critics) for pair in sets for q in pair]
+
+
+def test_return_init_starts_every_critic_at_the_stationary_return() -> None:
+    want = (PHI / (1 - DISCOUNT)).numpy()  # (0.5, 1.5, 5, 2.5, 5)
+    for critic in ("factored", "joint"):
+        cfg = planning_config(hidden=16, critic=critic, critic_init="return", critic_lr=1e-9)
+        agent = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
+        b = batch()
+        before = mean_values(agent, b)
+        assert all(np.abs(v).max() < 1.0 for v in before)  # PyTorch's init: near 0, far from want
+        agent.update(b)
+        for v in mean_values(agent, b):  # online and target critics, both of the twin pair
+            np.testing.assert_allclose(v, want, atol=1e-3)
+
+
+def test_default_init_leaves_the_values_alone() -> None:
+    cfg = planning_config(hidden=16, critic_lr=1e-9)
+    a = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
+    b = batch()
+    before = mean_values(a, b)
+    a.update(b)
+    for x, y in zip(before, mean_values(a, b)):
+        np.testing.assert_allclose(x, y, atol=1e-3)
+
+
+def test_return_init_without_discounting_keeps_the_start() -> None:
+    cfg = planning_config(hidden=16, critic_init="return", critic_lr=1e-9, gamma=1.0)
+    a = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
+    b = {**batch(), "discount": torch.ones(64)}  # gamma^n = 1: no stationary level
+    before = mean_values(a, b)
+    a.update(b)
+    for x, y in zip(before, mean_values(a, b)):
+        np.testing.assert_allclose(x, y, atol=1e-3)
