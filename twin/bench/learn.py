@@ -49,12 +49,17 @@ TINY_WARMUP = ("warmup_steps=300", "critic_warmup_updates=100")
 """Rung 2's warm-ups, sized to its 1 500 transitions (the defaults, 1 000 random transitions and
 500 critic-only updates, are sized for 50 000: at 150 x 10 steps they left 250 updates, all
 critic-only, and the evaluated actor was its random initialisation)."""
-TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true", "preact_penalty=0.01")
+TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true", "preact_penalty=0.01",
+                "critic_init=return", "action=ball")
 """Rung 2's learner: 4 updates per env step, the small-budget practice (REDQ, DroQ), since 1 500
 transitions at the default 0.5 gave the actor 250 steps; the wall features, since one UAV whose
 step reaches 40 % of the city cannot tell the flight box it pushes into from open air; and a
 pre-activation penalty of 1e-2, since at 4 updates per step the default 1e-3 left 28-35 % of the
-action components saturated (bang-bang flight), 1e-2 0-3 %."""
+action components saturated (bang-bang flight), 1e-2 0-3 %; critics that start at the return
+level, since from PyTorch's near-zero start the critic's value was still climbing at the last
+episode (omega . Q 1.8 -> 5.6 against ~7.4) and its slope in the action was its error; and the
+ball action map, since under the norm clip the learner flew full speed from actions whose norm
+was past 1, where the distance energy term has no slope (see docs/PLANNING.md)."""
 
 
 def t_bound(values: list[float], lower: bool = True) -> float:
