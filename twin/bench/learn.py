@@ -57,7 +57,7 @@ step reaches 40 % of the city cannot tell the flight box it pushes into from ope
 pre-activation penalty of 1e-2, since at 4 updates per step the default 1e-3 left 28-35 % of the
 action components saturated (bang-bang flight), 1e-2 0-3 %; critics that start at the return
 level, since from PyTorch's near-zero start the critic's value was still climbing at the last
-episode (omega . Q 1.8 -> 5.6 against ~7.4) and its slope in the action was its error; and the
+episode (omega . Q 1.6 -> 5.6 against ~7.2) and its slope in the action was its error; and the
 ball action map, since under the norm clip the learner flew full speed from actions whose norm
 was past 1, where the distance energy term has no slope (see docs/PLANNING.md)."""
 
