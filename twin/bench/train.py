@@ -13,7 +13,8 @@ has a trained predictor, else constant velocity: ``q_pred`` says which ran). Thr
 
 ``env_step_ms`` (the env and the loop's bookkeeping), ``act_ms`` and ``update_ms`` (per update)
 split one training step's time, so that the floor (``FLOOR_STEPS_S`` env steps/s with learning,
-and at least half the env's own rate) can be read against what each part costs. The load average is in the result: state a speed beside it.
+and at least half the env's own rate) can be read against what each part costs. The load
+average is in the result: state a speed beside it.
 """
 
 from __future__ import annotations

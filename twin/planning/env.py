@@ -192,7 +192,7 @@ class UavCoverageEnv(ParallelEnv):
 
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
         """Box(-1, 1, (3,)) float32: a waypoint of the flight box (``action = "waypoint"``) or
-        (dx, dy, dz) as a fraction of v_max * Delta t (``"delta"``); see :meth:`displacement`."""
+        (dx, dy, dz) as a fraction of v_max * Delta t (``"delta"``, ``"ball"``); see :meth:`displacement`."""
         return self.action_spaces[agent]
 
     # ------------------------------------------------------------------ API
@@ -205,8 +205,10 @@ class UavCoverageEnv(ParallelEnv):
     def displacement(self, actions: np.ndarray) -> np.ndarray:
         """(m, 3) displacement actions (the world's dp / (v_max Delta t)) for env ``actions`` (m, 3).
 
-        ``action = "delta"``: the actions themselves. ``"waypoint"``: an action is a point of the
-        flight box (-1 -> the low bound, +1 -> the high bound, per axis; NaN -> stay); the UAV flies
+        ``action = "delta"``: the actions themselves (the world clips their norm to 1). ``"ball"``:
+        the actions mapped radially onto the unit ball (:func:`cube_to_ball`). ``"waypoint"``: an
+        action is a point of the flight box (-1 -> the low bound, +1 -> the high bound, per axis;
+        NaN -> stay); the UAV flies
         straight towards it, at most v_max Delta t per step (the world's flight rules apply).
         ``"cluster"``: as waypoint, but x, y are an offset from the UAV's own demand-cluster centre
         (``_cluster``) of up to v_max Delta t per axis: the zero offset is the k-means planner's

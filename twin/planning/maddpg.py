@@ -87,6 +87,11 @@ class Critic(nn.Module):
         """state (..., state_dim), obs (..., m, obs_dim), actions (..., m, 3) -> (..., 5)."""
         return self.net(torch.cat([state, obs.flatten(-2), actions.flatten(-2)], dim=-1))
 
+    def shift(self, delta: torch.Tensor) -> None:
+        """Add ``delta`` (5,) to every output (the last layer's bias)."""
+        with torch.no_grad():
+            self.net[-1].bias += delta
+
 
 class FactoredCritic(nn.Module):
     """Q(s, a) = sum_i q(o_i, id_i, a_i) + V(s), each (5,): a value-decomposition critic (VDN,
@@ -107,6 +112,11 @@ class FactoredCritic(nn.Module):
     def forward(self, state: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         ids = self.ids.expand(*obs.shape[:-1], self.n)
         return self.q(torch.cat([obs, ids, actions], dim=-1)).sum(-2) + self.v(state)
+
+    def shift(self, delta: torch.Tensor) -> None:
+        """Add ``delta`` (5,) to every output (V's last bias: it enters Q once, the q_i m times)."""
+        with torch.no_grad():
+            self.v[-1].bias += delta
 
 
 CRITICS = {"joint": Critic, "factored": FactoredCritic}
@@ -254,9 +264,7 @@ class Maddpg:
             for sets in (self.critics, self.target_critics):
                 for pair in sets:
                     for q in pair:
-                        out = q(batch["state"], batch["obs"], batch["action"]).mean(0)
-                        last = (q.v if isinstance(q, FactoredCritic) else q.net)[-1]
-                        last.bias += level - out
+                        q.shift(level - q(batch["state"], batch["obs"], batch["action"]).mean(0))
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
