@@ -187,6 +187,8 @@ class PlanningConfig:
                      "(a waypoint whose x, y are an offset of up to v_max Delta t from the UAV's own demand-cluster "
                      "centre, the k-means planner's target)", choices=("delta", "ball", "waypoint", "cluster"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
+    observe_density: bool = _f(True, "observation: the egocentric G x G grids of URLLC, eMBB and uncovered URLLC "
+                               "users around the UAV and the global grids of all and uncovered users")
     observe_xy: bool = _f(False, "observation: the UAV's own absolute x, y (false, the default: zeros there, so "
                           "that a policy places itself relative to users and UAVs and cannot memorise places)")
     observe_cluster: bool = _f(True, "observation: the offset to the UAV's own demand cluster (the weighted "
@@ -243,6 +245,9 @@ class PlanningConfig:
     critic: str = _f("factored", "MADDPG's centralised critic: factored (sum over UAVs of a shared q(o_i, id_i, "
                      "a_i) plus V(s)) | joint (one MLP over the state, every observation and the joint action)",
                      choices=("factored", "joint"))
+    policy_base: str = _f("none", "MADDPG's actor: none (the action itself) | probe (a residual added to the "
+                          "probe-greedy planner's action, computed from the observed LoS probes; needs observe_probes "
+                          "and the delta or ball action)", choices=("none", "probe"))
     twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")
     policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
     critic_init: str = _f("default", "MADDPG: where the critics' values start: default (PyTorch's initialisation, "

@@ -32,7 +32,7 @@ def strip(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
-@pytest.mark.parametrize("algo", ["maddpg-pis", "maddpg-fa", "maddpg", "sac", "kmeans", "climb", "oracle"])
+@pytest.mark.parametrize("algo", ["maddpg-pis", "maddpg-fa", "maddpg", "sac", "kmeans", "climb", "probe", "oracle"])
 def test_every_algorithm_trains_and_logs(scn: Scenario, tmp_path: Path, algo: str) -> None:
     r = train(scn, algo, episodes=3, seed=1, out=tmp_path / "run", config=CFG)
     assert r.episodes_done == 3 and not r.interrupted

@@ -248,7 +248,7 @@ def rung2(ladder: Ladder) -> dict[str, Any]:
     scn = ladder.scenario_file("tiny", "tiny-1uav", TINY_1UAV)
     fixed = ("weights=fixed",)
     res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *TINY_WARMUP, *TINY_LEARNER)) for s in SEEDS]
-                      + [Run(scn, "climb", 0, 1, fixed)])
+                      + [Run(scn, "climb", 0, 1, fixed), Run(scn, "probe", 0, 1, (*fixed, "action=ball"))])
     lo = t_bound(_mean(res["maddpg"], "utility"))
     climb = res["climb"][0]["utility"]
     sat = max(_mean(res["maddpg"], "saturated"))
@@ -256,7 +256,8 @@ def rung2(ladder: Ladder) -> dict[str, Any]:
     ok = lo >= climb and sat < 0.2 and edge < 0.2
     return _row(2, lo, climb, ok, unit="utility, lower 95% bound (threshold: climb-and-hover)",
                 saturated_max=round(sat, 4), edge_max=round(edge, 4),
-                maddpg_utility=[round(x, 4) for x in _mean(res["maddpg"], "utility")])
+                maddpg_utility=[round(x, 4) for x in _mean(res["maddpg"], "utility")],
+                probe_utility=round(res["probe"][0]["utility"], 4))
 
 
 def rung3(ladder: Ladder) -> dict[str, Any]:
@@ -274,7 +275,8 @@ def rung4(ladder: Ladder) -> dict[str, Any]:
     fixed = ("weights=fixed",)
     res = ladder.runs(4, [Run("manhattan", a, s, 2000, fixed) for a in ("maddpg", "maddpg-pis") for s in SEEDS]
                       + [Run("manhattan", "kmeans", 0, 1, fixed),
-                         Run("manhattan", "kmeans", 0, 1, fixed, label="kmeans-pis", coverage="pis")])
+                         Run("manhattan", "kmeans", 0, 1, fixed, label="kmeans-pis", coverage="pis"),
+                         Run("manhattan", "probe", 0, 1, fixed)])
     # each learner against k-means scored by the learner's own reward (Phi_cov from its coverage
     # check): MADDPG-PIS's utility counts only the users that Algorithm 1 verifies
     kms = {"maddpg": res["kmeans"][0], "maddpg-pis": res["kmeans-pis"][0]}
@@ -288,6 +290,7 @@ def rung4(ladder: Ladder) -> dict[str, Any]:
         worst = min(worst, figures[f"{a}.urllc_cr"]["lower"] - kms[a]["urllc_cr"])
     return _row(4, worst, 0.0, ok, unit="lower 95% bound minus k-means, URLLC CR points (worst learner)",
                 learners=figures, kmeans={k: round(kms["maddpg"][k], 4) for k in ("urllc_cr", "utility", "jain")},
+                probe={k: round(res["probe"][0][k], 4) for k in ("urllc_cr", "utility", "jain")},
                 kmeans_pis_utility=round(kms["maddpg-pis"]["utility"], 4))
 
 

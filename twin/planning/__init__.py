@@ -22,7 +22,8 @@ from typing import Any
 from twin.config import PlanningConfig, _build, to_dict
 from twin.errors import TwinError
 
-ALGOS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo", "kmeans", "random", "hover", "climb", "oracle")
+ALGOS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo", "kmeans", "random", "hover", "climb", "probe",
+         "oracle")
 """Planner names accepted by ``twin train --algo``: the learners, then the non-learning baselines
 (:mod:`twin.planning.baselines`; kmeans and oracle read true user positions)."""
 

@@ -14,6 +14,11 @@ references, not deployable policies.
 - ``kmeans``: flies towards the centroid of its users' k-means cluster (Lloyd from the UAVs' own
   x, y; URLLC users weigh 2) at an altitude picked by a sweep over ``KMEANS_ALTITUDES`` on the
   training windows (the best URLLC coverage; ``fit``), stored in its checkpoint.
+- ``probe``: probe-greedy, the learners' own sensor used by a rule. Each step each UAV reads its
+  LoS probes (``UavCoverageEnv._probes``: the URLLC users in range with LoS that no other UAV
+  covers, at its pose and at ``probe_m`` on 8 bearings) and flies to the bearing probe that sees
+  the most, at h_max, or stays (climbing to h_max) when none sees more than its own pose. It reads
+  nothing a policy does not observe: a learner below it has not learnt to use its observation.
 - ``oracle``: greedy LoS placement with privileged positions. Each step it places the UAVs one
   by one: for UAV i it simulates the flight rule (``fly``) to every candidate target of a grid
   within reach (``ORACLE_RINGS`` rings x ``ORACLE_ALTITUDES`` altitudes), traces real rays from
@@ -130,6 +135,27 @@ class KMeansPlanner(Planner):
     def load_state_dict(self, d: dict[str, Any]) -> None:
         if "altitude_fraction" in d:
             self.altitude_fraction = float(d["altitude_fraction"])
+
+
+class ProbePlanner(Planner):
+    """Probe-greedy (module doc): the best of the observed LoS probes, else stay, at h_max."""
+
+    name = "probe"
+
+    def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        from twin.planning.env import PROBES
+
+        env, w = self.env, self.env.world
+        probes = env._probes()  # (m, PROBES + 2): here, the bearings, above at h_max
+        ang = 2.0 * np.pi * np.arange(PROBES) / PROBES
+        offsets = env.config.probe_m * np.column_stack([np.cos(ang), np.sin(ang)])
+        target = w.pos.copy()
+        best = probes[:, 1:PROBES + 1].argmax(1)
+        move = probes[np.arange(w.n_uavs), 1 + best] > probes[:, 0]
+        target[move, :2] += offsets[best[move]]
+        target[:, 2] = w.h_max
+        return self._toward(np.clip(target, w._lo, w._hi))
 
 
 class OraclePlanner(Planner):

@@ -88,6 +88,18 @@ def ball_to_cube(d: np.ndarray) -> np.ndarray:
     return np.clip(d * np.linalg.norm(d, axis=-1, keepdims=True) / np.maximum(m, 1e-12), -1.0, 1.0)
 
 
+@dataclass(frozen=True)
+class ProbeLayout:
+    """Where an observation holds the LoS probes, read by a policy that acts on them
+    (``policy_base = "probe"``); offsets and lengths are in displacement units (dp / (v_max dt))."""
+
+    start: int  # index of the probe at the UAV; the PROBES bearing probes follow, then the one above
+    offsets: np.ndarray  # (PROBES, 2): the bearing probes' horizontal offsets from the UAV
+    climb: float  # (h_max - h_min) over the reach: the altitude feature's span
+    walls: int | None  # index of the four wall distances (west, east, south, north), or None
+    action: str  # the env's action map ("delta" or "ball" for a base policy)
+
+
 class _StepRays:
     """The world's LoS engine as the coverage check sees it in the env: ``segments_blocked``
     traces all rays of a check in one ``segments_clear`` call (each sample to its own serving
@@ -170,9 +182,11 @@ class UavCoverageEnv(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
         G, S = self.config.grid_cells, self.config.state_cells
-        self.obs_dim = 3 + 3 * (m - 1) + 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 + 1 + 4 * self.config.near_users + 5
+        self.obs_dim = 3 + 3 * (m - 1) + 1 + 4 * self.config.near_users + 5
+        self.obs_dim += 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 if self.config.observe_density else 0
         self.obs_dim += (3 if self.config.observe_cluster else 0) + (PROBES + 2 if self.config.observe_probes else 0)
         self.obs_dim += 4 if self.config.observe_walls else 0
+        self.probe_layout = self._probe_layout()
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (self.state_dim,), np.float32)
         self.observation_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
@@ -240,9 +254,8 @@ class UavCoverageEnv(ParallelEnv):
                 a[:, :2] = (t[:, :2] - self._centre) / (w.v_max * w.dt_s)
             return np.clip(a, -1.0, 1.0)
         d = (np.asarray(target, dtype=np.float64) - w.pos) / (w.v_max * w.dt_s)
-        if self.config.action == "ball":
-            return ball_to_cube(d / np.maximum(1.0, np.linalg.norm(d, axis=1, keepdims=True)))
-        return np.clip(d, -1.0, 1.0)
+        d = d / np.maximum(1.0, np.linalg.norm(d, axis=1, keepdims=True))  # straight, at most the reach
+        return ball_to_cube(d) if self.config.action == "ball" else d
 
     def _hold(self) -> np.ndarray:
         """The action of an agent missing from ``step``'s dict: stay (its current pose as waypoint)."""
@@ -457,6 +470,18 @@ class UavCoverageEnv(ParallelEnv):
             np.add.at(out, (mi[ok], pi[ok]), 1.0)
         return np.minimum(out / PROBE_SCALE, 1.0)
 
+    def _probe_layout(self) -> ProbeLayout | None:
+        """Where an observation holds the probes and the walls (``observe_probes``, else None)."""
+        if not self.config.observe_probes:
+            return None
+        walls = self.obs_dim - 4 if self.config.observe_walls else None
+        start = self.obs_dim - (PROBES + 2) - (4 if self.config.observe_walls else 0)
+        w = self.world
+        reach = w.v_max * w.dt_s
+        ang = 2.0 * np.pi * np.arange(PROBES) / PROBES
+        off = self.config.probe_m / reach * np.column_stack([np.cos(ang), np.sin(ang)])
+        return ProbeLayout(start, off, (w.h_max - w.h_min) / reach, walls, self.config.action)
+
     def _walls(self) -> np.ndarray:
         """(m, 4): each UAV's distance to the flight box's west, east, south and north walls over one
         step's reach (v_max Delta t), clipped to 1 (``observe_walls``)."""
@@ -495,8 +520,7 @@ class UavCoverageEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         w, c, svc = self.world, self.config, self._service
-        m, G = w.n_uavs, c.grid_cells
-        u = svc.users
+        m, u = w.n_uavs, svc.users
         pose = self._pose_features(w.pos)
         if not c.observe_xy:
             pose[:, :2] = 0.0
@@ -504,7 +528,24 @@ class UavCoverageEnv(ParallelEnv):
         rel /= np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
         off = ~np.eye(m, dtype=bool)
         rel = rel[off].reshape(m, m - 1, 3)
-        # egocentric grids, all UAVs at once (one compiled pass over UAVs x users)
+        load = svc.load / max(1, len(u.index))
+        cluster = self._cluster() if c.observe_cluster or c.action == "cluster" else None
+        extra = [cluster] if c.observe_cluster else []
+        if c.observe_probes:
+            extra.append(self._probes())
+        if c.observe_walls:
+            extra.append(self._walls())
+        dens = self._density_features() if c.observe_density else []
+        out = np.concatenate([pose, rel.reshape(m, -1), *dens, load[:, None], self._nearest_urllc(),
+                              np.broadcast_to(self.omega, (m, 5)), *extra], axis=1)
+        out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
+        return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
+
+    def _density_features(self) -> list[np.ndarray]:
+        """The egocentric grids (m, 3 G^2), all UAVs at once (one compiled pass over UAVs x users),
+        and the global grids (m, 2 OBS_GLOBAL_CELLS^2) of the observation (``observe_density``)."""
+        w, c, svc = self.world, self.config, self._service
+        m, G, u = w.n_uavs, c.grid_cells, svc.users
         area_cells = w.size[0] * w.size[1] / (c.grid_cell_m**2)
         uncovered = self._uncovered_mask()
         counts = ego_counts(u.xyz, w.pos, float(c.grid_cell_m), G, u.urllc, uncovered)
@@ -514,18 +555,7 @@ class UavCoverageEnv(ParallelEnv):
         cells = self._global_cells(u.xyz[:, :2], OBS_GLOBAL_CELLS)
         n2 = OBS_GLOBAL_CELLS**2
         glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
-        load = svc.load / max(1, len(u.index))
-        cluster = self._cluster() if c.observe_cluster or c.action == "cluster" else None
-        extra = [cluster] if c.observe_cluster else []
-        if c.observe_probes:
-            extra.append(self._probes())
-        if c.observe_walls:
-            extra.append(self._walls())
-        out = np.concatenate([pose, rel.reshape(m, -1), *ego, np.broadcast_to(glob, (m, len(glob))),
-                              load[:, None], self._nearest_urllc(), np.broadcast_to(self.omega, (m, 5)),
-                              *extra], axis=1)
-        out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
-        return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
+        return [*ego, np.broadcast_to(glob, (m, len(glob)))]
 
 
 __all__ = ["TERMS", "UavCoverageEnv", "Service"]

@@ -50,6 +50,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from twin.errors import TwinError
 from twin.planning import PlanningConfig
 from twin.planning.reward import init_uniform
 
@@ -91,6 +92,42 @@ class Critic(nn.Module):
         """Add ``delta`` (5,) to every output (the last layer's bias)."""
         with torch.no_grad():
             self.net[-1].bias += delta
+
+
+class ProbeBase(nn.Module):
+    """The probe-greedy planner (:class:`twin.planning.baselines.ProbePlanner`) as a function of
+    the observation alone: fly to the bearing probe that sees the most (inside the walls when they
+    are observed), else stay, climbing to h_max; as an env action of the ``delta`` or ``ball``
+    map (the planner's exactly when ``probe_m`` <= v_max Delta t, so that a wall nearer than a probe
+    is within the observed reach). ``policy_base = "probe"`` adds the actor's output to it (residual policy learning,
+    Johannink et al. 2019; Silver et al. 2018), so the learner starts from the rule and learns
+    what to change."""
+
+    def __init__(self, layout: Any) -> None:
+        super().__init__()
+        self.start, self.k = int(layout.start), len(layout.offsets)
+        self.climb, self.walls, self.ball = float(layout.climb), layout.walls, layout.action == "ball"
+        self.register_buffer("offsets", torch.as_tensor(np.asarray(layout.offsets), dtype=torch.float32),
+                             persistent=False)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        here = obs[..., self.start]
+        bearings = obs[..., self.start + 1:self.start + 1 + self.k]
+        best = bearings.argmax(-1)
+        move = (bearings.gather(-1, best[..., None])[..., 0] > here).to(obs.dtype)
+        dh = self.offsets[best] * move[..., None]
+        if self.walls is not None:  # west, east, south, north over the reach; 1 = a reach or more away
+            w = obs[..., self.walls:self.walls + 4]
+            w = torch.where(w < 1.0, w, torch.full_like(w, torch.inf))
+            dh = torch.stack([torch.maximum(torch.minimum(dh[..., 0], w[..., 1]), -w[..., 0]),
+                              torch.maximum(torch.minimum(dh[..., 1], w[..., 3]), -w[..., 2])], -1)
+        dz = (1.0 - obs[..., 2]) * self.climb  # pose altitude feature: (z - h_min) / (h_max - h_min)
+        d = torch.cat([dh, dz[..., None]], -1)
+        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1.0)
+        if self.ball:  # ball_to_cube
+            m = d.abs().amax(-1, keepdim=True).clamp_min(1e-12)
+            d = d * d.norm(dim=-1, keepdim=True) / m
+        return d.clamp(-1.0, 1.0)
 
 
 class FactoredCritic(nn.Module):
@@ -150,7 +187,7 @@ class Maddpg:
     learns = True
 
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: PlanningConfig,
-                 generator: torch.Generator, act_dim: int = 3) -> None:
+                 generator: torch.Generator, act_dim: int = 3, probe_layout: Any = None) -> None:
         self.n, self.act_dim, self.config = n_agents, act_dim, config
         self.shared = bool(config.share_parameters)
         self.generator = generator
@@ -160,6 +197,12 @@ class Maddpg:
         n_q = 2 if config.twin_critics else 1
         self.actors = nn.ModuleList(Actor(in_dim, act_dim, h) for _ in range(n_sets))
         make = CRITICS[config.critic]
+        self.base = None
+        if config.policy_base == "probe":
+            if probe_layout is None or probe_layout.action not in ("delta", "ball"):
+                raise TwinError("policy_base = probe needs observe_probes = true and action = delta or ball; "
+                                "set them or policy_base = none")
+            self.base = ProbeBase(probe_layout)
         self.critics = nn.ModuleList(nn.ModuleList(make(n_agents, obs_dim, state_dim, act_dim, h)
                                                    for _ in range(n_q)) for _ in range(n_sets))
         init_uniform(self.actors, generator)
@@ -173,12 +216,17 @@ class Maddpg:
 
     # ------------------------------------------------------------------ policy
     def _policy(self, actors: nn.ModuleList, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(actions, pre-activations) (..., m, 3) for observations (..., m, obs_dim)."""
+        """(actions, pre-activations) (..., m, 3) for observations (..., m, obs_dim); with a base
+        policy the actors' outputs are residuals added to it (clipped to the action box)."""
         if self.shared:
             ids = self._ids.expand(*obs.shape[:-1], self.n)
-            return actors[0](torch.cat([obs, ids], dim=-1))
-        outs = [actors[i](obs[..., i, :]) for i in range(self.n)]
-        return torch.stack([o[0] for o in outs], dim=-2), torch.stack([o[1] for o in outs], dim=-2)
+            a, pre = actors[0](torch.cat([obs, ids], dim=-1))
+        else:
+            outs = [actors[i](obs[..., i, :]) for i in range(self.n)]
+            a, pre = torch.stack([o[0] for o in outs], dim=-2), torch.stack([o[1] for o in outs], dim=-2)
+        if self.base is not None:
+            a = (self.base(obs) + a).clamp(-1.0, 1.0)
+        return a, pre
 
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:

@@ -83,7 +83,7 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
     if algo.startswith("maddpg"):
         from twin.planning.maddpg import Maddpg
 
-        return Maddpg(m, env.obs_dim, env.state_dim, config, g)
+        return Maddpg(m, env.obs_dim, env.state_dim, config, g, probe_layout=env.probe_layout)
     if algo == "sac":
         from twin.planning.sac import Sac
 
@@ -91,7 +91,8 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
     from twin.planning import baselines
 
     planners = {"kmeans": baselines.KMeansPlanner, "random": baselines.RandomPlanner,
-                "hover": baselines.HoverPlanner, "climb": baselines.ClimbPlanner, "oracle": baselines.OraclePlanner}
+                "hover": baselines.HoverPlanner, "climb": baselines.ClimbPlanner, "probe": baselines.ProbePlanner,
+                "oracle": baselines.OraclePlanner}
     if algo in planners:
         return planners[algo](env)
     raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
