@@ -50,7 +50,7 @@ TINY_WARMUP = ("warmup_steps=300", "critic_warmup_updates=100")
 500 critic-only updates, are sized for 50 000: at 150 x 10 steps they left 250 updates, all
 critic-only, and the evaluated actor was its random initialisation)."""
 TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true", "preact_penalty=0.01",
-                "critic_init=return", "action=ball")
+                "critic_init=return", "action=ball", "observe_density=false", "n_step=1")
 """Rung 2's learner: 4 updates per env step, the small-budget practice (REDQ, DroQ), since 1 500
 transitions at the default 0.5 gave the actor 250 steps; the wall features, since one UAV whose
 step reaches 40 % of the city cannot tell the flight box it pushes into from open air; and a
@@ -59,7 +59,9 @@ action components saturated (bang-bang flight), 1e-2 0-3 %; critics that start a
 level, since from PyTorch's near-zero start the critic's value was still climbing at the last
 episode (omega . Q 1.6 -> 5.6 against ~7.2) and its slope in the action was its error; and the
 ball action map, since under the norm clip the learner flew full speed from actions whose norm
-was past 1, where the distance energy term has no slope (see docs/PLANNING.md)."""
+was past 1, where the distance energy term has no slope; no density grids and one-step TD, since
+on one UAV in a 360 m city the grids are 107 of the 149 inputs to fit from 1 500 transitions
+(utility over seeds 0-5: 3.31-3.56 against 3.16-3.31; see docs/PLANNING.md)."""
 
 
 def t_bound(values: list[float], lower: bool = True) -> float:

@@ -98,10 +98,10 @@ class ProbeBase(nn.Module):
     """The probe-greedy planner (:class:`twin.planning.baselines.ProbePlanner`) as a function of
     the observation alone: fly to the bearing probe that sees the most (inside the walls when they
     are observed), else stay, climbing to h_max; as an env action of the ``delta`` or ``ball``
-    map (the planner's exactly when ``probe_m`` <= v_max Delta t, so that a wall nearer than a probe
-    is within the observed reach). ``policy_base = "probe"`` adds the actor's output to it (residual policy learning,
-    Johannink et al. 2019; Silver et al. 2018), so the learner starts from the rule and learns
-    what to change."""
+    map. It is the planner's action exactly when ``probe_m`` <= v_max Delta t (a wall nearer than
+    a probe is then within the observed reach). ``policy_base = "probe"`` adds the actor's output
+    to it (residual policy learning, Johannink et al. 2019; Silver et al. 2018), so the learner
+    starts from the rule and learns what to change."""
 
     def __init__(self, layout: Any) -> None:
         super().__init__()
