@@ -49,8 +49,10 @@ TINY_WARMUP = ("warmup_steps=300", "critic_warmup_updates=100")
 """Rung 2's warm-ups, sized to its 1 500 transitions (the defaults, 1 000 random transitions and
 500 critic-only updates, are sized for 50 000: at 150 x 10 steps they left 250 updates, all
 critic-only, and the evaluated actor was its random initialisation)."""
+TINY_ACTION = "action=ball"
+"""Rung 2's action map, the learner's and the probe rule's beside it."""
 TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true", "preact_penalty=0.01",
-                "critic_init=return", "action=ball", "observe_density=false", "n_step=1")
+                "critic_init=return", TINY_ACTION, "observe_density=false", "n_step=1")
 """Rung 2's learner: 4 updates per env step, the small-budget practice (REDQ, DroQ), since 1 500
 transitions at the default 0.5 gave the actor 250 steps; the wall features, since one UAV whose
 step reaches 40 % of the city cannot tell the flight box it pushes into from open air; and a
@@ -250,7 +252,7 @@ def rung2(ladder: Ladder) -> dict[str, Any]:
     scn = ladder.scenario_file("tiny", "tiny-1uav", TINY_1UAV)
     fixed = ("weights=fixed",)
     res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *TINY_WARMUP, *TINY_LEARNER)) for s in SEEDS]
-                      + [Run(scn, "climb", 0, 1, fixed), Run(scn, "probe", 0, 1, (*fixed, "action=ball"))])
+                      + [Run(scn, "climb", 0, 1, fixed), Run(scn, "probe", 0, 1, (*fixed, TINY_ACTION))])
     lo = t_bound(_mean(res["maddpg"], "utility"))
     climb = res["climb"][0]["utility"]
     sat = max(_mean(res["maddpg"], "saturated"))

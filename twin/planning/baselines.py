@@ -144,12 +144,11 @@ class ProbePlanner(Planner):
 
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:
-        from twin.planning.env import PROBES
+        from twin.planning.env import PROBE_BEARINGS, PROBES
 
         env, w = self.env, self.env.world
         probes = env._probes()  # (m, PROBES + 2): here, the bearings, above at h_max
-        ang = 2.0 * np.pi * np.arange(PROBES) / PROBES
-        offsets = env.config.probe_m * np.column_stack([np.cos(ang), np.sin(ang)])
+        offsets = env.config.probe_m * PROBE_BEARINGS
         target = w.pos.copy()
         best = probes[:, 1:PROBES + 1].argmax(1)
         move = probes[np.arange(w.n_uavs), 1 + best] > probes[:, 0]

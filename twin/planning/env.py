@@ -50,6 +50,9 @@ OBS_GLOBAL_CELLS = 4
 """Cells per side of the coarse global grid in every agent's observation."""
 PROBES = 8
 """Bearings of the LoS probes in the observation (``observe_probes``)."""
+PROBE_BEARINGS = np.column_stack([np.cos(2.0 * np.pi * np.arange(PROBES) / PROBES),
+                                  np.sin(2.0 * np.pi * np.arange(PROBES) / PROBES)])
+"""(PROBES, 2) unit vectors of the probe bearings, in observation order."""
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
 
@@ -454,9 +457,8 @@ class UavCoverageEnv(ParallelEnv):
         sel = np.flatnonzero(u.urllc)
         if len(sel) == 0:
             return out
-        ang = 2.0 * np.pi * np.arange(PROBES) / PROBES
         off = np.zeros((PROBES + 2, 3))
-        off[1:PROBES + 1, 0], off[1:PROBES + 1, 1] = c.probe_m * np.cos(ang), c.probe_m * np.sin(ang)
+        off[1:PROBES + 1, :2] = c.probe_m * PROBE_BEARINGS
         cand = w.pos[:, None, :] + off[None, :, :]  # (m, P, 3)
         cand[:, -1, 2] = w.h_max
         cand = np.clip(cand, w._lo, w._hi)
@@ -475,11 +477,10 @@ class UavCoverageEnv(ParallelEnv):
         if not self.config.observe_probes:
             return None
         walls = self.obs_dim - 4 if self.config.observe_walls else None
-        start = self.obs_dim - (PROBES + 2) - (4 if self.config.observe_walls else 0)
+        start = (self.obs_dim if walls is None else walls) - (PROBES + 2)
         w = self.world
         reach = w.v_max * w.dt_s
-        ang = 2.0 * np.pi * np.arange(PROBES) / PROBES
-        off = self.config.probe_m / reach * np.column_stack([np.cos(ang), np.sin(ang)])
+        off = self.config.probe_m / reach * PROBE_BEARINGS
         return ProbeLayout(start, off, (w.h_max - w.h_min) / reach, walls, self.config.action)
 
     def _walls(self) -> np.ndarray:
