@@ -187,8 +187,9 @@ class PlanningConfig:
                      "(a waypoint whose x, y are an offset of up to v_max Delta t from the UAV's own demand-cluster "
                      "centre, the k-means planner's target)", choices=("delta", "ball", "waypoint", "cluster"))
     grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
-    observe_density: bool = _f(True, "observation: the egocentric G x G grids of URLLC, eMBB and uncovered URLLC "
-                               "users around the UAV and the global grids of all and uncovered users")
+    observe_density: bool = _f(False, "observation: the egocentric G x G grids of URLLC, eMBB and uncovered URLLC "
+                               "users around the UAV and the global grids of all and uncovered users (false, the default: "
+                               "without them MADDPG covers more on manhattan and on tiny, docs/PLANNING.md)")
     observe_xy: bool = _f(False, "observation: the UAV's own absolute x, y (false, the default: zeros there, so "
                           "that a policy places itself relative to users and UAVs and cannot memorise places)")
     observe_cluster: bool = _f(True, "observation: the offset to the UAV's own demand cluster (the weighted "
@@ -227,8 +228,8 @@ class PlanningConfig:
     weight_sigma: float = _f(0.5, "WeightNet exploration: std of the Gaussian on its logits", lo=0.0, lo_open=True)
     # learners
     gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
-    n_step: int = _f(3, "n-step returns: each stored transition sums n steps' discounted terms and bootstraps "
-                     "gamma^n (D4PG's n; 1 = one-step TD)", lo=1, hi=100)
+    n_step: int = _f(1, "n-step returns: each stored transition sums n steps' discounted terms and bootstraps "
+                     "gamma^n (D4PG's n; 1 = one-step TD, the default: 3 covered less on manhattan and tiny)", lo=1, hi=100)
     tau: float = _f(0.01, "target network soft-update rate", lo=0.0, lo_open=True, hi=1.0)
     actor_lr: float = _f(1e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
     critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
@@ -254,6 +255,14 @@ class PlanningConfig:
                           "near 0) | return (at the first update each critic's output is shifted so that its mean "
                           "over the minibatch is the minibatch's stationary per-term return, Phi_n / (1 - gamma^n))",
                           choices=("default", "return"))
+    counterfactuals: int = _f(0, "learners: after each exploring env step, this many counterfactual steps replayed by "
+                              "the twin from the same poses over the same traffic (UavCoverageEnv.what_if): in the "
+                              "j-th, UAV j mod m flies a uniform action of [-1, 1]^3 and the others the actions they "
+                              "flew; stored as one-step transitions beside the real one", lo=0, hi=64)
+    lookahead_bc: float = _f(0.0, "MADDPG: actor loss + this * mean |mu(o_i) - a*_i|^2, a*_i the best of UAV i's "
+                             "actions at an exploring step (the one it flew and its counterfactuals) by the twin's "
+                             "one-step lookahead omega . Phi + gamma omega . Q'(s', mu'(o')); 0 = off; needs "
+                             "counterfactuals >= 1", lo=0.0, hi=1e6)
     critic_warmup_updates: int = _f(500, "MADDPG: critic-only updates before the actor's first step (an untrained "
                                     "critic's slope would steer the actor, at Adam's full step size)", lo=0)
     target_noise: float = _f(0.2, "MADDPG: std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)

@@ -95,8 +95,9 @@ def test_residual_actor_needs_probes_and_a_displacement_action(scn: Scenario) ->
 
 
 def test_observe_density_false_drops_the_grids(scn: Scenario) -> None:
-    full = UavCoverageEnv(scn, planning_config(episode_steps=3), coverage="snapshot")
-    slim = UavCoverageEnv(scn, planning_config(episode_steps=3, observe_density=False), coverage="snapshot")
+    assert planning_config().observe_density is False  # the default since it covered more (docs/PLANNING.md)
+    full = UavCoverageEnv(scn, planning_config(episode_steps=3, observe_density=True), coverage="snapshot")
+    slim = UavCoverageEnv(scn, planning_config(episode_steps=3), coverage="snapshot")
     g = full.config.grid_cells
     assert full.obs_dim - slim.obs_dim == 3 * g * g + 2 * 16
     a, _ = full.reset(seed=4)

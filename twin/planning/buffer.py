@@ -15,7 +15,10 @@ import torch
 
 from twin.errors import TwinError
 
-FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done", "discount")
+FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done", "discount", "best_action",
+          "has_best")
+OPTIONAL = {"best_action", "has_best"}
+"""Fields a transition may leave out (stored as zeros): the lookahead's best action and its flag."""
 
 
 class ReplayBuffer:
@@ -24,14 +27,16 @@ class ReplayBuffer:
     Shapes per transition: obs/next_obs (m, obs_dim), state/next_state (state_dim,), action
     (m, 3), phi (5,), omega (5,), done () (1.0 only at a true terminal state; time limits
     bootstrap), discount () (the factor of the bootstrapped value: gamma^k for a k-step
-    transition, 0 after a terminal state; phi is then the k steps' discounted sum).
+    transition, 0 after a terminal state; phi is then the k steps' discounted sum), best_action
+    (m, 3) and has_best () (the one-step lookahead's best action at this state, when
+    ``planning.lookahead_bc`` scored one; 0 otherwise).
     """
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, state_dim: int, act_dim: int = 3) -> None:
         self.capacity = int(capacity)
         shapes = {"obs": (n_agents, obs_dim), "state": (state_dim,), "action": (n_agents, act_dim),
                   "phi": (5,), "omega": (5,), "next_obs": (n_agents, obs_dim), "next_state": (state_dim,),
-                  "done": (), "discount": ()}
+                  "done": (), "discount": (), "best_action": (n_agents, act_dim), "has_best": ()}
         self.data = {k: np.zeros((self.capacity, *s), dtype=np.float32) for k, s in shapes.items()}
         self.pos = 0
         self.size = 0
@@ -42,7 +47,7 @@ class ReplayBuffer:
     def add(self, **transition: np.ndarray) -> None:
         """Store one transition given as keyword arrays (every name of :data:`FIELDS`)."""
         for k in FIELDS:
-            self.data[k][self.pos] = transition[k]
+            self.data[k][self.pos] = transition[k] if (k in transition or k not in OPTIONAL) else 0.0
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -68,7 +73,7 @@ class ReplayBuffer:
         """Refill from :meth:`save` output; TwinError when the file is damaged or does not fit."""
         try:
             with np.load(Path(path), allow_pickle=False) as d:
-                arrays = {k: d[k] for k in FIELDS}
+                arrays = {k: d[k] for k in FIELDS if k in d.files or k not in OPTIONAL}
         except (OSError, KeyError, ValueError) as e:
             raise TwinError(f"{path}: damaged replay buffer ({e}); delete it to resume with an empty buffer") from None
         n = len(arrays["obs"])
@@ -77,7 +82,10 @@ class ReplayBuffer:
                 raise TwinError(f"{path}: replay buffer field {k} has shape {v.shape}, expected "
                                 f"(n, {', '.join(map(str, self.data[k].shape[1:]))}); it belongs to another run")
         keep = min(n, self.capacity)
-        for k, v in arrays.items():
-            self.data[k][:keep] = v[n - keep:]
+        for k in FIELDS:
+            if k in arrays:
+                self.data[k][:keep] = arrays[k][n - keep:]
+            else:  # a buffer saved before the field existed
+                self.data[k][:keep] = 0.0
         self.size = keep
         self.pos = keep % self.capacity

@@ -11,9 +11,10 @@ Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
 
 - own pose: x, y over the city size, altitude over [h_min, h_max]        (3)
 - every other UAV's pose relative to i, same scaling, in agent order      (3 (m - 1))
-- egocentric G x G grid (cell ``grid_cell_m``) centred on i: URLLC users, eMBB users and
-  URLLC users not covered at the last step, each as density relative to a uniform spread / 4  (3 G^2)
-- a global 4 x 4 grid over the city: all users and uncovered URLLC users, same scaling  (32)
+- ``observe_density`` (off by default): an egocentric G x G grid (cell ``grid_cell_m``) centred
+  on i: URLLC users, eMBB users and URLLC users not covered at the last step, each as density
+  relative to a uniform spread / 4 (3 G^2), and a global 4 x 4 grid over the city: all users and
+  uncovered URLLC users, same scaling (32)
 - the share of the users that i serves                                    (1)
 - its K nearest URLLC users: offset over the radio range, covered by i, covered by another (4 K)
 - the episode's reward weights omega (the WeightNet's choice; the reference weights until
@@ -38,6 +39,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from twin.coverage.check import Check, CoverageCheck, q_pred_source
+from twin.errors import TwinError
 from twin.geometry import URLLC_WEIGHT, kmeans, nearest_k
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
@@ -53,6 +55,8 @@ PROBES = 8
 PROBE_BEARINGS = np.column_stack([np.cos(2.0 * np.pi * np.arange(PROBES) / PROBES),
                                   np.sin(2.0 * np.pi * np.arange(PROBES) / PROBES)])
 """(PROBES, 2) unit vectors of the probe bearings, in observation order."""
+_NEW = object()
+"""``_serve``'s default: advance the q_pred source to the current sample."""
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
 
@@ -199,6 +203,8 @@ class UavCoverageEnv(ParallelEnv):
         self._seed_streams(0)  # reset(seed=...) reseeds them
         self._service: Service | None = None
         self._uncovered = np.zeros(0, dtype=bool)
+        self._before: tuple | None = None  # the poses and draw streams before the last step (what_if)
+        self._prediction: Any = None  # the q_pred of the current sample (what_if)
         self._centre = np.zeros((m, 2))
         self._energy_bounds = step_energy_bounds_j(self.world.v_max, self.world.dt_s)
 
@@ -275,6 +281,7 @@ class UavCoverageEnv(ParallelEnv):
         self.world.reset(self._rng_window, start=(options or {}).get("start"))
         self.omega = np.asarray(self.config.fixed_weights, dtype=np.float64)
         self.coverage.reset()
+        self._before = None
         self.agents = list(self.possible_agents)
         self._service = self._serve()
         m = self.world.n_uavs
@@ -287,6 +294,7 @@ class UavCoverageEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         a = np.stack([np.asarray(actions.get(ag, self._hold()), dtype=np.float64).reshape(3)
                       for ag in self.possible_agents])
+        self._before = (self.world.pos, self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state)
         move = self.world.move(self.displacement(a))
         svc = self._serve()
         self._service = svc
@@ -303,6 +311,32 @@ class UavCoverageEnv(ParallelEnv):
         if done:
             self.agents = []
         return obs, rewards, terms, truncs, infos
+
+    def what_if(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The last step taken again with the joint ``actions`` (m, 3) instead, from the same poses:
+        (observations (m, obs_dim), state (state_dim,), Phi (5,)) after it. The users move as they
+        did (the traffic is replayed; it does not depend on the UAVs), their q_pred is the real
+        step's, the channel and coverage draws are the real step's (the same action gives the same
+        transition; other actions are compared under common random numbers), and the env is left exactly as the real step left it: a counterfactual transition for
+        the learners (``planning.counterfactuals``) that does not change the episode."""
+        if self._before is None:
+            raise TwinError("what_if replays the last step; call step first")
+        w = self.world
+        a = np.asarray(actions, dtype=np.float64).reshape(w.n_uavs, 3)
+        after = (w.pos, w.k, self._service, self._centre, self._rng_channel.bit_generator.state,
+                 self._rng_cover.bit_generator.state)
+        try:
+            w.pos, w.k = self._before[0], w.k - 1
+            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = self._before[1:]
+            move = w.move(self.displacement(a))
+            self._service = self._serve(prediction=self._prediction)
+            phi, _ = self._terms(self._service, move)
+            obs = np.stack(list(self._observations().values()))
+            state = self.state()
+        finally:
+            w.pos, w.k, self._service, self._centre = after[:4]
+            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = after[4:]
+        return obs, state, phi
 
     def state(self) -> np.ndarray:
         """(state_dim,) float32 global state for the centralised critics."""
@@ -334,12 +368,15 @@ class UavCoverageEnv(ParallelEnv):
         streams = np.random.SeedSequence(seed).spawn(3)
         self._rng_window, self._rng_channel, self._rng_cover = (np.random.default_rng(s) for s in streams)
 
-    def _serve(self) -> Service:
+    def _serve(self, prediction: Any = _NEW) -> Service:
+        """Associate and check the users at the current sample; ``prediction`` is their q_pred
+        when it is already known (:meth:`what_if`), else the q_pred source advances to it."""
         w = self.world
         users = w.users()
         n = len(users.index)
         # q_pred: every URLLC user present moves on one decision step (served or not)
-        pred = self.coverage.predict(w.sample, users.index[users.urllc])
+        pred = self.coverage.predict(w.sample, users.index[users.urllc]) if prediction is _NEW else prediction
+        self._prediction = pred
         if n == 0:
             e = np.zeros(0)
             none = np.zeros(0, dtype=np.int64)

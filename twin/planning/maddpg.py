@@ -238,6 +238,30 @@ class Maddpg:
             a = a + noise * rng.standard_normal(a.shape)
         return np.clip(a, -1.0, 1.0)
 
+    def lookahead(self, phi: np.ndarray, next_obs: np.ndarray, next_state: np.ndarray, omega: np.ndarray,
+                  discount: float) -> np.ndarray:
+        """(K,) one-step lookahead values of K candidate actions from one state: omega . Phi (K, 5) of
+        each (the twin's :meth:`UavCoverageEnv.what_if`) plus ``discount`` times the pessimistic
+        target critic's omega . Q' at its next state under the target policy."""
+        w = torch.as_tensor(np.asarray(omega), dtype=torch.float32)
+        with torch.no_grad():
+            no = torch.as_tensor(np.asarray(next_obs), dtype=torch.float32)
+            ns = torch.as_tensor(np.asarray(next_state), dtype=torch.float32)
+            a2 = self._policy(self.target_actors, no)[0]
+            v = torch.stack([(q(ns, no, a2) * w).sum(-1) for q in self.target_critics[0]]).min(0).values
+        return np.asarray(phi, dtype=np.float64) @ np.asarray(omega, dtype=np.float64) + discount * v.numpy()
+
+    def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``lookahead_bc`` times the mean squared distance (over the labelled transitions, summed
+        over the action's components, averaged over UAVs) from the policy's actions to the
+        lookahead's best; 0 without labels."""
+        c = self.config
+        if c.lookahead_bc <= 0 or "has_best" not in batch:
+            return torch.zeros(())
+        has = batch["has_best"]
+        d = ((a_new - batch["best_action"]) ** 2).sum(-1).mean(-1)  # (B,)
+        return c.lookahead_bc * (d * has).sum() / has.sum().clamp(min=1.0)
+
     # ------------------------------------------------------------------ learning
     def _target(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
         """y (B, 5) for every critic set."""
@@ -281,7 +305,7 @@ class Maddpg:
             # every UAV's action from the current (shared) policy at once: the centralised policy
             # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
             q = self.critics[0][0](state, obs, a_new)
-            loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean()
+            loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
             _step(self.actor_optimizers[0], loss, list(self.actors[0].parameters()), c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
@@ -291,7 +315,8 @@ class Maddpg:
             actor_losses = []
             for i in range(self.n):
                 q = self.critics[i][0](state, obs, joints[i])
-                loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean()
+                loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean() \
+                    + self._imitation(a_new[:, i:i + 1], {**batch, "best_action": batch["best_action"][:, i:i + 1]})
                 _step(self.actor_optimizers[i], loss, list(self.actors[i].parameters()), c.grad_clip)
                 actor_losses.append(float(loss.item()))
         for t, s in ((self.target_actors, self.actors), (self.target_critics, self.critics)):

@@ -80,6 +80,10 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
     """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
     g = torch.Generator().manual_seed(int(seed))
     m = len(env.possible_agents)
+    if config.lookahead_bc > 0 and (not algo.startswith("maddpg") or config.counterfactuals < 1):
+        raise TwinError(f"planning.lookahead_bc = {config.lookahead_bc} ranks an exploring step's counterfactual "
+                        f"actions, which {algo} with counterfactuals = {config.counterfactuals} has none of; set "
+                        "counterfactuals >= 1 (MADDPG) or lookahead_bc = 0")
     if algo.startswith("maddpg"):
         from twin.planning.maddpg import Maddpg
 
@@ -167,6 +171,14 @@ class Learner:
             while self._pending:
                 self._emit()
 
+    def store(self, **transition: np.ndarray) -> None:
+        """One counterfactual one-step transition (:meth:`UavCoverageEnv.what_if`): into the buffer
+        as it is, not counted as an env step (warm-up and the update cadence count real steps)."""
+        if self.buffer is None:
+            return
+        done = float(transition["done"])
+        self.buffer.add(**transition, discount=0.0 if done else self.config.gamma)
+
     def _emit(self) -> None:
         """Store the oldest pending transition with the discounted sum of the pending rewards."""
         c = self.config
@@ -209,6 +221,9 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
     m = len(agents)
     if learner is not None:
         learner.episode(sample_rng)
+    # counterfactual actions (planning.counterfactuals) from a stream of their own, so that the
+    # episode's own draws do not depend on how many there are
+    what_rng = np.random.default_rng([env_seed, 1])
     sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate",
                           "blocked", "detoured", "saturated", "edge"), 0.0)
     w = env.world
@@ -228,9 +243,32 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
         if on_step is not None:
             on_step(env)
         if learner is not None:
-            learner.observe(sample_rng, obs=o, state=state, action=action, phi=info["phi"], omega=omega,
-                            next_obs=np.stack([obs[a] for a in agents]), next_state=next_state,
-                            done=float(terms[agents[0]]), last=not env.agents)
+            done = float(terms[agents[0]])
+            real = dict(obs=o, state=state, action=action, phi=info["phi"], omega=omega,
+                        next_obs=np.stack([obs[a] for a in agents]), next_state=next_state, done=done)
+            others = []
+            if explore:
+                for j in range(learner.config.counterfactuals):
+                    # UAV j mod m flies another action, the others fly theirs (COMA's per-agent
+                    # counterfactual): each UAV's own move is compared with the rest held fixed
+                    other = action.copy()
+                    other[j % m] = what_rng.uniform(-1.0, 1.0, 3)
+                    o2, s2, phi2 = env.what_if(other)
+                    others.append({**real, "action": other, "phi": phi2, "next_obs": o2, "next_state": s2})
+            if others and learner.config.lookahead_bc > 0:
+                cands = [real, *others]
+                value = agent.lookahead(np.stack([t["phi"] for t in cands]), np.stack([t["next_obs"] for t in cands]),
+                                        np.stack([t["next_state"] for t in cands]), omega,
+                                        0.0 if done else learner.config.gamma)
+                best = np.array(action, dtype=np.float64)
+                for i in range(m):  # UAV i's label: the best of its own candidates and the real step
+                    mine = [0, *(1 + j for j in range(len(others)) if j % m == i)]
+                    best[i] = cands[mine[int(np.argmax(value[mine]))]]["action"][i]
+                label = {"best_action": best, "has_best": 1.0}
+                real, others = {**real, **label}, [{**t, **label} for t in others]
+            for t in others:
+                learner.store(**t)
+            learner.observe(sample_rng, **real, last=not env.agents)
         state = next_state
         sums["reward"] += rewards[agents[0]]
         for k in ("throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate", "blocked", "detoured"):
