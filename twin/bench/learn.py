@@ -42,9 +42,12 @@ EVAL_EPISODES = 5
 RUNG_NAMES = {1: "reward sanity", 2: "tiny, 1 UAV, 150 episodes", 3: "manhattan MADDPG, 250 episodes",
               4: "manhattan, 2000 episodes", 5: "WeightNet MADDPG-PIS vs k-means and MADDPG"}
 TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10, "train_fraction": 0.9},
-             "demand": {"duration_s": 1800.0}}
-"""Rung 2's world: tiny with one UAV, 5 s decisions and 10-step episodes, over 30 min of traffic
-(27 min of training windows, 3 min held out)."""
+             "demand": {"duration_s": 7200.0}}
+"""Rung 2's world: tiny with one UAV, 5 s decisions and 10-step episodes, over 2 h of traffic
+(108 min of training windows, 12 min held out, so the 5 evaluation windows of 50 s do not
+overlap). With 30 min (27 min of training, 3 min held out) the learners fitted the crowds they
+had seen: above the probe rule on training windows, below climb on the held-out ones
+(docs/PLANNING.md), as manhattan's learners did on 30 min of traffic."""
 TINY_WARMUP = ("warmup_steps=300", "critic_warmup_updates=100")
 """Rung 2's warm-ups, sized to its 1 500 transitions (the defaults, 1 000 random transitions and
 500 critic-only updates, are sized for 50 000: at 150 x 10 steps they left 250 updates, all
@@ -52,7 +55,7 @@ critic-only, and the evaluated actor was its random initialisation)."""
 TINY_ACTION = "action=ball"
 """Rung 2's action map, the learner's and the probe rule's beside it."""
 TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true", "preact_penalty=0.01",
-                "critic_init=return", TINY_ACTION, "observe_density=false", "n_step=1")
+                "critic_init=return", TINY_ACTION)
 """Rung 2's learner: 4 updates per env step, the small-budget practice (REDQ, DroQ), since 1 500
 transitions at the default 0.5 gave the actor 250 steps; the wall features, since one UAV whose
 step reaches 40 % of the city cannot tell the flight box it pushes into from open air; and a
@@ -61,9 +64,9 @@ action components saturated (bang-bang flight), 1e-2 0-3 %; critics that start a
 level, since from PyTorch's near-zero start the critic's value was still climbing at the last
 episode (omega . Q 1.6 -> 5.6 against ~7.2) and its slope in the action was its error; and the
 ball action map, since under the norm clip the learner flew full speed from actions whose norm
-was past 1, where the distance energy term has no slope; no density grids and one-step TD, since
-on one UAV in a 360 m city the grids are 107 of the 149 inputs to fit from 1 500 transitions
-(utility over seeds 0-5: 3.31-3.56 against 3.16-3.31; see docs/PLANNING.md)."""
+was past 1, where the distance energy term has no slope (docs/PLANNING.md). The defaults it
+shares with every learner include no density grids and one-step TD, which were chosen here first
+(on one UAV in a 360 m city the grids are 107 of the 149 inputs to fit from 1 500 transitions)."""
 
 
 def t_bound(values: list[float], lower: bool = True) -> float:
