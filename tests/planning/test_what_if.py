@@ -22,9 +22,10 @@ def stack(env: UavCoverageEnv, obs: dict) -> np.ndarray:
     return np.stack([obs[a] for a in env.possible_agents])
 
 
-@pytest.mark.parametrize("coverage", ["snapshot", "pis"])
-def test_what_if_replays_the_step_and_leaves_the_episode_alone(scn: Scenario, coverage: str) -> None:
-    cfg = planning_config(episode_steps=5, action="ball", observe_walls=True)
+@pytest.mark.parametrize("coverage,action", [("snapshot", "ball"), ("pis", "ball"), ("snapshot", "cluster"),
+                                             ("snapshot", "waypoint")])
+def test_what_if_replays_the_step_and_leaves_the_episode_alone(scn: Scenario, coverage: str, action: str) -> None:
+    cfg = planning_config(episode_steps=5, action=action, observe_walls=True)
     env, ref = (UavCoverageEnv(scn, cfg, coverage=coverage) for _ in range(2))
     env.reset(seed=5)
     ref.reset(seed=5)

@@ -203,7 +203,7 @@ class UavCoverageEnv(ParallelEnv):
         self._seed_streams(0)  # reset(seed=...) reseeds them
         self._service: Service | None = None
         self._uncovered = np.zeros(0, dtype=bool)
-        self._before: tuple | None = None  # the poses and draw streams before the last step (what_if)
+        self._before: tuple | None = None  # poses, cluster centres and draw streams before the last step (what_if)
         self._prediction: Any = None  # the q_pred of the current sample (what_if)
         self._centre = np.zeros((m, 2))
         self._energy_bounds = step_energy_bounds_j(self.world.v_max, self.world.dt_s)
@@ -294,7 +294,8 @@ class UavCoverageEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         a = np.stack([np.asarray(actions.get(ag, self._hold()), dtype=np.float64).reshape(3)
                       for ag in self.possible_agents])
-        self._before = (self.world.pos, self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state)
+        self._before = (self.world.pos, self._centre, self._rng_channel.bit_generator.state,
+                        self._rng_cover.bit_generator.state)
         move = self.world.move(self.displacement(a))
         svc = self._serve()
         self._service = svc
@@ -326,8 +327,8 @@ class UavCoverageEnv(ParallelEnv):
         after = (w.pos, w.k, self._service, self._centre, self._rng_channel.bit_generator.state,
                  self._rng_cover.bit_generator.state)
         try:
-            w.pos, w.k = self._before[0], w.k - 1
-            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = self._before[1:]
+            w.pos, w.k, self._centre = self._before[0], w.k - 1, self._before[1]  # the cluster action's centres
+            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = self._before[2:]
             move = w.move(self.displacement(a))
             self._service = self._serve(prediction=self._prediction)
             phi, _ = self._terms(self._service, move)
