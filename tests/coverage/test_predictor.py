@@ -131,9 +131,12 @@ def test_checkpoint_roundtrip_and_mismatches(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*.tmp"))  # the atomic write left nothing behind
 
 
-def test_fused_step_is_the_plain_lstm_step_bit_for_bit() -> None:
-    """The half-scaled sigmoid-gate weights and the reused buffers give exactly the plain
-    concatenate-and-matmul step, for any batch size, and the BLAS thread count is restored."""
+def test_fused_step_is_the_plain_lstm_step() -> None:
+    """The half-scaled sigmoid-gate weights, the bias folded into the matmul and the reused
+    buffers give the plain concatenate-and-matmul step to float32 rounding, for any batch size,
+    the same bits on every call, and the BLAS thread count is restored. Bit for bit only where
+    the BLAS sums the folded bias in the same order as the separate add (it does on some CPUs; on
+    an AMD EPYC host's OpenBLAS kernels the two differ by up to one ulp, 1.2e-7)."""
     from twin.coverage import predictor as pm
 
     p = _predictor()
@@ -144,6 +147,9 @@ def test_fused_step_is_the_plain_lstm_step_bit_for_bit() -> None:
         h = rng.normal(0, 0.5, (2, m, 16)).astype(np.float32)
         c = rng.normal(0, 0.5, (2, m, 16)).astype(np.float32)
         got, h2, c2 = p.step_numpy(x, h, c)
+        again = p.step_numpy(x, h, c)
+        assert np.array_equal(again[1], h2) and np.array_equal(again[2], c2)
+        assert np.array_equal(again[0].means, got.means)
         inp, hid = x, 16
         for k in range(2):
             w = np.ascontiguousarray(np.concatenate([sd[f"lstm.weight_ih_l{k}"], sd[f"lstm.weight_hh_l{k}"]], 1).T)
@@ -152,9 +158,12 @@ def test_fused_step_is_the_plain_lstm_step_bit_for_bit() -> None:
             o = np.tanh(g[:, 3 * hid:] * np.float32(0.5)) * np.float32(0.5) + np.float32(0.5)
             ck = t[:, hid:] * c[k] + t[:, :hid] * np.tanh(g[:, 2 * hid:3 * hid])
             inp = o * np.tanh(ck)
-            assert np.array_equal(c2[k], ck) and np.array_equal(h2[k], inp)
+            np.testing.assert_allclose(c2[k], ck, rtol=0, atol=4e-7)
+            np.testing.assert_allclose(h2[k], inp, rtol=0, atol=4e-7)
+            inp = h2[k]  # the next layer from the fused step's own output, so errors do not compound
         want = p._params(inp @ np.ascontiguousarray(sd["head.weight"].T) + sd["head.bias"], x)
-        assert np.array_equal(got.means, want.means) and np.array_equal(got.sigmas, want.sigmas)
+        np.testing.assert_allclose(got.means, want.means, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(got.sigmas, want.sigmas, rtol=1e-5, atol=1e-6)
     blas = pm._BLAS[0] if pm._BLAS else None
     if blas is not None:
         before = blas[0]()
