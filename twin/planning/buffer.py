@@ -47,7 +47,7 @@ class ReplayBuffer:
     def add(self, **transition: np.ndarray) -> None:
         """Store one transition given as keyword arrays (every name of :data:`FIELDS`)."""
         for k in FIELDS:
-            self.data[k][self.pos] = transition[k] if (k in transition or k not in OPTIONAL) else 0.0
+            self.data[k][self.pos] = transition.get(k, 0.0) if k in OPTIONAL else transition[k]
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 

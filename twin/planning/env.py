@@ -318,8 +318,9 @@ class UavCoverageEnv(ParallelEnv):
         (observations (m, obs_dim), state (state_dim,), Phi (5,)) after it. The users move as they
         did (the traffic is replayed; it does not depend on the UAVs), their q_pred is the real
         step's, the channel and coverage draws are the real step's (the same action gives the same
-        transition; other actions are compared under common random numbers), and the env is left exactly as the real step left it: a counterfactual transition for
-        the learners (``planning.counterfactuals``) that does not change the episode."""
+        transition; other actions are compared under common random numbers), and the env is left
+        exactly as the real step left it: a counterfactual transition for the learners
+        (``planning.counterfactuals``) that does not change the episode."""
         if self._before is None:
             raise TwinError("what_if replays the last step; call step first")
         w = self.world

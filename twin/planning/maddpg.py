@@ -251,15 +251,16 @@ class Maddpg:
             v = torch.stack([(q(ns, no, a2) * w).sum(-1) for q in self.target_critics[0]]).min(0).values
         return np.asarray(phi, dtype=np.float64) @ np.asarray(omega, dtype=np.float64) + discount * v.numpy()
 
-    def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor], agents: slice = slice(None)
+                   ) -> torch.Tensor:
         """``lookahead_bc`` times the mean squared distance (over the labelled transitions, summed
-        over the action's components, averaged over UAVs) from the policy's actions to the
-        lookahead's best; 0 without labels."""
+        over the action's components, averaged over the UAVs ``agents`` of ``a_new``'s columns)
+        from the policy's actions to the lookahead's best; 0 without labels."""
         c = self.config
         if c.lookahead_bc <= 0 or "has_best" not in batch:
             return torch.zeros(())
         has = batch["has_best"]
-        d = ((a_new - batch["best_action"]) ** 2).sum(-1).mean(-1)  # (B,)
+        d = ((a_new - batch["best_action"][:, agents]) ** 2).sum(-1).mean(-1)  # (B,)
         return c.lookahead_bc * (d * has).sum() / has.sum().clamp(min=1.0)
 
     # ------------------------------------------------------------------ learning
@@ -316,7 +317,7 @@ class Maddpg:
             for i in range(self.n):
                 q = self.critics[i][0](state, obs, joints[i])
                 loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean() \
-                    + self._imitation(a_new[:, i:i + 1], {**batch, "best_action": batch["best_action"][:, i:i + 1]})
+                    + self._imitation(a_new[:, i:i + 1], batch, slice(i, i + 1))
                 _step(self.actor_optimizers[i], loss, list(self.actors[i].parameters()), c.grad_clip)
                 actor_losses.append(float(loss.item()))
         for t, s in ((self.target_actors, self.actors), (self.target_critics, self.critics)):

@@ -179,6 +179,35 @@ class Learner:
         done = float(transition["done"])
         self.buffer.add(**transition, discount=0.0 if done else self.config.gamma)
 
+    def what_ifs(self, env: UavCoverageEnv, real: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        """``counterfactuals`` replays of the step just taken (:meth:`UavCoverageEnv.what_if`): in
+        the j-th, UAV j mod m flies a uniform action and the others fly theirs (COMA's per-agent
+        counterfactual: each UAV's own move against the rest held fixed). Stores them (:meth:`store`)
+        and returns the real transition, labelled with each UAV's best action by the agent's
+        one-step lookahead when ``lookahead_bc`` is on."""
+        c, action = self.config, real["action"]
+        m = len(action)
+        others = []
+        for j in range(c.counterfactuals):
+            other = action.copy()
+            other[j % m] = rng.uniform(-1.0, 1.0, 3)
+            o2, s2, phi2 = env.what_if(other)
+            others.append({**real, "action": other, "phi": phi2, "next_obs": o2, "next_state": s2})
+        if c.lookahead_bc > 0:
+            cands = [real, *others]
+            value = self.agent.lookahead(np.stack([t["phi"] for t in cands]), np.stack([t["next_obs"] for t in cands]),
+                                         np.stack([t["next_state"] for t in cands]), real["omega"],
+                                         0.0 if real["done"] else c.gamma)
+            best = np.array(action, dtype=np.float64)
+            for i in range(m):  # UAV i's label: the best of its own candidates and the real step
+                mine = [0, *(1 + j for j in range(len(others)) if j % m == i)]
+                best[i] = cands[mine[int(np.argmax(value[mine]))]]["action"][i]
+            label = {"best_action": best, "has_best": 1.0}
+            real, others = {**real, **label}, [{**t, **label} for t in others]
+        for t in others:
+            self.store(**t)
+        return real
+
     def _emit(self) -> None:
         """Store the oldest pending transition with the discounted sum of the pending rewards."""
         c = self.config
@@ -246,28 +275,8 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
             done = float(terms[agents[0]])
             real = dict(obs=o, state=state, action=action, phi=info["phi"], omega=omega,
                         next_obs=np.stack([obs[a] for a in agents]), next_state=next_state, done=done)
-            others = []
-            if explore:
-                for j in range(learner.config.counterfactuals):
-                    # UAV j mod m flies another action, the others fly theirs (COMA's per-agent
-                    # counterfactual): each UAV's own move is compared with the rest held fixed
-                    other = action.copy()
-                    other[j % m] = what_rng.uniform(-1.0, 1.0, 3)
-                    o2, s2, phi2 = env.what_if(other)
-                    others.append({**real, "action": other, "phi": phi2, "next_obs": o2, "next_state": s2})
-            if others and learner.config.lookahead_bc > 0:
-                cands = [real, *others]
-                value = agent.lookahead(np.stack([t["phi"] for t in cands]), np.stack([t["next_obs"] for t in cands]),
-                                        np.stack([t["next_state"] for t in cands]), omega,
-                                        0.0 if done else learner.config.gamma)
-                best = np.array(action, dtype=np.float64)
-                for i in range(m):  # UAV i's label: the best of its own candidates and the real step
-                    mine = [0, *(1 + j for j in range(len(others)) if j % m == i)]
-                    best[i] = cands[mine[int(np.argmax(value[mine]))]]["action"][i]
-                label = {"best_action": best, "has_best": 1.0}
-                real, others = {**real, **label}, [{**t, **label} for t in others]
-            for t in others:
-                learner.store(**t)
+            if explore and learner.config.counterfactuals:
+                real = learner.what_ifs(env, real, what_rng)
             learner.observe(sample_rng, **real, last=not env.agents)
         state = next_state
         sums["reward"] += rewards[agents[0]]
