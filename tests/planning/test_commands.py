@@ -107,6 +107,27 @@ def test_evaluate_scores_a_planner_under_another_coverage_check(scn: Scenario, t
         evaluate(tmp_path / "run", scn, episodes=1, coverage="dense")
 
 
+def test_evaluate_on_training_windows_goes_to_its_own_file(scn: Scenario, tmp_path: Path) -> None:
+    from twin.errors import TwinError
+    from twin.planning.world import UavWorld as World
+
+    cfg = planning_config(episode_steps=3, weights="fixed")
+    train(scn, "kmeans", episodes=1, seed=0, out=tmp_path / "run", config=cfg)
+    held = evaluate(tmp_path / "run", scn, episodes=3)
+    seen = evaluate(tmp_path / "run", scn, episodes=3, split="train")
+    assert held["split"] == "eval" and seen["split"] == "train"
+    train_world, eval_world = World(scn, cfg, split="train"), World(scn, cfg, split="eval")
+    assert seen["windows"] == [int(s) for s in train_world.eval_starts(3)]
+    assert all(train_world.window_lo <= s <= train_world.window_hi for s in seen["windows"])
+    assert all(s > train_world.window_hi for s in held["windows"]) and held["windows"][0] >= eval_world.window_lo
+    # the held-out result (the ladder's "done" marker) is left as it was
+    assert json.loads((tmp_path / "run" / "evaluation.json").read_text())["windows"] == held["windows"]
+    assert json.loads((tmp_path / "run" / "evaluation-train.json").read_text()) == seen
+    assert evaluate(tmp_path / "run", scn, episodes=3, split="train") == seen
+    with pytest.raises(TwinError, match="--split 'val' is not an evaluation split"):
+        evaluate(tmp_path / "run", scn, episodes=1, split="val")
+
+
 def test_report_compares_runs(scn: Scenario, tmp_path: Path) -> None:
     cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4)
     runs = []

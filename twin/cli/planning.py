@@ -36,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--coverage", choices=("pis", "fa", "snapshot"), default=None,
                    help="score the policy under this coverage check instead of its own (written to "
                         "evaluation-<coverage>.json)")
+    p.add_argument("--split", choices=("eval", "train"), default="eval",
+                   help="eval: windows over the held-out traffic (default); train: over the run's own training "
+                        "traffic, to see how far the held-out figures fall from it (written to evaluation-train.json)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -120,7 +123,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if not isinstance(ref, str) or not ref:
         raise TwinError(f"{args.run}: run.json names no scenario; pass --scenario NAME")
     scn, _ = open_scenario(ref, args.cache_dir, quiet=args.json)
-    result = evaluate(args.run, scn, episodes=args.episodes, coverage=args.coverage)
+    result = evaluate(args.run, scn, episodes=args.episodes, coverage=args.coverage, split=args.split)
     emit_result(result, args.json)
     return 0
 

@@ -1,7 +1,8 @@
 """Evaluate a trained run on held-out traffic: the Performance Comparison metrics and the coverage gap.
 
 The deterministic policy (no noise, the WeightNet's mean weights) plays K episodes whose windows
-are spread evenly over the evaluation part of the traffic (never used in training); episode k
+are spread evenly over the evaluation part of the traffic (never used in training; ``split =
+"train"`` spreads them over the training part instead, to compare the two); episode k
 uses the channel seed ``SeedSequence(EVAL_SEED, spawn_key=(k,))`` for every run, so all
 planners face the same traffic and the same fading draws.
 
@@ -115,25 +116,34 @@ def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval", coverag
 
 
 COVERAGES = ("pis", "fa", "snapshot")
+EVAL_SPLITS = ("eval", "train")
+"""Where evaluation windows lie: the held-out traffic (the default), or the run's own training
+traffic (how far the held-out figures fall from what the policy does on traffic it has seen)."""
 
 
-def evaluation_file(coverage: str | None = None) -> str:
+def evaluation_file(coverage: str | None = None, split: str = "eval") -> str:
     """The file an evaluation writes into the run folder: ``evaluation.json`` with the run's own
-    coverage check, ``evaluation-<coverage>.json`` with another one."""
-    return "evaluation.json" if coverage is None else f"evaluation-{coverage}.json"
+    coverage check on held-out windows, ``evaluation-<coverage>.json`` with another check,
+    ``evaluation[-<coverage>]-train.json`` on training windows."""
+    return "evaluation" + ("" if coverage is None else f"-{coverage}") + ("" if split == "eval" else f"-{split}") \
+        + ".json"
 
 
-def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage: str | None = None) -> dict[str, Any]:
-    """The metrics (module doc) of a run's latest checkpoint over ``episodes`` held-out windows.
+def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage: str | None = None,
+             split: str = "eval") -> dict[str, Any]:
+    """The metrics (module doc) of a run's latest checkpoint over ``episodes`` windows spread
+    evenly over ``split`` (held-out traffic by default; ``"train"``: the run's training traffic).
 
     ``coverage`` scores the same policy under another coverage check (Phi_cov from pis, fa or the
     snapshot LoS), so that planners trained on different checks are compared by one reward; the
-    result goes to :func:`evaluation_file` of it."""
+    result goes to :func:`evaluation_file` of both."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
         raise TwinError(f"--episodes {episodes!r} must be a positive integer; evaluate at least 1 episode")
     if coverage is not None and coverage not in COVERAGES:
         raise TwinError(f"--coverage {coverage!r} is not a coverage check; use one of {', '.join(COVERAGES)}")
-    run, env, agent, weights, ckpt = load_policy(run_dir, scenario, coverage=coverage)
+    if split not in EVAL_SPLITS:
+        raise TwinError(f"--split {split!r} is not an evaluation split; use one of {', '.join(EVAL_SPLITS)}")
+    run, env, agent, weights, ckpt = load_policy(run_dir, scenario, split=split, coverage=coverage)
     gap = GapCounter(env.config.dense_substeps)
     records = []
     for k, start in enumerate(env.world.eval_starts(episodes)):
@@ -148,10 +158,11 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage
     for k in ("reward", "utility", "blocked", "detoured", "saturated", "edge", "q_u_rate"):
         out[k] = float(np.mean([r[k] for r in records]))
     out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
-    out.update({"algo": run["algo"], "coverage": env.coverage.method, "episodes": len(records), "checkpoint": ckpt.name,
+    out.update({"algo": run["algo"], "coverage": env.coverage.method, "split": split, "episodes": len(records),
+                "checkpoint": ckpt.name,
                 "episode_steps": env.config.episode_steps, "windows": [int(s) for s in env.world.eval_starts(episodes)],
                 "dense_rays": gap.rays})
-    path = Path(run_dir) / evaluation_file(coverage)
+    path = Path(run_dir) / evaluation_file(coverage, split)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(out, indent=2))
     os.replace(tmp, path)
