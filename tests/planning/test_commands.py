@@ -27,6 +27,16 @@ def scn(tiny_scenario: Scenario) -> Scenario:
     return Scenario(tiny_config(uavs={"count": 2, "decision_interval_s": 2.0}), tiny_scenario.folder)
 
 
+KMEANS_CONFIG = {"episode_steps": 3, "weights": "fixed"}
+
+
+@pytest.fixture()
+def kmeans_run(scn: Scenario, tmp_path: Path) -> Path:
+    """A trained k-means run folder (one episode, fixed weights) for the evaluation tests."""
+    train(scn, "kmeans", episodes=1, seed=0, out=tmp_path / "run", config=planning_config(**KMEANS_CONFIG))
+    return tmp_path / "run"
+
+
 @pytest.fixture()
 def toml(tmp_path: Path) -> Path:
     """The tiny scenario as a file (2 s decisions; same bundle as the session fixture)."""
@@ -90,42 +100,39 @@ def test_evaluate_is_deterministic_and_needs_a_run(scn: Scenario, tmp_path: Path
         evaluate(tmp_path / "run", scn, episodes=0)
 
 
-def test_evaluate_scores_a_planner_under_another_coverage_check(scn: Scenario, tmp_path: Path) -> None:
+def test_evaluate_scores_a_planner_under_another_coverage_check(scn: Scenario, kmeans_run: Path) -> None:
     from twin.errors import TwinError
 
-    cfg = planning_config(episode_steps=3, weights="fixed")
-    train(scn, "kmeans", episodes=1, seed=0, out=tmp_path / "run", config=cfg)
-    own = evaluate(tmp_path / "run", scn, episodes=2)
-    pis = evaluate(tmp_path / "run", scn, episodes=2, coverage="pis")
+    own = evaluate(kmeans_run, scn, episodes=2)
+    pis = evaluate(kmeans_run, scn, episodes=2, coverage="pis")
     assert own["coverage"] == "snapshot" and pis["coverage"] == "pis"
-    assert json.loads((tmp_path / "run" / "evaluation.json").read_text())["coverage"] == "snapshot"
-    assert json.loads((tmp_path / "run" / "evaluation-pis.json").read_text())["coverage"] == "pis"
+    assert json.loads((kmeans_run / "evaluation.json").read_text())["coverage"] == "snapshot"
+    assert json.loads((kmeans_run / "evaluation-pis.json").read_text())["coverage"] == "pis"
     # the same flights (k-means reads the same traffic), another Phi_cov (Q_u from Algorithm 1
     # over the interval instead of LoS at the instant)
     assert pis["urllc_cr"] == own["urllc_cr"] and pis["utility"] != own["utility"]
     with pytest.raises(TwinError, match="coverage"):
-        evaluate(tmp_path / "run", scn, episodes=1, coverage="dense")
+        evaluate(kmeans_run, scn, episodes=1, coverage="dense")
 
 
-def test_evaluate_on_training_windows_goes_to_its_own_file(scn: Scenario, tmp_path: Path) -> None:
+def test_evaluate_on_training_windows_goes_to_its_own_file(scn: Scenario, kmeans_run: Path) -> None:
     from twin.errors import TwinError
-    from twin.planning.world import UavWorld as World
+    from twin.planning.world import UavWorld
 
-    cfg = planning_config(episode_steps=3, weights="fixed")
-    train(scn, "kmeans", episodes=1, seed=0, out=tmp_path / "run", config=cfg)
-    held = evaluate(tmp_path / "run", scn, episodes=3)
-    seen = evaluate(tmp_path / "run", scn, episodes=3, split="train")
+    held = evaluate(kmeans_run, scn, episodes=3)
+    seen = evaluate(kmeans_run, scn, episodes=3, split="train")
     assert held["split"] == "eval" and seen["split"] == "train"
-    train_world, eval_world = World(scn, cfg, split="train"), World(scn, cfg, split="eval")
+    cfg = planning_config(**KMEANS_CONFIG)
+    train_world, eval_world = UavWorld(scn, cfg, split="train"), UavWorld(scn, cfg, split="eval")
     assert seen["windows"] == [int(s) for s in train_world.eval_starts(3)]
     assert all(train_world.window_lo <= s <= train_world.window_hi for s in seen["windows"])
     assert all(s > train_world.window_hi for s in held["windows"]) and held["windows"][0] >= eval_world.window_lo
     # the held-out result (the ladder's "done" marker) is left as it was
-    assert json.loads((tmp_path / "run" / "evaluation.json").read_text())["windows"] == held["windows"]
-    assert json.loads((tmp_path / "run" / "evaluation-train.json").read_text()) == seen
-    assert evaluate(tmp_path / "run", scn, episodes=3, split="train") == seen
+    assert json.loads((kmeans_run / "evaluation.json").read_text())["windows"] == held["windows"]
+    assert json.loads((kmeans_run / "evaluation-train.json").read_text()) == seen
+    assert evaluate(kmeans_run, scn, episodes=3, split="train") == seen
     with pytest.raises(TwinError, match="--split 'val' is not an evaluation split"):
-        evaluate(tmp_path / "run", scn, episodes=1, split="val")
+        evaluate(kmeans_run, scn, episodes=1, split="val")
 
 
 def test_report_compares_runs(scn: Scenario, tmp_path: Path) -> None:
