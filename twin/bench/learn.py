@@ -38,7 +38,14 @@ from twin.errors import TwinError
 
 NEEDS_SCENARIO = False
 SEEDS = (0, 1, 2)
-EVAL_EPISODES = 5
+EVAL_EPISODES = 10
+"""Held-out windows per learning run. manhattan holds out its last 24 min, where 10 windows of
+250 s start 131 s apart (about six independent episodes); the earlier 5 windows over 7.5 min
+were about two, and one episode's URLLC CR has an sd of 3-5 points, so a seed's score carried
+~3 points of window noise and the 3-seed bounds judged the windows more than the learners."""
+PREDICTOR_SECONDS = "100000"
+"""``twin train-predictor --seconds`` for the ladder's LSTM-MDN: a cap the 5 epochs never reach,
+so the predictor (and every PIS run after it) does not depend on the machine's speed."""
 RUNG_NAMES = {1: "reward sanity", 2: "tiny, 1 UAV, 150 episodes", 3: "manhattan MADDPG, 250 episodes",
               4: "manhattan, 2000 episodes", 5: "WeightNet MADDPG-PIS vs k-means and MADDPG"}
 TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10, "train_fraction": 0.9},
@@ -135,6 +142,21 @@ class Ladder:
             raise TwinError(f"ladder run {folder} failed to evaluate: {p.stderr.strip().splitlines()[-1:]}")
         return json.loads(done.read_text())
 
+    def predictor(self, scenario: str) -> str:
+        """Train ``scenario``'s LSTM-MDN (``twin train-predictor``) unless its bundle has one, so
+        that the PIS runs use the paper's q_pred rather than the constant-velocity fallback."""
+        from twin.coverage.predictor import checkpoint_file
+        from twin.scenario import load_scenario
+
+        path = checkpoint_file(load_scenario(scenario, cache=self.cache))
+        if not path.is_file():
+            self.log.append(f"training the LSTM-MDN of {scenario} ({path})")
+            p = self._cli("train-predictor", scenario, "--seconds", PREDICTOR_SECONDS)
+            if p.returncode != 0:
+                raise TwinError(f"the LSTM-MDN of {scenario} failed to train: {p.stderr.strip().splitlines()[-1:]}; "
+                                f"see 'twin train-predictor {scenario}'")
+        return str(path)
+
     def runs(self, rung: int, runs: list[Run]) -> dict[str, list[dict[str, Any]]]:
         """{label: [evaluation per seed]} for ``runs``, trained in ``jobs`` processes."""
         with ThreadPoolExecutor(max_workers=max(1, self.jobs)) as pool:
@@ -205,6 +227,7 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
     from twin.scenario import load_scenario
 
     torch.set_num_threads(1)
+    predictor = ladder.predictor("manhattan")
     scn = load_scenario("manhattan", cache=ladder.cache)
     cfg = planning_config({**_plain(scn.config.planning), **parse_overrides(ladder.sets), "weights": "fixed"})
     order = ("oracle", "kmeans", "hover", "random")
@@ -241,7 +264,7 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
         detail[mode] = {"utility": {k: round(float(np.mean(v)), 4) for k, v in util.items()}, "z": gaps,
                         "terms": terms, "kmeans_altitude_fraction": km.altitude_fraction}
     return _row(1, worst, 2.0, worst > 2.0, unit="smallest paired difference / SE", modes=detail,
-                episodes=episodes)
+                episodes=episodes, predictor=predictor)
 
 
 def _plain(cfg: Any) -> dict[str, Any]:
@@ -280,6 +303,7 @@ def rung3(ladder: Ladder) -> dict[str, Any]:
 
 def rung4(ladder: Ladder) -> dict[str, Any]:
     fixed = ("weights=fixed",)
+    predictor = ladder.predictor("manhattan")
     res = ladder.runs(4, [Run("manhattan", a, s, 2000, fixed) for a in ("maddpg", "maddpg-pis") for s in SEEDS]
                       + [Run("manhattan", "kmeans", 0, 1, fixed),
                          Run("manhattan", "kmeans", 0, 1, fixed, label="kmeans-pis", coverage="pis"),
@@ -298,12 +322,13 @@ def rung4(ladder: Ladder) -> dict[str, Any]:
     return _row(4, worst, 0.0, ok, unit="lower 95% bound minus k-means, URLLC CR points (worst learner)",
                 learners=figures, kmeans={k: round(kms["maddpg"][k], 4) for k in ("urllc_cr", "utility", "jain")},
                 probe={k: round(res["probe"][0][k], 4) for k in ("urllc_cr", "utility", "jain")},
-                kmeans_pis_utility=round(kms["maddpg-pis"]["utility"], 4))
+                kmeans_pis_utility=round(kms["maddpg-pis"]["utility"], 4), predictor=predictor)
 
 
 def rung5(ladder: Ladder) -> dict[str, Any]:
     detail, ok, worst = {}, True, math.inf
     for scn in ("manhattan", "manhattan-sparse"):
+        ladder.predictor(scn)
         res = ladder.runs(5, [Run(scn, "maddpg-pis", s, 2000, (), label=f"{scn}-pis") for s in SEEDS]
                           + [Run(scn, "maddpg", s, 2000, (), label=f"{scn}-maddpg") for s in SEEDS]
                           + [Run(scn, "kmeans", 0, 1, ("weights=fixed",), label=f"{scn}-kmeans")])

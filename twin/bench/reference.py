@@ -46,11 +46,11 @@ from typing import Any
 
 import numpy as np
 
+from twin.bench.learn import EVAL_EPISODES  # the ladder's held-out windows: rung 3's yardstick
 from twin.errors import TwinError
 
 SEEDS = (0, 1, 2)
 EPISODES = 250
-EVAL_EPISODES = 5
 GROUP = "uavs"
 METRICS = ("urllc_cr", "utility", "reward", "saturated", "edge", "blocked", "throughput_mbps", "embb_cr", "jain",
            "energy_kj", "q_u_rate", "action_std", "distinct_actions", "uav_action_spread")
