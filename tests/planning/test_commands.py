@@ -111,6 +111,11 @@ def test_evaluate_scores_a_planner_under_another_coverage_check(scn: Scenario, k
     # the same flights (k-means reads the same traffic), another Phi_cov (Q_u from Algorithm 1
     # over the interval instead of LoS at the instant)
     assert pis["urllc_cr"] == own["urllc_cr"] and pis["utility"] != own["utility"]
+    # per term: only Phi_cov tells the two checks apart
+    assert set(own["phi"]) == {"thr", "cov", "bal", "energy", "coll"}
+    assert all(0.0 <= v <= 1.0 for v in (*own["phi"].values(), *pis["phi"].values()))
+    assert {k: v for k, v in pis["phi"].items() if k != "cov"} == {k: v for k, v in own["phi"].items() if k != "cov"}
+    assert pis["phi"]["cov"] != own["phi"]["cov"]
     with pytest.raises(TwinError, match="coverage"):
         evaluate(kmeans_run, scn, episodes=1, coverage="dense")
 

@@ -24,7 +24,7 @@ The glue: the wrapper builds its info spec from the infos ``reset`` returns, and
 ``step`` infos carry more keys (``phi``, the metrics), which the wrapper cannot place; the
 training env therefore returns empty infos (nothing of them is learned from).
 
-Each trained policy then plays the 5 held-out evaluation windows of ``twin evaluate`` with its
+Each trained policy then plays the ladder's held-out evaluation windows (``EVAL_EPISODES``) with its
 channel seeds (``EVAL_SEED``), deterministically, through ``play_episode``. Reported per seed
 and as mean and 95 % Student-t interval over the seeds: ``urllc_cr``, ``utility``, ``reward``,
 ``saturated``, ``edge``, ``blocked`` (and the other ``twin evaluate`` metrics of a record), plus

@@ -20,6 +20,8 @@ Metrics (means over episodes; per-step values averaged over the episode's steps)
   covered at the instant *and* in LoS all through the interval [%];
 - ``utility``: the discounted reference utility sum_t gamma^t w_ref . Phi_t (what the reward
   ranks policies by, whatever weights the WeightNet chose); ``reward``: the undiscounted return;
+- ``phi``: each reward term's mean per step, ``{"thr", "cov", "bal", "energy", "coll"}`` (the
+  per-term view of ``utility``: which term a planner gains or loses on);
 - diagnostics: ``blocked`` / ``detoured`` UAVs per step, ``saturated`` share of action components
   at |a| >= 0.99, ``edge`` share of UAV-steps at the city's edge.
 """
@@ -35,7 +37,7 @@ import numpy as np
 import torch
 
 from twin.errors import TwinError
-from twin.planning import planning_config, replace_config
+from twin.planning import TERMS, planning_config, replace_config
 from twin.planning.env import UavCoverageEnv, segments_clear
 from twin.planning.reward import AdaptiveWeights
 from twin.planning.train import RunDir, make_agent, make_env, play_episode
@@ -145,18 +147,20 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage
         raise TwinError(f"--split {split!r} is not an evaluation split; use one of {', '.join(EVAL_SPLITS)}")
     run, env, agent, weights, ckpt = load_policy(run_dir, scenario, split=split, coverage=coverage)
     gap = GapCounter(env.config.dense_substeps)
-    records = []
+    records, phis = [], []
     for k, start in enumerate(env.world.eval_starts(episodes)):
         ss = np.random.SeedSequence(EVAL_SEED, spawn_key=(k,))
-        rec, _ = play_episode(env, agent, weights, env_seed=int(ss.generate_state(1)[0]), explore=False, noise=0.0,
+        rec, phi = play_episode(env, agent, weights, env_seed=int(ss.generate_state(1)[0]), explore=False, noise=0.0,
                               rng=np.random.default_rng(ss), start=int(start), on_step=gap)
         records.append(rec)
+        phis.append(phi)
     out: dict[str, Any] = {k: float(np.mean([r[k] for r in records])) for k in KEYS if k != "coverage_gap"}
     n = max(gap.user_steps, 1)
     out["coverage_gap"] = 100.0 * gap.missed / n
     out["dense_urllc_cr"] = 100.0 * gap.dense_ok / n
     for k in ("reward", "utility", "blocked", "detoured", "saturated", "edge", "q_u_rate"):
         out[k] = float(np.mean([r[k] for r in records]))
+    out["phi"] = dict(zip(TERMS, (float(x) for x in np.concatenate(phis).mean(0))))
     out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
     out.update({"algo": run["algo"], "coverage": env.coverage.method, "split": split, "episodes": len(records),
                 "checkpoint": ckpt.name,
