@@ -62,9 +62,13 @@ critic-only, and the evaluated actor was its random initialisation)."""
 TINY_ACTION = "action=ball"
 """Rung 2's action map, the learner's and the probe rule's beside it."""
 TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true", "preact_penalty=0.01",
-                "critic_init=return", TINY_ACTION)
+                "critic_init=return", TINY_ACTION, "counterfactuals=5")
 """Rung 2's learner: 4 updates per env step, the small-budget practice (REDQ, DroQ), since 1 500
-transitions at the default 0.5 gave the actor 250 steps; the wall features, since one UAV whose
+transitions at the default 0.5 gave the actor 250 steps; 5 counterfactual steps per exploring
+step (the twin replays the step with other actions, so the critic sees several actions from each
+of the few states it has), since without them the seeds spread too wide for the 3-seed bound
+(10 held-out windows: 3.86 / 3.54 / 3.53 against climb's 3.34, and 3.63-3.87 with them, at 1.1x
+the run time on this 1-UAV world; docs/PLANNING.md has seeds 3-5); the wall features, since one UAV whose
 step reaches 40 % of the city cannot tell the flight box it pushes into from open air; and a
 pre-activation penalty of 1e-2, since at 4 updates per step the default 1e-3 left 28-35 % of the
 action components saturated (bang-bang flight), 1e-2 0-3 %; critics that start at the return
