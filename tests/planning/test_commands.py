@@ -176,6 +176,18 @@ def test_demo_stage(scn: Scenario, tmp_path: Path) -> None:
     assert out["episodes"] == 3 and Path(out["report"]).is_file()
 
 
+@pytest.mark.parametrize("quick", [True, False])
+def test_demo_training_leaves_its_critic_only_warm_up(quick: bool, caplog: pytest.LogCaptureFixture) -> None:
+    from twin.planning.demo import demo_config
+    from twin.planning.train import check_budget
+
+    episodes, config = demo_config(quick)
+    with caplog.at_level("WARNING"):
+        check_budget("maddpg-pis", episodes, config)
+    assert "will not train" not in caplog.text  # the demo's actor takes steps (it did not with the defaults)
+    assert config.critic_warmup_updates < episodes * config.episode_steps // config.update_every
+
+
 def _kmeans_numpy(points, w, c, iters=10):
     c = c.copy()
     for _ in range(iters):

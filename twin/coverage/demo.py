@@ -29,6 +29,8 @@ def demo_stage(scenario: Any, out_dir: Path, quick: bool) -> dict:
         trained = True
     load_predictor(path, scenario=scn, hint=scn.config.name)
     step = min(10, len(decision_steps(scn)) - 1)
+    for method in ("pis", "uniform"):  # the first call compiles the loops: time warm ones, as a planner runs them
+        run_verify(scn, method=method, step=step, uavs="near", checkpoint=path, compare=False)
     res = {}
     for method in ("pis", "uniform", "exact"):
         res[method] = run_verify(scn, method=method, step=step, uavs="near", checkpoint=path,

@@ -8,11 +8,22 @@ from pathlib import Path
 from typing import Any
 
 
+def demo_config(quick: bool) -> tuple[int, Any]:
+    """(episodes, PlanningConfig) of the demo's training: 30 episodes of 10 steps (3 of 5 quick)."""
+    from twin.planning import planning_config, replace_config
+
+    episodes, steps = (3, 5) if quick else (30, 10)
+    config = planning_config(episode_steps=steps, warmup_steps=2 * steps, batch_size=32, checkpoint_every=episodes)
+    # the default 500 critic-only updates are sized for 50 000 transitions: in a demo of a few hundred
+    # the actor would never take a step, so the critic gets the first quarter of the updates alone
+    updates = (episodes * steps - config.warmup_steps) // config.update_every * config.updates_per_round
+    return episodes, replace_config(config, critic_warmup_updates=updates // 4)
+
+
 def demo_stage(scenario: Any, out_dir: Path, quick: bool) -> dict:
     """Train MADDPG-PIS briefly into out_dir/planning/run, evaluate it, write the report (< 1 min)."""
     import torch
 
-    from twin.planning import planning_config
     from twin.planning.evaluate import evaluate
     from twin.planning.report import report
     from twin.planning.train import train
@@ -21,8 +32,8 @@ def demo_stage(scenario: Any, out_dir: Path, quick: bool) -> dict:
     root = Path(out_dir) / "planning"
     run = root / "run"
     shutil.rmtree(root, ignore_errors=True)  # the demo's own folder, rewritten each time
-    episodes, steps = (3, 5) if quick else (30, 10)
-    config = planning_config(episode_steps=steps, warmup_steps=2 * steps, batch_size=32, checkpoint_every=episodes)
+    episodes, config = demo_config(quick)
+    steps = config.episode_steps
     t0 = time.perf_counter()
     result = train(scenario, "maddpg-pis", episodes=episodes, seed=0, out=run, config=config)
     train_s = time.perf_counter() - t0

@@ -151,7 +151,7 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage
     for k, start in enumerate(env.world.eval_starts(episodes)):
         ss = np.random.SeedSequence(EVAL_SEED, spawn_key=(k,))
         rec, phi = play_episode(env, agent, weights, env_seed=int(ss.generate_state(1)[0]), explore=False, noise=0.0,
-                              rng=np.random.default_rng(ss), start=int(start), on_step=gap)
+                                rng=np.random.default_rng(ss), start=int(start), on_step=gap)
         records.append(rec)
         phis.append(phi)
     out: dict[str, Any] = {k: float(np.mean([r[k] for r in records])) for k in KEYS if k != "coverage_gap"}
