@@ -26,7 +26,6 @@ import json
 import math
 import os
 import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -120,11 +119,12 @@ class Ladder:
 
     # ------------------------------------------------------------------ runs
     def _cli(self, *args: str) -> subprocess.CompletedProcess:
-        cmd = [sys.executable, "-c", "from twin.cli.main import entry; entry()", *args]
+        from twin import child
+
+        cmd = child.python("-c", "from twin.cli.main import entry; entry()", *args)
         if self.cache:
             cmd += ["--cache-dir", self.cache]
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        return subprocess.run(cmd, capture_output=True, text=True, env=env)
+        return subprocess.run(cmd, capture_output=True, text=True, env=child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
 
     def _one(self, rung: int, run: Run) -> dict[str, Any]:
         from twin.planning.evaluate import evaluation_file

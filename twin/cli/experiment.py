@@ -74,12 +74,13 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def _train_predictor(name: str, cache: str | None) -> None:
     import subprocess
-    import sys
 
-    cmd = [sys.executable, "-m", "twin.cli", "train-predictor", name, "--json"]
+    from twin import child
+
+    cmd = child.python("-m", "twin.cli", "train-predictor", name, "--json")
     if cache:
         cmd += ["--cache-dir", cache]
-    r = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    r = subprocess.run(cmd, capture_output=True, text=True, check=False, env=child.env())
     if r.returncode != 0:
         raise TwinError(f"training the predictor of {name} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
 

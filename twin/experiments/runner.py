@@ -12,13 +12,13 @@ import json
 import logging
 import os
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twin import child
 from twin.errors import TwinError
 from twin.experiments.grid import Job, grid_digest
 
@@ -69,7 +69,7 @@ def run_local(jobs: list[Job], out: Path, *, workers: int | None = None, cache: 
               job_cmd: list[str] | None = None) -> list[Outcome]:
     """Run the jobs as separate processes, ``workers`` at a time (default: one per core)."""
     workers = max(1, workers or os.cpu_count() or 1)
-    cmd = job_cmd or [sys.executable, "-m", "twin.experiments.job"]
+    cmd = job_cmd or child.python("-m", "twin.experiments.job")
     say = on_event or (lambda o: None)
     outcomes: list[Outcome] = []
     pending: list[tuple[Job, int]] = []
@@ -80,7 +80,7 @@ def run_local(jobs: list[Job], out: Path, *, workers: int | None = None, cache: 
         else:
             pending.append((job, 1))
     running: list[tuple[Job, int, subprocess.Popen, float, Any]] = []
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    env = child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     while pending or running:
         while pending and len(running) < workers:
             job, attempt = pending.pop(0)
