@@ -147,19 +147,12 @@ class Ladder:
         return json.loads(done.read_text())
 
     def predictor(self, scenario: str) -> str:
-        """Train ``scenario``'s LSTM-MDN (``twin train-predictor``) unless its bundle has one, so
-        that the PIS runs use the paper's q_pred rather than the constant-velocity fallback."""
-        from twin.coverage.predictor import checkpoint_file
-        from twin.scenario import load_scenario
+        """Train ``scenario``'s LSTM-MDN unless its bundle has one, so that the PIS runs use the
+        paper's q_pred rather than the constant-velocity fallback."""
+        from twin.coverage.predictor import train_if_missing
 
-        path = checkpoint_file(load_scenario(scenario, cache=self.cache))
-        if not path.is_file():
-            self.log.append(f"training the LSTM-MDN of {scenario} ({path})")
-            p = self._cli("train-predictor", scenario, "--seconds", PREDICTOR_SECONDS)
-            if p.returncode != 0:
-                raise TwinError(f"the LSTM-MDN of {scenario} failed to train: {p.stderr.strip().splitlines()[-1:]}; "
-                                f"see 'twin train-predictor {scenario}'")
-        return str(path)
+        return str(train_if_missing(scenario, self.cache, seconds=PREDICTOR_SECONDS, announce=self.log.append,
+                                    OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
 
     def runs(self, rung: int, runs: list[Run]) -> dict[str, list[dict[str, Any]]]:
         """{label: [evaluation per seed]} for ``runs``, trained in ``jobs`` processes."""

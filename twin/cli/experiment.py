@@ -46,13 +46,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     out = check_out_dir(args.out)
     prepare_out(out, jobs, args.resume)
     # build the bundles once, here, before the workers start
-    from twin.coverage.predictor import checkpoint_file
+    from twin.coverage.predictor import train_if_missing
 
     for name in sorted({j.scenario for j in jobs}):
-        scn, _ = open_scenario(name, args.cache_dir)
-        if not checkpoint_file(scn).is_file():  # MADDPG-PIS's q_pred: the LSTM-MDN
-            print(f"training the LSTM-MDN predictor of {name} (twin train-predictor {name})", flush=True)
-            _train_predictor(name, args.cache_dir)
+        open_scenario(name, args.cache_dir)
+        train_if_missing(name, args.cache_dir, announce=lambda m: print(m, flush=True))  # MADDPG-PIS's q_pred
     done = [0]
     t0 = time.perf_counter()
 
@@ -70,19 +68,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     failed = [o for o in outcomes if o.status == "failed"]
     print(f"{len(outcomes) - len(failed)} of {len(jobs)} runs finished in {wall:.0f} s; report: {path}")
     return 1 if failed else 0
-
-
-def _train_predictor(name: str, cache: str | None) -> None:
-    import subprocess
-
-    from twin import child
-
-    cmd = child.python("-m", "twin.cli", "train-predictor", name, "--json")
-    if cache:
-        cmd += ["--cache-dir", cache]
-    r = subprocess.run(cmd, capture_output=True, text=True, check=False, env=child.env())
-    if r.returncode != 0:
-        raise TwinError(f"training the predictor of {name} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
 
 
 def _estimator_rows(scenario: str, cache: str | None, seed: int = 0) -> dict[str, dict]:

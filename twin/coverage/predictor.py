@@ -349,6 +349,32 @@ def checkpoint_file(scenario: Any) -> Path:
     return Path(scenario.folder) / CHECKPOINT_NAME
 
 
+def train_if_missing(name: str, cache: str | None = None, *, seconds: str | None = None,
+                     announce: Any = None, **env: str) -> Path:
+    """``<bundle>/predictor.pt`` of scenario ``name``; when the bundle has none, ``twin
+    train-predictor NAME`` trains it first in a child process (``--seconds`` when given; ``env``:
+    extra environment for the child), after ``announce(message)`` when given. The bundle is found
+    from the scenario file, not loaded, so the caller does not hold its traffic."""
+    import subprocess
+
+    from twin import child
+    from twin.config import load_config
+    from twin.scenario import bundle_path, resolve
+
+    path = bundle_path(load_config(resolve(name)), cache) / CHECKPOINT_NAME
+    if path.is_file():
+        return path
+    if announce is not None:
+        announce(f"training the LSTM-MDN of {name} (twin train-predictor {name}) into {path}")
+    cmd = child.python("-m", "twin.cli", "train-predictor", name, "--json", *(["--seconds", seconds] if seconds else []),
+                       *(["--cache-dir", cache] if cache else []))
+    r = subprocess.run(cmd, capture_output=True, text=True, check=False, env=child.env(**env))
+    if r.returncode != 0:
+        raise TwinError(f"training the LSTM-MDN of {name} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}; "
+                        f"see 'twin train-predictor {name}'")
+    return path
+
+
 def auto_predictor(path: str | Path, scenario: Any, hint: str = "NAME") -> tuple[Predictor | None, str | None]:
     """The rule every q_pred user follows: (the LSTM-MDN, None) when the checkpoint at ``path``
     loads for ``scenario``, else (None, a one-line notice) and the caller uses the
