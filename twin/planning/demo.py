@@ -11,13 +11,13 @@ from typing import Any
 def demo_config(quick: bool) -> tuple[int, Any]:
     """(episodes, PlanningConfig) of the demo's training: 30 episodes of 10 steps (3 of 5 quick)."""
     from twin.planning import planning_config, replace_config
+    from twin.planning.train import planned_updates
 
     episodes, steps = (3, 5) if quick else (30, 10)
     config = planning_config(episode_steps=steps, warmup_steps=2 * steps, batch_size=32, checkpoint_every=episodes)
     # the default 500 critic-only updates are sized for 50 000 transitions: in a demo of a few hundred
     # the actor would never take a step, so the critic gets the first quarter of the updates alone
-    updates = (episodes * steps - config.warmup_steps) // config.update_every * config.updates_per_round
-    return episodes, replace_config(config, critic_warmup_updates=updates // 4)
+    return episodes, replace_config(config, critic_warmup_updates=planned_updates(episodes, config) // 4)
 
 
 def demo_stage(scenario: Any, out_dir: Path, quick: bool) -> dict:

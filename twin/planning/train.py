@@ -108,6 +108,12 @@ COVERAGE = {"maddpg-pis": "pis", "maddpg-fa": "fa"}
 decision instant (snapshot, every other planner)."""
 
 
+def planned_updates(episodes: int, config: PlanningConfig) -> int:
+    """The learner updates a run of ``episodes`` episodes takes after its warm-up."""
+    steps = episodes * config.episode_steps
+    return max(0, steps - config.warmup_steps) // config.update_every * config.updates_per_round
+
+
 def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
     """A learner whose run would end inside its warm-up (random actions, no update) is refused."""
     steps = episodes * config.episode_steps
@@ -117,7 +123,7 @@ def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
                         f"{config.warmup_steps}-step warm-up, so {algo} would learn nothing; ask for at least {need} "
                         "episodes or lower planning.warmup_steps (--set warmup_steps=N)")
     rounds = config.updates_per_round
-    updates = max(0, steps - config.warmup_steps) // config.update_every * rounds
+    updates = planned_updates(episodes, config)
     if algo.startswith("maddpg") and updates <= config.critic_warmup_updates:
         need = (config.warmup_steps + (config.critic_warmup_updates // rounds + 1) * config.update_every) \
             // config.episode_steps + 1
