@@ -36,6 +36,10 @@ def test_grid_shape() -> None:
     assert len(comp) == 2 * (5 * 3 + 5) and len(jobs) == len(comp) + 3 * 3
     assert {j.algo for j in comp} == set(METHODS) and all(j.episodes == 1 for j in comp if j.algo in PLANNERS)
     assert len({j.id for j in jobs}) == len(jobs)
+    # several comparison cities, each once, in order; the ablation on the first only
+    three = paper_grid("manhattan", ["braunschweig", "manhattan-sparse", "manhattan"], "small", 3)
+    assert [s for s in dict.fromkeys(j.scenario for j in three)] == ["manhattan", "braunschweig", "manhattan-sparse"]
+    assert len(three) == 3 * (5 * 3 + 5) + 3 * 3 and {j.scenario for j in three if j.group == "ablation"} == {"manhattan"}
     with pytest.raises(TwinError, match="unknown budget 'huge'"):
         paper_grid("manhattan", None, "huge", 3)
 
@@ -114,5 +118,7 @@ def test_cli_refuses_bad_input(tmp_path: Path) -> None:
     assert r.returncode == 2 and "unknown budget 'huge'" in r.stderr and "Traceback" not in r.stderr
     r = twin("experiment", "paper", "--scenario", "atlantis", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "unknown scenario 'atlantis'" in r.stderr
+    r = twin("experiment", "paper", "--second", "braunschweig,atlantis", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "unknown scenario 'atlantis'" in r.stderr and not (tmp_path / "x").exists()
     r = twin("experiment", "table", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "unknown experiment 'table'" in r.stderr

@@ -42,9 +42,6 @@ EVAL_EPISODES = 10
 250 s start 131 s apart (about six independent episodes); the earlier 5 windows over 7.5 min
 were about two, and one episode's URLLC CR has an sd of 3-5 points, so a seed's score carried
 ~3 points of window noise and the 3-seed bounds judged the windows more than the learners."""
-PREDICTOR_SECONDS = "100000"
-"""``twin train-predictor --seconds`` for the ladder's LSTM-MDN: a cap the 5 epochs never reach,
-so the predictor (and every PIS run after it) does not depend on the machine's speed."""
 RUNG_NAMES = {1: "reward sanity", 2: "tiny, 1 UAV, 150 episodes", 3: "manhattan MADDPG, 250 episodes",
               4: "manhattan, 2000 episodes", 5: "WeightNet MADDPG-PIS vs k-means and MADDPG"}
 TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10, "train_fraction": 0.9},
@@ -151,7 +148,7 @@ class Ladder:
         paper's q_pred rather than the constant-velocity fallback."""
         from twin.coverage.predictor import train_if_missing
 
-        return str(train_if_missing(scenario, self.cache, seconds=PREDICTOR_SECONDS, announce=self.log.append,
+        return str(train_if_missing(scenario, self.cache, announce=self.log.append,
                                     OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
 
     def runs(self, rung: int, runs: list[Run]) -> dict[str, list[dict[str, Any]]]:

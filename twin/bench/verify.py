@@ -65,7 +65,7 @@ def _predictor(scn: Scenario, quick: bool, checkpoint: str | Path | None = None)
         return load_predictor(path, scenario=scn, hint=scn.config.name), str(path)
     from twin.coverage.train import train_predictor
 
-    pred, _ = train_predictor(scn, epochs=1 if quick else 5, max_seconds=20.0 if quick else 160.0)
+    pred, _ = train_predictor(scn, epochs=1 if quick else 5)
     if not quick:
         pred.save(path)
         return pred, f"{path} (trained now)"

@@ -19,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--epochs", type=int_range(1, 10000, "a number of epochs"), default=5, help="training epochs of each network")
     p.add_argument("--seconds", type=float_range(0.0, 1e6, lo_open=True, what="a time budget in seconds"),
-                   default=160.0, help="time cap for both networks together [s]")
+                   default=None, help="wall-clock cap for both networks together [s] (default none: the epochs "
+                                      "alone bound training, so the same seed gives the same predictor anywhere)")
     p.add_argument("--hidden", type=int_range(1, 4096, "a hidden size"), default=128, help="LSTM hidden size")
     p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--checkpoint", default=None, help="where to save (default: <bundle>/predictor.pt)")
@@ -51,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    if args.seconds <= 0:
+    if args.seconds is not None and args.seconds <= 0:
         raise TwinError(f"--seconds {args.seconds}: give a positive time budget")
     if args.epochs <= 0:
         raise TwinError(f"--epochs {args.epochs}: give a positive number of epochs")

@@ -19,7 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run an experiment grid (the paper's comparison and ablation)")
     p.add_argument("name", help="which experiment: paper")
     p.add_argument("--scenario", default="manhattan", help="main scenario (comparison + ablation)")
-    p.add_argument("--second", default="braunschweig", help="second scenario, real street traffic ('' for none)")
+    p.add_argument("--second", default="braunschweig",
+                   help="more scenarios for the comparison, comma-separated (default: braunschweig, real street "
+                        "traffic; '' for none)")
     p.add_argument("--budget", default="small", help="small | full")
     p.add_argument("--seeds", type=int_range(1, 1000, "a number of seeds"), default=3)
     p.add_argument("--out", required=True)
@@ -40,9 +42,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise TwinError(f"unknown experiment {args.name!r}; the one defined is 'paper'")
     if args.workers is not None and args.workers < 1:
         raise TwinError(f"--workers {args.workers}: give at least 1")
-    for name in [args.scenario] + ([args.second] if args.second else []):
+    for name in _scenarios(args):
         resolve(name)  # an unknown scenario fails before anything is written
-    jobs = paper_grid(args.scenario, args.second or None, args.budget, args.seeds)
+    jobs = paper_grid(args.scenario, _scenarios(args)[1:], args.budget, args.seeds)
     out = check_out_dir(args.out)
     prepare_out(out, jobs, args.resume)
     # build the bundles once, here, before the workers start
@@ -70,6 +72,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _scenarios(args: argparse.Namespace) -> list[str]:
+    """The main scenario, then each of ``--second``'s, in order and each once."""
+    return list(dict.fromkeys([args.scenario] + [n.strip() for n in (args.second or "").split(",") if n.strip()]))
+
+
 def _estimator_rows(scenario: str, cache: str | None, seed: int = 0) -> dict[str, dict]:
     """Var(P_f) and latency per user for each ablation configuration, from `twin bench verify`."""
     from twin.bench.verify import run
@@ -92,7 +99,7 @@ def write_report(out: Path, args: argparse.Namespace, jobs: list, outcomes: list
     from twin.experiments.writeup import ablation_table, comparison_table, load_results, paper_rows
 
     results = load_results(out)
-    scenarios = [args.scenario] + ([args.second] if args.second else [])
+    scenarios = _scenarios(args)
     b = BUDGETS[args.budget]
     lines = [f"# Experiments: the paper's comparison and ablation on twin ({args.budget} budget)", "",
              f"- grid: {len(jobs)} runs, {args.seeds} seeds (0..{args.seeds - 1}), {b.episodes} training episodes "

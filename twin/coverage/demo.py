@@ -21,8 +21,7 @@ def demo_stage(scenario: Any, out_dir: Path, quick: bool) -> dict:
     if not path.is_file():
         from twin.coverage.train import train_predictor
 
-        pred, _ = train_predictor(scn, epochs=1 if quick else 5, max_seconds=20.0 if quick else 160.0,
-                                  hidden=32 if quick else 128)
+        pred, _ = train_predictor(scn, epochs=1 if quick else 5, hidden=32 if quick else 128)
         if quick:
             path = Path(out_dir) / "predictor-quick.pt"  # a quick model never lands in the bundle
         pred.save(path)

@@ -127,14 +127,18 @@ def _loss(model: MDN, seqs: Sequences, idx: np.ndarray, interval_s: float) -> tu
 
 
 def fit(model: MDN, train: Sequences, val: Sequences, interval_s: float, *, seed: int = 0,
-        max_seconds: float = 60.0, max_epochs: int = 40, batch: int = 64, lr: float = 3e-3, val_sequences: int = 150) -> dict:
-    """Adam on the NLL, the best validation state kept; stops at ``max_seconds`` or ``max_epochs``."""
+        max_seconds: float | None = None, max_epochs: int = 40, batch: int = 64, lr: float = 3e-3,
+        val_sequences: int = 150) -> dict:
+    """Adam on the NLL, the best validation state kept; stops after ``max_epochs``, or at
+    ``max_seconds`` of wall clock when given (then mid-epoch, and the result depends on the
+    machine's speed: without it the same seed gives the same network anywhere)."""
+    cap = math.inf if max_seconds is None else max_seconds
     torch.manual_seed(seed)
     rng = np.random.default_rng([seed, 12])
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     best, best_state, epochs, t0 = math.inf, None, 0, time.perf_counter()
     val_sub = _subset(val, np.random.default_rng([seed, 15]).permutation(len(val.user))[:val_sequences])
-    while epochs < max_epochs and time.perf_counter() - t0 < max_seconds:
+    while epochs < max_epochs and time.perf_counter() - t0 < cap:
         model.train()
         for idx in _batches(train, batch, rng):
             loss, n = _loss(model, train, idx, interval_s)
@@ -144,7 +148,7 @@ def fit(model: MDN, train: Sequences, val: Sequences, interval_s: float, *, seed
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
-            if time.perf_counter() - t0 > max_seconds:
+            if time.perf_counter() - t0 > cap:
                 break
         epochs += 1
         vl = evaluate_nll(model, val_sub, interval_s)
@@ -181,11 +185,11 @@ def _gauss_nll(res: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray
     return 0.5 * np.einsum("ni,ij,nj->n", d, inv, d) + 0.5 * math.log(np.linalg.det(cov)) + math.log(2 * math.pi)
 
 
-def train_predictor(scn: Any, *, seed: int = 0, epochs: int = 5, max_seconds: float = 160.0, hidden: int = 128,
-                    phases: int = 1, max_users: int | None = None) -> tuple[Predictor, dict]:
-    """Train the LSTM-MDN and the single-Gaussian LSTM (``epochs`` each, each stopped early at
-    half of ``max_seconds``) on a scenario; evaluate both and the CV baseline on the test users.
-    Returns (predictor, report)."""
+def train_predictor(scn: Any, *, seed: int = 0, epochs: int = 5, max_seconds: float | None = None,
+                    hidden: int = 128, phases: int = 1, max_users: int | None = None) -> tuple[Predictor, dict]:
+    """Train the LSTM-MDN and the single-Gaussian LSTM (``epochs`` each; when ``max_seconds`` is
+    given, each is stopped early at half of it) on a scenario; evaluate both and the CV baseline
+    on the test users. Returns (predictor, report)."""
     cov, tr = scn.config.coverage, scn.traffic
     interval = scn.config.uavs.decision_interval_s
     s = decision_stride(scn)
@@ -200,10 +204,10 @@ def train_predictor(scn: Any, *, seed: int = 0, epochs: int = 5, max_seconds: fl
     t_data = time.perf_counter() - t0
     disp_scale = 10.0
     mdn = MDN(cov.history, cov.components, hidden, 2, disp_scale)
-    info_mdn = fit(mdn, data["train"], data["val"], interval, seed=seed, max_seconds=max_seconds / 2,
+    info_mdn = fit(mdn, data["train"], data["val"], interval, seed=seed, max_seconds=None if max_seconds is None else max_seconds / 2,
                    max_epochs=epochs)
     gauss = MDN(cov.history, 1, hidden, 2, disp_scale)
-    info_g = fit(gauss, data["train"], data["val"], interval, seed=seed, max_seconds=max_seconds / 2,
+    info_g = fit(gauss, data["train"], data["val"], interval, seed=seed, max_seconds=None if max_seconds is None else max_seconds / 2,
                  max_epochs=epochs)
     meta = {"scenario": scn.config.name, "config_hash": scn.manifest.get("config_hash"), "interval_s": interval,
             "stride": s, "dt_s": tr.dt, "seed": seed, "phases": ph, "split": split,

@@ -39,10 +39,11 @@ BUDGETS = {
     "smoke": Budget("smoke", episodes=2, eval_episodes=1,
                     planning={"episode_steps": 2, "warmup_steps": 2, "batch_size": 8, "bo_trials": 2,
                               "bo_episodes": 1, "checkpoint_every": 1}),
-    # small: the whole grid in <= 30 min on a 2-core machine (measured in docs/EXPERIMENTS.md)
-    "small": Budget("small", episodes=250, eval_episodes=5,
-                    planning={"warmup_steps": 500, "noise_decay_episodes": 175, "bo_trials": 3, "bo_episodes": 25,
-                              "checkpoint_every": 50}),
+    # small: rung 3's budget for every learner (run time in docs/EXPERIMENTS.md)
+    # (10 held-out windows, as `twin bench learn`: 5 overlapping windows left ~3 points of window
+    # noise in one seed's URLLC CR on manhattan)
+    "small": Budget("small", episodes=250, eval_episodes=10,
+                    planning={"bo_trials": 3, "bo_episodes": 25, "checkpoint_every": 50}),
     # full: the paper's 2000 episodes
     "full": Budget("full", episodes=2000, eval_episodes=20, planning={"checkpoint_every": 100}),
 }
@@ -78,15 +79,17 @@ class Job:
         return cls(**d)
 
 
-def paper_grid(scenario: str, second: str | None, budget: str, seeds: int) -> list[Job]:
-    """The comparison on ``scenario`` (and ``second``) and the PIS ablation on ``scenario``."""
+def paper_grid(scenario: str, others: str | list[str] | None, budget: str, seeds: int) -> list[Job]:
+    """The comparison on ``scenario`` and on each of ``others`` (one name or several), and the PIS
+    ablation on ``scenario``."""
     if budget not in BUDGETS:
         raise TwinError(f"unknown budget {budget!r}; use one of {', '.join(BUDGETS)}")
     if seeds < 1:
         raise TwinError(f"--seeds {seeds}: give at least 1 seed")
     b = BUDGETS[budget]
     jobs: list[Job] = []
-    for scn in [scenario] + ([second] if second and second != scenario else []):
+    names = [others] if isinstance(others, str) else list(others or [])
+    for scn in dict.fromkeys([scenario] + [n for n in names if n]):  # in order, each once
         for algo in METHODS:
             for s in range(1 if algo in PLANNERS else seeds):  # planners are deterministic in evaluation
                 jobs.append(Job("comparison", scn, algo, s, 1 if algo in PLANNERS else b.episodes,
