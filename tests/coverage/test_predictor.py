@@ -88,6 +88,26 @@ class _Store:
         return out, cnt
 
 
+def test_sequences_skip_a_users_gap() -> None:
+    """A user who leaves and comes back (braunschweig has them) has no target across the gap; a
+    NaN target once made every training loss NaN."""
+    from twin.coverage.train import build_sequences
+    from twin.traffic.store import TrajectoryStore
+
+    t = np.arange(30) * 1.0
+    xy = np.stack([t, np.zeros(30)], -1)[:, None, :].astype(np.float32).repeat(2, 1)
+    xy[10:15, 0] = np.nan  # user 0 is away at steps 10-14
+    vel = np.where(np.isnan(xy), np.nan, np.float32(1.0))
+    store = TrajectoryStore.from_dense(t, np.array(["a", "b"]), np.zeros(2, np.int8), np.zeros(2, np.int8), xy, vel,
+                                       np.zeros((30, 2), np.float32))
+    seq = build_sequences(store, np.array([0, 1]), 4, 5, [0])
+    assert np.isfinite(seq.y[seq.valid]).all() and np.isfinite(seq.x).all()
+    k = int(np.flatnonzero(seq.user == 0)[0])
+    steps = seq.step[k][seq.valid[k]].tolist()
+    assert steps == [0, 15, 20] and np.allclose(seq.y[k][seq.valid[k]], [[5, 0]] * 3)  # 5 and 10 straddle the gap
+    assert seq.valid[seq.user == 1].sum() == 5  # the other user: 0, 5, ..., 20 (25 + 5 is past the end)
+
+
 def test_short_history_is_padded_with_the_first_sample() -> None:
     x, short = features(_Store(), np.array([0, 2]), 3, 4)
     assert short.tolist() == [False, True]

@@ -87,7 +87,9 @@ def build_sequences(store: Any, users: np.ndarray, history: int, stride: int, ph
         ok = inseq & (nxt <= last[keep, None])
         y = np.zeros((len(keep), t, 2), np.float32)
         sk, nk = np.where(ok, steps, 0), np.where(ok, nxt, 0)
-        y[ok] = (store.xy[nk, np.broadcast_to(u, ok.shape)] - store.xy[sk, np.broadcast_to(u, ok.shape)])[ok]
+        d = store.xy[nk, np.broadcast_to(u, ok.shape)] - store.xy[sk, np.broadcast_to(u, ok.shape)]
+        ok &= np.isfinite(d).all(-1)  # a user absent at either end (a gap between first and last) has no target
+        y[ok] = d[ok]
         parts.append(Sequences(x.astype(np.float32), y, ok, users[keep], steps))
     if not parts:
         raise TwinError("the traffic has no user with a full decision interval; record longer traffic "
