@@ -96,6 +96,32 @@ def test_weightnet_update_moves_omega_towards_the_utility() -> None:
     assert np.all(down_after[:, 1] < down_before[:, 1])
 
 
+def test_weightnet_prior_bounds_the_drift_on_noise_and_keeps_the_signal() -> None:
+    """An utility that ignores omega (pure noise) walks the prior-free mean omega away from the
+    reference; the prior holds it near. With a signal in the utility, the prior's omega still
+    moves the right way. Same noise in every run."""
+    states = np.random.default_rng(0).uniform(-1, 1, (16, 12)).astype(np.float32)
+    c = np.array([0.0, 1.0, 0.0, 0.0, 0.0])
+
+    def run(prior: float, signal: float) -> tuple[np.ndarray, np.ndarray]:
+        w = rw.AdaptiveWeights(12, planning_config(weights="adaptive", weight_prior=prior),
+                               torch.Generator().manual_seed(0))
+        ref = w.choose(states[0], None)
+        rng, noise = np.random.default_rng(1), np.random.default_rng(2)
+        for k in range(1000):
+            omega = w.choose(states[k % 16], rng)
+            w.update(4.5 + 0.4 * noise.standard_normal() + signal * float(omega @ c))
+        return ref, np.stack([w.choose(s, None) for s in states])
+
+    ref, free = run(0.0, 0.0)
+    _, held = run(0.1, 0.0)
+    drift_free, drift_held = np.abs(free - ref).sum(1), np.abs(held - ref).sum(1)
+    # (seeds 0-3 over 1000 episodes: free 0.45-1.28 mean L1 distance, held 0.10-0.24, at most 0.37)
+    assert drift_free.mean() > 0.3 and drift_held.mean() < drift_free.mean() / 2 and drift_held.max() < 0.5
+    _, pulled = run(0.1, 0.5)
+    assert np.all(pulled[:, 1] > ref[1]) and (pulled[:, 1] - ref[1]).mean() > 0.03
+
+
 def test_propulsion_energy_term_prefers_cruising_to_hovering_and_charges_climbs() -> None:
     from twin.planning.energy import hover_power_w, propulsion_power_w, step_energy_bounds_j, step_energy_j
 

@@ -9,7 +9,10 @@ reward itself over omega is degenerate (all weight goes to whichever Phi is larg
 Phi_coll or Phi_energy near 1), so omega is treated as a meta-action judged by a fixed,
 omega-independent long-term utility: the discounted episode return of the *reference* reward
 ``U = sum_t gamma^t (w_ref . Phi_t)``, w_ref = the fixed weights of the config. The net is
-trained by REINFORCE with a Gaussian on its logits and a running-mean baseline, once per episode.
+trained by REINFORCE with a Gaussian on its logits and a running-mean baseline, once per episode;
+``weight_prior`` > 0 adds a Gaussian prior on the mean logits centred on w_ref's, the restoring
+force that the single-sample gradient lacks (without it the mean walks on noise, to the simplex's
+faces on some 2000-episode runs, docs/PLANNING.md).
 The weights then act as learned, state-dependent reward shaping towards the reference utility;
 the fixed-weight option uses w_ref directly.
 """
@@ -132,11 +135,14 @@ class AdaptiveWeights:
         self.adaptive = config.weights == "adaptive"
         self.reference = np.asarray(config.fixed_weights, dtype=np.float64)
         self.sigma = float(config.weight_sigma)
+        self.prior = float(config.weight_prior)
         self.net = WeightNet(state_dim)
         init_uniform(self.net, generator)
         with torch.no_grad():  # start at the reference weights
             self.net.net[-1].weight.mul_(0.01)
             self.net.net[-1].bias.copy_(torch.log(torch.as_tensor(self.reference, dtype=torch.float32) + 1e-3))
+        ref = torch.log(torch.as_tensor(self.reference, dtype=torch.float32) + 1e-3)
+        self._ref_logits = ref - ref.mean()  # softmax ignores a common shift: compare centred logits
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.weight_lr)
         self.baseline = 0.0
         self.episodes = 0
@@ -174,6 +180,8 @@ class AdaptiveWeights:
         mean = self.net(s)
         log_prob = -0.5 * (((logits - mean) / self.sigma) ** 2).sum()
         loss = -advantage * log_prob
+        if self.prior > 0:  # a Gaussian prior on the mean logits, centred on the reference weights'
+            loss = loss + self.prior * ((mean - mean.mean() - self._ref_logits) ** 2).sum()
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()
