@@ -1,5 +1,6 @@
 """MADDPG's critic initialisation: ``critic_init = "return"`` starts every critic at the
-minibatch's stationary per-term return; the default leaves PyTorch's near-zero values."""
+minibatch's stationary per-term return; the default leaves PyTorch's near-zero values. Its
+multi-tensor optimiser and target kernels compute what the per-tensor ones do, bit for bit."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numpy as np
 import torch
 
 from twin.planning import planning_config
-from twin.planning.maddpg import Maddpg
+from twin.planning.maddpg import Maddpg, adam, mlp, soft_update
 
 M, OBS, STATE = 2, 6, 4
 PHI = torch.tensor([0.1, 0.3, 1.0, 0.5, 1.0])
@@ -61,3 +62,30 @@ def test_return_init_without_discounting_keeps_the_start() -> None:
     a.update(b)
     for x, y in zip(before, mean_values(a, b)):
         np.testing.assert_allclose(x, y, atol=1e-3)
+
+
+def test_multi_tensor_kernels_give_the_per_tensor_values_exactly() -> None:
+    """foreach Adam, foreach gradient clipping and the two-kernel soft update against PyTorch's
+    per-tensor defaults: 30 steps, every parameter equal to the bit (the speed-up changes no
+    figure)."""
+
+    def train(fast: bool) -> list[torch.Tensor]:
+        torch.manual_seed(0)
+        net, target = mlp(7, 5, 16), mlp(7, 5, 16)
+        opt = adam(net.parameters(), 1e-2) if fast else torch.optim.Adam(net.parameters(), lr=1e-2, foreach=False)
+        x = torch.randn(64, 7, generator=torch.Generator().manual_seed(1))
+        for _ in range(30):
+            opt.zero_grad()
+            (net(x) ** 2).mean().backward()
+            torch.nn.utils.clip_grad_norm_(list(net.parameters()), 0.05, foreach=fast)
+            opt.step()
+            if fast:
+                soft_update(target, net, 0.01)
+            else:
+                with torch.no_grad():
+                    for t, s in zip(target.parameters(), net.parameters()):
+                        t.mul_(1.0 - 0.01).add_(s, alpha=0.01)
+        return [p.detach().clone() for p in (*net.parameters(), *target.parameters())]
+
+    for a, b in zip(train(True), train(False)):
+        assert torch.equal(a, b)

@@ -165,18 +165,27 @@ def noise_std(config: PlanningConfig, episode: int) -> float:
     return config.noise_start + f * (config.noise_end - config.noise_start)
 
 
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """target <- tau * source + (1 - tau) * target."""
+def soft_update(target: nn.Module | list[torch.Tensor], source: nn.Module | list[torch.Tensor], tau: float) -> None:
+    """target <- tau * source + (1 - tau) * target (modules, or their parameter lists), in two
+    multi-tensor kernels: the same arithmetic as one ``mul_``/``add_`` pair per tensor."""
+    ts = list(target.parameters()) if isinstance(target, nn.Module) else target
+    ss = list(source.parameters()) if isinstance(source, nn.Module) else source
     with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters()):
-            t.mul_(1.0 - tau).add_(s, alpha=tau)
+        torch._foreach_mul_(ts, 1.0 - tau)
+        torch._foreach_add_(ts, ss, alpha=tau)
+
+
+def adam(params: Any, lr: float) -> torch.optim.Adam:
+    """Adam with the multi-tensor (``foreach``) kernels: on CPU PyTorch defaults to one kernel
+    per tensor; the foreach form computes the same values with a fraction of the calls."""
+    return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
 def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter], clip: float) -> None:
     optimizer.zero_grad()
     loss.backward()
     if clip > 0:
-        nn.utils.clip_grad_norm_(params, clip)
+        nn.utils.clip_grad_norm_(params, clip, foreach=True)
     optimizer.step()
 
 
@@ -209,8 +218,13 @@ class Maddpg:
         init_uniform(self.critics, generator)
         self.target_actors = copy.deepcopy(self.actors)
         self.target_critics = copy.deepcopy(self.critics)
-        self.actor_optimizers = [torch.optim.Adam(a.parameters(), lr=config.actor_lr) for a in self.actors]
-        self.critic_optimizers = [torch.optim.Adam(c.parameters(), lr=config.critic_lr) for c in self.critics]
+        self.actor_optimizers = [adam(a.parameters(), config.actor_lr) for a in self.actors]
+        self.critic_optimizers = [adam(c.parameters(), config.critic_lr) for c in self.critics]
+        # parameter lists, once (Module.parameters() walks the module tree on every call)
+        self._actor_params = [list(a.parameters()) for a in self.actors]
+        self._critic_params = [list(c.parameters()) for c in self.critics]
+        self._targets = [(list(t.parameters()), list(s.parameters()))
+                         for t, s in ((self.target_actors, self.actors), (self.target_critics, self.critics))]
         self._ids = torch.eye(n_agents)
         self.updates = 0
 
@@ -292,14 +306,14 @@ class Maddpg:
         for k, pair in enumerate(self.critics):
             qs = [q(state, obs, action) for q in pair]
             loss = sum(((q - ys[k]) ** 2).mean() for q in qs)
-            _step(self.critic_optimizers[k], loss, list(pair.parameters()), c.grad_clip)
+            _step(self.critic_optimizers[k], loss, self._critic_params[k], c.grad_clip)
             critic_losses.append(float(loss.item()) / len(qs))
             q_values.append(float((qs[0].detach() * omega).sum(-1).mean()))
         self.updates += 1
         out = {"critic_loss": float(np.mean(critic_losses)), "q": float(np.mean(q_values))}
         if self.updates % c.policy_delay or self.updates <= c.critic_warmup_updates:
             if self.updates <= c.critic_warmup_updates:  # the targets follow the critic meanwhile
-                soft_update(self.target_critics, self.critics, c.tau)
+                soft_update(*self._targets[1], c.tau)
             return out
         a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
         if self.shared:
@@ -307,7 +321,7 @@ class Maddpg:
             # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
             q = self.critics[0][0](state, obs, a_new)
             loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
-            _step(self.actor_optimizers[0], loss, list(self.actors[0].parameters()), c.grad_clip)
+            _step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
             # MADDPG's own-action gradient: agent i's action from its actor, the others' from the batch
@@ -318,9 +332,9 @@ class Maddpg:
                 q = self.critics[i][0](state, obs, joints[i])
                 loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean() \
                     + self._imitation(a_new[:, i:i + 1], batch, slice(i, i + 1))
-                _step(self.actor_optimizers[i], loss, list(self.actors[i].parameters()), c.grad_clip)
+                _step(self.actor_optimizers[i], loss, self._actor_params[i], c.grad_clip)
                 actor_losses.append(float(loss.item()))
-        for t, s in ((self.target_actors, self.actors), (self.target_critics, self.critics)):
+        for t, s in self._targets:
             soft_update(t, s, c.tau)
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
         return {**out, "actor_loss": float(np.mean(actor_losses)), "preact_saturated": sat}

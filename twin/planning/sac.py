@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from twin.planning import PlanningConfig
-from twin.planning.maddpg import mlp, soft_update
+from twin.planning.maddpg import adam, mlp, soft_update
 from twin.planning.reward import init_uniform
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -77,8 +77,8 @@ class Sac:
         self.target_critics = copy.deepcopy(self.critics)
         self.log_alpha = torch.full((1,), math.log(config.sac_alpha_init), requires_grad=True)
         self.target_entropy = float(config.sac_target_entropy) * joint
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr)
+        self.actor_optimizer = adam(self.actor.parameters(), config.actor_lr)
+        self.critic_optimizer = adam(self.critics.parameters(), config.critic_lr)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.sac_alpha_lr)
 
     def _q(self, critics: nn.ModuleList, state: torch.Tensor, omega: torch.Tensor,
@@ -112,7 +112,7 @@ class Sac:
         self.critic_optimizer.zero_grad()
         critic_loss.backward()
         if self.config.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.critics.parameters(), self.config.grad_clip)
+            nn.utils.clip_grad_norm_(self.critics.parameters(), self.config.grad_clip, foreach=True)
         self.critic_optimizer.step()
 
         a, logp = self.actor.sample(state, self.generator)
@@ -120,7 +120,7 @@ class Sac:
         self.actor_optimizer.zero_grad()
         actor_loss.backward()
         if self.config.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.actor.parameters(), self.config.grad_clip)
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.config.grad_clip, foreach=True)
         self.actor_optimizer.step()
 
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
