@@ -105,6 +105,21 @@ def test_ray_local_runs_a_tiny_grid(scn_path, cache_root, tmp_path) -> None:
     assert all(o.status == "skipped" for o in run_ray(jobs, out, "local", cache=str(cache_root)))
 
 
+def test_figure_runs_take_seed_0_of_the_learners_and_kmeans_of_one_city() -> None:
+    from twin.experiments.writeup import figure_runs
+
+    def res(scn: str, algo: str, seed: int, group: str = "comparison") -> dict:
+        return {"job": {"group": group, "scenario": scn, "algo": algo, "seed": seed}, "id": f"{scn}-{algo}-{seed}"}
+
+    results = [res(scn, a, s) for scn in ("manhattan", "manhattan-sparse") for a in ("maddpg", "maddpg-pis", "sac")
+               for s in (0, 1)] + [res("manhattan", p, 0) for p in ("oracle", "kmeans", "hover")] \
+        + [res("manhattan", "maddpg-pis", 0, "ablation") | {"id": "abl"}]
+    runs, labels = figure_runs(results, Path("/o"), "manhattan")
+    assert runs == [Path(f"/o/runs/manhattan-{a}-0/train") for a in ("maddpg-pis", "maddpg", "sac", "kmeans")]
+    assert labels == ["MADDPG-PIS (proposed)", "MADDPG", "SAC", "k-means centroids"]
+    assert figure_runs(results, Path("/o"), "manhattan-sparse")[0][0] == Path("/o/runs/manhattan-sparse-maddpg-pis-0/train")
+
+
 def test_mean_ci() -> None:
     m, h = mean_ci([1.0, 2.0, 3.0])
     assert m == 2.0 and abs(h - 2.4841) < 1e-3

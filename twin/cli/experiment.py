@@ -125,13 +125,13 @@ def write_report(out: Path, args: argparse.Namespace, jobs: list, outcomes: list
     failed = [o for o in outcomes if o.status == "failed"]
     if failed:
         lines += ["## Failed runs", ""] + [f"- {o.job.id}: {o.error}" for o in failed] + [""]
+    from twin.experiments.writeup import figure_runs
     from twin.planning.report import report
 
-    runs = sorted(p.parent / "train" for p in (out / "runs").glob("comparison-*-s0-*/result.json")
-                  if f"-{args.scenario}-" in p.parent.name)
-    figs = report(runs, out / "figures") if runs else []
+    runs, labels = figure_runs(results, out, args.scenario)
+    figs = report(runs, out / "figures", labels) if runs else []
     if figs:
-        lines += ["## Fig. 3 (seed 0)", ""] + [f"![{f.stem}](figures/{f.name})" for f in figs if f.suffix == ".png"]
+        lines += [f"## Fig. 3 on `{args.scenario}` (seed 0)", ""] + [f"![{f.stem}](figures/{f.name})" for f in figs if f.suffix == ".png"]
     path = out / "EXPERIMENTS.md"
     tmp = out / "EXPERIMENTS.md.tmp"
     tmp.write_text("\n".join(lines) + "\n")

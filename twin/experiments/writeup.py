@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.experiments.grid import ABLATION, METHODS
+from twin.experiments.grid import ABLATION, METHODS, PLANNERS
 
 METRICS = (  # (key, column title, decimals)
     ("throughput_mbps", "Throughput (Mbps)", 1),
@@ -55,6 +55,20 @@ def fmt(m: float, h: float, d: int) -> str:
 
 def load_results(out: Path) -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/result.json"))]
+
+
+def figure_runs(results: list[dict[str, Any]], out: Path, scenario: str) -> tuple[list[Path], list[str]]:
+    """Fig. 3's runs: seed 0 of every learner and k-means on ``scenario``'s comparison (in the
+    tables' order), as run folders under ``out`` and their legend names. The scenario comes from
+    each job, not from the folder name (``manhattan`` is a prefix of ``manhattan-sparse``); the
+    other planners play one episode, a point on Fig. 3 (a) and (b)."""
+    from twin.planning.report import NAMES
+
+    picked = {r["job"]["algo"]: r["id"] for r in results
+              if r["job"]["group"] == "comparison" and r["job"]["scenario"] == scenario and r["job"]["seed"] == 0
+              and (r["job"]["algo"] not in PLANNERS or r["job"]["algo"] == "kmeans")}
+    algos = [a for a in METHODS if a in picked]
+    return [out / "runs" / picked[a] / "train" for a in algos], [NAMES.get(a, a) for a in algos]
 
 
 def comparison_table(results: list[dict[str, Any]], scenario: str) -> tuple[str, dict[str, dict[str, tuple]]]:

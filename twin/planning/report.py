@@ -22,11 +22,11 @@ from twin.errors import TwinError
 
 COLUMNS = (("throughput_mbps", "Throughput (Mbps)"), ("urllc_cr", "URLLC CR (%)"), ("embb_cr", "eMBB CR (%)"),
            ("energy_kj", "Energy (kJ)"), ("jain", "Jain's index"), ("coverage_gap", "Coverage gap (%)"))
-NAMES = {"maddpg-pis": "MADDPG-PIS (proposed)", "maddpg-bo": "MADDPG+BO", "sac": "SAC", "maddpg": "MADDPG",
+NAMES = {"maddpg-pis": "MADDPG-PIS (proposed)", "maddpg-fa": "MADDPG-FA", "maddpg-bo": "MADDPG+BO", "sac": "SAC", "maddpg": "MADDPG",
          "kmeans": "k-means centroids"}
 
 
-def _load(run: Path) -> dict[str, Any]:
+def _load(run: Path, label: str | None = None) -> dict[str, Any]:
     from twin.planning.train import RunDir
 
     rd = RunDir(run)
@@ -44,8 +44,9 @@ def _load(run: Path) -> dict[str, Any]:
         tail = rows[-max(1, len(rows) // 10):]
         summary = {k: float(np.mean([r[k] for r in tail])) for k, _ in COLUMNS if k in tail[0]}
         source = f"training, last {len(tail)} episodes"
-    label = NAMES.get(info.get("algo", ""), info.get("algo", run.name))
-    return {"run": run, "label": f"{label} [{run.name}]", "rows": rows, "summary": summary, "source": source}
+    if label is None:
+        label = f"{NAMES.get(info.get('algo', ''), info.get('algo', run.name))} [{run.name}]"
+    return {"run": run, "label": label, "rows": rows, "summary": summary, "source": source}
 
 
 def tail_count(n: int) -> int:
@@ -53,11 +54,14 @@ def tail_count(n: int) -> int:
     return max(1, min(200, n // 10))
 
 
-def report(runs: list[str | Path], out: str | Path) -> list[Path]:
-    """Write performance.md, performance.csv and the three Fig. 3 PNGs into ``out``; returns the paths."""
+def report(runs: list[str | Path], out: str | Path, labels: list[str] | None = None) -> list[Path]:
+    """Write performance.md, performance.csv and the three Fig. 3 PNGs into ``out``; returns the paths.
+    ``labels`` name the runs in the table and the legends (default: the method and the folder's name)."""
     if not runs:
         raise TwinError("give at least one run folder to report on")
-    data = [_load(Path(r)) for r in runs]
+    if labels is not None and len(labels) != len(runs):
+        raise TwinError(f"{len(labels)} labels for {len(runs)} runs; give one label per run")
+    data = [_load(Path(r), None if labels is None else labels[i]) for i, r in enumerate(runs)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [_table(data, out), out / "performance.csv", *_figures(data, out)]
