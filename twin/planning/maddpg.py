@@ -181,7 +181,9 @@ def adam(params: Any, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
-def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter], clip: float) -> None:
+def optimizer_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: Any, clip: float) -> None:
+    """One gradient step of ``optimizer`` on ``loss``, the gradient norm of ``params`` clipped at
+    ``clip`` first (0: no clipping). MADDPG's and SAC's networks all step through here."""
     optimizer.zero_grad()
     loss.backward()
     if clip > 0:
@@ -223,8 +225,8 @@ class Maddpg:
         # parameter lists, once (Module.parameters() walks the module tree on every call)
         self._actor_params = [list(a.parameters()) for a in self.actors]
         self._critic_params = [list(c.parameters()) for c in self.critics]
-        self._targets = [(list(t.parameters()), list(s.parameters()))
-                         for t, s in ((self.target_actors, self.actors), (self.target_critics, self.critics))]
+        self._actor_targets = (list(self.target_actors.parameters()), list(self.actors.parameters()))
+        self._critic_targets = (list(self.target_critics.parameters()), list(self.critics.parameters()))
         self._ids = torch.eye(n_agents)
         self.updates = 0
 
@@ -306,14 +308,14 @@ class Maddpg:
         for k, pair in enumerate(self.critics):
             qs = [q(state, obs, action) for q in pair]
             loss = sum(((q - ys[k]) ** 2).mean() for q in qs)
-            _step(self.critic_optimizers[k], loss, self._critic_params[k], c.grad_clip)
+            optimizer_step(self.critic_optimizers[k], loss, self._critic_params[k], c.grad_clip)
             critic_losses.append(float(loss.item()) / len(qs))
             q_values.append(float((qs[0].detach() * omega).sum(-1).mean()))
         self.updates += 1
         out = {"critic_loss": float(np.mean(critic_losses)), "q": float(np.mean(q_values))}
         if self.updates % c.policy_delay or self.updates <= c.critic_warmup_updates:
             if self.updates <= c.critic_warmup_updates:  # the targets follow the critic meanwhile
-                soft_update(*self._targets[1], c.tau)
+                soft_update(*self._critic_targets, c.tau)
             return out
         a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
         if self.shared:
@@ -321,7 +323,7 @@ class Maddpg:
             # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
             q = self.critics[0][0](state, obs, a_new)
             loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
-            _step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
+            optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
             # MADDPG's own-action gradient: agent i's action from its actor, the others' from the batch
@@ -332,10 +334,10 @@ class Maddpg:
                 q = self.critics[i][0](state, obs, joints[i])
                 loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean() \
                     + self._imitation(a_new[:, i:i + 1], batch, slice(i, i + 1))
-                _step(self.actor_optimizers[i], loss, self._actor_params[i], c.grad_clip)
+                optimizer_step(self.actor_optimizers[i], loss, self._actor_params[i], c.grad_clip)
                 actor_losses.append(float(loss.item()))
-        for t, s in self._targets:
-            soft_update(t, s, c.tau)
+        soft_update(*self._actor_targets, c.tau)
+        soft_update(*self._critic_targets, c.tau)
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
         return {**out, "actor_loss": float(np.mean(actor_losses)), "preact_saturated": sat}
 

@@ -61,7 +61,7 @@ def report(runs: list[str | Path], out: str | Path, labels: list[str] | None = N
         raise TwinError("give at least one run folder to report on")
     if labels is not None and len(labels) != len(runs):
         raise TwinError(f"{len(labels)} labels for {len(runs)} runs; give one label per run")
-    data = [_load(Path(r), None if labels is None else labels[i]) for i, r in enumerate(runs)]
+    data = [_load(Path(r), label) for r, label in zip(runs, labels or [None] * len(runs))]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [_table(data, out), out / "performance.csv", *_figures(data, out)]

@@ -138,10 +138,10 @@ class AdaptiveWeights:
         self.prior = float(config.weight_prior)
         self.net = WeightNet(state_dim)
         init_uniform(self.net, generator)
+        ref = torch.log(torch.as_tensor(self.reference, dtype=torch.float32) + 1e-3)  # the reference's logits
         with torch.no_grad():  # start at the reference weights
             self.net.net[-1].weight.mul_(0.01)
-            self.net.net[-1].bias.copy_(torch.log(torch.as_tensor(self.reference, dtype=torch.float32) + 1e-3))
-        ref = torch.log(torch.as_tensor(self.reference, dtype=torch.float32) + 1e-3)
+            self.net.net[-1].bias.copy_(ref)
         self._ref_logits = ref - ref.mean()  # softmax ignores a common shift: compare centred logits
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.weight_lr)
         self.baseline = 0.0

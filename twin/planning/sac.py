@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from twin.planning import PlanningConfig
-from twin.planning.maddpg import adam, mlp, soft_update
+from twin.planning.maddpg import adam, mlp, optimizer_step, soft_update
 from twin.planning.reward import init_uniform
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -109,24 +109,14 @@ class Sac:
                 self._q(self.target_critics, batch["next_state"], omega, a2) - alpha * logp2)
         x = torch.cat([state, omega, action], dim=-1)
         critic_loss = sum(((c(x).squeeze(-1) - y) ** 2).mean() for c in self.critics)
-        self.critic_optimizer.zero_grad()
-        critic_loss.backward()
-        if self.config.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.critics.parameters(), self.config.grad_clip, foreach=True)
-        self.critic_optimizer.step()
+        optimizer_step(self.critic_optimizer, critic_loss, self.critics.parameters(), self.config.grad_clip)
 
         a, logp = self.actor.sample(state, self.generator)
         actor_loss = (alpha * logp - self._q(self.critics, state, omega, a)).mean()
-        self.actor_optimizer.zero_grad()
-        actor_loss.backward()
-        if self.config.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.actor.parameters(), self.config.grad_clip, foreach=True)
-        self.actor_optimizer.step()
+        optimizer_step(self.actor_optimizer, actor_loss, self.actor.parameters(), self.config.grad_clip)
 
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
-        self.alpha_optimizer.zero_grad()
-        alpha_loss.backward()
-        self.alpha_optimizer.step()
+        optimizer_step(self.alpha_optimizer, alpha_loss, [self.log_alpha], 0.0)
         soft_update(self.target_critics, self.critics, self.config.tau)
         return {"critic_loss": float(critic_loss.item()), "actor_loss": float(actor_loss.item()),
                 "alpha": float(alpha.item())}
