@@ -89,3 +89,24 @@ def test_multi_tensor_kernels_give_the_per_tensor_values_exactly() -> None:
 
     for a, b in zip(train(True), train(False)):
         assert torch.equal(a, b)
+
+
+def test_freezing_the_critics_in_the_actor_step_changes_nothing() -> None:
+    """The actor's step runs with the critic's parameters frozen (no weight gradients computed and
+    thrown away): 12 updates (6 actor steps) of shared and per-UAV MADDPG leave every parameter
+    and optimiser moment equal to the bit to the same updates without freezing."""
+    for shared in (True, False):
+        cfg = planning_config(hidden=16, share_parameters=shared, critic_warmup_updates=0)
+
+        def run(freeze: bool, cfg: object = cfg) -> list[torch.Tensor]:
+            agent = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
+            agent.freeze_critics = freeze
+            for k in range(12):
+                agent.update(batch(seed=k))
+            opt = [t for o in agent.actor_optimizers + agent.critic_optimizers for s in o.state.values()
+                   for t in s.values()]
+            return [p.detach().clone() for p in (*agent.actors.parameters(), *agent.critics.parameters(),
+                                                 *agent.target_actors.parameters())] + opt
+
+        for a, b in zip(run(True), run(False), strict=True):
+            assert torch.equal(a, b)

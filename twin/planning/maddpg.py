@@ -43,7 +43,9 @@ MADDPG, MADDPG-PIS and MADDPG-BO share this code; MADDPG-PIS differs in where Ph
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -181,6 +183,23 @@ def adam(params: Any, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
+@contextlib.contextmanager
+def frozen(params: list[torch.Tensor], on: bool = True) -> Iterator[None]:
+    """``params`` without gradients inside the block (the actor's step through a critic: the
+    critic's weight gradients would be computed and thrown away; the gradients that reach the
+    actor are the same values either way)."""
+    if not on:
+        yield
+        return
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
 def optimizer_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: Any, clip: float) -> None:
     """One gradient step of ``optimizer`` on ``loss``, the gradient norm of ``params`` clipped at
     ``clip`` first (0: no clipping). MADDPG's and SAC's networks all step through here."""
@@ -200,6 +219,7 @@ class Maddpg:
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: PlanningConfig,
                  generator: torch.Generator, act_dim: int = 3, probe_layout: Any = None) -> None:
         self.n, self.act_dim, self.config = n_agents, act_dim, config
+        self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "probe_layout": probe_layout})
         self.shared = bool(config.share_parameters)
         self.generator = generator
         h = config.hidden
@@ -229,6 +249,9 @@ class Maddpg:
         self._critic_targets = (list(self.target_critics.parameters()), list(self.critics.parameters()))
         self._ids = torch.eye(n_agents)
         self.updates = 0
+        self.freeze_critics = True
+        """Whether an actor step runs with the critics' parameters frozen (:func:`frozen`); off
+        only to test that it changes nothing."""
 
     # ------------------------------------------------------------------ policy
     def _policy(self, actors: nn.ModuleList, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -317,25 +340,31 @@ class Maddpg:
             if self.updates <= c.critic_warmup_updates:  # the targets follow the critic meanwhile
                 soft_update(*self._critic_targets, c.tau)
             return out
-        a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
         if self.shared:
             # every UAV's action from the current (shared) policy at once: the centralised policy
             # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
-            q = self.critics[0][0](state, obs, a_new)
-            loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
-            optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
+            a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
+            with frozen(self._critic_params[0], self.freeze_critics):
+                q = self.critics[0][0](state, obs, a_new)
+                loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
+                optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
             # MADDPG's own-action gradient: agent i's action from its actor, the others' from the batch
-            eye = self._ids[:, None, :, None]  # (m, 1, m, 1)
-            joints = action[None] * (1.0 - eye) + a_new[None] * eye  # (m, B, m, 3)
-            actor_losses = []
+            actor_losses, pres = [], []
             for i in range(self.n):
-                q = self.critics[i][0](state, obs, joints[i])
-                loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre[:, i] ** 2).mean() \
-                    + self._imitation(a_new[:, i:i + 1], batch, slice(i, i + 1))
-                optimizer_step(self.actor_optimizers[i], loss, self._actor_params[i], c.grad_clip)
+                a_i, pre_i = self.actors[i](obs[:, i])
+                if self.base is not None:
+                    a_i = (self.base(obs[:, i]) + a_i).clamp(-1.0, 1.0)
+                joint = torch.cat([action[:, :i], a_i[:, None], action[:, i + 1:]], 1)
+                with frozen(self._critic_params[i], self.freeze_critics):
+                    q = self.critics[i][0](state, obs, joint)
+                    loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre_i**2).mean() \
+                        + self._imitation(a_i[:, None], batch, slice(i, i + 1))
+                    optimizer_step(self.actor_optimizers[i], loss, self._actor_params[i], c.grad_clip)
                 actor_losses.append(float(loss.item()))
+                pres.append(pre_i.detach())
+            pre = torch.stack(pres, 1)
         soft_update(*self._actor_targets, c.tau)
         soft_update(*self._critic_targets, c.tau)
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
@@ -357,6 +386,18 @@ class Maddpg:
                         q.shift(level - q(batch["state"], batch["obs"], batch["action"]).mean(0))
 
     # ------------------------------------------------------------------ checkpoints
+    def spec(self) -> tuple[tuple, dict[str, Any]]:
+        """The constructor's arguments but the config and the generator: (args, kwargs)."""
+        return self._spec
+
+    def policy_state(self) -> dict[str, np.ndarray]:
+        """What acting needs (the actors' parameters), as arrays: what a lagged learner's update
+        process sends back after each round."""
+        return {k: v.numpy().copy() for k, v in self.actors.state_dict().items()}
+
+    def load_policy_state(self, d: dict[str, np.ndarray]) -> None:
+        self.actors.load_state_dict({k: torch.from_numpy(v) for k, v in d.items()})
+
     def state_dict(self) -> dict[str, Any]:
         return {
             "actors": self.actors.state_dict(), "critics": self.critics.state_dict(),
