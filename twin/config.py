@@ -243,6 +243,11 @@ class PlanningConfig:
                            "per step)", lo=1, hi=1000)
     updates_per_round: int = _f(1, "gradient updates of every network in each update round (one round per update_every "
                                 "env steps; updates per env step = updates_per_round / update_every)", lo=1, hi=1000)
+    learner: str = _f("inline", "where the update rounds run: inline (when the cadence calls for them, inside the "
+                      "episode) | lagged (those an episode calls for run during the next one, on minibatches drawn "
+                      "when it starts: the policy one episode behind) | process (lagged, in a second process on the "
+                      "other core: the same numbers as lagged, in about half the time)",
+                      choices=("inline", "lagged", "process"))
     share_parameters: bool = _f(True, "MADDPG: one actor for every UAV (its input gains the agent's one-hot id) "
                                 "and one centralised critic pair (the reward is common), else one of each per UAV")
     critic: str = _f("factored", "MADDPG's centralised critic: factored (sum over UAVs of a shared q(o_i, id_i, "

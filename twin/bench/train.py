@@ -50,7 +50,7 @@ class _Timed:
 
 
 def train_rate(env: UavCoverageEnv, update_every: int, updates_per_round: int, steps: int,
-               seed: int) -> dict[str, float]:
+               seed: int, mode: str = "inline") -> dict[str, float]:
     """MADDPG trained on ``env`` by the trainer's own episode loop (:func:`twin.planning.train.play_episode`
     with a :class:`~twin.planning.train.Learner`) at ``updates_per_round / update_every`` updates per
     env step, after enough episodes to fill one minibatch: env steps per second over whole episodes
@@ -64,7 +64,7 @@ def train_rate(env: UavCoverageEnv, update_every: int, updates_per_round: int, s
     from twin.planning.train import Learner, episode_rngs, make_agent, play_episode
 
     config = replace_config(env.config, update_every=update_every, updates_per_round=updates_per_round,
-                            warmup_steps=0, critic_warmup_updates=0, weights="fixed")
+                            warmup_steps=0, critic_warmup_updates=0, weights="fixed", learner=mode)
     agent = make_agent("maddpg", env, config, seed)
     learner = Learner(agent, ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim),
                       config)
@@ -77,19 +77,25 @@ def train_rate(env: UavCoverageEnv, update_every: int, updates_per_round: int, s
                          sample_rng=sample_rng)
 
     ep = config.episode_steps
-    fill = -(-config.batch_size // ep) + 1  # whole episodes until updates run at every step
-    episodes(1, fill)
-    act, update = _Timed(agent.act), _Timed(agent.update)
-    agent.act, agent.update = act, update
-    n_ep = -(-steps // ep)
-    updates0 = agent.updates
-    t0 = time.perf_counter()
-    episodes(fill + 1, n_ep)
-    wall = time.perf_counter() - t0
+    fill = -(-config.batch_size // ep) + 2  # whole episodes until updates run at every step (lagged: one more)
+    try:
+        episodes(1, fill)
+        act, update, finish = _Timed(agent.act), _Timed(agent.update), _Timed(learner.finish)
+        agent.act, agent.update, learner.finish = act, update, finish
+        n_ep = -(-steps // ep)
+        updates0 = agent.updates
+        t0 = time.perf_counter()
+        episodes(fill + 1, n_ep)
+        wall = time.perf_counter() - t0
+    finally:
+        learner.close()
     n, updates = n_ep * ep, agent.updates - updates0
+    # inline, the updates run inside the step; lagged, inside finish; process, finish waits for them
+    waits = update.seconds if mode == "inline" else finish.seconds
     return {"steps_s": n / wall, "ratio": updates_per_round / update_every, "steps": n, "updates": updates,
-            "env_step_ms": 1e3 * (wall - act.seconds - update.seconds) / n, "act_ms": 1e3 * act.seconds / n,
-            "update_ms": 1e3 * update.seconds / max(1, updates)}
+            "env_step_ms": 1e3 * (wall - act.seconds - waits) / n, "act_ms": 1e3 * act.seconds / n,
+            "update_ms": 1e3 * update.seconds / max(1, updates) if mode != "process" else None,
+            "wait_ms": 1e3 * finish.seconds / n if mode == "process" else None}
 
 
 def env_rate(env: UavCoverageEnv, steps: int, rng: np.random.Generator) -> tuple[float, dict[str, float]]:
@@ -122,14 +128,17 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     env_s, _ = env_rate(env, n, rng)
     every = round(1 / REFERENCE_RATIO)
     steps = 40 if quick else 400
-    ref = train_rate(env, every, 1, steps, seed)
-    own = train_rate(env, config.update_every, config.updates_per_round, steps, seed)
+    ref = train_rate(env, every, 1, steps, seed, mode="process")
+    inline = train_rate(env, every, 1, steps, seed, mode="inline")
+    own = train_rate(env, config.update_every, config.updates_per_round, steps, seed, mode=config.learner)
     floor = max(FLOOR_STEPS_S, 0.5 * env_s)
     return {
         "scenario": scenario.config.name, "uavs": len(env.possible_agents), "q_pred": env.pis_estimator,
         "copies": 1, "env_steps_s": env_s, "train_steps_s": ref["steps_s"], "update_ratio": ref["ratio"],
-        "train_steps_s_config": own["steps_s"], "update_ratio_config": own["ratio"],
-        "env_step_ms": ref["env_step_ms"], "act_ms": ref["act_ms"], "update_ms": ref["update_ms"],
+        "learner": "process", "train_steps_s_inline": inline["steps_s"],
+        "train_steps_s_config": own["steps_s"], "update_ratio_config": own["ratio"], "learner_config": config.learner,
+        "env_step_ms": ref["env_step_ms"], "act_ms": ref["act_ms"], "wait_ms": ref["wait_ms"],
+        "update_ms": inline["update_ms"], "env_step_ms_inline": inline["env_step_ms"],
         "timed_steps": ref["steps"], "updates": ref["updates"], "updates_config": own["updates"],
         "train_floor_steps_s": floor, "floor_met": bool(ref["steps_s"] >= floor),
         "million_steps_h": 1e6 / ref["steps_s"] / 3600.0, "load_average": round(os.getloadavg()[0], 2),

@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import math
 import shutil
 import signal
 import threading
@@ -33,7 +32,7 @@ import time
 import zipfile
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +45,7 @@ from twin.planning import ALGOS, PlanningConfig, config_dict, planning_config, r
 from twin.planning.bo import VAL_SEED_OFFSET, trial_config
 from twin.planning.buffer import ReplayBuffer
 from twin.planning.env import UavCoverageEnv
+from twin.planning.learner import Learner, NanLoss
 from twin.planning.maddpg import noise_std
 from twin.planning.reward import AdaptiveWeights
 from twin.planning.rundir import FORMAT, KEEP_CHECKPOINTS, LOCK_NAME, RunDir, plain_config  # noqa: F401
@@ -137,107 +137,6 @@ def learns(agent: Any) -> bool:
     return bool(getattr(agent, "learns", True))
 
 
-class NanLoss(Exception):
-    """A loss became NaN or infinite."""
-
-
-@dataclass
-class Learner:
-    """The agent with its replay buffer; counts transitions for warm-up and update cadence."""
-
-    agent: Any
-    buffer: ReplayBuffer | None
-    config: PlanningConfig
-    total_steps: int = 0
-    last_losses: dict[str, float] = field(default_factory=dict)
-    _pending: list[dict[str, Any]] = field(default_factory=list)
-    _rng: Any = None
-
-    @property
-    def warming_up(self) -> bool:
-        """Whether the transitions seen so far (buffered or pending) are still in the warm-up."""
-        return self.buffer is not None and self.total_steps + len(self._pending) < self.config.warmup_steps
-
-    def episode(self, rng: np.random.Generator | None) -> None:
-        """Start an episode whose minibatches are drawn from ``rng``."""
-        self._pending = []
-        self._rng = rng
-
-    def observe(self, rng: np.random.Generator, *, last: bool = False, **transition: np.ndarray) -> None:
-        """One env transition; stored as an n-step transition (``n_step``) once n are pending, the
-        rest of an episode's pending ones when ``last`` (the time limit) or ``done`` arrives."""
-        if self.buffer is None:
-            return
-        self._pending.append(transition)
-        c = self.config
-        terminal = bool(transition["done"])
-        if len(self._pending) >= c.n_step:
-            self._emit()
-        if last or terminal:
-            while self._pending:
-                self._emit()
-
-    def store(self, **transition: np.ndarray) -> None:
-        """One counterfactual one-step transition (:meth:`UavCoverageEnv.what_if`): into the buffer
-        as it is, not counted as an env step (warm-up and the update cadence count real steps)."""
-        if self.buffer is None:
-            return
-        done = float(transition["done"])
-        self.buffer.add(**transition, discount=0.0 if done else self.config.gamma)
-
-    def what_ifs(self, env: UavCoverageEnv, real: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
-        """``counterfactuals`` replays of the step just taken (:meth:`UavCoverageEnv.what_if`): in
-        the j-th, UAV j mod m flies a uniform action and the others fly theirs (COMA's per-agent
-        counterfactual: each UAV's own move against the rest held fixed). Stores them (:meth:`store`)
-        and returns the real transition, labelled with each UAV's best action by the agent's
-        one-step lookahead when ``lookahead_bc`` is on."""
-        c, action = self.config, real["action"]
-        m = len(action)
-        others = []
-        for j in range(c.counterfactuals):
-            other = action.copy()
-            other[j % m] = rng.uniform(-1.0, 1.0, 3)
-            o2, s2, phi2 = env.what_if(other)
-            others.append({**real, "action": other, "phi": phi2, "next_obs": o2, "next_state": s2})
-        if c.lookahead_bc > 0:
-            cands = [real, *others]
-            value = self.agent.lookahead(np.stack([t["phi"] for t in cands]), np.stack([t["next_obs"] for t in cands]),
-                                         np.stack([t["next_state"] for t in cands]), real["omega"],
-                                         0.0 if real["done"] else c.gamma)
-            best = np.array(action, dtype=np.float64)
-            for i in range(m):  # UAV i's label: the best of its own candidates and the real step
-                mine = [0, *(1 + j for j in range(len(others)) if j % m == i)]
-                best[i] = cands[mine[int(np.argmax(value[mine]))]]["action"][i]
-            label = {"best_action": best, "has_best": 1.0}
-            real, others = {**real, **label}, [{**t, **label} for t in others]
-        for t in others:
-            self.store(**t)
-        return real
-
-    def _emit(self) -> None:
-        """Store the oldest pending transition with the discounted sum of the pending rewards."""
-        c = self.config
-        first, tail = self._pending[0], self._pending[-1]
-        phi = np.zeros(5)
-        g = 1.0
-        for t in self._pending:
-            phi += g * np.asarray(t["phi"], dtype=np.float64)
-            g *= c.gamma
-        done = float(tail["done"])
-        self.buffer.add(**{**first, "phi": phi, "next_obs": tail["next_obs"], "next_state": tail["next_state"],
-                           "done": done, "discount": 0.0 if done else g})
-        self._pending.pop(0)
-        self.total_steps += 1
-        if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
-                and self.total_steps % c.update_every == 0:
-            for _ in range(c.updates_per_round):
-                losses = self.agent.update(self.buffer.sample(c.batch_size, self._rng))
-                bad = [k for k, v in losses.items() if not math.isfinite(v)]
-                if bad:
-                    raise NanLoss(bad[0])
-                self.last_losses = {**self.last_losses, **losses}
-
-
 def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, env_seed: int,
                  explore: bool, noise: float, rng: np.random.Generator, learner: Learner | None = None,
                  sample_rng: np.random.Generator | None = None, start: int | None = None,
@@ -292,6 +191,8 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
         sums["edge"] += float(((w.pos[:, :2] <= lo) | (w.pos[:, :2] >= hi)).any(1).mean())
         phis.append(info["phi"])
         steps += 1
+    if learner is not None:
+        learner.finish()
     phis_arr = np.asarray(phis)
     record = {
         "reward": sums["reward"],
@@ -449,7 +350,7 @@ class Trainer:
 
     def _payload(self) -> dict[str, Any]:
         return {"format": FORMAT, "algo": self.algo, "seed": self.seed, "episode": self.done,
-                "total_steps": self.learner.total_steps, "n_agents": len(self.env.possible_agents),
+                "total_steps": self.learner.total_steps, "due": self.learner.due, "n_agents": len(self.env.possible_agents),
                 "obs_dim": self.env.obs_dim, "state_dim": self.env.state_dim, "config": config_dict(self.config),
                 "agent": self.agent.state_dict(), "weights": self.weights.state_dict()}
 
@@ -484,6 +385,7 @@ class Trainer:
             else:
                 log.warning("%s: its replay buffer is missing; resuming with an empty buffer", path)
         self.learner.total_steps = int(p["total_steps"])
+        self.learner.due = int(p.get("due", 0))
         self.done = int(p["episode"])
         self.last_ckpt = path
         self.dir.truncate_metrics(self.done)
@@ -495,6 +397,7 @@ class Trainer:
         self._stop = signum
 
     def checkpoint(self) -> Path:
+        self.learner.sync()
         self.last_ckpt = self.dir.save_checkpoint(self.done, self._payload(), self.learner.buffer)
         return self.last_ckpt
 
@@ -518,6 +421,7 @@ class Trainer:
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+            self.learner.close()
             self.dir.unlock()
 
     def _fit(self) -> None:
@@ -572,11 +476,14 @@ def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
     weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
     buffer = ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
     learner = Learner(agent, buffer, config)
-    for episode in range(1, config.bo_episodes + 1):
-        env_seed, rng, sample_rng = episode_rngs(seed, episode)
-        record, _ = play_episode(env, agent, weights, env_seed=env_seed, explore=True,
-                                 noise=noise_std(config, episode), rng=rng, learner=learner, sample_rng=sample_rng)
-        weights.update(record["utility"])
+    try:
+        for episode in range(1, config.bo_episodes + 1):
+            env_seed, rng, sample_rng = episode_rngs(seed, episode)
+            record, _ = play_episode(env, agent, weights, env_seed=env_seed, explore=True,
+                                     noise=noise_std(config, episode), rng=rng, learner=learner, sample_rng=sample_rng)
+            weights.update(record["utility"])
+    finally:
+        learner.close()
     val = make_env(scenario, "maddpg", config, split="val")
     scores = []
     for k, start in enumerate(val.world.eval_starts(config.bo_eval_episodes)):

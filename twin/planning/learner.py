@@ -1,0 +1,353 @@
+"""The learner side of a training run: n-step transitions into the replay buffer, the update
+cadence, and where the updates run (``planning.learner``).
+
+- ``inline`` (the default): an update round runs the moment the cadence calls for it (every
+  ``update_every`` stored transitions), inside the episode, on a minibatch drawn then; the next
+  action already comes from the updated actor.
+- ``lagged``: the rounds an episode calls for run during the *next* episode, on minibatches drawn
+  when it starts (from the buffer as it is then), and the actor they produce acts from the
+  episode after. The policy is one episode behind the data (the lag of an asynchronous actor and
+  learner, as in Ape-X or IMPALA, fixed at one episode so that the run stays deterministic).
+- ``process``: ``lagged`` with the updates in a second process, on the other core, while this
+  one steps the env: the same numbers as ``lagged`` (tested), in the time of the slower of the two.
+
+The updates due in a run's last episode are not run (they would belong to the next one); a
+checkpoint stores them (``due``), so a resumed run takes them up.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import socket
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+import torch
+
+from twin.errors import TwinError
+from twin.planning import PlanningConfig, config_dict, planning_config
+from twin.planning.buffer import ReplayBuffer
+
+MODES = ("inline", "lagged", "process")
+
+
+class NanLoss(Exception):
+    """A loss became NaN or infinite."""
+
+
+def check_losses(losses: dict[str, float]) -> None:
+    bad = [k for k, v in losses.items() if not math.isfinite(v)]
+    if bad:
+        raise NanLoss(bad[0])
+
+
+def check_mode(agent: Any, config: PlanningConfig) -> None:
+    """``learner = lagged | process`` needs an agent whose acting part can be copied on its own
+    (MADDPG's actors), and no lookahead labels (they read the critics while acting)."""
+    mode = config.learner
+    if mode == "inline" or not getattr(agent, "learns", True):
+        return
+    if not hasattr(agent, "policy_state"):
+        raise TwinError(f"planning.learner = {mode} runs the updates apart from the acting policy, which "
+                        f"{agent.name} cannot (its actions and its updates draw from one generator); set "
+                        "learner = inline")
+    if config.lookahead_bc > 0:
+        raise TwinError(f"planning.learner = {mode} keeps the critics away from the acting side, and lookahead_bc "
+                        f"= {config.lookahead_bc} reads them while acting; set lookahead_bc = 0 or learner = inline")
+
+
+@dataclass
+class Learner:
+    """The agent with its replay buffer; counts transitions for warm-up and update cadence, and
+    runs the update rounds where ``config.learner`` says (module doc)."""
+
+    agent: Any
+    buffer: ReplayBuffer | None
+    config: PlanningConfig
+    total_steps: int = 0
+    due: int = 0
+    """Updates called for and not yet run (``lagged`` and ``process``: those of the last episode)."""
+    last_losses: dict[str, float] = field(default_factory=dict)
+    _pending: list[dict[str, Any]] = field(default_factory=list)
+    _rng: Any = None
+    _batches: list[dict[str, torch.Tensor]] = field(default_factory=list)
+    _worker: UpdateProcess | None = None
+
+    def __post_init__(self) -> None:
+        if self.buffer is not None:
+            check_mode(self.agent, self.config)
+
+    @property
+    def lagged(self) -> bool:
+        return self.buffer is not None and self.config.learner != "inline"
+
+    @property
+    def warming_up(self) -> bool:
+        """Whether the transitions seen so far (buffered or pending) are still in the warm-up."""
+        return self.buffer is not None and self.total_steps + len(self._pending) < self.config.warmup_steps
+
+    def episode(self, rng: np.random.Generator | None) -> None:
+        """Start an episode whose minibatches are drawn from ``rng``; with a lagged learner, draw
+        the minibatches of the rounds still due now and start them (``process``: in the other
+        process, while this episode plays)."""
+        self._pending = []
+        self._rng = rng
+        if not self.lagged or rng is None:
+            return
+        c = self.config
+        batches = [self.buffer.sample(c.batch_size, rng) for _ in range(self.due)]
+        self.due = 0
+        if c.learner == "process":
+            if self._worker is None:
+                self._worker = UpdateProcess(self.agent, c)
+            self._worker.submit(batches)
+        else:
+            self._batches = batches
+
+    def finish(self) -> None:
+        """End the episode: a lagged learner runs (``lagged``) or collects (``process``) the update
+        rounds started with it; the acting policy is then the updated one."""
+        if not self.lagged:
+            return
+        if self._worker is not None and self._worker.busy:
+            losses = self._worker.result(self.agent)
+            if losses:
+                self.last_losses = {**self.last_losses, **losses}
+            return
+        batches, self._batches = self._batches, []
+        for b in batches:
+            losses = self.agent.update(b)
+            check_losses(losses)
+            self.last_losses = {**self.last_losses, **losses}
+
+    def sync(self) -> None:
+        """Bring the whole agent (critics, targets, optimisers) back from the update process, for
+        a checkpoint; a no-op otherwise."""
+        if self._worker is not None:
+            self.agent.load_state_dict(self._worker.state())
+
+    def close(self) -> None:
+        """Stop the update process, if one runs."""
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
+
+    def observe(self, rng: np.random.Generator, *, last: bool = False, **transition: np.ndarray) -> None:
+        """One env transition; stored as an n-step transition (``n_step``) once n are pending, the
+        rest of an episode's pending ones when ``last`` (the time limit) or ``done`` arrives."""
+        if self.buffer is None:
+            return
+        self._pending.append(transition)
+        c = self.config
+        terminal = bool(transition["done"])
+        if len(self._pending) >= c.n_step:
+            self._emit()
+        if last or terminal:
+            while self._pending:
+                self._emit()
+
+    def store(self, **transition: np.ndarray) -> None:
+        """One counterfactual one-step transition (:meth:`UavCoverageEnv.what_if`): into the buffer
+        as it is, not counted as an env step (warm-up and the update cadence count real steps)."""
+        if self.buffer is None:
+            return
+        done = float(transition["done"])
+        self.buffer.add(**transition, discount=0.0 if done else self.config.gamma)
+
+    def what_ifs(self, env: Any, real: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        """``counterfactuals`` replays of the step just taken (:meth:`UavCoverageEnv.what_if`): in
+        the j-th, UAV j mod m flies a uniform action and the others fly theirs (COMA's per-agent
+        counterfactual: each UAV's own move against the rest held fixed). Stores them (:meth:`store`)
+        and returns the real transition, labelled with each UAV's best action by the agent's
+        one-step lookahead when ``lookahead_bc`` is on."""
+        c, action = self.config, real["action"]
+        m = len(action)
+        others = []
+        for j in range(c.counterfactuals):
+            other = action.copy()
+            other[j % m] = rng.uniform(-1.0, 1.0, 3)
+            o2, s2, phi2 = env.what_if(other)
+            others.append({**real, "action": other, "phi": phi2, "next_obs": o2, "next_state": s2})
+        if c.lookahead_bc > 0:
+            cands = [real, *others]
+            value = self.agent.lookahead(np.stack([t["phi"] for t in cands]), np.stack([t["next_obs"] for t in cands]),
+                                         np.stack([t["next_state"] for t in cands]), real["omega"],
+                                         0.0 if real["done"] else c.gamma)
+            best = np.array(action, dtype=np.float64)
+            for i in range(m):  # UAV i's label: the best of its own candidates and the real step
+                mine = [0, *(1 + j for j in range(len(others)) if j % m == i)]
+                best[i] = cands[mine[int(np.argmax(value[mine]))]]["action"][i]
+            label = {"best_action": best, "has_best": 1.0}
+            real, others = {**real, **label}, [{**t, **label} for t in others]
+        for t in others:
+            self.store(**t)
+        return real
+
+    def _emit(self) -> None:
+        """Store the oldest pending transition with the discounted sum of the pending rewards."""
+        c = self.config
+        first, tail = self._pending[0], self._pending[-1]
+        phi = np.zeros(5)
+        g = 1.0
+        for t in self._pending:
+            phi += g * np.asarray(t["phi"], dtype=np.float64)
+            g *= c.gamma
+        done = float(tail["done"])
+        self.buffer.add(**{**first, "phi": phi, "next_obs": tail["next_obs"], "next_state": tail["next_state"],
+                           "done": done, "discount": 0.0 if done else g})
+        self._pending.pop(0)
+        self.total_steps += 1
+        if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
+                and self.total_steps % c.update_every == 0:
+            if self.lagged:
+                self.due += c.updates_per_round
+                return
+            for _ in range(c.updates_per_round):
+                losses = self.agent.update(self.buffer.sample(c.batch_size, self._rng))
+                check_losses(losses)
+                self.last_losses = {**self.last_losses, **losses}
+
+
+# ---------------------------------------------------------------------- the update process
+def to_arrays(tree: Any) -> Any:
+    """Every tensor in a nest of dicts, lists and tuples as a numpy array (plain pickles between
+    the processes: torch's own pickling of tensors goes through shared-memory files)."""
+    if isinstance(tree, torch.Tensor):
+        return tree.detach().numpy().copy()
+    if isinstance(tree, dict):
+        return {k: to_arrays(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(to_arrays(v) for v in tree)
+    return tree
+
+
+def to_tensors(tree: Any) -> Any:
+    """The inverse of :func:`to_arrays`."""
+    if isinstance(tree, np.ndarray):
+        return torch.from_numpy(tree)
+    if isinstance(tree, dict):
+        return {k: to_tensors(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(to_tensors(v) for v in tree)
+    return tree
+
+
+class UpdateProcess:
+    """A copy of ``agent`` in a second Python process (``python -P -m twin.planning.learner``, on
+    a socket pair) that runs update rounds on minibatches sent to it and sends back the actors, so
+    that the updates and the env share the two cores.
+
+    One round is in flight at a time: :meth:`submit` sends it, :meth:`result` waits for it. The
+    child runs on one torch thread, as the trainer does, so its updates are the values the
+    ``lagged`` learner computes in this process. A child that dies raises TwinError naming the
+    exit code; the run resumes from its last checkpoint. The child ends when this process closes
+    its end of the socket (or dies)."""
+
+    def __init__(self, agent: Any, config: PlanningConfig) -> None:
+        from twin import child
+
+        ours, theirs = socket.socketpair()
+        fd = theirs.fileno()
+        self._proc = subprocess.Popen(child.python("-m", "twin.planning.learner", str(fd)), pass_fds=[fd],
+                                      env=child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
+        theirs.close()
+        self._conn = Connection(ours.detach())
+        self.busy = False
+        self._send(("start", type(agent), agent.spec(), config_dict(config), to_arrays(agent.state_dict())))
+
+    def _died(self) -> TwinError:
+        try:
+            code = self._proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            code = None
+        return TwinError(f"the update process died (exit code {code}); resume the run with --resume (it continues "
+                         "from its last checkpoint)")
+
+    def _send(self, msg: tuple) -> None:
+        try:
+            self._conn.send(msg)
+        except OSError:
+            raise self._died() from None
+
+    def _call(self, msg: tuple) -> Any:
+        self._send(msg)
+        try:
+            kind, value = self._conn.recv()
+        except (EOFError, OSError):
+            raise self._died() from None
+        if kind == "nan":
+            raise NanLoss(value)
+        if kind == "error":
+            raise TwinError(f"the update process failed: {value}")
+        return value
+
+    def submit(self, batches: list[dict[str, torch.Tensor]]) -> None:
+        self._send(("update", [{k: v.numpy() for k, v in b.items()} for b in batches]))
+        self.busy = True
+
+    def result(self, agent: Any) -> dict[str, float]:
+        """Wait for the round in flight; load its actors into ``agent``; its last losses."""
+        self.busy = False
+        policy, updates, losses = self._call(("wait",))
+        agent.load_policy_state(policy)
+        agent.updates = updates
+        return losses
+
+    def state(self) -> dict[str, Any]:
+        return to_tensors(self._call(("state",)))
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self._conn.close()
+        try:
+            self._proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+
+
+def _serve(conn: Connection) -> None:
+    """The update process: build the agent, then answer update / wait / state until the parent
+    closes the socket. A failure is kept as the answer to the next wait or state."""
+    torch.set_num_threads(1)
+    agent, result = None, ("error", "no agent")
+    while True:
+        try:
+            kind, *rest = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            if kind == "start":
+                cls, (args, kwargs), config, state = rest
+                agent = cls(*args, config=planning_config(config), generator=torch.Generator(), **kwargs)
+                agent.load_state_dict(to_tensors(state))
+                result = ("ok", (agent.policy_state(), agent.updates, {}))
+            elif kind == "update" and result[0] == "ok":
+                losses: dict[str, float] = {}
+                for b in rest[0]:
+                    out = agent.update({k: torch.from_numpy(v) for k, v in b.items()})
+                    bad = [k for k, v in out.items() if not math.isfinite(v)]
+                    if bad:
+                        result = ("nan", bad[0])
+                        break
+                    losses = {**losses, **out}
+                else:
+                    result = ("ok", (agent.policy_state(), agent.updates, losses))
+            elif kind == "wait":
+                conn.send(result)
+            elif kind == "state":
+                conn.send(("ok", to_arrays(agent.state_dict())) if result[0] == "ok" else result)
+        except Exception as e:  # noqa: BLE001 - the parent raises it as a TwinError
+            result = ("error", f"{type(e).__name__}: {str(e)[:200]}")
+            if kind in ("wait", "state"):
+                with contextlib.suppress(OSError):
+                    conn.send(result)
+
+
+if __name__ == "__main__":
+    _serve(Connection(int(sys.argv[1])))
