@@ -73,11 +73,11 @@ def test_mdn_env_runs_and_q_u_is_binary(trained: Scenario) -> None:
         seen += len(q)
         rays += infos["uav_0"]["rays"]
     assert seen > 0 and rays > 0  # Algorithm 1 ran on served URLLC users
-    # one streaming state per URLLC user present, advanced to the current step
+    # the predictions come from the table: the phase of the window's decision steps was computed once
     mdn = env.coverage.q_pred
     users = env.world.users()
-    assert set(mdn.tracked.tolist()) == set(users.index[users.urllc].tolist())
-    assert (mdn.stream.last[mdn.tracked] == env.world.sample).all()
+    assert mdn.built == 1 and env.world.sample % env.world.stride in mdn._phases
+    np.testing.assert_array_equal(mdn.urllc_at(env.world.sample), users.index[users.urllc])
 
 
 def test_mdn_rollouts_are_deterministic_for_a_seed(trained: Scenario) -> None:
@@ -148,6 +148,57 @@ def test_streaming_tracker_equals_a_full_replay(trained: Scenario, monkeypatch: 
         radius = np.maximum(np.linalg.norm(hist, axis=-1).max(1) * dt, r_min)
         np.testing.assert_allclose(got.radius, radius, rtol=1e-5, atol=1e-6)
     assert changed > 0  # users entered or left along the way
+
+
+def test_the_table_is_the_uncapped_live_tracker_from_any_window_start(trained: Scenario) -> None:
+    """MdnTable's lookups equal what a live MdnTracker with the replay uncapped computes from a
+    reset at any window start (users entering, leaving and coming back along the way), for all
+    users or a subset; a user absent at a step is refused with one line."""
+    from twin.coverage.check import MdnTable, MdnTracker
+    from twin.coverage.predictor import checkpoint_file, load_predictor
+
+    pred = load_predictor(checkpoint_file(trained), scenario=trained)
+    env = UavCoverageEnv(trained, CFG, coverage="pis")
+    tr, s = trained.traffic, env.world.stride
+    dt, r_min = trained.config.uavs.decision_interval_s, trained.config.coverage.min_radius_m
+    table = MdnTable(pred, tr, s, dt, r_min)
+    assert isinstance(env.coverage.q_pred, MdnTable)
+    checked = 0
+    starts = (env.world.window_lo + 1, env.world.window_lo + 3 * s, (env.world.window_lo + env.world.window_hi) // 2)
+    for start in starts:
+        live = MdnTracker(pred, tr, s, dt, r_min, warm_steps=None)
+        for k in range(6):
+            step = start + k * s
+            users = env.world.users(step)
+            cols = users.index[users.urllc]
+            got, want = table.advance(step, cols), live.advance(step, cols)
+            np.testing.assert_allclose(got.mixture.means, want.mixture.means, rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(got.mixture.sigmas, want.mixture.sigmas, rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(got.mixture.weights, want.mixture.weights, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(got.radius, want.radius, rtol=1e-6)
+            if len(cols) > 1:
+                part = table.advance(step, cols[1::2])
+                np.testing.assert_array_equal(part.mixture.means, got.mixture.means[1::2])
+            checked += len(cols)
+    assert checked > 0 and table.built == len({x % s for x in starts})  # each phase computed once
+    step = env.world.window_lo + 3 * s
+    absent = np.setdiff1d(np.arange(tr.n_users), table.urllc_at(step))[:1]
+    with pytest.raises(TwinError, match=f"q_pred at step {step}: users .* are not URLLC users present there"):
+        table.advance(step, absent)
+
+
+def test_a_table_past_its_memory_bound_drops_and_recomputes_phases(trained: Scenario) -> None:
+    from twin.coverage.check import MdnTable
+    from twin.coverage.predictor import checkpoint_file, load_predictor
+
+    pred = load_predictor(checkpoint_file(trained), scenario=trained)
+    tr, s = trained.traffic, 2
+    table = MdnTable(pred, tr, s, 2.0, 0.5, max_bytes=1)  # room for one phase at a time
+    a = table.advance(10, table.urllc_at(10))
+    table.advance(11, table.urllc_at(11))
+    b = table.advance(10, table.urllc_at(10))
+    assert table.built == 3 and len(table._phases) == 1
+    np.testing.assert_array_equal(a.mixture.means, b.mixture.means)
 
 
 def test_tracker_with_no_urllc_user_present(trained: Scenario) -> None:

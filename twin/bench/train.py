@@ -123,6 +123,11 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     rng = np.random.default_rng(seed)
     config = scenario.config.planning
     env = UavCoverageEnv(scenario, config, coverage="pis")
+    t0 = time.perf_counter()
+    table = getattr(env.coverage.q_pred, "build", None)
+    if table is not None:  # the LSTM-MDN's table: computed once per scenario run, not per step
+        table()
+    table_s = time.perf_counter() - t0
     n = 100 if quick else 1000
     env_rate(env, 20, rng)  # warm caches and compiled kernels
     env_s, _ = env_rate(env, n, rng)
@@ -134,6 +139,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     floor = max(FLOOR_STEPS_S, 0.5 * env_s)
     return {
         "scenario": scenario.config.name, "uavs": len(env.possible_agents), "q_pred": env.pis_estimator,
+        "q_pred_table_s": table_s if table is not None else None,
         "copies": 1, "env_steps_s": env_s, "train_steps_s": ref["steps_s"], "update_ratio": ref["ratio"],
         "learner": "process", "train_steps_s_inline": inline["steps_s"],
         "train_steps_s_config": own["steps_s"], "update_ratio_config": own["ratio"], "learner_config": config.learner,

@@ -4,9 +4,10 @@ One object, :class:`CoverageCheck`, answers for the planning env (every step), f
 verify`` and, through the env's trace (``twin.planning.rollout``), for the recorder and the
 viewer. Its parts:
 
-- a q_pred source (:func:`q_pred_source`): :class:`ConstantVelocity` or :class:`MdnTracker`, both
-  answering ``advance(step, users) -> Prediction``: a :class:`twin.coverage.proposals.GaussianMixture`
-  of end positions over Delta t and the radius of each user's mobility disc C;
+- a q_pred source (:func:`q_pred_source`): :class:`ConstantVelocity` or :class:`MdnTable` (the
+  LSTM-MDN's predictions, computed once per decision phase by :class:`MdnTracker`), all answering
+  ``advance(step, users) -> Prediction``: a :class:`twin.coverage.proposals.GaussianMixture` of
+  end positions over Delta t and the radius of each user's mobility disc C;
 - the estimator of ``method`` over the discs, with every ray of the step in one LoS call:
   ``"pis"`` (Algorithm 1, :func:`twin.coverage.estimators.pis`), ``"fa"`` (the failure-aware
   estimate, :func:`twin.coverage.estimators.failure_aware_is`, its guide from the scenario's
@@ -39,8 +40,13 @@ METHODS = ("pis", "fa", "uniform", "snapshot")
 ENGINES = ("auto", "mdn", "builtin", "coverage")
 """``planning.pis_estimator`` values (module doc)."""
 WARM_STEPS: int | None = 12
-"""Replay at most this many decision steps (120 s at Delta t = 10 s) of a user's unseen history
-(None: all of it, as ``StreamingPredictor.warm``); docs/PLANNING.md has the measured deviation."""
+"""A live :class:`MdnTracker` replays at most this many decision steps (120 s at Delta t = 10 s)
+of a user's unseen history (None: all of it, as ``StreamingPredictor.warm``). The env's
+:class:`MdnTable` replays all of it (docs/PLANNING.md has the deviation of the cap)."""
+TABLE_BYTES = 512 * 2**20
+"""The most memory an :class:`MdnTable` keeps; beyond it, the phase used longest ago is dropped
+(and computed again when asked for)."""
+_DEFAULT: Any = object()
 log = logging.getLogger(__name__)
 
 
@@ -105,10 +111,12 @@ class MdnTracker:
 
     name = "lstm-mdn"
 
-    def __init__(self, predictor: Any, store: Any, stride: int, interval_s: float, min_radius_m: float) -> None:
+    def __init__(self, predictor: Any, store: Any, stride: int, interval_s: float, min_radius_m: float,
+                 warm_steps: int | None = _DEFAULT) -> None:
         from twin.coverage.predictor import StreamingPredictor
 
         self.predictor, self.store, self.stride = predictor, store, int(stride)
+        self.warm_steps = WARM_STEPS if warm_steps is _DEFAULT else warm_steps
         self.interval_s, self.min_radius_m = float(interval_s), float(min_radius_m)
         self.stream = StreamingPredictor(predictor, store.n_users, stride)
         self.tracked = np.zeros(0, np.int64)
@@ -159,13 +167,88 @@ class MdnTracker:
         s = self.stride
         first = self.store.first_step[users]
         start = step - s * ((step - first) // s)  # each user's first decision step (<= step - s here)
-        if WARM_STEPS is not None:
-            start = np.maximum(start, step - s * WARM_STEPS)
+        if self.warm_steps is not None:
+            start = np.maximum(start, step - s * self.warm_steps)
         for k in range(int(start.min()), step, s):
             self.stream.advance(self.store, k, users[start <= k], head=False)  # the state only
 
 
-def q_pred_source(scenario: Any, choice: str, stride: int) -> tuple[str, ConstantVelocity | MdnTracker]:
+class MdnTable:
+    """The LSTM-MDN's q_pred of every URLLC user at every store step, computed once per decision
+    phase and looked up after.
+
+    The traffic is replayed and does not depend on the UAVs, so neither does q_pred: the
+    prediction for user u at step t is the LSTM run over u's decision steps (t, t - stride, ...)
+    from its first one, the same in every episode that reaches (u, t). A phase (the store steps
+    t = phase (mod stride)) is computed on first use by one :class:`MdnTracker` that streams
+    through the whole store with the replay uncapped (``warm_steps=None``), so a window sees the
+    users' whole history rather than the live tracker's last :data:`WARM_STEPS` decision steps,
+    and an env step looks its predictions up instead of running the LSTM (docs/PLANNING.md).
+    At most :data:`TABLE_BYTES` are kept (least recently used phases dropped first).
+
+    Args: as :class:`MdnTracker`; the users asked for at a step are the URLLC users present
+    there (``store.users_at_step``, class 0), in the store's order, or any subset of them.
+    """
+
+    name = "lstm-mdn"
+
+    def __init__(self, predictor: Any, store: Any, stride: int, interval_s: float, min_radius_m: float,
+                 max_bytes: int = TABLE_BYTES) -> None:
+        self.predictor, self.store, self.stride = predictor, store, int(stride)
+        self.interval_s, self.min_radius_m = float(interval_s), float(min_radius_m)
+        self.max_bytes = int(max_bytes)
+        self._phases: dict[int, tuple[dict[int, tuple[np.ndarray, ...]], int]] = {}  # in use order
+        self.built = 0
+        """Phases computed so far (again after a drop)."""
+
+    def reset(self) -> None:
+        """Nothing to forget: the table holds every window."""
+
+    def build(self) -> None:
+        """Compute every phase now (as many as fit in ``max_bytes``), e.g. before timing steps."""
+        for phase in range(min(self.stride, self.store.n_steps)):
+            self._phase(phase)
+
+    def urllc_at(self, step: int) -> np.ndarray:
+        """The URLLC users present at store step ``step`` (store columns, the store's order)."""
+        idx = self.store.users_at_step(int(step))
+        return idx[self.store.user_class[idx] == 0]
+
+    def _phase(self, phase: int) -> dict[int, tuple[np.ndarray, ...]]:
+        hit = self._phases.pop(phase, None)
+        if hit is None:
+            tracker = MdnTracker(self.predictor, self.store, self.stride, self.interval_s, self.min_radius_m,
+                                 warm_steps=None)
+            rows, size = {}, 0
+            for t in range(phase, self.store.n_steps, self.stride):
+                users = self.urllc_at(t)
+                p = tracker.advance(t, users)
+                row = (users, p.mixture.weights, p.mixture.means, p.mixture.sigmas, p.radius)  # the mixture's inputs
+                rows[t] = row
+                size += sum(a.nbytes for a in row)
+            hit = (rows, size)
+            self.built += 1
+            while self._phases and sum(b for _, b in self._phases.values()) + size > self.max_bytes:
+                self._phases.pop(next(iter(self._phases)))
+        self._phases[phase] = hit
+        return hit[0]
+
+    def advance(self, step: int, users: np.ndarray) -> Prediction:
+        """The prediction for ``users`` (store columns) at store step ``step``."""
+        step = int(step)
+        have, w, mu, sig, radius = self._phase(step % self.stride)[step]
+        users = np.asarray(users, np.int64)
+        if len(users) == len(have) and np.array_equal(users, have):
+            return Prediction(GaussianMixture(w, mu, sig), radius)
+        pos = np.searchsorted(have, users)
+        pos = np.minimum(pos, max(len(have) - 1, 0))
+        if len(users) and (len(have) == 0 or not np.array_equal(have[pos], users)):
+            raise TwinError(f"q_pred at step {step}: users {users[~np.isin(users, have)][:3].tolist()} are not URLLC "
+                            "users present there; ask for users the traffic store has at that step")
+        return Prediction(GaussianMixture(w[pos], mu[pos], sig[pos]), radius[pos])
+
+
+def q_pred_source(scenario: Any, choice: str, stride: int) -> tuple[str, ConstantVelocity | MdnTable]:
     """(engine that runs, q_pred source) for ``planning.pis_estimator = choice`` (module doc)."""
     from twin.coverage.predictor import auto_predictor, checkpoint_file, load_predictor
 
@@ -187,7 +270,7 @@ def q_pred_source(scenario: Any, choice: str, stride: int) -> tuple[str, Constan
         if pred is None:
             log.warning("pis_estimator auto: %s", notice)
             return "builtin", cv
-    return "mdn", MdnTracker(pred, scenario.traffic, stride, dt, r_min)
+    return "mdn", MdnTable(pred, scenario.traffic, stride, dt, r_min)
 
 
 @dataclass(frozen=True)
@@ -245,7 +328,7 @@ class CoverageCheck:
         coverage_cfg: the scenario's ``[coverage]`` (samples N, alpha, epsilon).
         user_height: user antenna height [m].
         method: pis | fa | uniform | snapshot.
-        q_pred: the q_pred source (:class:`ConstantVelocity` or :class:`MdnTracker`; it also gives
+        q_pred: the q_pred source (:class:`ConstantVelocity` or :class:`MdnTable`; it also gives
             C's radius) that :meth:`predict` advances; None where the caller brings its own
             predictions (``twin verify``) or in snapshot mode.
         allocation: ``pis``'s draws, "random" or "fixed" (:func:`twin.coverage.estimators.pis`).
@@ -334,5 +417,5 @@ class CoverageCheck:
         raise TwinError("the snapshot check has no estimator; use pis, fa or uniform")
 
 
-__all__ = ["ENGINES", "METHODS", "Check", "ConstantVelocity", "CoverageCheck", "MdnTracker", "Prediction",
+__all__ = ["ENGINES", "METHODS", "Check", "ConstantVelocity", "CoverageCheck", "MdnTable", "MdnTracker", "Prediction",
            "q_pred_source"]
