@@ -226,8 +226,9 @@ class PlanningConfig:
                           lo_open=True)
     weight_lr: float = _f(3e-3, "WeightNet learning rate", lo=0.0, lo_open=True, hi=1.0)
     weight_sigma: float = _f(0.5, "WeightNet exploration: std of the Gaussian on its logits", lo=0.0, lo_open=True)
-    weight_prior: float = _f(0.0, "WeightNet: strength of an L2 pull of its (centred) mean logits towards the fixed "
-                             "weights' (a Gaussian prior; 0 = none, the REINFORCE noise then walks omega freely)", lo=0.0)
+    weight_prior: float = _f(0.1, "WeightNet: strength of an L2 pull of its (centred) mean logits towards the fixed "
+                             "weights' (a Gaussian prior; 0 = none, the paper's WeightNet: the REINFORCE noise then "
+                             "walks omega to a face of the simplex on long runs)", lo=0.0)
     # learners
     gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
     n_step: int = _f(1, "n-step returns: each stored transition sums n steps' discounted terms and bootstraps "

@@ -17,7 +17,8 @@ def test_bench_train_times_the_env_and_the_learning_loop(tiny_scenario: Scenario
     # each loop ran the learner at its ratio (n-step transitions lag the env by < n_step steps)
     n = r["timed_steps"]
     assert abs(r["updates"] - n * REFERENCE_RATIO) <= 2 and abs(r["updates_config"] - n * 0.5) <= 2
-    assert min(r["env_steps_s"], r["train_steps_s"], r["train_steps_s_inline"], r["train_steps_s_config"]) > 0
+    assert min(r["env_steps_s"], r["train_steps_s"], r["train_steps_s_inline"], r["train_steps_s_config"],
+               r["train_steps_s_benchmarl"]) > 0 and r["update_ratio_benchmarl"] == 1 / 6
     assert r["learner"] == "process" and r["learner_config"] == "inline"  # the updates in the other process
     assert r["update_ms"] > 0 and r["env_step_ms"] > 0 and r["act_ms"] > 0 and r["wait_ms"] >= 0
     assert r["floor_met"] == (r["train_steps_s"] >= r["train_floor_steps_s"])

@@ -1,18 +1,25 @@
 """`twin bench train [NAME] [--json]`: env steps per second alone and with learning, and where the time goes.
 
-One process, one env copy, the scenario's own planning config and coverage check of MADDPG-PIS
+One env copy, the scenario's own planning config and coverage check of MADDPG-PIS
 (Algorithm 1 for every served URLLC user at every step; q_pred from the LSTM-MDN when the bundle
-has a trained predictor, else constant velocity: ``q_pred`` says which ran). Three figures:
+has a trained predictor, else constant velocity: ``q_pred`` says which ran). The figures:
 
 - ``env_steps_s``: the env alone (random actions; ``step`` plus ``state``, as training calls them);
 - ``train_steps_s``: env steps per second of the trainer's episode loop (``play_episode`` with a
   ``Learner``: actor inference, exploration noise, n-step transitions, replay sampling and MADDPG
-  updates) at the reference update ratio ``REFERENCE_RATIO`` updates per env step;
-- ``train_steps_s_config``: the same at the scenario's own ratio (``updates_per_round /
-  update_every``, 0.5 by default).
+  updates) at the reference update ratio ``REFERENCE_RATIO`` updates per env step, the updates
+  in a second process (``planning.learner = "process"``, twin.planning.learner);
+- ``train_steps_s_inline``: the same with the updates inline (one process, the default loop);
+- ``train_steps_s_benchmarl``: as ``train_steps_s`` at BenchMARL's ratio (1 update per 6 steps);
+- ``train_steps_s_config``: the scenario's own ratio (``updates_per_round / update_every``, 0.5
+  by default) and ``learner``.
 
-``env_step_ms`` (the env and the loop's bookkeeping), ``act_ms`` and ``update_ms`` (per update)
-split one training step's time, so that the floor (``FLOOR_STEPS_S`` env steps/s with learning,
+The LSTM-MDN's q_pred table is built first (``q_pred_table_s``), as a training run builds it
+once; its build is not in the step rates.
+
+``env_step_ms`` (the env and the loop's bookkeeping), ``act_ms``, ``wait_ms`` (waiting for the
+update process) and ``update_ms`` (per update, timed inline) split one training step's time, so
+that the floor (``FLOOR_STEPS_S`` env steps/s with learning,
 and at least half the env's own rate) can be read against what each part costs. The load
 average is in the result: state a speed beside it.
 """
@@ -31,6 +38,9 @@ from twin.scenario import Scenario
 
 REFERENCE_RATIO = 0.25
 """Updates per env step the floor is judged at (the references use ~0.1-0.25)."""
+BENCHMARL_EVERY = 6
+"""BenchMARL's off-policy default, 1000 optimiser steps of 128 per 6000 collected frames: one
+update per 6 env steps (also reported, ``train_steps_s_benchmarl``)."""
 FLOOR_STEPS_S = 300.0
 """Env steps per second with learning that a million-step run needs (under an hour)."""
 
@@ -135,6 +145,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     steps = 40 if quick else 400
     ref = train_rate(env, every, 1, steps, seed, mode="process")
     inline = train_rate(env, every, 1, steps, seed, mode="inline")
+    bench = train_rate(env, BENCHMARL_EVERY, 1, steps, seed, mode="process")
     own = train_rate(env, config.update_every, config.updates_per_round, steps, seed, mode=config.learner)
     floor = max(FLOOR_STEPS_S, 0.5 * env_s)
     return {
@@ -142,6 +153,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
         "q_pred_table_s": table_s if table is not None else None,
         "copies": 1, "env_steps_s": env_s, "train_steps_s": ref["steps_s"], "update_ratio": ref["ratio"],
         "learner": "process", "train_steps_s_inline": inline["steps_s"],
+        "train_steps_s_benchmarl": bench["steps_s"], "update_ratio_benchmarl": bench["ratio"],
         "train_steps_s_config": own["steps_s"], "update_ratio_config": own["ratio"], "learner_config": config.learner,
         "env_step_ms": ref["env_step_ms"], "act_ms": ref["act_ms"], "wait_ms": ref["wait_ms"],
         "update_ms": inline["update_ms"], "env_step_ms_inline": inline["env_step_ms"],
