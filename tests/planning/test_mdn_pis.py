@@ -76,7 +76,7 @@ def test_mdn_env_runs_and_q_u_is_binary(trained: Scenario) -> None:
     # the predictions come from the table: the phase of the window's decision steps was computed once
     mdn = env.coverage.q_pred
     users = env.world.users()
-    assert mdn.built == 1 and env.world.sample % env.world.stride in mdn._phases
+    assert env.world.sample % env.world.stride in mdn._phases
     np.testing.assert_array_equal(mdn.urllc_at(env.world.sample), users.index[users.urllc])
 
 
@@ -199,6 +199,39 @@ def test_a_table_past_its_memory_bound_drops_and_recomputes_phases(trained: Scen
     b = table.advance(10, table.urllc_at(10))
     assert table.built == 3 and len(table._phases) == 1
     np.testing.assert_array_equal(a.mixture.means, b.mixture.means)
+
+
+def test_the_table_is_cached_beside_the_predictor_and_recomputed_when_damaged(
+        trained: Scenario, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from twin.coverage.check import MdnTable, table_file
+    from twin.coverage.predictor import checkpoint_file, load_predictor
+
+    ckpt = checkpoint_file(trained)
+    pred = load_predictor(ckpt, scenario=trained)
+    tr = trained.traffic
+    cache = tmp_path / table_file(ckpt, 2, 2.0, 0.5).name
+    assert table_file(ckpt, 2, 2.0, 0.5) != table_file(ckpt, 3, 2.0, 0.5)  # the stride is in the key
+    first = MdnTable(pred, tr, 2, 2.0, 0.5, cache=cache)
+    first.advance(10, first.urllc_at(10))
+    assert not cache.exists()  # written once every phase is in memory
+    first.build()
+    assert cache.is_file() and first.built == 2
+    second = MdnTable(pred, tr, 2, 2.0, 0.5, cache=cache)
+    second.build()
+    assert second.built == 0  # read, not computed
+    for step in (9, 10, 33):
+        a, b = first.advance(step, first.urllc_at(step)), second.advance(step, second.urllc_at(step))
+        np.testing.assert_array_equal(a.mixture.means, b.mixture.means)
+        np.testing.assert_array_equal(a.radius, b.radius)
+    with pytest.raises(ValueError, match="read-only"):
+        a.mixture.means[...] = 0.0  # the table cannot be written through a lookup
+    cache.write_bytes(cache.read_bytes()[:200])
+    third = MdnTable(pred, tr, 2, 2.0, 0.5, cache=cache)
+    with caplog.at_level("WARNING", logger="twin.coverage.check"):
+        third.build()
+    assert "damaged q_pred table" in caplog.text and third.built == 2 and cache.is_file()
+    np.testing.assert_array_equal(third.advance(10, third.urllc_at(10)).mixture.means,
+                                  first.advance(10, first.urllc_at(10)).mixture.means)
 
 
 def test_tracker_with_no_urllc_user_present(trained: Scenario) -> None:

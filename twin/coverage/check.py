@@ -25,8 +25,13 @@ a component drawn per sample, as ``twin verify`` draws.
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import os
+import zipfile
+import zlib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -184,68 +189,128 @@ class MdnTable:
     through the whole store with the replay uncapped (``warm_steps=None``), so a window sees the
     users' whole history rather than the live tracker's last :data:`WARM_STEPS` decision steps,
     and an env step looks its predictions up instead of running the LSTM (docs/PLANNING.md).
-    At most :data:`TABLE_BYTES` are kept (least recently used phases dropped first).
+    At most ``max_bytes`` are kept (least recently used phases dropped first).
+
+    With ``cache`` (a file path) the phases are read from it when it holds them, and once every
+    phase has been computed the file is written (a temporary name renamed into place): the next
+    process on the same bundle, predictor and stride starts with the table. A damaged file is
+    computed again and replaced; a folder that cannot be written costs the write only.
 
     Args: as :class:`MdnTracker`; the users asked for at a step are the URLLC users present
     there (``store.users_at_step``, class 0), in the store's order, or any subset of them.
     """
 
     name = "lstm-mdn"
+    FIELDS = ("offsets", "users", "weights", "means", "sigmas", "radius")
 
     def __init__(self, predictor: Any, store: Any, stride: int, interval_s: float, min_radius_m: float,
-                 max_bytes: int = TABLE_BYTES) -> None:
+                 max_bytes: int = TABLE_BYTES, cache: Any = None) -> None:
         self.predictor, self.store, self.stride = predictor, store, int(stride)
         self.interval_s, self.min_radius_m = float(interval_s), float(min_radius_m)
         self.max_bytes = int(max_bytes)
-        self._phases: dict[int, tuple[dict[int, tuple[np.ndarray, ...]], int]] = {}  # in use order
+        self.cache = None if cache is None else Path(cache)
+        self._phases: dict[int, dict[str, np.ndarray]] = {}  # in use order
+        self._file: Any = None  # the open cache file (np.load), when it has every phase
         self.built = 0
-        """Phases computed so far (again after a drop)."""
+        """Phases computed so far (again after a drop); phases read from the cache do not count."""
 
     def reset(self) -> None:
         """Nothing to forget: the table holds every window."""
 
     def build(self) -> None:
-        """Compute every phase now (as many as fit in ``max_bytes``), e.g. before timing steps."""
-        for phase in range(min(self.stride, self.store.n_steps)):
+        """Every phase now (as many as fit in ``max_bytes``), e.g. before timing steps."""
+        for phase in range(self.n_phases):
             self._phase(phase)
+
+    @property
+    def n_phases(self) -> int:
+        return min(self.stride, self.store.n_steps)
 
     def urllc_at(self, step: int) -> np.ndarray:
         """The URLLC users present at store step ``step`` (store columns, the store's order)."""
         idx = self.store.users_at_step(int(step))
         return idx[self.store.user_class[idx] == 0]
 
-    def _phase(self, phase: int) -> dict[int, tuple[np.ndarray, ...]]:
-        hit = self._phases.pop(phase, None)
-        if hit is None:
-            tracker = MdnTracker(self.predictor, self.store, self.stride, self.interval_s, self.min_radius_m,
-                                 warm_steps=None)
-            rows, size = {}, 0
-            for t in range(phase, self.store.n_steps, self.stride):
-                users = self.urllc_at(t)
-                p = tracker.advance(t, users)
-                row = (users, p.mixture.weights, p.mixture.means, p.mixture.sigmas, p.radius)  # the mixture's inputs
-                rows[t] = row
-                size += sum(a.nbytes for a in row)
-            hit = (rows, size)
-            self.built += 1
-            while self._phases and sum(b for _, b in self._phases.values()) + size > self.max_bytes:
+    def _compute(self, phase: int) -> dict[str, np.ndarray]:
+        tracker = MdnTracker(self.predictor, self.store, self.stride, self.interval_s, self.min_radius_m,
+                             warm_steps=None)
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in self.FIELDS[1:]}
+        for t in range(phase, self.store.n_steps, self.stride):
+            users = self.urllc_at(t)
+            p = tracker.advance(t, users)
+            for k, v in zip(self.FIELDS[1:], (users, p.mixture.weights, p.mixture.means, p.mixture.sigmas,
+                                                 p.radius)):
+                parts[k].append(v)
+        out = {k: np.concatenate(v) for k, v in parts.items()}
+        out["offsets"] = np.concatenate([[0], np.cumsum([len(u) for u in parts["users"]])]).astype(np.int64)
+        self.built += 1
+        return out
+
+    def _read(self, phase: int) -> dict[str, np.ndarray] | None:
+        """The phase from the cache file, or None (no file, or a damaged one: logged)."""
+        if self.cache is None or not self.cache.is_file():
+            return None
+        try:
+            if self._file is None:
+                self._file = np.load(self.cache, allow_pickle=False)
+            return {k: self._file[f"p{phase}_{k}"] for k in self.FIELDS}
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+            log.warning("%s: damaged q_pred table (%s); computing it again", self.cache, str(e)[:80])
+            self._file = None
+            self.cache.unlink(missing_ok=True)
+            return None
+
+    def _write(self) -> None:
+        """Every phase into the cache file, atomically, once all are in memory and none came from it."""
+        if self.cache is None or self.cache.is_file() or len(self._phases) < self.n_phases:
+            return
+        tmp = self.cache.with_name(f"{self.cache.name}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as f:
+                np.savez(f, **{f"p{ph}_{k}": v for ph, d in self._phases.items() for k, v in d.items()})
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.cache)
+        except OSError as e:
+            log.info("q_pred table not cached at %s: %s", self.cache, e)
+            tmp.unlink(missing_ok=True)
+
+    def _phase(self, phase: int) -> dict[str, np.ndarray]:
+        d = self._phases.pop(phase, None)
+        if d is None:
+            d = self._read(phase)
+            fresh = d is None
+            if fresh:
+                d = self._compute(phase)
+            for v in d.values():  # a caller writing into a mixture would change every later episode
+                v.flags.writeable = False
+            size = sum(v.nbytes for v in d.values())
+            while self._phases and sum(v.nbytes for x in self._phases.values() for v in x.values()) + size \
+                    > self.max_bytes:
                 self._phases.pop(next(iter(self._phases)))
-        self._phases[phase] = hit
-        return hit[0]
+            self._phases[phase] = d
+            if fresh:
+                self._write()
+        self._phases[phase] = d
+        return d
 
     def advance(self, step: int, users: np.ndarray) -> Prediction:
         """The prediction for ``users`` (store columns) at store step ``step``."""
         step = int(step)
-        have, w, mu, sig, radius = self._phase(step % self.stride)[step]
+        d = self._phase(step % self.stride)
+        k = step // self.stride
+        lo, hi = int(d["offsets"][k]), int(d["offsets"][k + 1])
+        have = d["users"][lo:hi]
         users = np.asarray(users, np.int64)
         if len(users) == len(have) and np.array_equal(users, have):
-            return Prediction(GaussianMixture(w, mu, sig), radius)
-        pos = np.searchsorted(have, users)
-        pos = np.minimum(pos, max(len(have) - 1, 0))
-        if len(users) and (len(have) == 0 or not np.array_equal(have[pos], users)):
-            raise TwinError(f"q_pred at step {step}: users {users[~np.isin(users, have)][:3].tolist()} are not URLLC "
-                            "users present there; ask for users the traffic store has at that step")
-        return Prediction(GaussianMixture(w[pos], mu[pos], sig[pos]), radius[pos])
+            pos: Any = slice(lo, hi)
+        else:
+            at = np.minimum(np.searchsorted(have, users), max(len(have) - 1, 0))
+            if len(users) and (len(have) == 0 or not np.array_equal(have[at], users)):
+                raise TwinError(f"q_pred at step {step}: users {users[~np.isin(users, have)][:3].tolist()} are not "
+                                "URLLC users present there; ask for users the traffic store has at that step")
+            pos = lo + at
+        return Prediction(GaussianMixture(d["weights"][pos], d["means"][pos], d["sigmas"][pos]), d["radius"][pos])
 
 
 def q_pred_source(scenario: Any, choice: str, stride: int) -> tuple[str, ConstantVelocity | MdnTable]:
@@ -270,7 +335,20 @@ def q_pred_source(scenario: Any, choice: str, stride: int) -> tuple[str, Constan
         if pred is None:
             log.warning("pis_estimator auto: %s", notice)
             return "builtin", cv
-    return "mdn", MdnTable(pred, scenario.traffic, stride, dt, r_min)
+    return "mdn", MdnTable(pred, scenario.traffic, stride, dt, r_min, cache=table_file(path, stride, dt, r_min))
+
+
+TABLE_FORMAT = 1
+"""Bumped when what an :class:`MdnTable` holds or how it is computed changes (old files are then
+not read)."""
+
+
+def table_file(checkpoint: Path, stride: int, interval_s: float, min_radius_m: float) -> Path:
+    """Where the q_pred table of ``checkpoint`` (a bundle's predictor.pt) at this stride, Delta t
+    and radius floor is cached: beside it, named by a digest of all of them."""
+    h = hashlib.sha256(Path(checkpoint).read_bytes())
+    h.update(repr((TABLE_FORMAT, int(stride), float(interval_s), float(min_radius_m))).encode())
+    return Path(checkpoint).with_name(f"q-pred-table-{h.hexdigest()[:16]}.npz")
 
 
 @dataclass(frozen=True)
