@@ -276,7 +276,8 @@ class MdnTable:
             tmp.unlink(missing_ok=True)
 
     def _phase(self, phase: int) -> dict[str, np.ndarray]:
-        d = self._phases.pop(phase, None)
+        d = self._phases.pop(phase, None)  # popped and put back: the dict's order is the use order
+        fresh = False
         if d is None:
             d = self._read(phase)
             fresh = d is None
@@ -288,10 +289,9 @@ class MdnTable:
             while self._phases and sum(v.nbytes for x in self._phases.values() for v in x.values()) + size \
                     > self.max_bytes:
                 self._phases.pop(next(iter(self._phases)))
-            self._phases[phase] = d
-            if fresh:
-                self._write()
         self._phases[phase] = d
+        if fresh:
+            self._write()
         return d
 
     def advance(self, step: int, users: np.ndarray) -> Prediction:

@@ -33,17 +33,22 @@ from twin.errors import TwinError
 from twin.planning import PlanningConfig, config_dict, planning_config
 from twin.planning.buffer import ReplayBuffer
 
-MODES = ("inline", "lagged", "process")
-
 
 class NanLoss(Exception):
     """A loss became NaN or infinite."""
 
 
-def check_losses(losses: dict[str, float]) -> None:
-    bad = [k for k, v in losses.items() if not math.isfinite(v)]
-    if bad:
-        raise NanLoss(bad[0])
+def run_updates(agent: Any, batches: Any) -> dict[str, float]:
+    """``agent.update`` on each minibatch in turn; the last value of every loss. NanLoss naming
+    the first loss that is not finite (the updates after it are not run)."""
+    losses: dict[str, float] = {}
+    for b in batches:
+        out = agent.update(b)
+        bad = [k for k, v in out.items() if not math.isfinite(v)]
+        if bad:
+            raise NanLoss(bad[0])
+        losses = {**losses, **out}
+    return losses
 
 
 def check_mode(agent: Any, config: PlanningConfig) -> None:
@@ -116,14 +121,10 @@ class Learner:
             return
         if self._worker is not None and self._worker.busy:
             losses = self._worker.result(self.agent)
-            if losses:
-                self.last_losses = {**self.last_losses, **losses}
-            return
-        batches, self._batches = self._batches, []
-        for b in batches:
-            losses = self.agent.update(b)
-            check_losses(losses)
-            self.last_losses = {**self.last_losses, **losses}
+        else:
+            batches, self._batches = self._batches, []
+            losses = run_updates(self.agent, batches)
+        self.last_losses = {**self.last_losses, **losses}
 
     def sync(self) -> None:
         """Bring the whole agent (critics, targets, optimisers) back from the update process, for
@@ -207,10 +208,8 @@ class Learner:
             if self.lagged:
                 self.due += c.updates_per_round
                 return
-            for _ in range(c.updates_per_round):
-                losses = self.agent.update(self.buffer.sample(c.batch_size, self._rng))
-                check_losses(losses)
-                self.last_losses = {**self.last_losses, **losses}
+            batches = (self.buffer.sample(c.batch_size, self._rng) for _ in range(c.updates_per_round))
+            self.last_losses = {**self.last_losses, **run_updates(self.agent, batches)}
 
 
 # ---------------------------------------------------------------------- the update process
@@ -328,16 +327,11 @@ def _serve(conn: Connection) -> None:
                 agent.load_state_dict(to_tensors(state))
                 result = ("ok", (agent.policy_state(), agent.updates, {}))
             elif kind == "update" and result[0] == "ok":
-                losses: dict[str, float] = {}
-                for b in rest[0]:
-                    out = agent.update({k: torch.from_numpy(v) for k, v in b.items()})
-                    bad = [k for k, v in out.items() if not math.isfinite(v)]
-                    if bad:
-                        result = ("nan", bad[0])
-                        break
-                    losses = {**losses, **out}
-                else:
+                try:
+                    losses = run_updates(agent, (to_tensors(b) for b in rest[0]))
                     result = ("ok", (agent.policy_state(), agent.updates, losses))
+                except NanLoss as e:
+                    result = ("nan", e.args[0])
             elif kind == "wait":
                 conn.send(result)
             elif kind == "state":
