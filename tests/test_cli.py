@@ -61,8 +61,8 @@ def test_scenarios_lists_bundled() -> None:
     (["build", "nowhere/x.toml"], "no such scenario file"),
     (["simulate", "tiny", "--steps", "0"], "--steps 0"),
     (["frobnicate"], "invalid choice"),
-    (["bench", "warp"], "unknown benchmark 'warp'"),
-    (["bench", "step", "--set", "hidden=8"], "--set applies to 'twin bench learn' only"),
+    (["bench", "warp"], "invalid choice: 'warp'"),
+    (["bench", "step", "tiny", "--set", "hidden=8"], "unrecognized arguments: --set hidden=8 (see 'twin bench step --help')"),
     (["bench", "learn", "--rung", "1", "--set", "nokey=1"], "unknown key 'nokey'"),
     (["bench", "learn", "--rung", "1", "--set", "energy_term"], "expected KEY=VALUE"),
 ])

@@ -1,13 +1,17 @@
-"""twin bench NAME [SCENARIO] [--json]: the benchmarks behind the figures in the docs."""
+"""twin bench NAME [SCENARIO] [--json]: the benchmarks behind the figures in the docs.
+
+Each benchmark is its own subcommand with its own flags, so ``twin bench NAME --help`` lists only
+what that benchmark takes.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+from collections.abc import Callable
 
-from twin.cli.args import SEED
+from twin.cli.args import POSITIVE, SEED
 from twin.cli.common import add_cache_arg, emit_result, open_scenario
-from twin.errors import TwinError
 
 # name -> module with run(scenario, **options) -> dict
 BENCHES = {
@@ -22,38 +26,82 @@ BENCHES = {
     "train": "twin.bench.train",
 }
 
+ABOUT = {
+    "build": "build a scenario from nothing (SUMO included) into a fresh cache",
+    "store": "trajectory store: load time, resident memory, one step's users",
+    "los": "LoS throughput and Embree / exact agreement on the city's real segments",
+    "verify": "coverage-verification estimators against the exact P_f: bias, RMSE, latency",
+    "step": "planning env steps per second without learning, and with the scenario's own learner",
+    "reference": "TorchRL's MADDPG on the coverage game, beside the in-house learner",
+    "learn": "the learnability ladder: reward sanity, then learners against climb-and-hover and k-means",
+    "scale": "generated cities from 230 to 10 000 served users: build, store, env step",
+    "train": "env steps per second alone and with learning, and where the time goes",
+}
+
+
+def _learn_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rung", type=int, default=None, help="run this rung of the ladder only (1-5)")
+    p.add_argument("--out", default=None, help="folder of the ladder's runs (default runs/learn); a rung run "
+                   "again reuses every finished run")
+    p.add_argument("--jobs", type=POSITIVE, default=2, help="runs trained in parallel (default 2)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                   help="planning config override for every rung, e.g. --set energy_term=propulsion "
+                        "(repeatable; give the ladder its own --out)")
+
+
+# what a benchmark takes beyond --json, --quick and --cache-dir
+SCENARIO_HELP = {"build": "the scenario to build (default manhattan)",
+                 "scale": "sizes: small,medium,large or served-user counts, e.g. 230,1000 (default: all three)"}
+NO_SCENARIO = {"learn"}  # the ladder fixes its own worlds
+NO_SEED = {"build", "learn"}
+EXTRA: dict[str, Callable[[argparse.ArgumentParser], None]] = {"learn": _learn_args}
+
+
+def _strict(parser_class: type[argparse.ArgumentParser]) -> type[argparse.ArgumentParser]:
+    """A parser class that refuses flags it does not know itself, naming its own --help (argparse
+    otherwise passes them up to 'twin', whose error points at 'twin --help')."""
+
+    class Strict(parser_class):  # type: ignore[misc, valid-type]
+        def parse_known_args(self, args=None, namespace=None):  # noqa: ANN001, ANN202
+            ns, extra = super().parse_known_args(args, namespace)
+            if extra:
+                self.error(f"unrecognized arguments: {' '.join(extra)}")
+            return ns, extra
+
+    return Strict
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="run a benchmark: " + ", ".join(BENCHES))
-    p.add_argument("name", help="which benchmark: " + ", ".join(BENCHES))
-    p.add_argument("scenario", nargs="?", default=None,
-                   help="the scenario (default manhattan); scale: sizes, e.g. small,medium,large")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
-    p.add_argument("--seed", type=SEED, default=0)
-    p.add_argument("--rung", type=int, default=None, help="learn: run this rung of the ladder only (1-5)")
-    p.add_argument("--out", default=None, help="learn: folder of the ladder's runs (default runs/learn)")
-    p.add_argument("--jobs", type=int, default=2, help="learn: runs trained in parallel")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="learn: planning config override for every rung, e.g. --set energy_term=propulsion "
-                        "(repeatable; give the ladder its own --out)")
-    add_cache_arg(p)
-    p.set_defaults(func=cmd_bench)
+    p = sub.add_parser("bench", help="run a benchmark: " + ", ".join(BENCHES),
+                       description="The benchmarks behind the figures in the docs; 'twin bench NAME --help' "
+                                   "lists one benchmark's flags.")
+    names = p.add_subparsers(dest="bench", metavar="NAME", required=True, parser_class=_strict(type(p)))
+    for name in BENCHES:
+        b = names.add_parser(name, help=ABOUT[name], description=f"twin bench {name}: {ABOUT[name]}.")
+        if name not in NO_SCENARIO:
+            b.add_argument("scenario", nargs="?", default=None, metavar="SIZES" if name == "scale" else "SCENARIO",
+                           help=SCENARIO_HELP.get(name, "the scenario (default manhattan)"))
+        b.add_argument("--json", action="store_true", help="print the result as JSON")
+        b.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
+        if name not in NO_SEED:
+            b.add_argument("--seed", type=SEED, default=0, help="the benchmark's random draws (default 0)")
+        EXTRA.get(name, lambda _p: None)(b)
+        add_cache_arg(b)
+        b.set_defaults(func=cmd_bench, name=name)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.name not in BENCHES:
-        raise TwinError(f"unknown benchmark {args.name!r}; choose one of {', '.join(BENCHES)}")
-    if args.set and args.name != "learn":
-        raise TwinError(f"--set applies to 'twin bench learn' only, not to {args.name!r}")
     mod = importlib.import_module(BENCHES[args.name])
-    name = args.scenario if args.scenario is not None else getattr(mod, "DEFAULT_SCENARIO", "manhattan")
+    options = {k: v for k, v in vars(args).items() if k in ("rung", "out", "jobs", "seed")}
+    if args.name == "learn":
+        options["sets"] = tuple(args.sets)
+    name = getattr(args, "scenario", None)
+    if name is None:
+        name = getattr(mod, "DEFAULT_SCENARIO", "manhattan")
     if getattr(mod, "NEEDS_SCENARIO", True):
         scn, _ = open_scenario(name, args.cache_dir, quiet=args.json)
     else:
         scn = name
-    extra = {"rung": args.rung, "out": args.out, "jobs": args.jobs, "sets": tuple(args.set)} \
-        if args.name == "learn" else {}
-    result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir, **extra)
+    result = mod.run(scn, quick=args.quick, cache=args.cache_dir, **options)
     emit_result(result, args.json)
     return 0

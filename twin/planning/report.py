@@ -54,6 +54,17 @@ def tail_count(n: int) -> int:
     return max(1, min(200, n // 10))
 
 
+def _episodes(n: int) -> str:
+    return f"{n} episode" if n == 1 else f"{n} episodes"
+
+
+def box_title(counts: list[int]) -> str:
+    """Fig. 3 (b)'s title: what each box is over (each run's final 200 episodes or final 10 %)."""
+    if len(set(counts)) == 1:
+        return f"(b) Throughput over each run's final {_episodes(counts[0])}"
+    return "(b) Throughput over each run's final 10 % of episodes (at most 200; count under each box)"
+
+
 def report(runs: list[str | Path], out: str | Path, labels: list[str] | None = None) -> list[Path]:
     """Write performance.md, performance.csv and the three Fig. 3 PNGs into ``out``; returns the paths.
     ``labels`` name the runs in the table and the legends (default: the method and the folder's name)."""
@@ -127,11 +138,10 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
         t = thr[-tail_count(len(thr)):]
         iqr = float(np.percentile(t, 75) - np.percentile(t, 25))
         tails.append(t)
-        labels.append(f"{d['label']}\nIQR {iqr:.1f}")
+        labels.append(f"{d['label']}\n{_episodes(len(t))}, IQR {iqr:.1f}")
     ax.boxplot(tails, tick_labels=labels)
     ax.tick_params(axis="x", labelsize=6)
-    n_tail = tail_count(min(len(d["rows"]) for d in data))
-    ax.set(ylabel="throughput (Mbps)", title=f"(b) Throughput, final {n_tail} episodes")
+    ax.set(ylabel="throughput (Mbps)", title=box_title([len(t) for t in tails]))
     fig.tight_layout()
     paths.append(out / "fig3b_boxplot.png")
     fig.savefig(paths[-1], dpi=120)

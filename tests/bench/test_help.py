@@ -1,0 +1,33 @@
+"""`twin bench NAME --help` lists that benchmark's flags and no other benchmark's."""
+
+from __future__ import annotations
+
+import pytest
+
+from twin.cli.bench import BENCHES
+from twin.cli.main import main
+
+LADDER_ONLY = ("--rung", "--jobs", "--set", "--out")
+
+
+def _help(capsys: pytest.CaptureFixture, *argv: str) -> str:
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--help"])
+    assert e.value.code == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", sorted(BENCHES))
+def test_each_benchmark_lists_its_own_flags(capsys: pytest.CaptureFixture, name: str) -> None:
+    text = _help(capsys, "bench", name)
+    assert f"twin bench {name}" in text and "--json" in text and "--cache-dir" in text
+    for flag in LADDER_ONLY:
+        assert (flag in text) == (name == "learn"), f"{flag} in 'twin bench {name} --help'"
+    assert ("SCENARIO" in text) == (name not in ("learn", "scale"))
+    assert ("SIZES" in text) == (name == "scale")
+
+
+def test_bench_help_lists_the_benchmarks(capsys: pytest.CaptureFixture) -> None:
+    text = _help(capsys, "bench")
+    assert all(name in text for name in BENCHES)
+    assert "--rung" not in text and "--set" not in text
