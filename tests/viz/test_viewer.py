@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import io
-import json
 import os
 import shutil
 import signal
@@ -13,7 +12,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +19,11 @@ import pytest
 
 from tests.viz.test_recorder import tiny_toml
 from twin.errors import TwinError
+from twin.viz import layers
 from twin.viz.episode import run_episode
+from twin.viz.screenshot import Chromium, find_chromium
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM = find_chromium()
 
 
 def free_port() -> int:
@@ -72,56 +72,6 @@ def test_viewer_in_process(tiny_scenario, episode) -> None:  # noqa: ANN001
         v.stop()  # safe twice
 
 
-class _Chromium:
-    """Headless Chromium driven over the DevTools protocol (one page)."""
-
-    def __init__(self, profile: str) -> None:
-        from websockets.sync.client import connect
-
-        port = free_port()
-        self.proc = subprocess.Popen(
-            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-             "--disable-component-update", "--no-first-run", "--disable-dev-shm-usage", f"--user-data-dir={profile}",
-             "--window-size=1280,800", f"--remote-debugging-port={port}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                tabs = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=2))
-                page = next(t for t in tabs if t["type"] == "page")
-                break
-            except (OSError, StopIteration, ValueError):
-                if time.monotonic() > deadline or self.proc.poll() is not None:
-                    self.close()
-                    raise RuntimeError("headless Chromium did not open its DevTools port") from None
-                time.sleep(0.2)
-        self.ws = connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=30)
-        self._id = 0
-
-    def call(self, method: str, **params: object) -> dict:
-        self._id += 1
-        self.ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
-        while True:
-            msg = json.loads(self.ws.recv(timeout=60))
-            if msg.get("id") == self._id:
-                assert "error" not in msg, msg
-                return msg.get("result", {})
-
-    def eval(self, js: str) -> object:
-        return self.call("Runtime.evaluate", expression=js, returnByValue=True)["result"].get("value")
-
-    def close(self) -> None:
-        ws = getattr(self, "ws", None)
-        if ws is not None:
-            ws.close()
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-
-
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium)")
 def test_browser_shows_the_city(tiny_scenario, cache_root: Path, tmp_path: Path) -> None:  # noqa: ANN001
@@ -145,7 +95,7 @@ def test_browser_shows_the_city(tiny_scenario, cache_root: Path, tmp_path: Path)
             if "twin viewer on" in line:
                 break
         assert f"http://127.0.0.1:{port}" in "".join(seen)
-        browser = _Chromium(tempfile.mkdtemp(dir=tmp_path, prefix="chromium-"))
+        browser = Chromium(tempfile.mkdtemp(dir=tmp_path, prefix="chromium-"))
         browser.call("Page.enable")
         browser.call("Page.navigate", url=f"http://127.0.0.1:{port}")
         # the viewer's controls arrive over the websocket
@@ -190,3 +140,44 @@ def test_browser_shows_the_city(tiny_scenario, cache_root: Path, tmp_path: Path)
             out, _ = server.communicate()
     assert server.returncode == 0, out
     assert "twin viewer stopped" in out
+
+
+def test_discs_and_camera() -> None:
+    v, f = layers.discs(np.array([[0.0, 0.0], [100.0, 50.0]]), np.array([10.0, 20.0]), 1.5, n=12)
+    assert v.shape == (26, 3) and f.shape == (24, 3) and f.max() == 25 and np.allclose(v[:, 2], 1.5)
+    assert np.allclose(np.linalg.norm(v[14:, :2] - [100.0, 50.0], axis=1)[1:], 20.0, atol=1e-4)
+    assert layers.discs(np.zeros((0, 2)), np.zeros(0), 1.5)[1].shape == (0, 3)
+    pts = np.array([[0.0, 0.0, 0.0], [400.0, 300.0, 0.0], [200.0, 150.0, 100.0]])
+    pos, look = layers.camera_for(pts, elevation_deg=45.0, fov_deg=50.0)
+    assert np.allclose(look[:2], [200.0, 150.0]) and pos[2] > look[2]
+    d = pos - look
+    assert np.degrees(np.arcsin(d[2] / np.linalg.norm(d))) == pytest.approx(45.0)
+    # the half-side (200 m, times the margin) fills half the vertical field of view
+    assert np.linalg.norm(d) * np.sin(np.radians(25.0)) == pytest.approx(200.0 * 1.1)
+
+
+@pytest.mark.parametrize(("name", "fragment"), [("shot.jpg", "the picture is a PNG"),
+                                                ("nowhere/shot.png", "does not exist")])
+def test_screenshot_bad_path_one_line(tmp_path: Path, name: str, fragment: str) -> None:
+    r = subprocess.run([sys.executable, "-m", "twin.cli", "view", "tiny", "--screenshot", str(tmp_path / name)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and fragment in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium)")
+def test_view_screenshot(cache_root: Path, tmp_path: Path) -> None:  # noqa: ANN001
+    """`twin view --screenshot` serves the viewer, captures it in headless Chromium and stops."""
+    from PIL import Image
+
+    out = tmp_path / "view.png"
+    r = subprocess.run([sys.executable, "-m", "twin.cli", "view", str(tiny_toml(tmp_path)), "--steps", "2",
+                        "--port", str(free_port()), "--cache-dir", str(cache_root), "--screenshot", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert str(out) in r.stdout
+    img = Image.open(out)
+    assert img.size == (1600, 900)
+    from twin.viz.screenshot import scene_drawn
+
+    assert scene_drawn(np.asarray(img.convert("RGB"), dtype=np.int16))

@@ -42,6 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=PORT, default=8080, help="port to listen on (default 8080)")
     p.add_argument("--steps", type=STEPS, default=60, help="decision steps to show (default 60)")
+    p.add_argument("--screenshot", default=None, metavar="FILE.png",
+                   help="write the viewer's last frame as seen in headless Chromium to FILE.png, then stop")
     _add_rollout_args(p)
     p.set_defaults(func=cmd_view)
 
@@ -81,6 +83,19 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_screenshot(path: str) -> Path:
+    from twin.viz.screenshot import find_chromium
+
+    out = Path(path)
+    if out.suffix.lower() != ".png":
+        raise TwinError(f"--screenshot {out}: the picture is a PNG; e.g. --screenshot {out.with_suffix('.png').name}")
+    check_out_file(out, "--screenshot")
+    if find_chromium() is None:
+        raise TwinError("--screenshot needs headless Chromium, which is not installed; "
+                        "apt-get install -y chromium (or put chromium on PATH)")
+    return out
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from twin.viz.runs import check_rrd, check_run_dir, rrd_hint, run_scenario_name
     from twin.viz.viewer import Viewer, check_port
@@ -100,12 +115,23 @@ def cmd_view(args: argparse.Namespace) -> int:
         target = name
     elif policy:
         check_run_dir(policy)
+    shot = _check_screenshot(args.screenshot) if args.screenshot else None
     check_port(args.host, args.port)  # before the (slow) scenario load
     if not _loopback(args.host):
         print(f"twin: warning: --host {args.host} makes the viewer reachable from other machines, without a "
               "password; use --host 127.0.0.1 to keep it local", file=sys.stderr, flush=True)
     scn, ep = _episode(args, target, policy)
     viewer = Viewer(scn, ep, host=args.host, port=args.port)
+    if shot is not None:
+        from twin.viz.screenshot import capture
+
+        try:
+            viewer.slider.value = len(ep.frames) - 1
+            facts = capture(viewer.url, shot)
+        finally:
+            viewer.stop()
+        emit_table(facts)
+        return 0
     # SIGTERM (and SIGINT, also where a background shell ignores it) stops the server cleanly
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: viewer.request_stop())

@@ -6,23 +6,27 @@ from typing import Any
 
 import numpy as np
 
-# RGB per (class, kind): class -1 none, 0 URLLC, 1 eMBB; kind 0 pedestrian, 1 vehicle
+# RGB per (class, kind): class -1 none, 0 URLLC, 1 eMBB; kind 0 pedestrian, 1 vehicle. Saturated
+# and far apart in hue (magenta / cyan), so that the classes read against the grey city
 CLASS_NAMES = {0: "urllc", 1: "embb", -1: "other"}
 USER_COLORS = {
-    (0, 0): (235, 64, 52), (0, 1): (150, 20, 20),
-    (1, 0): (66, 140, 245), (1, 1): (20, 70, 170),
-    (-1, 0): (175, 175, 175), (-1, 1): (115, 115, 115),
+    (0, 0): (255, 70, 215), (0, 1): (215, 40, 185),
+    (1, 0): (40, 205, 255), (1, 1): (20, 140, 230),
+    (-1, 0): (150, 150, 150), (-1, 1): (115, 115, 115),
 }
 USER_RADIUS_M = {0: 2.0, 1: 3.0}  # pedestrian, vehicle
-UAV_COLOR = (255, 200, 0)
-LOS_COLOR = (40, 200, 90)
-NLOS_COLOR = (230, 40, 40)
-LANE_COLORS = {"road": (90, 90, 100), "sidewalk": (200, 190, 160), "crossing": (240, 240, 240),
-               "walkingarea": (200, 190, 160)}
-GROUND_COLOR = (48, 52, 58)
+UAV_COLOR = (255, 105, 0)
+LOS_COLOR = (70, 235, 120)
+NLOS_COLOR = (190, 50, 45)
+VERIFIED_COLOR = (70, 235, 120)  # a URLLC user's mobility disc that the coverage check verified (P_f < eps)
+UNVERIFIED_COLOR = (255, 150, 0)  # ... and one it did not
+LANE_COLORS = {"road": (92, 96, 108), "sidewalk": (140, 134, 118), "crossing": (190, 190, 190),
+               "walkingarea": (140, 134, 118)}
+GROUND_COLOR = (40, 43, 50)
 
-# a perceptual ramp (viridis anchors) for building heights
-_RAMP = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=np.float64)
+# building heights: a muted slate ramp, dark and low to light and tall, so the city stays a
+# backdrop and the users, UAVs and links are what the eye finds first
+_RAMP = np.array([[50, 56, 70], [64, 74, 92], [80, 92, 114], [98, 112, 136], [120, 134, 158]], dtype=np.float64)
 
 
 def ramp(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -99,3 +103,42 @@ def ground_quad(bounds: tuple[float, float, float, float], margin_m: float = 30.
     x0, y0, x1, y1 = x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m
     v = np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], dtype=np.float32)
     return v, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+
+
+def discs(center: np.ndarray, radius: np.ndarray, z_m: float, n: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """Filled discs as one triangle mesh: vertices (u (n + 1), 3) float32 and faces (u n, 3) uint32
+    (a fan of ``n`` triangles around each centre)."""
+    c = np.asarray(center, dtype=np.float64).reshape(-1, 2)
+    u = len(c)
+    if not u:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
+    rim = circles(c, radius, z_m, n)[:, :-1]  # (u, n, 3)
+    mid = np.column_stack([c, np.full(u, z_m)]).astype(np.float32)[:, None]
+    verts = np.concatenate([mid, rim], axis=1).reshape(-1, 3)
+    k = np.arange(n)
+    fan = np.stack([np.zeros(n, np.int64), 1 + k, 1 + (k + 1) % n], axis=1)  # (n, 3), counter-clockwise
+    faces = (fan[None] + (n + 1) * np.arange(u)[:, None, None]).reshape(-1, 3)
+    return verts.astype(np.float32), faces.astype(np.uint32)
+
+
+def camera_for(points: np.ndarray, *, azimuth_deg: float = -70.0, elevation_deg: float = 52.0,
+               fov_deg: float = 50.0, margin: float = 1.1, pan_right: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """An oblique camera that frames ``points`` (k, 3) [m]: (position, look_at).
+
+    It looks at the centre of the points' bounding box from ``azimuth_deg`` (from +x, counter-
+    clockwise) and ``elevation_deg`` above the horizon (steep enough to see into street canyons),
+    from the distance at which the box's larger half-side (times ``margin``) fills the vertical
+    field of view ``fov_deg``; ``pan_right`` moves camera and target to the right by that share of
+    the half-side (the action then sits left of the picture's centre).
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    look = 0.5 * (lo + hi)
+    look[2] = lo[2] + 0.25 * (hi[2] - lo[2])
+    radius = max(0.5 * float((hi - lo).max()), 50.0) * margin
+    dist = radius / np.sin(np.radians(0.5 * fov_deg))
+    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
+    view = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    right = np.array([-np.sin(az), np.cos(az), 0.0])  # the screen's right seen from the camera
+    look = look + pan_right * radius * right
+    return look + dist * view, look

@@ -1,10 +1,12 @@
 """A viser web viewer of an :class:`~twin.viz.episode.Episode`: the city, users and UAVs moving.
 
 One :class:`Viewer` serves one episode to every browser that connects: the city (all buildings
-in one mesh, coloured by height), roads and sidewalks, users by class, UAVs with labels and
-trails, LoS / NLoS links, URLLC mobility regions and their samples; a timeline slider with
-play / pause; layer toggles; UAV altitude and coverage readouts; click near a user to see its
-P_f history. Positions are sent as float32 (viser's float16 default is ~1 m off at 1.5 km).
+in one mesh, on a dark slate ramp by height), roads and sidewalks, users by class (magenta URLLC,
+cyan eMBB), orange UAVs with labels, trails and a line to the ground, green LoS / dark red NLoS
+links, the URLLC mobility discs filled by the coverage check's verdict and their samples; a
+timeline slider with play / pause; layer toggles; UAV altitude and coverage readouts; click near
+a user to see its P_f history. The camera starts oblique over the UAVs (docs/VIEWING.md says why
+each choice). Positions are sent as float32 (viser's float16 default is ~1 m off at 1.5 km).
 """
 
 from __future__ import annotations
@@ -25,6 +27,15 @@ log = logging.getLogger(__name__)
 
 PICK_RADIUS_M = 25.0
 """A click selects the nearest user within this distance of the clicked ground point [m]."""
+USER_POINT_M = {0: 12.0, 1: 9.0, -1: 4.0}
+"""User marker diameter by class (URLLC, eMBB, unserved) [m]: visible when the whole city is in view."""
+UAV_RADIUS_M = 20.0
+CAMERA_FOV_DEG = 50.0
+CAMERA_PAN_RIGHT = 0.18
+"""How far the camera's target sits right of the action's centre (a share of its half-size), so
+that the action is centred in the part of the page the control panel leaves free."""
+_EMPTY_MESH = (np.zeros((3, 3), dtype=np.float32), np.array([[0, 1, 2]], dtype=np.uint32))
+"""A degenerate triangle: what a disc layer holds when no disc is drawn (a mesh needs a face)."""
 
 
 def check_port(host: str, port: int) -> None:
@@ -78,12 +89,8 @@ class Viewer:
         sc = self.server.scene
         city = self.scenario.city
         sc.set_up_direction("+z")
-        x0, y0, x1, y1 = city.bounds
-        cx, cy, size = 0.5 * (x0 + x1), 0.5 * (y0 + y1), max(x1 - x0, y1 - y0)
-        self.server.initial_camera.position = (cx - 0.55 * size, cy - 0.75 * size, 0.6 * size)
-        self.server.initial_camera.look_at = (cx, cy, 0.0)
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
-        self.server.initial_camera.far = 20.0 * size
+        self.server.gui.configure_theme(dark_mode=True, show_share_button=False, control_width="medium")
+        self._frame_camera(city)
         gv, gf = layers.ground_quad(city.bounds)
         self.ground = sc.add_mesh_simple("/city/ground", gv, gf, color=layers.GROUND_COLOR, receive_shadow=False,
                                          cast_shadow=False)
@@ -92,30 +99,59 @@ class Viewer:
         for kind, strips in layers.lane_strips(city.lanes, z_m=0.3).items():
             segs = layers.strips_to_segments(strips)
             self.roads.append(sc.add_line_segments(f"/city/{kind}", segs, layers.LANE_COLORS.get(kind, (128, 128, 128)),
-                                                   thickness=2.0 if kind == "road" else 1.0,
+                                                   thickness=1.5 if kind == "road" else 1.0,
                                                    thickness_units="screen"))
         z3 = np.zeros((0, 3), dtype=np.float32)
-        self.users = {code: sc.add_point_cloud(f"/users/{name}", z3, np.zeros((0, 3), np.uint8), point_size=4.0,
-                                               precision="float32", point_shape="circle")
-                      for code, name in layers.CLASS_NAMES.items()}
         seg0 = np.zeros((0, 2, 3), dtype=np.float32)
-        self.links = {los: sc.add_line_segments(f"/links/{'los' if los else 'nlos'}", seg0,
-                                                layers.LOS_COLOR if los else layers.NLOS_COLOR,
-                                                thickness=1.0, thickness_units="screen") for los in (True, False)}
-        self.regions = sc.add_line_segments("/coverage/regions", seg0, (255, 140, 0), thickness=2.0,
+        # the coverage check's mobility discs, filled by its verdict (under the users, over the ground)
+        dv, df = _EMPTY_MESH
+        self.discs = {ok: sc.add_mesh_simple(f"/coverage/discs/{'verified' if ok else 'unverified'}", dv, df,
+                                             color=layers.VERIFIED_COLOR if ok else layers.UNVERIFIED_COLOR,
+                                             opacity=0.6, side="double", cast_shadow=False, receive_shadow=False)
+                      for ok in (True, False)}
+        self.regions = sc.add_line_segments("/coverage/regions", seg0, layers.UNVERIFIED_COLOR, thickness=1.5,
                                             thickness_units="screen")
         self.samples = {los: sc.add_point_cloud(f"/coverage/samples/{'los' if los else 'nlos'}", z3,
                                                 layers.LOS_COLOR if los else layers.NLOS_COLOR, point_size=1.5,
                                                 precision="float32") for los in (True, False)}
-        self.trails = sc.add_line_segments("/uavs/trails", seg0, layers.UAV_COLOR, thickness=2.0,
+        # users by class: large enough to be seen from the whole city's distance [m]
+        self.users = {code: sc.add_point_cloud(f"/users/{name}", z3, np.zeros((0, 3), np.uint8),
+                                               point_size=USER_POINT_M[code], precision="float32",
+                                               point_shape="circle", point_shading="flat")
+                      for code, name in layers.CLASS_NAMES.items()}
+        self.links = {los: sc.add_line_segments(f"/links/{'los' if los else 'nlos'}", seg0,
+                                                layers.LOS_COLOR if los else layers.NLOS_COLOR,
+                                                thickness=2.5 if los else 1.0, thickness_units="screen")
+                      for los in (True, False)}
+        self.trails = sc.add_line_segments("/uavs/trails", seg0, layers.UAV_COLOR, thickness=1.5,
                                            thickness_units="screen")
+        self.stems = sc.add_line_segments("/uavs/stems", seg0, layers.UAV_COLOR, thickness=1.0,
+                                          thickness_units="screen")
         self.uav_nodes = []
         for j in range(self.episode.uav_count):
-            node = sc.add_icosphere(f"/uavs/uav{j}", radius=8.0, color=layers.UAV_COLOR, subdivisions=2)
-            sc.add_label(f"/uavs/uav{j}/label", f"UAV {j}", position=(0.0, 0.0, 14.0), anchor="bottom-center")
+            node = sc.add_icosphere(f"/uavs/uav{j}", radius=UAV_RADIUS_M, color=layers.UAV_COLOR, subdivisions=2,
+                                    cast_shadow=False)
+            sc.add_label(f"/uavs/uav{j}/label", f"UAV {j}", position=(0.0, 0.0, UAV_RADIUS_M + 6.0),
+                         anchor="bottom-center")
             self.uav_nodes.append(node)
         self.marker = sc.add_line_segments("/selected", seg0, (255, 255, 255), thickness=3.0, thickness_units="screen")
         sc.on_click()(self._on_click)
+
+    def _frame_camera(self, city: Any) -> None:
+        """Start every client's camera looking obliquely at where the episode happens: the UAVs over
+        the whole episode, and the ground under them."""
+        pts = np.concatenate([fr.uavs for fr in self.episode.frames])
+        ground = pts.copy()
+        ground[:, 2] = 0.0
+        x0, y0, x1, y1 = city.bounds
+        position, look_at = layers.camera_for(np.concatenate([pts, ground]), fov_deg=CAMERA_FOV_DEG,
+                                             pan_right=CAMERA_PAN_RIGHT)
+        cam = self.server.initial_camera
+        cam.fov = float(np.radians(CAMERA_FOV_DEG))
+        cam.position = tuple(float(v) for v in position)
+        cam.look_at = tuple(float(v) for v in look_at)
+        cam.up = (0.0, 0.0, 1.0)
+        cam.far = 20.0 * max(x1 - x0, y1 - y0)
 
     def _add_buildings(self, city: Any) -> Any:
         import trimesh
@@ -147,7 +183,7 @@ class Viewer:
                 "other users": gui.add_checkbox("other users", True),
                 "LoS links": gui.add_checkbox("LoS links", True),
                 "mobility regions": gui.add_checkbox("mobility regions", True),
-                "samples": gui.add_checkbox("samples", True),
+                "samples": gui.add_checkbox("samples", False),
                 "UAV trails": gui.add_checkbox("UAV trails", True),
             }
         with gui.add_folder("UAVs"):
@@ -161,6 +197,7 @@ class Viewer:
         self.play.on_click(lambda _e: self.toggle_play())
         for t in self.toggles.values():
             t.on_update(lambda _e: self._apply_toggles())
+        self._apply_toggles()  # the layers start as their boxes say (the samples start hidden)
 
     def _apply_toggles(self) -> None:
         on = {k: bool(v.value) for k, v in self.toggles.items()}
@@ -174,9 +211,12 @@ class Viewer:
         for h in self.links.values():
             h.visible = on["LoS links"]
         self.regions.visible = on["mobility regions"]
+        for h in self.discs.values():
+            h.visible = on["mobility regions"]
         for h in self.samples.values():
             h.visible = on["samples"]
         self.trails.visible = on["UAV trails"]
+        self.stems.visible = on["UAV trails"]
 
     # ------------------------------------------------------------------ playback
     def toggle_play(self) -> None:
@@ -206,7 +246,8 @@ class Viewer:
         h = self._h
         for code, handle in self.users.items():
             sel = f.user_class == code
-            handle.points = np.column_stack([f.xy[sel], np.full(int(sel.sum()), h)]).astype(np.float32)
+            z = max(h, 0.5 * USER_POINT_M[code] + 0.5)  # a marker faces the camera: keep it above the ground
+            handle.points = np.column_stack([f.xy[sel], np.full(int(sel.sum()), z)]).astype(np.float32)
             handle.colors = layers.user_colors(f.user_class[sel], f.kind[sel])
         for los, handle in self.links.items():
             sel = (f.serving >= 0) & (f.los == los)
@@ -214,6 +255,9 @@ class Viewer:
             handle.points = np.stack([a, f.uavs[f.serving[sel]]], axis=1).astype(np.float32)
         for j, node in enumerate(self.uav_nodes):
             node.position = tuple(float(v) for v in f.uavs[j])
+        ground = f.uavs.copy()
+        ground[:, 2] = 0.0
+        self.stems.points = np.stack([f.uavs, ground], axis=1).astype(np.float32)
         lo = max(0, i - int(120.0 / self.episode.dt_s))
         path = np.stack([fr.uavs for fr in self.episode.frames[lo:i + 1]])  # (k, m, 3)
         segs = np.stack([path[:-1], path[1:]], axis=2).reshape(-1, 2, 3) if len(path) > 1 else np.zeros((0, 2, 3))
@@ -222,6 +266,10 @@ class Viewer:
         if chk is not None:
             ring = layers.circles(chk.center, chk.radius, h + 0.3, n=24)
             self.regions.points = np.stack([ring[:, :-1], ring[:, 1:]], axis=2).reshape(-1, 2, 3)
+            for ok, handle in self.discs.items():
+                sel = chk.q_u == ok
+                v, fc = layers.discs(chk.center[sel], chk.radius[sel], h + 0.2) if sel.any() else _EMPTY_MESH
+                handle.vertices, handle.faces = v, fc
             for los, handle in self.samples.items():
                 xy = chk.samples[(chk.samples_los == los) & chk.inside]
                 handle.points = np.column_stack([xy, np.full(len(xy), h)]).astype(np.float32)
