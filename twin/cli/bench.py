@@ -20,6 +20,7 @@ BENCHES = {
     "learn": "twin.bench.learn",
     "scale": "twin.bench.scale",
     "train": "twin.bench.train",
+    "plan": "twin.bench.plan",
 }
 
 
@@ -37,6 +38,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="learn: planning config override for every rung, e.g. --set energy_term=propulsion "
                         "(repeatable; give the ladder its own --out)")
+    p.add_argument("--runs", nargs="+", default=[], metavar="DIR", help="plan: trained runs to score beside the planners")
+    p.add_argument("--planners", default=None, help="plan: comma-separated planners (default: all but the runs)")
+    p.add_argument("--interval", type=float, default=None, metavar="S",
+                   help="plan: the decision interval Delta t [s] (a whole number of the store's steps)")
+    p.add_argument("--episodes", type=int, default=None, help="plan: held-out windows (default 10)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_bench)
 
@@ -54,6 +60,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
         scn = name
     extra = {"rung": args.rung, "out": args.out, "jobs": args.jobs, "sets": tuple(args.set)} \
         if args.name == "learn" else {}
+    if args.name == "plan":
+        if args.episodes is not None and args.episodes < 1:
+            raise TwinError(f"--episodes {args.episodes}: evaluate at least 1 window; give a positive count")
+        extra = {"runs": tuple(args.runs), "interval_s": args.interval, "episodes": args.episodes,
+                 "planners": tuple(x.strip() for x in args.planners.split(",")) if args.planners else None}
+    elif args.runs or args.planners or args.interval is not None or args.episodes is not None:
+        raise TwinError(f"--runs, --planners, --interval and --episodes apply to 'twin bench plan' only, not to "
+                        f"{args.name!r}; drop them")
     result = mod.run(scn, quick=args.quick, seed=args.seed, cache=args.cache_dir, **extra)
     emit_result(result, args.json)
     return 0

@@ -23,9 +23,10 @@ from twin.config import PlanningConfig, _build, to_dict
 from twin.errors import TwinError
 
 ALGOS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo", "kmeans", "random", "hover", "climb", "probe",
-         "oracle")
+         "oracle", "predictive", "predictive-snapshot", "predictive-uniform")
 """Planner names accepted by ``twin train --algo``: the learners, then the non-learning baselines
-(:mod:`twin.planning.baselines`; kmeans and oracle read true user positions)."""
+(:mod:`twin.planning.baselines`; kmeans and oracle read true user positions), then the
+predictive planner and its two score ablations (:mod:`twin.planning.predictive`)."""
 
 TERMS = ("thr", "cov", "bal", "energy", "coll")
 """The reward components, in the order of every (5,) Phi / omega vector."""

@@ -34,17 +34,14 @@ from typing import Any
 import numpy as np
 
 from twin.geometry import URLLC_WEIGHT, kmeans
-from twin.planning.kernels import fly
+from twin.planning.placement import ALTITUDES, BEARINGS, RINGS, CandidateGrid
 
 KMEANS_ALTITUDES = (0.0, 0.25, 0.5, 0.6, 0.75, 1.0)
 """k-means altitude sweep: fractions of [h_min, h_max]."""
 KMEANS_SWEEP_EPISODES = 4
 """Training windows per altitude in the k-means sweep."""
-ORACLE_RINGS = (0.0, 0.25, 0.5, 0.75, 1.0)
-"""Oracle candidates: horizontal offsets as fractions of the reach (12 bearings per ring > 0)."""
-ORACLE_BEARINGS = 12
-ORACLE_ALTITUDES = (0.25, 0.5, 0.75, 1.0)
-"""Oracle candidate altitudes: fractions of [h_min, h_max]."""
+ORACLE_RINGS, ORACLE_BEARINGS, ORACLE_ALTITUDES = RINGS, BEARINGS, ALTITUDES
+"""The oracle's candidate grid (:class:`twin.planning.placement.CandidateGrid`'s default)."""
 
 
 class Planner:
@@ -164,30 +161,11 @@ class OraclePlanner(Planner):
 
     def __init__(self, env: Any) -> None:
         super().__init__(env)
-        w = env.world
-        reach = w.v_max * w.dt_s
-        offs = [(0.0, 0.0)]
-        for r in ORACLE_RINGS[1:]:
-            for b in range(ORACLE_BEARINGS):
-                a = 2.0 * np.pi * (b + 0.5 * (len(offs) % 2)) / ORACLE_BEARINGS
-                offs.append((r * reach * np.cos(a), r * reach * np.sin(a)))
-        self._offsets = np.asarray(offs)
-        self._alts = w.h_min + np.asarray(ORACLE_ALTITUDES) * (w.h_max - w.h_min)
+        self.grid = CandidateGrid(env.world, ORACLE_RINGS, ORACLE_BEARINGS, ORACLE_ALTITUDES)
 
     def _candidates(self, pos: np.ndarray) -> np.ndarray:
         """(c, 3) poses the flight rule reaches from ``pos`` (3,) for every candidate target."""
-        w = self.env.world
-        hm = w.heightmap
-        n_off, n_alt = len(self._offsets), len(self._alts)
-        target = np.empty((n_off * n_alt, 3))
-        target[:, :2] = np.repeat(pos[None, :2] + self._offsets, n_alt, axis=0)
-        target[:, 2] = np.tile(self._alts, n_off)
-        reach = w.v_max * w.dt_s
-        act = np.clip((target - pos) / reach, -1.0, 1.0)
-        start = np.repeat(pos[None, :], len(act), axis=0)
-        end = fly(start, act, reach, w._lo, w._hi, float(w.config.building_clearance_m), hm.h, hm.x0, hm.y0,
-                   hm.res)[0]
-        return end
+        return self.grid.poses(pos)
 
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:

@@ -18,6 +18,15 @@ Metrics (means over episodes; per-step values averaged over the episode's steps)
   checked densely: every trajectory sample plus ``dense_substeps`` interpolated points per
   sample gap, each a LoS ray to the serving UAV's waypoint [%]. ``dense_urllc_cr`` is the share
   covered at the instant *and* in LoS all through the interval [%];
+- ``urllc_cr_continuous``: the paper's "covered": a URLLC user-interval counts only if the user is
+  covered at the decision instant and, at every stored sample of its true path until the next
+  decision, is within radio range of the serving UAV's waypoint, in LoS and at a mean-channel
+  SNR of at least ``snr_min_db`` [%] (at most ``urllc_cr``; equal when users stand still);
+- ``urllc_bound`` / ``urllc_coverable``: the ceiling of each step, along the planner's own
+  flight (:class:`CeilingCounter`): the most URLLC users any placement of the UAVs on their
+  reachable candidate poses covers (the integer program of
+  :func:`twin.planning.placement.best_cover`), and the URLLC users some reachable pose of some
+  UAV covers, both as % of URLLC user-steps; ``share_of_bound`` = urllc_cr / urllc_bound;
 - ``utility``: the discounted reference utility sum_t gamma^t w_ref . Phi_t (what the reward
   ranks policies by, whatever weights the WeightNet chose); ``reward``: the undiscounted return;
 - ``phi``: each reward term's mean per step, ``{"thr", "cov", "bal", "energy", "coll"}`` (the
@@ -55,7 +64,9 @@ class GapCounter:
         self.snapshot_ok = 0
         self.missed = 0
         self.dense_ok = 0
+        self.cont_ok = 0
         self.rays = 0
+        self._snr_m: float | None = None
 
     def __call__(self, env: UavCoverageEnv) -> None:
         svc, w = env.service, env.world
@@ -78,6 +89,64 @@ class GapCounter:
         lost = blocked.reshape(S, k).any(0)
         self.missed += int(lost.sum())
         self.dense_ok += int((~lost).sum())
+        # the stored samples (every substeps-th point of the dense path): LoS, range and SNR
+        if self._snr_m is None:
+            from twin.planning.predictive import snr_range_m
+
+            self._snr_m = snr_range_m(env.channel, env.config.snr_min_db)
+        stored = np.arange(0, S, self.substeps)
+        d2 = ((pts.reshape(S, k, 3) - uav.reshape(S, k, 3)) ** 2).sum(-1)[stored]
+        far = np.isfinite(d2) & (d2 > self._snr_m**2)
+        self.cont_ok += int((~(blocked.reshape(S, k)[stored] | far).any(0)).sum())
+
+
+class CeilingCounter:
+    """The ceiling of every decision step along the planner's own flight (``on_step`` hook).
+
+    For each UAV, its candidate poses are the reachable grid of
+    :class:`twin.planning.placement.CandidateGrid` from where it stood before the step, plus the
+    pose it actually flew to; a URLLC user at the new instant (its true position) counts as
+    covered by a pose within radio range with LoS. ``bound`` sums the integer program's optimum
+    over one-pose-per-UAV placements (:func:`twin.planning.placement.best_cover`) and
+    ``coverable`` the users some pose of some UAV covers. The env's "covered" implies "served by
+    a UAV within range, with LoS", and the placement flown is one of the candidates, so no
+    planner covers more users on any step than ``bound``, the learners (which fly off the grid)
+    included; ``violations`` counts the steps where one did (a bug if ever > 0)."""
+
+    def __init__(self, env: UavCoverageEnv) -> None:
+        from twin.planning.placement import CandidateGrid
+
+        self.grid = CandidateGrid(env.world)
+        self.bound = 0.0
+        self.coverable = 0
+        self.covered = 0
+        self.user_steps = 0
+        self.inexact = 0
+        self.violations = 0
+        self.per_step: list[tuple[int, float, int]] = []  # (covered, bound, coverable)
+
+    def __call__(self, env: UavCoverageEnv) -> None:
+        from twin.planning.placement import best_cover, cover
+
+        svc, w = env.service, env.world
+        u = svc.users
+        pts = u.xyz[u.urllc]
+        covered = int((svc.covered & u.urllc).sum())
+        self.user_steps += len(pts)
+        self.covered += covered
+        if len(pts) == 0:
+            self.per_step.append((0, 0.0, 0))
+            return
+        before = env._before[0] if env._before is not None else w.pos
+        rng_m = float(env.channel.radio.range_m)
+        covers = [cover(w.los, pts, np.vstack([self.grid.poses(before[i]), w.pos[i][None, :]]), rng_m)
+                  for i in range(w.n_uavs)]
+        c = best_cover(covers)
+        self.bound += c.bound
+        self.coverable += c.coverable
+        self.inexact += int(not c.exact)
+        self.violations += int(covered > c.bound + 1e-9)
+        self.per_step.append((covered, c.bound, c.coverable))
 
 
 def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval", coverage: str | None = None
@@ -131,6 +200,46 @@ def evaluation_file(coverage: str | None = None, split: str = "eval") -> str:
         + ".json"
 
 
+def evaluate_policy(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, episodes: int, *,
+                    bound: bool = True) -> dict[str, Any]:
+    """The metrics (module doc) of ``agent`` playing deterministically on ``episodes`` windows spread
+    evenly over ``env``'s split, the channel seeds of :data:`EVAL_SEED`; ``bound`` adds the ceiling."""
+    gap = GapCounter(env.config.dense_substeps)
+    ceiling = CeilingCounter(env) if bound else None
+
+    def hook(e: UavCoverageEnv) -> None:
+        gap(e)
+        if ceiling is not None:
+            ceiling(e)
+
+    records, phis = [], []
+    for k, start in enumerate(env.world.eval_starts(episodes)):
+        ss = np.random.SeedSequence(EVAL_SEED, spawn_key=(k,))
+        rec, phi = play_episode(env, agent, weights, env_seed=int(ss.generate_state(1)[0]), explore=False, noise=0.0,
+                                rng=np.random.default_rng(ss), start=int(start), on_step=hook)
+        records.append(rec)
+        phis.append(phi)
+    out: dict[str, Any] = {k: float(np.mean([r[k] for r in records])) for k in KEYS if k != "coverage_gap"}
+    n = max(gap.user_steps, 1)
+    out["coverage_gap"] = 100.0 * gap.missed / n
+    out["dense_urllc_cr"] = 100.0 * gap.dense_ok / n
+    out["urllc_cr_continuous"] = 100.0 * gap.cont_ok / n
+    if ceiling is not None:
+        m = max(ceiling.user_steps, 1)
+        out["urllc_bound"] = 100.0 * ceiling.bound / m
+        out["urllc_coverable"] = 100.0 * ceiling.coverable / m
+        out["share_of_bound"] = ceiling.covered / max(ceiling.bound, 1e-12)
+        out["bound_violations"] = ceiling.violations
+        out["bound_inexact_steps"] = ceiling.inexact
+    for k in ("reward", "utility", "blocked", "detoured", "saturated", "edge", "q_u_rate"):
+        out[k] = float(np.mean([r[k] for r in records]))
+    out["phi"] = dict(zip(TERMS, (float(x) for x in np.concatenate(phis).mean(0))))
+    out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
+    out.update({"coverage": env.coverage.method, "episodes": len(records), "episode_steps": env.config.episode_steps,
+                "windows": [int(s) for s in env.world.eval_starts(episodes)], "dense_rays": gap.rays})
+    return out
+
+
 def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage: str | None = None,
              split: str = "eval") -> dict[str, Any]:
     """The metrics (module doc) of a run's latest checkpoint over ``episodes`` windows spread
@@ -146,26 +255,8 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage
     if split not in EVAL_SPLITS:
         raise TwinError(f"--split {split!r} is not an evaluation split; use one of {', '.join(EVAL_SPLITS)}")
     run, env, agent, weights, ckpt = load_policy(run_dir, scenario, split=split, coverage=coverage)
-    gap = GapCounter(env.config.dense_substeps)
-    records, phis = [], []
-    for k, start in enumerate(env.world.eval_starts(episodes)):
-        ss = np.random.SeedSequence(EVAL_SEED, spawn_key=(k,))
-        rec, phi = play_episode(env, agent, weights, env_seed=int(ss.generate_state(1)[0]), explore=False, noise=0.0,
-                                rng=np.random.default_rng(ss), start=int(start), on_step=gap)
-        records.append(rec)
-        phis.append(phi)
-    out: dict[str, Any] = {k: float(np.mean([r[k] for r in records])) for k in KEYS if k != "coverage_gap"}
-    n = max(gap.user_steps, 1)
-    out["coverage_gap"] = 100.0 * gap.missed / n
-    out["dense_urllc_cr"] = 100.0 * gap.dense_ok / n
-    for k in ("reward", "utility", "blocked", "detoured", "saturated", "edge", "q_u_rate"):
-        out[k] = float(np.mean([r[k] for r in records]))
-    out["phi"] = dict(zip(TERMS, (float(x) for x in np.concatenate(phis).mean(0))))
-    out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
-    out.update({"algo": run["algo"], "coverage": env.coverage.method, "split": split, "episodes": len(records),
-                "checkpoint": ckpt.name,
-                "episode_steps": env.config.episode_steps, "windows": [int(s) for s in env.world.eval_starts(episodes)],
-                "dense_rays": gap.rays})
+    out = evaluate_policy(env, agent, weights, episodes)
+    out.update({"algo": run["algo"], "split": split, "checkpoint": ckpt.name})
     path = Path(run_dir) / evaluation_file(coverage, split)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(out, indent=2))

@@ -172,3 +172,29 @@ def ego_counts(users_xy: np.ndarray, pos: np.ndarray, cell_m: float, g: int, url
             if uncovered[u]:
                 out[2, k, cell] += 1.0
     return out
+
+
+@compiled
+def pairs_in_range(poses: np.ndarray, points: np.ndarray, r2: float) -> tuple[np.ndarray, np.ndarray]:
+    """(pose index, point index) int64 arrays of every pair of ``poses`` (c, 3) and ``points``
+    (n, 3) [m] at most sqrt(r2) apart (float64 differences, pose-major order)."""
+    c, n = poses.shape[0], points.shape[0]
+    count = 0
+    for i in range(c):
+        x, y, z = poses[i, 0], poses[i, 1], poses[i, 2]
+        for j in range(n):
+            dx, dy, dz = points[j, 0] - x, points[j, 1] - y, points[j, 2] - z
+            if dx * dx + dy * dy + dz * dz <= r2:
+                count += 1
+    ci = np.empty(count, dtype=np.int64)
+    pj = np.empty(count, dtype=np.int64)
+    k = 0
+    for i in range(c):
+        x, y, z = poses[i, 0], poses[i, 1], poses[i, 2]
+        for j in range(n):
+            dx, dy, dz = points[j, 0] - x, points[j, 1] - y, points[j, 2] - z
+            if dx * dx + dy * dy + dz * dz <= r2:
+                ci[k] = i
+                pj[k] = j
+                k += 1
+    return ci, pj

@@ -99,6 +99,10 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
                 "oracle": baselines.OraclePlanner}
     if algo in planners:
         return planners[algo](env)
+    if algo.startswith("predictive"):
+        from twin.planning.predictive import PredictivePlanner
+
+        return PredictivePlanner(env, score=algo.partition("-")[2] or "pis")
     raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
 
 

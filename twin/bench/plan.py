@@ -1,0 +1,168 @@
+"""`twin bench plan [NAME] [--json] [--runs DIR...]`: every planner on held-out traffic, beside the ceiling.
+
+Each planner plays the same ``EPISODES`` held-out windows as ``twin evaluate`` (the channel seeds
+of :data:`twin.planning.evaluate.EVAL_SEED`, fixed reward weights), and a row reports:
+
+- ``urllc_cr``: URLLC users covered at the decision instants [%] (the Performance Comparison's);
+- ``urllc_cr_continuous``: covered at every stored sample until the next decision [%];
+- ``bound``: the ceiling along the planner's own flight (the integer program over the UAVs'
+  reachable candidate poses, :class:`twin.planning.evaluate.CeilingCounter`) [% of URLLC
+  user-steps], ``coverable`` the users some reachable pose covers, and ``share_of_bound``;
+  ``bound_violations`` must be 0;
+- ``latency_ms_per_decision``: the median time of one ``act`` call (all UAVs, the LSTM-MDN's
+  lookup included), and ``latency_per_ray_call``: the same over one raw 100-ray Embree call
+  timed in the same run (``ray_call_us``): state speeds as that ratio, beside ``load_average``;
+- ``vs_probe``: the row's URLLC CR minus the probe rule's on the same windows, [mean, 95 %
+  Student-t half-width] (apart from zero when |mean| > half-width).
+
+The planners: hover, k-means (its altitude swept on training windows first, as ``twin train``
+does), the probe rule, the predictive planner and its two score ablations, the greedy LoS
+oracle, and any trained run given with ``--runs`` (its latest checkpoint, as ``twin evaluate``).
+``--interval S`` replans every S seconds instead of the scenario's Delta t (a whole number of the
+store's steps; an episode keeps its length in seconds, so the same traffic is scored). The
+LSTM-MDN predicts over the Delta t it was trained for, so at another interval q_pred is constant
+velocity (with ``twin verify``'s one-line notice).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from twin.errors import TwinError
+from twin.experiments.writeup import mean_ci
+
+DEFAULT_SCENARIO = "manhattan"
+PLANNERS = ("hover", "kmeans", "probe", "predictive", "predictive-snapshot", "predictive-uniform", "oracle")
+EPISODES = 10
+PAIRED_WITH = "probe"
+"""Each row's URLLC CR minus this planner's, window by window: ``vs_probe`` = [mean, 95 % half-width]."""
+
+
+def with_interval(scenario: Any, interval_s: float | None) -> Any:
+    """``scenario`` with the UAVs' decision interval set to ``interval_s`` [s] (None: as it is): the
+    same traffic store, replayed at another stride, episodes as long in seconds as before (as many
+    whole decision steps as fit). One line when Delta t is not a whole number of the store's steps."""
+    if interval_s is None:
+        return scenario
+    dt = float(scenario.traffic.dt)
+    k = float(interval_s) / dt
+    if not interval_s > 0 or abs(k - round(k)) > 1e-9 or round(k) < 1:
+        raise TwinError(f"--interval {interval_s:g}: the decision interval must be a whole number of the store's "
+                        f"{dt:g} s steps; give a multiple of {dt:g}")
+    cfg = scenario.config
+    steps = max(1, int(round(cfg.planning.episode_steps * cfg.uavs.decision_interval_s / float(interval_s))))
+    out = copy.copy(scenario)  # shares the loaded city, traffic and LoS engine
+    out.config = dataclasses.replace(cfg, uavs=dataclasses.replace(cfg.uavs, decision_interval_s=float(interval_s)),
+                                     planning=dataclasses.replace(cfg.planning, episode_steps=steps))
+    return out
+
+
+def ray_call_us(scenario: Any) -> float:
+    """Median time of one raw 100-ray Embree segment call on the scenario's city [us]."""
+    from twin.bench.los import make_segments
+    from twin.bench.timing import per_call_s
+
+    pts, uavs, _ = make_segments(scenario, 100)
+    pts, uavs = np.ascontiguousarray(pts[:100]), np.ascontiguousarray(uavs[:100])
+    los = scenario.los
+    return 1e6 * per_call_s(lambda: los.visible_segments_unchecked(pts, uavs), repeats=5, min_time_s=0.1)
+
+
+class _Timed:
+    """A planner whose ``act`` calls are timed (everything else passes through)."""
+
+    def __init__(self, agent: Any) -> None:
+        self.agent = agent
+        self.seconds: list[float] = []
+
+    def act(self, *a: Any, **k: Any) -> np.ndarray:
+        t = time.perf_counter()
+        out = self.agent.act(*a, **k)
+        self.seconds.append(time.perf_counter() - t)
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.agent, name)
+
+
+def _fit_kmeans(env: Any, agent: Any, weights: Any, seed: int, scenario: Any, config: Any) -> None:
+    from twin.planning.train import FIT_SEED_OFFSET, episode_rngs, make_env, play_episode
+
+    train_env = make_env(scenario, "kmeans", config, split="train")
+    agent.env = train_env
+
+    def play(a: Any, k: int) -> dict[str, Any]:
+        env_seed, rng, _ = episode_rngs(seed + FIT_SEED_OFFSET, k)
+        return play_episode(train_env, a, weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)[0]
+
+    agent.fit(play, seed)
+    agent.env = env
+
+
+def _row(name: str, env: Any, agent: Any, weights: Any, episodes: int, bound: bool) -> dict[str, Any]:
+    from twin.planning.evaluate import evaluate_policy
+
+    timed = _Timed(agent)
+    t = time.perf_counter()
+    m = evaluate_policy(env, timed, weights, episodes, bound=bound)
+    row = {"planner": name, "urllc_cr": round(m["urllc_cr"], 2),
+           "urllc_cr_continuous": round(m["urllc_cr_continuous"], 2),
+           "coverage_gap": round(m["coverage_gap"], 2), "embb_cr": round(m["embb_cr"], 2),
+           "utility": round(m["utility"], 3), "throughput_mbps": round(m["throughput_mbps"], 1),
+           "per_episode_urllc_cr": [round(x, 2) for x in m["per_episode"]["urllc_cr"]]}
+    if bound:
+        row.update({"bound": round(m["urllc_bound"], 2), "coverable": round(m["urllc_coverable"], 2),
+                    "share_of_bound": round(m["share_of_bound"], 4), "bound_violations": m["bound_violations"],
+                    "bound_inexact_steps": m["bound_inexact_steps"]})
+    row["latency_ms_per_decision"] = round(1000.0 * float(np.median(timed.seconds[1:] or timed.seconds)), 3)
+    row["wall_s"] = round(time.perf_counter() - t, 1)
+    return row
+
+
+def run(scenario: Any, *, quick: bool = False, seed: int = 0, cache: Any = None, planners: tuple[str, ...] | None = None,
+        runs: tuple[str, ...] = (), interval_s: float | None = None, episodes: int | None = None,
+        bound: bool = True) -> dict[str, Any]:
+    from twin.planning import replace_config
+    from twin.planning.evaluate import load_policy
+    from twin.planning.reward import AdaptiveWeights
+    from twin.planning.train import check_algo, make_agent, make_env
+
+    episodes = episodes or (2 if quick else EPISODES)
+    names = tuple(planners) if planners else PLANNERS
+    for n in names:
+        check_algo(n)
+    scn = with_interval(scenario, interval_s)
+    config = replace_config(scn.config.planning, weights="fixed")
+    ray_us = ray_call_us(scn)
+    rows = []
+    for name in names:
+        env = make_env(scn, name, config, split="eval")
+        agent = make_agent(name, env, config, seed)
+        weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(0))
+        if name == "kmeans":
+            _fit_kmeans(env, agent, weights, seed, scn, config)
+        rows.append(_row(name, env, agent, weights, episodes, bound))
+    for run_dir in runs:
+        if interval_s is not None:
+            raise TwinError("--runs with --interval: a trained policy acts at the interval it was trained at; "
+                            "evaluate runs without --interval")
+        run, env, agent, weights, _ = load_policy(run_dir, scenario)
+        rows.append(_row(f"{run['algo']} ({Path(run_dir).name})", env, agent, weights, episodes, bound))
+    ref = next((r for r in rows if r["planner"] == PAIRED_WITH), None)
+    for r in rows:
+        r["latency_per_ray_call"] = round(1000.0 * r["latency_ms_per_decision"] / ray_us, 1)
+        if ref is not None and r is not ref:
+            d = np.subtract(r["per_episode_urllc_cr"], ref["per_episode_urllc_cr"])
+            mean, half = mean_ci(list(d))
+            r[f"vs_{PAIRED_WITH}"] = [round(mean, 2), round(half, 2)]
+    return {"scenario": scenario.config.name, "interval_s": float(scn.config.uavs.decision_interval_s),
+            "episodes": episodes, "ray_call_us": round(ray_us, 2), "load_average": round(os.getloadavg()[0], 2),
+            "rows": rows}
