@@ -7,7 +7,7 @@ import pytest
 from twin.cli.bench import BENCHES
 from twin.cli.main import main
 
-LADDER_ONLY = ("--rung", "--jobs", "--set", "--out")
+OWN = {"learn": ("--rung", "--jobs", "--set", "--out"), "plan": ("--runs", "--planners", "--interval", "--episodes")}
 
 
 def _help(capsys: pytest.CaptureFixture, *argv: str) -> str:
@@ -21,8 +21,9 @@ def _help(capsys: pytest.CaptureFixture, *argv: str) -> str:
 def test_each_benchmark_lists_its_own_flags(capsys: pytest.CaptureFixture, name: str) -> None:
     text = _help(capsys, "bench", name)
     assert f"twin bench {name}" in text and "--json" in text and "--cache-dir" in text
-    for flag in LADDER_ONLY:
-        assert (flag in text) == (name == "learn"), f"{flag} in 'twin bench {name} --help'"
+    for owner, flags in OWN.items():
+        for flag in flags:
+            assert (flag in text) == (name == owner), f"{flag} in 'twin bench {name} --help'"
     assert ("SCENARIO" in text) == (name not in ("learn", "scale"))
     assert ("SIZES" in text) == (name == "scale")
 

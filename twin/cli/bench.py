@@ -24,6 +24,7 @@ BENCHES = {
     "learn": "twin.bench.learn",
     "scale": "twin.bench.scale",
     "train": "twin.bench.train",
+    "plan": "twin.bench.plan",
 }
 
 ABOUT = {
@@ -36,6 +37,7 @@ ABOUT = {
     "learn": "the learnability ladder: reward sanity, then learners against climb-and-hover and k-means",
     "scale": "generated cities from 230 to 10 000 served users: build, store, env step",
     "train": "env steps per second alone and with learning, and where the time goes",
+    "plan": "every planner on held-out traffic, beside the ceiling",
 }
 
 
@@ -49,12 +51,20 @@ def _learn_args(p: argparse.ArgumentParser) -> None:
                         "(repeatable; give the ladder its own --out)")
 
 
+def _plan_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", nargs="+", default=[], metavar="DIR", help="trained runs to score beside the planners")
+    p.add_argument("--planners", default=None, help="comma-separated planners (default: all but the runs)")
+    p.add_argument("--interval", type=float, default=None, metavar="S",
+                   help="the decision interval Delta t [s] (a whole number of the store's steps)")
+    p.add_argument("--episodes", type=POSITIVE, default=None, help="held-out windows (default 10)")
+
+
 # what a benchmark takes beyond --json, --quick and --cache-dir
 SCENARIO_HELP = {"build": "the scenario to build (default manhattan)",
                  "scale": "sizes: small,medium,large or served-user counts, e.g. 230,1000 (default: all three)"}
 NO_SCENARIO = {"learn"}  # the ladder fixes its own worlds
 NO_SEED = {"build", "learn"}
-EXTRA: dict[str, Callable[[argparse.ArgumentParser], None]] = {"learn": _learn_args}
+EXTRA: dict[str, Callable[[argparse.ArgumentParser], None]] = {"learn": _learn_args, "plan": _plan_args}
 
 
 def _strict(parser_class: type[argparse.ArgumentParser]) -> type[argparse.ArgumentParser]:
@@ -95,6 +105,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     options = {k: v for k, v in vars(args).items() if k in ("rung", "out", "jobs", "seed")}
     if args.name == "learn":
         options["sets"] = tuple(args.sets)
+    if args.name == "plan":
+        options.update(runs=tuple(args.runs), interval_s=args.interval, episodes=args.episodes,
+                       planners=tuple(x.strip() for x in args.planners.split(",")) if args.planners else None)
     name = getattr(args, "scenario", None)
     if name is None:
         name = getattr(mod, "DEFAULT_SCENARIO", "manhattan")
