@@ -142,3 +142,16 @@ def camera_for(points: np.ndarray, *, azimuth_deg: float = -70.0, elevation_deg:
     right = np.array([-np.sin(az), np.cos(az), 0.0])  # the screen's right seen from the camera
     look = look + pan_right * radius * right
     return look + dist * view, look
+
+
+def legend_html() -> str:
+    """The viewer's colour key as a small HTML block (a coloured mark and a word per layer)."""
+    def mark(rgb: tuple[int, int, int], glyph: str = "&#9679;") -> str:
+        return f'<span style="color:rgb{tuple(rgb)};font-size:1.3em">{glyph}</span>'
+
+    items = [(mark(USER_COLORS[(0, 0)]), "URLLC user"), (mark(USER_COLORS[(1, 0)]), "eMBB user"),
+             (mark(UAV_COLOR), "UAV"), (mark(LOS_COLOR, "&#9644;"), "LoS link"),
+             (mark(NLOS_COLOR, "&#9644;"), "NLoS link"), (mark(VERIFIED_COLOR), "disc verified"),
+             (mark(UNVERIFIED_COLOR), "disc not verified")]
+    cells = "".join(f'<span style="white-space:nowrap;margin-right:0.9em">{m} {w}</span> ' for m, w in items)
+    return f'<div style="font-size:0.85em;line-height:1.6">{cells}</div>'

@@ -169,7 +169,7 @@ def capture(url: str, out: str | Path, *, width: int = 1600, height: int = 900, 
     """Open ``url`` (a running viewer) in headless Chromium at ``width`` x ``height``, wait for the
     scene (:func:`wait_for_page`) and write it to ``out`` (PNG); returns what was written."""
     t0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="twin-chromium-") as profile:
+    with tempfile.TemporaryDirectory(prefix="twin-chromium-", ignore_cleanup_errors=True) as profile:
         browser = Chromium(profile, width, height, binary)
         try:
             png = wait_for_page(browser, url, timeout_s=timeout_s)

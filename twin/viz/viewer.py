@@ -169,6 +169,7 @@ class Viewer:
         gui = self.server.gui
         ep = self.episode
         gui.add_markdown(f"**twin** · `{ep.scenario_name}` · pilot: {ep.pilot} · P_f: {ep.method}")
+        self.legend = gui.add_html(layers.legend_html())
         with gui.add_folder("Timeline"):
             self.slider = gui.add_slider("frame", min=0, max=len(ep.frames) - 1, step=1, initial_value=0)
             self.clock = gui.add_text("time [s]", f"{ep.frames[0].t_s:.0f}", disabled=True)
