@@ -62,7 +62,7 @@ def box_title(counts: list[int]) -> str:
     """Fig. 3 (b)'s title: what each box is over (each run's final 200 episodes or final 10 %)."""
     if len(set(counts)) == 1:
         return f"(b) Throughput over each run's final {_episodes(counts[0])}"
-    return "(b) Throughput over each run's final 10 % of episodes (at most 200; count under each box)"
+    return "(b) Throughput over each run's final 10 % of episodes\n(at most 200; the count under each box)"
 
 
 def report(runs: list[str | Path], out: str | Path, labels: list[str] | None = None) -> list[Path]:
@@ -141,7 +141,8 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
         labels.append(f"{d['label']}\n{_episodes(len(t))}, IQR {iqr:.1f}")
     ax.boxplot(tails, tick_labels=labels)
     ax.tick_params(axis="x", labelsize=6)
-    ax.set(ylabel="throughput (Mbps)", title=box_title([len(t) for t in tails]))
+    ax.set_ylabel("throughput (Mbps)")
+    ax.set_title(box_title([len(t) for t in tails]), fontsize=10)
     fig.tight_layout()
     paths.append(out / "fig3b_boxplot.png")
     fig.savefig(paths[-1], dpi=120)
