@@ -271,6 +271,18 @@ class PlanningConfig:
                              "actions at an exploring step (the one it flew and its counterfactuals) by the twin's "
                              "one-step lookahead omega . Phi + gamma omega . Q'(s', mu'(o')); 0 = off; needs "
                              "counterfactuals >= 1", lo=0.0, hi=1e6)
+    teacher: str = _f("none", "MADDPG: distil a planner into the shared actor: none | predictive | "
+                      "predictive-snapshot | oracle | probe (DAgger for teacher_episodes episodes: every transition "
+                      "labelled with the teacher's action at its state, the behaviour the teacher's action with a "
+                      "probability falling from 1 to 0 over the phase, else the student's; then RL fine-tuning with "
+                      "the labelled transitions kept in the replay and the TD3+BC actor loss)",
+                      choices=("none", "predictive", "predictive-snapshot", "oracle", "probe"))
+    teacher_episodes: int = _f(200, "MADDPG: DAgger episodes with a teacher (labels and mixed behaviour)", lo=1)
+    teacher_bc: float = _f(1.0, "MADDPG with a teacher: weight of the behaviour-cloning term mean |mu(o_i) - "
+                           "a_teacher|^2 (over the labelled transitions of a minibatch)", lo=0.0, hi=1e6)
+    teacher_alpha: float = _f(2.5, "MADDPG with a teacher: TD3+BC's alpha: the Q term of the actor loss is scaled "
+                              "by alpha / mean |omega . Q| of the minibatch (0 = behaviour cloning only)", lo=0.0,
+                              hi=1e6)
     critic_warmup_updates: int = _f(500, "MADDPG: critic-only updates before the actor's first step (an untrained "
                                     "critic's slope would steer the actor, at Adam's full step size)", lo=0)
     target_noise: float = _f(0.2, "MADDPG: std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)

@@ -117,7 +117,8 @@ def _row(name: str, env: Any, agent: Any, weights: Any, episodes: int, bound: bo
            "urllc_cr_continuous": round(m["urllc_cr_continuous"], 2),
            "coverage_gap": round(m["coverage_gap"], 2), "embb_cr": round(m["embb_cr"], 2),
            "utility": round(m["utility"], 3), "throughput_mbps": round(m["throughput_mbps"], 1),
-           "per_episode_urllc_cr": [round(x, 2) for x in m["per_episode"]["urllc_cr"]]}
+           "per_episode_urllc_cr": [round(x, 2) for x in m["per_episode"]["urllc_cr"]],
+           "per_episode_urllc_cr_continuous": [round(x, 2) for x in m["per_episode"]["urllc_cr_continuous"]]}
     if bound:
         row.update({"bound": round(m["urllc_bound"], 2), "coverable": round(m["urllc_coverable"], 2),
                     "share_of_bound": round(m["share_of_bound"], 4), "bound_violations": m["bound_violations"],

@@ -212,11 +212,13 @@ def evaluate_policy(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, e
         if ceiling is not None:
             ceiling(e)
 
-    records, phis = [], []
+    records, phis, cont = [], [], []
     for k, start in enumerate(env.world.eval_starts(episodes)):
         ss = np.random.SeedSequence(EVAL_SEED, spawn_key=(k,))
+        before = (gap.cont_ok, gap.user_steps)
         rec, phi = play_episode(env, agent, weights, env_seed=int(ss.generate_state(1)[0]), explore=False, noise=0.0,
                                 rng=np.random.default_rng(ss), start=int(start), on_step=hook)
+        cont.append(100.0 * (gap.cont_ok - before[0]) / max(gap.user_steps - before[1], 1))
         records.append(rec)
         phis.append(phi)
     out: dict[str, Any] = {k: float(np.mean([r[k] for r in records])) for k in KEYS if k != "coverage_gap"}
@@ -235,6 +237,7 @@ def evaluate_policy(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, e
         out[k] = float(np.mean([r[k] for r in records]))
     out["phi"] = dict(zip(TERMS, (float(x) for x in np.concatenate(phis).mean(0))))
     out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
+    out["per_episode"]["urllc_cr_continuous"] = [round(c, 6) for c in cont]
     out.update({"coverage": env.coverage.method, "episodes": len(records), "episode_steps": env.config.episode_steps,
                 "windows": [int(s) for s in env.world.eval_starts(episodes)], "dense_rays": gap.rays})
     return out

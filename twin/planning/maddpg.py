@@ -296,11 +296,19 @@ class Maddpg:
         over the action's components, averaged over the UAVs ``agents`` of ``a_new``'s columns)
         from the policy's actions to the lookahead's best; 0 without labels."""
         c = self.config
-        if c.lookahead_bc <= 0 or "has_best" not in batch:
+        weight = c.lookahead_bc if c.lookahead_bc > 0 else (c.teacher_bc if c.teacher != "none" else 0.0)
+        if weight <= 0 or "has_best" not in batch:
             return torch.zeros(())
         has = batch["has_best"]
         d = ((a_new - batch["best_action"][:, agents]) ** 2).sum(-1).mean(-1)  # (B,)
-        return c.lookahead_bc * (d * has).sum() / has.sum().clamp(min=1.0)
+        return weight * (d * has).sum() / has.sum().clamp(min=1.0)
+
+    def _q_term(self, q: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
+        """The actor loss's -omega . Q, scaled by TD3+BC's alpha / mean |omega . Q| with a teacher."""
+        v = (q * omega).sum(-1)
+        if self.config.teacher == "none":
+            return -v.mean()
+        return -self.config.teacher_alpha * v.mean() / v.abs().mean().detach().clamp(min=1e-6)
 
     # ------------------------------------------------------------------ learning
     def _target(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
@@ -339,6 +347,13 @@ class Maddpg:
         if self.updates % c.policy_delay or self.updates <= c.critic_warmup_updates:
             if self.updates <= c.critic_warmup_updates:  # the targets follow the critic meanwhile
                 soft_update(*self._critic_targets, c.tau)
+                if c.teacher != "none" and self.shared and self.updates % c.policy_delay == 0:
+                    # a teacher's labels train the actor meanwhile (behaviour cloning alone)
+                    a_new, pre = self._policy(self.actors, obs)
+                    loss = c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
+                    optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
+                    soft_update(*self._actor_targets, c.tau)
+                    out["actor_loss"] = float(loss.item())
             return out
         if self.shared:
             # every UAV's action from the current (shared) policy at once: the centralised policy
@@ -346,7 +361,7 @@ class Maddpg:
             a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
             with frozen(self._critic_params[0], self.freeze_critics):
                 q = self.critics[0][0](state, obs, a_new)
-                loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
+                loss = self._q_term(q, omega) + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
                 optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
@@ -359,7 +374,7 @@ class Maddpg:
                 joint = torch.cat([action[:, :i], a_i[:, None], action[:, i + 1:]], 1)
                 with frozen(self._critic_params[i], self.freeze_critics):
                     q = self.critics[i][0](state, obs, joint)
-                    loss = -(q * omega).sum(-1).mean() + c.preact_penalty * (pre_i**2).mean() \
+                    loss = self._q_term(q, omega) + c.preact_penalty * (pre_i**2).mean() \
                         + self._imitation(a_i[:, None], batch, slice(i, i + 1))
                     optimizer_step(self.actor_optimizers[i], loss, self._actor_params[i], c.grad_clip)
                 actor_losses.append(float(loss.item()))

@@ -156,10 +156,8 @@ class PredictivePlanner(Planner):
         self.latency_s.append(dt)
         if dt > LATENCY_FLOOR_S and len(self.latency_s) > 1 and not self._warned:  # the first compiles
             self._warned = True
-            log.warning("%s: one decision took %.2f s, above the %.1f s floor (%d users, %d candidates per UAV); "
-                        "%s", self.name, dt, LATENCY_FLOOR_S, len(users.index), len(self.grid),
-                        "fewer coverage.samples make it faster" if self.score == "pis" else
-                        "its draws are fixed: time it, do not deploy it")
+            log.warning("%s: one decision took %.2f s, above the %.1f s floor (%d users, %d candidates per UAV, "
+                        "%d points)", self.name, dt, LATENCY_FLOOR_S, len(users.index), len(self.grid), len(points))
         return self._toward(target)
 
 

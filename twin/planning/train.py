@@ -84,6 +84,12 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
         raise TwinError(f"planning.lookahead_bc = {config.lookahead_bc} ranks an exploring step's counterfactual "
                         f"actions, which {algo} with counterfactuals = {config.counterfactuals} has none of; set "
                         "counterfactuals >= 1 (MADDPG) or lookahead_bc = 0")
+    if config.teacher != "none" and (algo not in TEACHABLE or config.lookahead_bc > 0):
+        raise TwinError(f"planning.teacher = {config.teacher} distils into MADDPG's shared actor, which {algo}"
+                        f"{' with lookahead_bc' if algo in TEACHABLE else ''} does not train that way; use --algo "
+                        f"{' or '.join(TEACHABLE)} (lookahead_bc = 0, share_parameters = true) or teacher = none")
+    if config.teacher != "none" and not config.share_parameters:
+        raise TwinError("planning.teacher distils into the shared actor; set share_parameters = true or teacher = none")
     if algo.startswith("maddpg"):
         from twin.planning.maddpg import Maddpg
 
@@ -107,9 +113,30 @@ def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int
 
 
 LEARNERS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo")
+TEACHABLE = ("maddpg-pis", "maddpg-fa", "maddpg")
+"""The learners a planning.teacher distils into (MADDPG's shared actor; MADDPG-BO's trials would each
+need their own teacher phase)."""
 COVERAGE = {"maddpg-pis": "pis", "maddpg-fa": "fa"}
 """Where Phi_cov comes from for each algorithm: Algorithm 1 (pis), failure-aware IS (fa), or LoS at the
 decision instant (snapshot, every other planner)."""
+
+
+def make_teacher(scenario: Any, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
+    """The planner that ``planning.teacher`` names, on the learner's own env (None without one). The
+    predictive teachers need the scenario's trained LSTM-MDN (a teacher is worth distilling only at
+    its best)."""
+    if config.teacher == "none":
+        return None
+    if config.teacher.startswith("predictive"):
+        from twin.coverage.predictor import auto_predictor, checkpoint_file
+
+        name = scenario.config.name
+        pred, notice = auto_predictor(checkpoint_file(scenario), scenario, name)
+        if pred is None:
+            raise TwinError(f"planning.teacher = {config.teacher} plans with the scenario's LSTM-MDN, which does not "
+                            f"load ({notice.split(';')[0][:120]}); run 'twin train-predictor {name}' first or use "
+                            "teacher = oracle")
+    return make_agent(config.teacher, env, replace_config(config, teacher="none"), seed)
 
 
 def planned_updates(episodes: int, config: PlanningConfig) -> int:
@@ -119,7 +146,12 @@ def planned_updates(episodes: int, config: PlanningConfig) -> int:
 
 
 def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
-    """A learner whose run would end inside its warm-up (random actions, no update) is refused."""
+    """A learner whose run would end inside its warm-up (random actions, no update) or its teacher's
+    DAgger phase is refused."""
+    if config.teacher != "none" and episodes < config.teacher_episodes:
+        raise TwinError(f"{episodes} episodes end inside the {config.teacher_episodes} DAgger episodes of teacher = "
+                        f"{config.teacher}; ask for at least {config.teacher_episodes} episodes or lower "
+                        "planning.teacher_episodes (--set teacher_episodes=N)")
     steps = episodes * config.episode_steps
     if (algo in LEARNERS or algo.startswith("maddpg")) and steps <= config.warmup_steps:
         need = config.warmup_steps // config.episode_steps + 1
@@ -144,12 +176,16 @@ def learns(agent: Any) -> bool:
 def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, env_seed: int,
                  explore: bool, noise: float, rng: np.random.Generator, learner: Learner | None = None,
                  sample_rng: np.random.Generator | None = None, start: int | None = None,
-                 on_step: Callable[[UavCoverageEnv], None] | None = None) -> tuple[dict[str, Any], np.ndarray]:
+                 on_step: Callable[[UavCoverageEnv], None] | None = None, teacher: Any = None,
+                 beta: float = 0.0) -> tuple[dict[str, Any], np.ndarray]:
     """One episode; returns (metrics record, (T, 5) Phi terms). Learns when ``learner`` is given.
 
     ``explore`` samples the WeightNet's weights, uses uniform actions during the learner's warm-up
     and Gaussian action noise of std ``noise`` (SAC: samples its policy); without it the
-    deterministic policy plays with the WeightNet's mean weights.
+    deterministic policy plays with the WeightNet's mean weights. With a ``teacher`` (a planner
+    on the same env, DAgger) every step's transition carries the teacher's action at its state as
+    its label, and the behaviour is the teacher's action with probability ``beta``, else the
+    student's (no uniform warm-up actions).
     """
     env.reset(seed=env_seed, options={"start": start} if start is not None else None)
     omega = weights.choose(env.state(), rng if explore else None)
@@ -162,6 +198,7 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
     # counterfactual actions (planning.counterfactuals) from a stream of their own, so that the
     # episode's own draws do not depend on how many there are
     what_rng = np.random.default_rng([env_seed, 1])
+    teacher_rng, pick_rng = np.random.default_rng([env_seed, 2]), np.random.default_rng([env_seed, 3])
     sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate",
                           "blocked", "detoured", "saturated", "edge"), 0.0)
     w = env.world
@@ -171,7 +208,10 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
     while env.agents:
         o = np.stack([obs[a] for a in agents])
         warm = learner is not None and learner.warming_up
-        if warm and explore:
+        label = None if teacher is None else teacher.act(o, state, noise=0.0, rng=teacher_rng)
+        if label is not None and pick_rng.random() < beta:
+            action = label
+        elif warm and explore and teacher is None:
             action = rng.uniform(-1.0, 1.0, (m, 3))
         else:
             action = agent.act(o, state, noise=noise if explore else 0.0, rng=rng)
@@ -184,6 +224,8 @@ def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, e
             done = float(terms[agents[0]])
             real = dict(obs=o, state=state, action=action, phi=info["phi"], omega=omega,
                         next_obs=np.stack([obs[a] for a in agents]), next_state=next_state, done=done)
+            if label is not None:
+                real.update(best_action=label, has_best=1.0)
             if explore and learner.config.counterfactuals:
                 real = learner.what_ifs(env, real, what_rng)
             learner.observe(sample_rng, **real, last=not env.agents)
@@ -329,6 +371,7 @@ class Trainer:
         m = len(self.env.possible_agents)
         buffer = ReplayBuffer(self.config.buffer_size, m, self.env.obs_dim, self.env.state_dim) if learner else None
         self.learner = Learner(self.agent, buffer, self.config)
+        self.teacher = make_teacher(self.scenario, self.env, self.config, self.seed) if learner else None
         self.done = 0
         self._fitted = False
         self.last_ckpt: Path | None = None
@@ -446,8 +489,11 @@ class Trainer:
         env_seed, rng, sample_rng = episode_rngs(self.seed, episode)
         noise = noise_std(self.config, episode) if learns(self.agent) else 0.0
         try:
+            dagger = self.teacher is not None and episode <= self.config.teacher_episodes
             record, _ = play_episode(self.env, self.agent, self.weights, env_seed=env_seed, explore=True, noise=noise,
-                                     rng=rng, learner=self.learner, sample_rng=sample_rng)
+                                     rng=rng, learner=self.learner, sample_rng=sample_rng,
+                                     teacher=self.teacher if dagger else None,
+                                     beta=1.0 - (episode - 1) / self.config.teacher_episodes if dagger else 0.0)
         except NanLoss as e:
             where = f"{self.last_ckpt.name} (episode {self.done})" if self.last_ckpt else "none yet"
             raise TwinError(f"{e} became NaN in episode {episode}; training stopped, the last good checkpoint is "
