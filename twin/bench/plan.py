@@ -167,3 +167,51 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0, cache: Any = None,
     return {"scenario": scenario.config.name, "interval_s": float(scn.config.uavs.decision_interval_s),
             "episodes": episodes, "ray_call_us": round(ray_us, 2), "load_average": round(os.getloadavg()[0], 2),
             "rows": rows}
+
+
+def interval_figure(results: list[dict[str, Any]], path: str | Path) -> Path:
+    """One PNG from several ``run`` results (each city at several ``--interval``): per city, the
+    coverage gap (URLLC CR at the instants minus the continuous one) and the continuous URLLC CR
+    of every planner against Delta t."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    cities = sorted({r["scenario"] for r in results})
+    fig, axes = plt.subplots(2, len(cities), figsize=(5.2 * len(cities), 7.0), squeeze=False)
+    for j, city in enumerate(cities):
+        runs = sorted((r for r in results if r["scenario"] == city), key=lambda r: r["interval_s"])
+        names = [row["planner"] for row in runs[0]["rows"]]
+        for name in names:
+            pts = [(r["interval_s"], row) for r in runs for row in r["rows"] if row["planner"] == name]
+            dts = [p[0] for p in pts]
+            axes[0, j].plot(dts, [p[1]["urllc_cr"] - p[1]["urllc_cr_continuous"] for p in pts], "o-", label=name)
+            axes[1, j].plot(dts, [p[1]["urllc_cr_continuous"] for p in pts], "o-", label=name)
+        axes[0, j].set_title(f"{city}: coverage gap (instant - continuous)")
+        axes[1, j].set_title(f"{city}: continuous URLLC CR")
+        for ax, unit in ((axes[0, j], "points"), (axes[1, j], "%")):
+            ax.set_xscale("log")
+            ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+            ax.set_xticks([5, 10, 30, 60], ["5", "10", "30", "60"])
+            ax.set_xlabel("decision interval Delta t [s]")
+            ax.set_ylabel(unit)
+            ax.grid(alpha=0.3)
+    axes[1, 0].legend(fontsize=8)
+    fig.suptitle("Held-out windows (10 per point): URLLC users covered at the decision instant vs at every "
+                 "stored sample until the next", fontsize=10)
+    fig.tight_layout()
+    out = Path(path)
+    tmp = out.with_name(out.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, out)
+    return out
+
+
+if __name__ == "__main__":  # python -m twin.bench.plan FIGURE.png RESULT.json ...
+    import json
+    import sys
+
+    print(interval_figure([json.loads(Path(p).read_text()) for p in sys.argv[2:]], sys.argv[1]))
