@@ -10,7 +10,8 @@ from typing import Any
 from twin.cli.args import SEED, THREADS, check_out_dir, int_range
 from twin.cli.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
-from twin.planning import ALGOS, parse_overrides
+from twin.planning import parse_overrides
+from twin.planning.algos import NAMES as ALGOS
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -9,11 +9,12 @@ from pathlib import Path
 from typing import Any
 
 from twin.errors import TwinError
+from twin.planning.algos import TABLE
 
-METHODS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo", "kmeans", "climb", "hover", "random", "oracle")
+METHODS = tuple(a.name for a in TABLE.values() if a.grid)
 """The comparison: the paper's method, its three baselines, and the non-learning planners that frame
 them (twin.planning.baselines; kmeans and oracle read true user positions)."""
-PLANNERS = ("kmeans", "climb", "hover", "random", "oracle")
+PLANNERS = tuple(a.name for a in TABLE.values() if a.grid and not a.learns)
 """Methods that do not learn: one episode stands for their run (k-means' altitude sweep runs first)."""
 
 ABLATION = (  # (label, coverage alpha, samples N): the paper's Effect of PIS Parameters table

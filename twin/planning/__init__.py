@@ -22,12 +22,6 @@ from typing import Any
 from twin.config import PlanningConfig, _build, to_dict
 from twin.errors import TwinError
 
-ALGOS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo", "kmeans", "random", "hover", "climb", "probe",
-         "oracle", "predictive", "predictive-snapshot", "predictive-uniform")
-"""Planner names accepted by ``twin train --algo``: the learners, then the non-learning baselines
-(:mod:`twin.planning.baselines`; kmeans and oracle read true user positions), then the
-predictive planner and its two score ablations (:mod:`twin.planning.predictive`)."""
-
 TERMS = ("thr", "cov", "bal", "energy", "coll")
 """The reward components, in the order of every (5,) Phi / omega vector."""
 
@@ -72,4 +66,4 @@ def replace_config(cfg: PlanningConfig, **kwargs: Any) -> PlanningConfig:
     return planning_config({**to_dict(cfg), **kwargs})
 
 
-__all__ = ["ALGOS", "TERMS", "PlanningConfig", "planning_config", "config_dict", "parse_overrides", "replace_config"]
+__all__ = ["TERMS", "PlanningConfig", "planning_config", "config_dict", "parse_overrides", "replace_config"]

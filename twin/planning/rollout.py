@@ -1,7 +1,7 @@
 """One rollout: a policy plays the env, and the trace keeps what the env computed at every step.
 
 Any planner with ``act(obs, state, *, noise, rng)`` plays: a learner (MADDPG, SAC, ...), a
-baseline of :mod:`twin.planning.baselines` or the oracle (the :data:`twin.planning.ALGOS`
+baseline of :mod:`twin.planning.baselines` or the oracle (the :data:`twin.planning.algos.TABLE`
 registry, :func:`planner`), or a trained run's policy (:func:`policy_of_run`). A
 :class:`Trace` holds, per decision step (step 0 is the state after ``reset``): the UAV poses,
 the users present, the association (serving UAV, SNR, load-shared rate, LoS at the instant,
@@ -21,7 +21,8 @@ import numpy as np
 
 from twin.coverage.check import Check
 from twin.errors import TwinError
-from twin.planning import ALGOS, PlanningConfig, replace_config
+from twin.planning import PlanningConfig, replace_config
+from twin.planning.algos import NAMES as ALGOS
 from twin.planning.env import UavCoverageEnv
 
 log = logging.getLogger(__name__)
@@ -136,7 +137,7 @@ def rollout(env: UavCoverageEnv, policy: Any, *, seed: int, start: int | None = 
 
 
 def planner(algo: str, env: UavCoverageEnv, seed: int = 0) -> Any:
-    """The planner ``algo`` of :data:`twin.planning.ALGOS` for ``env`` (a learner untrained)."""
+    """The planner ``algo`` of :data:`twin.planning.algos.TABLE` for ``env`` (a learner untrained)."""
     if algo not in ALGOS:
         raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
     from twin.planning.train import make_agent
@@ -175,7 +176,7 @@ def play(scenario: Any, steps: int, *, run_dir: str | Path | None = None, algo: 
     """One traced episode of ``steps`` decision steps: a trained run's policy (``run_dir``) or the
     planner ``algo``, on an env with the ``coverage`` check (default: the run's own check, or pis),
     over the first window of the held-out traffic (of the training traffic when that is short)."""
-    from twin.planning.train import COVERAGE
+    from twin.planning.algos import TABLE
 
     if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
         raise TwinError(f"--steps {steps!r}: give a positive number of decision steps")
@@ -183,7 +184,7 @@ def play(scenario: Any, steps: int, *, run_dir: str | Path | None = None, algo: 
     config = scenario.config.planning
     if run_dir is not None:
         algo, policy, weights, name = policy_of_run(run_dir, scenario)
-        coverage = coverage or COVERAGE.get(algo, "snapshot")
+        coverage = coverage or TABLE[algo].coverage
     coverage = coverage or "pis"
     env = fitting_env(scenario, config, coverage, steps)
     if run_dir is None:

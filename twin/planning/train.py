@@ -41,7 +41,9 @@ import torch
 
 from twin.config import SEED_MAX
 from twin.errors import TwinError
-from twin.planning import ALGOS, PlanningConfig, config_dict, planning_config, replace_config
+from twin.planning import PlanningConfig, config_dict, planning_config, replace_config
+from twin.planning.algos import NAMES as ALGOS
+from twin.planning.algos import TABLE, TEACHABLE
 from twin.planning.bo import VAL_SEED_OFFSET, trial_config
 from twin.planning.buffer import ReplayBuffer
 from twin.planning.env import UavCoverageEnv
@@ -72,53 +74,24 @@ def check_algo(algo: str) -> str:
 
 
 def make_env(scenario: Any, algo: str, config: PlanningConfig, split: str = "train") -> UavCoverageEnv:
-    """The env for ``algo``: its coverage check from :data:`COVERAGE` (snapshot LoS for the rest)."""
-    return UavCoverageEnv(scenario, config, split=split, coverage=COVERAGE.get(algo, "snapshot"))
+    """The env for ``algo``: the coverage check its table entry trains with."""
+    return UavCoverageEnv(scenario, config, split=split, coverage=TABLE[check_algo(algo)].coverage)
 
 
 def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
     """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
-    g = torch.Generator().manual_seed(int(seed))
-    m = len(env.possible_agents)
-    if config.lookahead_bc > 0 and (not algo.startswith("maddpg") or config.counterfactuals < 1):
+    entry = TABLE[check_algo(algo)]
+    if config.lookahead_bc > 0 and (entry.family != "maddpg" or config.counterfactuals < 1):
         raise TwinError(f"planning.lookahead_bc = {config.lookahead_bc} ranks an exploring step's counterfactual "
                         f"actions, which {algo} with counterfactuals = {config.counterfactuals} has none of; set "
                         "counterfactuals >= 1 (MADDPG) or lookahead_bc = 0")
-    if config.teacher != "none" and (algo not in TEACHABLE or config.lookahead_bc > 0):
+    if config.teacher != "none" and (not entry.teachable or config.lookahead_bc > 0):
         raise TwinError(f"planning.teacher = {config.teacher} distils into MADDPG's shared actor, which {algo}"
-                        f"{' with lookahead_bc' if algo in TEACHABLE else ''} does not train that way; use --algo "
+                        f"{' with lookahead_bc' if entry.teachable else ''} does not train that way; use --algo "
                         f"{' or '.join(TEACHABLE)} (lookahead_bc = 0, share_parameters = true) or teacher = none")
     if config.teacher != "none" and not config.share_parameters:
         raise TwinError("planning.teacher distils into the shared actor; set share_parameters = true or teacher = none")
-    if algo.startswith("maddpg"):
-        from twin.planning.maddpg import Maddpg
-
-        return Maddpg(m, env.obs_dim, env.state_dim, config, g, probe_layout=env.probe_layout)
-    if algo == "sac":
-        from twin.planning.sac import Sac
-
-        return Sac(m, env.obs_dim, env.state_dim, config, g)
-    from twin.planning import baselines
-
-    planners = {"kmeans": baselines.KMeansPlanner, "random": baselines.RandomPlanner,
-                "hover": baselines.HoverPlanner, "climb": baselines.ClimbPlanner, "probe": baselines.ProbePlanner,
-                "oracle": baselines.OraclePlanner}
-    if algo in planners:
-        return planners[algo](env)
-    if algo.startswith("predictive"):
-        from twin.planning.predictive import PredictivePlanner
-
-        return PredictivePlanner(env, score=algo.partition("-")[2] or "pis")
-    raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
-
-
-LEARNERS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo")
-TEACHABLE = ("maddpg-pis", "maddpg-fa", "maddpg")
-"""The learners a planning.teacher distils into (MADDPG's shared actor; MADDPG-BO's trials would each
-need their own teacher phase)."""
-COVERAGE = {"maddpg-pis": "pis", "maddpg-fa": "fa"}
-"""Where Phi_cov comes from for each algorithm: Algorithm 1 (pis), failure-aware IS (fa), or LoS at the
-decision instant (snapshot, every other planner)."""
+    return entry.make(env, config, torch.Generator().manual_seed(int(seed)))
 
 
 def make_teacher(scenario: Any, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
@@ -153,14 +126,15 @@ def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
                         f"{config.teacher}; ask for at least {config.teacher_episodes} episodes or lower "
                         "planning.teacher_episodes (--set teacher_episodes=N)")
     steps = episodes * config.episode_steps
-    if (algo in LEARNERS or algo.startswith("maddpg")) and steps <= config.warmup_steps:
+    entry = TABLE[check_algo(algo)]
+    if entry.learns and steps <= config.warmup_steps:
         need = config.warmup_steps // config.episode_steps + 1
         raise TwinError(f"{episodes} episodes x {config.episode_steps} steps = {steps} transitions do not pass the "
                         f"{config.warmup_steps}-step warm-up, so {algo} would learn nothing; ask for at least {need} "
                         "episodes or lower planning.warmup_steps (--set warmup_steps=N)")
     rounds = config.updates_per_round
     updates = planned_updates(episodes, config)
-    if algo.startswith("maddpg") and updates <= config.critic_warmup_updates:
+    if entry.family == "maddpg" and updates <= config.critic_warmup_updates:
         need = (config.warmup_steps + (config.critic_warmup_updates // rounds + 1) * config.update_every) \
             // config.episode_steps + 1
         log.warning("%d episodes give %d updates, within the %d critic-only updates, so %s's actor will not train; "
