@@ -45,6 +45,7 @@ from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
 from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
 from twin.planning.kernels import ego_counts
+from twin.planning.placement import segments_clear
 from twin.planning.world import Move, UavWorld, Users
 from twin.radio.channel import Channel
 
@@ -59,21 +60,6 @@ _NEW = object()
 """``_serve``'s default: advance the q_pred source to the current sample."""
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
-
-
-def segments_clear(los: Any, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
-    """(n,) bool: segment points[i] (n, 3) -> uavs[i] (n, 3) [m] is clear of buildings.
-
-    On an Embree engine the rays go to ``visible_segments_unchecked`` (no input checks, no
-    UAV-inside test): the world keeps every UAV above roofs and every user on the ground, so both
-    hold by construction. Other engines take their ``visible_segments``.
-    """
-    if len(points) == 0:
-        return np.ones(0, dtype=bool)
-    fast = getattr(los, "visible_segments_unchecked", None)
-    if fast is not None:
-        return fast(points, uavs)
-    return los.visible_segments(points, uavs)
 
 
 def cube_to_ball(a: np.ndarray) -> np.ndarray:
@@ -598,4 +584,4 @@ class UavCoverageEnv(ParallelEnv):
         return [*ego, np.broadcast_to(glob, (m, len(glob)))]
 
 
-__all__ = ["TERMS", "UavCoverageEnv", "Service"]
+__all__ = ["TERMS", "UavCoverageEnv", "Service", "segments_clear"]
