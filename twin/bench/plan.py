@@ -11,7 +11,9 @@ of :data:`twin.planning.evaluate.EVAL_SEED`, fixed reward weights), and a row re
   ``bound_violations`` must be 0;
 - ``latency_ms_per_decision``: the median time of one ``act`` call (all UAVs, the LSTM-MDN's
   lookup included), and ``latency_per_ray_call``: the same over one raw 100-ray Embree call
-  timed in the same run (``ray_call_us``): state speeds as that ratio, beside ``load_average``;
+  timed in the same run (``ray_call_us``): state speeds as that ratio, beside ``load_average``
+  (torch runs on one thread meanwhile: two threads on a loaded 2-core machine made a 0.14 ms
+  actor pass take 4.6 ms);
 - ``vs_probe``: the row's URLLC CR minus the probe rule's on the same windows, [mean, 95 %
   Student-t half-width] (apart from zero when |mean| > half-width).
 
@@ -131,12 +133,23 @@ def _row(name: str, env: Any, agent: Any, weights: Any, episodes: int, bound: bo
 def run(scenario: Any, *, quick: bool = False, seed: int = 0, cache: Any = None, planners: tuple[str, ...] | None = None,
         runs: tuple[str, ...] = (), interval_s: float | None = None, episodes: int | None = None,
         bound: bool = True) -> dict[str, Any]:
+    """The rows of the module doc (``quick``: 2 windows instead of 10)."""
+    episodes = episodes or (2 if quick else EPISODES)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a policy's forward pass on one core: the deployed latency, no thread contention
+    try:
+        return _run(scenario, seed, planners, runs, interval_s, episodes, bound)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(scenario: Any, seed: int, planners: tuple[str, ...] | None, runs: tuple[str, ...], interval_s: float | None,
+         episodes: int, bound: bool) -> dict[str, Any]:
     from twin.planning import replace_config
     from twin.planning.evaluate import load_policy
     from twin.planning.reward import AdaptiveWeights
     from twin.planning.train import check_algo, make_agent, make_env
 
-    episodes = episodes or (2 if quick else EPISODES)
     names = tuple(planners) if planners else PLANNERS
     for n in names:
         check_algo(n)
