@@ -118,13 +118,12 @@ def test_auto_refuses_a_mismatched_checkpoint_quietly_but_mdn_loudly(trained: Sc
         UavCoverageEnv(other, planning_config(episode_steps=5, pis_estimator="mdn"), coverage="pis")
 
 
-def test_streaming_tracker_equals_a_full_replay(trained: Scenario, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_streaming_tracker_equals_a_full_replay(trained: Scenario) -> None:
     """Advancing once per decision step (users entering and leaving) gives the mixtures a fresh
-    StreamingPredictor.warm replay gives at every step (with the replay uncapped)."""
+    StreamingPredictor.warm replay gives at every step."""
     from twin.coverage import check
     from twin.coverage.predictor import StreamingPredictor, checkpoint_file, load_predictor
 
-    monkeypatch.setattr(check, "WARM_STEPS", None)
     pred = load_predictor(checkpoint_file(trained), scenario=trained)
     env = UavCoverageEnv(trained, CFG, coverage="pis")
     tr, s = trained.traffic, env.world.stride
@@ -151,7 +150,7 @@ def test_streaming_tracker_equals_a_full_replay(trained: Scenario, monkeypatch: 
 
 
 def test_the_table_is_the_uncapped_live_tracker_from_any_window_start(trained: Scenario) -> None:
-    """MdnTable's lookups equal what a live MdnTracker with the replay uncapped computes from a
+    """MdnTable's lookups equal what a live MdnTracker computes from a
     reset at any window start (users entering, leaving and coming back along the way), for all
     users or a subset; a user absent at a step is refused with one line."""
     from twin.coverage.check import MdnTable, MdnTracker
@@ -166,7 +165,7 @@ def test_the_table_is_the_uncapped_live_tracker_from_any_window_start(trained: S
     checked = 0
     starts = (env.world.window_lo + 1, env.world.window_lo + 3 * s, (env.world.window_lo + env.world.window_hi) // 2)
     for start in starts:
-        live = MdnTracker(pred, tr, s, dt, r_min, warm_steps=None)
+        live = MdnTracker(pred, tr, s, dt, r_min)
         for k in range(6):
             step = start + k * s
             users = env.world.users(step)

@@ -44,14 +44,9 @@ from twin.errors import TwinError
 METHODS = ("pis", "fa", "uniform", "snapshot")
 ENGINES = ("auto", "mdn", "builtin", "coverage")
 """``planning.pis_estimator`` values (module doc)."""
-WARM_STEPS: int | None = 12
-"""A live :class:`MdnTracker` replays at most this many decision steps (120 s at Delta t = 10 s)
-of a user's unseen history (None: all of it, as ``StreamingPredictor.warm``). The env's
-:class:`MdnTable` replays all of it (docs/PLANNING.md has the deviation of the cap)."""
 TABLE_BYTES = 512 * 2**20
 """The most memory an :class:`MdnTable` keeps; beyond it, the phase used longest ago is dropped
 (and computed again when asked for)."""
-_DEFAULT: Any = object()
 log = logging.getLogger(__name__)
 
 
@@ -103,7 +98,7 @@ class MdnTracker:
 
     At each decision step the users present are advanced once (one batched call); a user not
     advanced at the previous decision step (new in the window, or every user after ``reset``)
-    is first replayed over its earlier decision steps (at most ``WARM_STEPS``; as in training,
+    is first replayed over all its earlier decision steps (as ``StreamingPredictor.warm``; as in training,
     each sequence starts at the user's first decision step); users that left are dropped. No
     randomness. C's radius is :func:`twin.coverage.region.mobility_radius` of the speeds fed in.
 
@@ -116,12 +111,10 @@ class MdnTracker:
 
     name = "lstm-mdn"
 
-    def __init__(self, predictor: Any, store: Any, stride: int, interval_s: float, min_radius_m: float,
-                 warm_steps: int | None = _DEFAULT) -> None:
+    def __init__(self, predictor: Any, store: Any, stride: int, interval_s: float, min_radius_m: float) -> None:
         from twin.coverage.predictor import StreamingPredictor
 
         self.predictor, self.store, self.stride = predictor, store, int(stride)
-        self.warm_steps = WARM_STEPS if warm_steps is _DEFAULT else warm_steps
         self.interval_s, self.min_radius_m = float(interval_s), float(min_radius_m)
         self.stream = StreamingPredictor(predictor, store.n_users, stride)
         self.tracked = np.zeros(0, np.int64)
@@ -168,12 +161,10 @@ class MdnTracker:
 
     def _replay(self, step: int, users: np.ndarray) -> None:
         """Advance ``users`` through their decision steps before ``step`` (from each one's first
-        decision step, at most ``WARM_STEPS`` of them), one batched call per decision step."""
+        decision step), one batched call per decision step."""
         s = self.stride
         first = self.store.first_step[users]
         start = step - s * ((step - first) // s)  # each user's first decision step (<= step - s here)
-        if self.warm_steps is not None:
-            start = np.maximum(start, step - s * self.warm_steps)
         for k in range(int(start.min()), step, s):
             self.stream.advance(self.store, k, users[start <= k], head=False)  # the state only
 
@@ -186,8 +177,7 @@ class MdnTable:
     prediction for user u at step t is the LSTM run over u's decision steps (t, t - stride, ...)
     from its first one, the same in every episode that reaches (u, t). A phase (the store steps
     t = phase (mod stride)) is computed on first use by one :class:`MdnTracker` that streams
-    through the whole store with the replay uncapped (``warm_steps=None``), so a window sees the
-    users' whole history rather than the live tracker's last :data:`WARM_STEPS` decision steps,
+    through the whole store, so a window sees the users' whole history,
     and an env step looks its predictions up instead of running the LSTM (docs/PLANNING.md).
     At most ``max_bytes`` are kept (least recently used phases dropped first).
 
@@ -232,8 +222,7 @@ class MdnTable:
         return idx[self.store.user_class[idx] == 0]
 
     def _compute(self, phase: int) -> dict[str, np.ndarray]:
-        tracker = MdnTracker(self.predictor, self.store, self.stride, self.interval_s, self.min_radius_m,
-                             warm_steps=None)
+        tracker = MdnTracker(self.predictor, self.store, self.stride, self.interval_s, self.min_radius_m)
         parts: dict[str, list[np.ndarray]] = {k: [] for k in self.FIELDS[1:]}
         for t in range(phase, self.store.n_steps, self.stride):
             users = self.urllc_at(t)
