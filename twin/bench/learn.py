@@ -77,14 +77,13 @@ shares with every learner include no density grids and one-step TD, which were c
 
 
 def t_bound(values: list[float], lower: bool = True) -> float:
-    """The lower (or upper) 95 % Student-t bound of the mean of ``values``."""
-    from scipy import stats
+    """The lower (or upper) 95 % Student-t bound of the mean of ``values`` (the mean for one value)."""
+    from twin.experiments.writeup import mean_ci
 
-    v = np.asarray(values, dtype=np.float64)
-    if len(v) < 2:
-        return float(v.mean())
-    half = stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v))
-    return float(v.mean() - half if lower else v.mean() + half)
+    mean, half = mean_ci(values)
+    if not np.isfinite(half):
+        return float(mean)
+    return float(mean - half if lower else mean + half)
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import sys
 import time
@@ -66,13 +65,10 @@ def _require() -> None:
 
 def _interval(values: list[float]) -> dict[str, Any]:
     """Mean and 95 % Student-t interval of ``values``."""
-    from scipy import stats
+    from twin.experiments.writeup import mean_ci
 
-    v = np.asarray(values, dtype=np.float64)
-    mean = float(v.mean())
-    if len(v) < 2:
-        return {"mean": round(mean, 6), "ci95": [round(mean, 6), round(mean, 6)]}
-    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+    mean, half = mean_ci(values)
+    half = 0.0 if not np.isfinite(half) else half
     return {"mean": round(mean, 6), "ci95": [round(mean - half, 6), round(mean + half, 6)]}
 
 
