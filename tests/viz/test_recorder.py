@@ -71,7 +71,7 @@ def test_the_sinks_show_the_envs_p_f(tiny_scenario, episode) -> None:  # noqa: A
     """What the recorder and the viewer draw for a user at a step is what the env computed for the
     same seed: its P_f, Q_u, radius, draws and their LoS, and the association."""
     from twin.planning.baselines import KMeansPlanner
-    from twin.planning.rollout import fitting_env
+    from twin.planning.playback import fitting_env
 
     env = fitting_env(tiny_scenario, tiny_scenario.config.planning, "pis", 3)
     planner = KMeansPlanner(env)

@@ -2,7 +2,8 @@
 
 One entry per name; every list of algorithms in the package (the CLI's choices, the learners, the
 coverage check each trains with, the teachable learners, the paper's comparison grid) is read
-from :data:`TABLE`. Adding a planner is one entry here and its class.
+from :data:`TABLE`, and :func:`make_env` / :func:`make_agent` build a run's env and planner from
+it. Adding a planner is one entry here and its class.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+from twin.errors import TwinError
 
 
 def _maddpg(env: Any, config: Any, generator: Any) -> Any:
@@ -83,4 +86,36 @@ NAMES = tuple(TABLE)
 LEARNERS = tuple(a.name for a in _ENTRIES if a.learns)
 TEACHABLE = tuple(a.name for a in _ENTRIES if a.teachable)
 
-__all__ = ["Algo", "LEARNERS", "NAMES", "TABLE", "TEACHABLE"]
+def check_algo(algo: str) -> str:
+    """``algo`` when the table has it; TwinError naming the choices otherwise."""
+    if algo not in TABLE:
+        raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(NAMES)}")
+    return algo
+
+
+def make_env(scenario: Any, algo: str, config: Any, split: str = "train") -> Any:
+    """The env for ``algo``: the coverage check its table entry trains with."""
+    from twin.planning.env import UavCoverageEnv
+
+    return UavCoverageEnv(scenario, config, split=split, coverage=TABLE[check_algo(algo)].coverage)
+
+
+def make_agent(algo: str, env: Any, config: Any, seed: int) -> Any:
+    """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
+    entry = TABLE[check_algo(algo)]
+    if config.lookahead_bc > 0 and (entry.family != "maddpg" or config.counterfactuals < 1):
+        raise TwinError(f"planning.lookahead_bc = {config.lookahead_bc} ranks an exploring step's counterfactual "
+                        f"actions, which {algo} with counterfactuals = {config.counterfactuals} has none of; set "
+                        "counterfactuals >= 1 (MADDPG) or lookahead_bc = 0")
+    if config.teacher != "none" and (not entry.teachable or config.lookahead_bc > 0):
+        raise TwinError(f"planning.teacher = {config.teacher} distils into MADDPG's shared actor, which {algo}"
+                        f"{' with lookahead_bc' if entry.teachable else ''} does not train that way; use --algo "
+                        f"{' or '.join(TEACHABLE)} (lookahead_bc = 0, share_parameters = true) or teacher = none")
+    if config.teacher != "none" and not config.share_parameters:
+        raise TwinError("planning.teacher distils into the shared actor; set share_parameters = true or teacher = none")
+    import torch
+
+    return entry.make(env, config, torch.Generator().manual_seed(int(seed)))
+
+
+__all__ = ["Algo", "LEARNERS", "NAMES", "TABLE", "TEACHABLE", "check_algo", "make_agent", "make_env"]

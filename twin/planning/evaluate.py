@@ -47,9 +47,11 @@ import torch
 
 from twin.errors import TwinError
 from twin.planning import TERMS, planning_config, replace_config
+from twin.planning.algos import make_agent, make_env
 from twin.planning.env import UavCoverageEnv, segments_clear
 from twin.planning.reward import AdaptiveWeights
-from twin.planning.train import RunDir, make_agent, make_env, play_episode
+from twin.planning.rollout import episode as play_episode
+from twin.planning.rundir import RunDir
 
 EVAL_SEED = 20250101
 KEYS = ("throughput_mbps", "urllc_cr", "embb_cr", "energy_kj", "jain", "coverage_gap")

@@ -1,9 +1,11 @@
-"""One rollout: a policy plays the env, and the trace keeps what the env computed at every step.
+"""The episode loop, and the trace of what the env computed at every step.
 
-Any planner with ``act(obs, state, *, noise, rng)`` plays: a learner (MADDPG, SAC, ...), a
-baseline of :mod:`twin.planning.baselines` or the oracle (the :data:`twin.planning.algos.TABLE`
-registry, :func:`planner`), or a trained run's policy (:func:`policy_of_run`). A
-:class:`Trace` holds, per decision step (step 0 is the state after ``reset``): the UAV poses,
+:func:`episode` is the one episode loop: training (exploration, warm-up, a teacher, the learner's
+cadence), evaluation, MADDPG-BO's trials and the benchmarks call it, and :func:`rollout` plays
+it with a :class:`Trace` for ``twin record`` and ``twin view`` (:mod:`twin.planning.playback`);
+its metric sums are per-step accumulators, so an untraced episode keeps nothing per step but the
+Phi terms. Any planner with ``act(obs, state, *, noise, rng)`` plays: a learner (MADDPG, SAC,
+...), a baseline, the predictive planner or a trained run's policy. A :class:`Trace` holds, per decision step (step 0 is the state after ``reset``): the UAV poses,
 the users present, the association (serving UAV, SNR, load-shared rate, LoS at the instant,
 covered), the coverage check of the served URLLC users (C's radius, the draws and their LoS,
 P_f, std. error, Q_u), the Phi terms, the reward and the step's metrics. The recorder and the
@@ -13,16 +15,14 @@ viewer (:mod:`twin.viz`) draw a trace; they compute none of it.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from twin.coverage.check import Check
-from twin.errors import TwinError
-from twin.planning import PlanningConfig, replace_config
-from twin.planning.algos import NAMES as ALGOS
+from twin.planning import PlanningConfig
 from twin.planning.env import UavCoverageEnv
 
 log = logging.getLogger(__name__)
@@ -97,7 +97,7 @@ def _step_trace(env: UavCoverageEnv, k: int, action: np.ndarray, phi: np.ndarray
 
 def rollout(env: UavCoverageEnv, policy: Any, *, seed: int, start: int | None = None, weights: Any = None,
             name: str | None = None, rng: np.random.Generator | None = None) -> Trace:
-    """Play ``policy`` (deterministic: no exploration noise) on ``env`` for one episode.
+    """Play ``policy`` (deterministic: no exploration noise) on ``env`` for one episode (:func:`episode`).
 
     Args:
         env: the env (its config fixes the episode length and the coverage check).
@@ -111,88 +111,119 @@ def rollout(env: UavCoverageEnv, policy: Any, *, seed: int, start: int | None = 
     Same arguments, same trace.
     """
     rng = rng if rng is not None else np.random.default_rng([int(seed), 1])
-    obs, infos = env.reset(seed=int(seed), options={"start": int(start)} if start is not None else None)
-    if weights is not None:
-        env.set_weights(weights.choose(env.state(), None))
-        obs = env.observations()
-    agents = env.possible_agents
-    m = len(agents)
-    info0 = infos[agents[0]]
-    cov = env.coverage.method
-    trace = Trace(env.scenario.config.name, name or getattr(policy, "name", type(policy).__name__), cov,
-                  env.pis_estimator, int(seed), int(env.world.stride), float(env.world.traffic.dt),
-                  float(env.world.dt_s), float(env.world.user_height))
-    trace.steps.append(_step_trace(env, 0, np.full((m, 3), np.nan), info0["phi"], float("nan"), info0))
-    state = env.state()
-    k = 0
-    while env.agents:
-        action = np.asarray(policy.act(np.stack([obs[a] for a in agents]), state, noise=0.0, rng=rng),
-                            dtype=np.float64).reshape(m, 3)
-        obs, rewards, _, _, infos = env.step({a: action[i].astype(np.float32) for i, a in enumerate(agents)})
-        state = env.state()
-        k += 1
-        info = infos[agents[0]]
-        trace.steps.append(_step_trace(env, k, action, info["phi"], rewards[agents[0]], info))
+    trace = Trace(env.scenario.config.name, name or getattr(policy, "name", type(policy).__name__),
+                  env.coverage.method, env.pis_estimator, int(seed), int(env.world.stride),
+                  float(env.world.traffic.dt), float(env.world.dt_s), float(env.world.user_height))
+    episode(env, policy, weights, env_seed=int(seed), explore=False, noise=0.0, rng=rng, start=start, trace=trace)
     return trace
 
 
-def planner(algo: str, env: UavCoverageEnv, seed: int = 0) -> Any:
-    """The planner ``algo`` of :data:`twin.planning.algos.TABLE` for ``env`` (a learner untrained)."""
-    if algo not in ALGOS:
-        raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
-    from twin.planning.train import make_agent
-
-    return make_agent(algo, env, env.config, seed)
+def utility(phis: np.ndarray, config: PlanningConfig) -> float:
+    """Discounted reference utility sum_t gamma^t (w_ref . Phi_t) of an episode's (T, 5) terms."""
+    phis = np.asarray(phis, dtype=np.float64).reshape(-1, 5)
+    ref = np.asarray(config.fixed_weights, dtype=np.float64)
+    return float((config.gamma ** np.arange(len(phis)) * (phis @ ref)).sum())
 
 
-def fitting_env(scenario: Any, config: PlanningConfig, coverage: str, steps: int) -> UavCoverageEnv:
-    """An env of ``steps`` decision steps on the held-out traffic, else on the training traffic,
-    else on as many steps as the training part holds (with a warning)."""
-    for split in ("eval", "train"):
-        try:
-            return UavCoverageEnv(scenario, replace_config(config, episode_steps=int(steps)), split=split,
-                                  coverage=coverage)
-        except TwinError:
-            continue
-    tr = scenario.traffic
-    stride = UavCoverageEnv(scenario, replace_config(config, episode_steps=1), coverage="snapshot").world.stride
-    most = int(np.floor(config.train_fraction * (tr.n_steps - 1))) // stride - 1
-    if most < 1:
-        raise TwinError(f"the traffic of {scenario.config.name} holds no whole decision step; record longer traffic")
-    log.warning("the traffic holds %d decision steps in one window; playing %d instead of %d", most, most, steps)
-    return UavCoverageEnv(scenario, replace_config(config, episode_steps=most), split="train", coverage=coverage)
+def episode(env: UavCoverageEnv, agent: Any, weights: Any, *, env_seed: int,
+            explore: bool, noise: float, rng: np.random.Generator, learner: Any = None,
+            sample_rng: np.random.Generator | None = None, start: int | None = None,
+            on_step: Callable[[UavCoverageEnv], None] | None = None, teacher: Any = None,
+            beta: float = 0.0, trace: Trace | None = None) -> tuple[dict[str, Any], np.ndarray]:
+    """One episode; returns (metrics record, (T, 5) Phi terms). Learns when ``learner`` is given.
 
+    ``explore`` samples the WeightNet's weights, uses uniform actions during the learner's warm-up
+    and Gaussian action noise of std ``noise`` (SAC: samples its policy); without it the
+    deterministic policy plays with the WeightNet's mean weights. With a ``teacher`` (a planner
+    on the same env, DAgger) every step's transition carries the teacher's action at its state as
+    its label, and the behaviour is the teacher's action with probability ``beta``, else the
+    student's (no uniform warm-up actions). ``weights`` None: the config's fixed weights. With a
+    ``trace`` every decision step's env values are appended to it (step 0: after the reset).
 
-def policy_of_run(run_dir: str | Path, scenario: Any) -> tuple[str, Any, Any, str]:
-    """(algo, policy, WeightNet, name) of a ``twin train`` run's latest checkpoint."""
-    from twin.planning.evaluate import load_policy
-
-    run, env, agent, weights, ckpt = load_policy(run_dir, scenario, split="train")
-    return run["algo"], agent, weights, f"{run['algo']} policy ({Path(run_dir).name}/{ckpt.name})"
-
-
-def play(scenario: Any, steps: int, *, run_dir: str | Path | None = None, algo: str = "kmeans",
-         coverage: str | None = None, seed: int = 0) -> Trace:
-    """One traced episode of ``steps`` decision steps: a trained run's policy (``run_dir``) or the
-    planner ``algo``, on an env with the ``coverage`` check (default: the run's own check, or pis),
-    over the first window of the held-out traffic (of the training traffic when that is short)."""
-    from twin.planning.algos import TABLE
-
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
-        raise TwinError(f"--steps {steps!r}: give a positive number of decision steps")
-    weights, name = None, None
-    config = scenario.config.planning
-    if run_dir is not None:
-        algo, policy, weights, name = policy_of_run(run_dir, scenario)
-        coverage = coverage or TABLE[algo].coverage
-    coverage = coverage or "pis"
-    env = fitting_env(scenario, config, coverage, steps)
-    if run_dir is None:
-        policy = planner(algo, env, seed)
+    This is the one episode loop: training, evaluation, MADDPG-BO's trials, the benchmarks,
+    ``twin record`` and ``twin view`` (:func:`rollout`) all play through it.
+    """
+    obs, infos = env.reset(seed=env_seed, options={"start": start} if start is not None else None)
+    if weights is not None:
+        omega = weights.choose(env.state(), rng if explore else None)
+        env.set_weights(omega)
+        obs = env.observations()
     else:
-        if hasattr(policy, "env"):  # a planner reads the world of the env it plays
-            policy.env = env
-    return rollout(env, policy, seed=seed, start=int(env.world.eval_starts(1)[0]), weights=weights, name=name)
+        omega = env.omega.copy()
+    state = env.state()
+    agents = env.possible_agents
+    m = len(agents)
+    if trace is not None:
+        info0 = infos[agents[0]]
+        trace.steps.append(_step_trace(env, 0, np.full((m, 3), np.nan), info0["phi"], float("nan"), info0))
+    if learner is not None:
+        learner.episode(sample_rng)
+    # counterfactual actions (planning.counterfactuals) from a stream of their own, so that the
+    # episode's own draws do not depend on how many there are
+    what_rng = np.random.default_rng([env_seed, 1])
+    teacher_rng, pick_rng = np.random.default_rng([env_seed, 2]), np.random.default_rng([env_seed, 3])
+    sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate",
+                          "blocked", "detoured", "saturated", "edge"), 0.0)
+    w = env.world
+    lo, hi = np.array(w.bounds[:2]) + 1.0, np.array(w.bounds[2:]) - 1.0
+    phis = []
+    steps = 0
+    while env.agents:
+        o = np.stack([obs[a] for a in agents])
+        warm = learner is not None and learner.warming_up
+        label = None if teacher is None else teacher.act(o, state, noise=0.0, rng=teacher_rng)
+        if label is not None and pick_rng.random() < beta:
+            action = label
+        elif warm and explore and teacher is None:
+            action = rng.uniform(-1.0, 1.0, (m, 3))
+        else:
+            action = agent.act(o, state, noise=noise if explore else 0.0, rng=rng)
+        obs, rewards, terms, truncs, infos = env.step({a: action[i].astype(np.float32) for i, a in enumerate(agents)})
+        next_state = env.state()
+        info = infos[agents[0]]
+        if trace is not None:
+            trace.steps.append(_step_trace(env, steps + 1, np.asarray(action, dtype=np.float64).reshape(m, 3),
+                                           info["phi"], rewards[agents[0]], info))
+        if on_step is not None:
+            on_step(env)
+        if learner is not None:
+            done = float(terms[agents[0]])
+            real = dict(obs=o, state=state, action=action, phi=info["phi"], omega=omega,
+                        next_obs=np.stack([obs[a] for a in agents]), next_state=next_state, done=done)
+            if label is not None:
+                real.update(best_action=label, has_best=1.0)
+            if explore and learner.config.counterfactuals:
+                real = learner.what_ifs(env, real, what_rng)
+            learner.observe(sample_rng, **real, last=not env.agents)
+        state = next_state
+        sums["reward"] += rewards[agents[0]]
+        for k in ("throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate", "blocked", "detoured"):
+            sums[k] += info[k]
+        sums["saturated"] += float((np.abs(action) >= 0.99).mean())
+        sums["edge"] += float(((w.pos[:, :2] <= lo) | (w.pos[:, :2] >= hi)).any(1).mean())
+        phis.append(info["phi"])
+        steps += 1
+    if learner is not None:
+        learner.finish()
+    phis_arr = np.asarray(phis)
+    record = {
+        "reward": sums["reward"],
+        "throughput_mbps": sums["throughput_mbps"] / steps,
+        "urllc_cr": sums["urllc_cr"] / steps,
+        "embb_cr": sums["embb_cr"] / steps,
+        "energy_kj": sums["energy_j"] / 1000.0,
+        "jain": sums["jain"] / steps,
+        "q_u_rate": sums["q_u_rate"] / steps,
+        "blocked": sums["blocked"] / steps,
+        "detoured": sums["detoured"] / steps,
+        "saturated": sums["saturated"] / steps,
+        "edge": sums["edge"] / steps,
+        "utility": weights.utility(phis_arr, env.config.gamma) if weights is not None else utility(phis_arr, env.config),
+        "phi": phis_arr.mean(0).round(6).tolist(),
+        "omega": np.round(omega, 6).tolist(),
+        "steps": steps,
+    }
+    return record, phis_arr
 
 
-__all__ = ["StepTrace", "Trace", "fitting_env", "planner", "play", "policy_of_run", "rollout"]
+__all__ = ["StepTrace", "Trace", "episode", "rollout", "utility"]

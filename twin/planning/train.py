@@ -42,14 +42,14 @@ import torch
 from twin.config import SEED_MAX
 from twin.errors import TwinError
 from twin.planning import PlanningConfig, config_dict, planning_config, replace_config
-from twin.planning.algos import NAMES as ALGOS
-from twin.planning.algos import TABLE, TEACHABLE
+from twin.planning.algos import TABLE, check_algo, make_agent, make_env  # noqa: F401 (the run's makers)
 from twin.planning.bo import VAL_SEED_OFFSET, trial_config
 from twin.planning.buffer import ReplayBuffer
 from twin.planning.env import UavCoverageEnv
 from twin.planning.learner import Learner, NanLoss
 from twin.planning.maddpg import noise_std
 from twin.planning.reward import AdaptiveWeights
+from twin.planning.rollout import episode as play_episode
 from twin.planning.rundir import FORMAT, KEEP_CHECKPOINTS, LOCK_NAME, RunDir, plain_config  # noqa: F401
 
 log = logging.getLogger(__name__)
@@ -65,33 +65,6 @@ def episode_rngs(seed: int, episode: int) -> tuple[int, np.random.Generator, np.
     ss = np.random.SeedSequence(seed, spawn_key=(episode,))
     a, b = ss.spawn(2)
     return int(ss.generate_state(1)[0]), np.random.default_rng(a), np.random.default_rng(b)
-
-
-def check_algo(algo: str) -> str:
-    if algo not in ALGOS:
-        raise TwinError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGOS)}")
-    return algo
-
-
-def make_env(scenario: Any, algo: str, config: PlanningConfig, split: str = "train") -> UavCoverageEnv:
-    """The env for ``algo``: the coverage check its table entry trains with."""
-    return UavCoverageEnv(scenario, config, split=split, coverage=TABLE[check_algo(algo)].coverage)
-
-
-def make_agent(algo: str, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
-    """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
-    entry = TABLE[check_algo(algo)]
-    if config.lookahead_bc > 0 and (entry.family != "maddpg" or config.counterfactuals < 1):
-        raise TwinError(f"planning.lookahead_bc = {config.lookahead_bc} ranks an exploring step's counterfactual "
-                        f"actions, which {algo} with counterfactuals = {config.counterfactuals} has none of; set "
-                        "counterfactuals >= 1 (MADDPG) or lookahead_bc = 0")
-    if config.teacher != "none" and (not entry.teachable or config.lookahead_bc > 0):
-        raise TwinError(f"planning.teacher = {config.teacher} distils into MADDPG's shared actor, which {algo}"
-                        f"{' with lookahead_bc' if entry.teachable else ''} does not train that way; use --algo "
-                        f"{' or '.join(TEACHABLE)} (lookahead_bc = 0, share_parameters = true) or teacher = none")
-    if config.teacher != "none" and not config.share_parameters:
-        raise TwinError("planning.teacher distils into the shared actor; set share_parameters = true or teacher = none")
-    return entry.make(env, config, torch.Generator().manual_seed(int(seed)))
 
 
 def make_teacher(scenario: Any, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
@@ -145,93 +118,6 @@ def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
 def learns(agent: Any) -> bool:
     """Whether ``agent`` trains networks (a learner) or is a fixed planner."""
     return bool(getattr(agent, "learns", True))
-
-
-def play_episode(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, *, env_seed: int,
-                 explore: bool, noise: float, rng: np.random.Generator, learner: Learner | None = None,
-                 sample_rng: np.random.Generator | None = None, start: int | None = None,
-                 on_step: Callable[[UavCoverageEnv], None] | None = None, teacher: Any = None,
-                 beta: float = 0.0) -> tuple[dict[str, Any], np.ndarray]:
-    """One episode; returns (metrics record, (T, 5) Phi terms). Learns when ``learner`` is given.
-
-    ``explore`` samples the WeightNet's weights, uses uniform actions during the learner's warm-up
-    and Gaussian action noise of std ``noise`` (SAC: samples its policy); without it the
-    deterministic policy plays with the WeightNet's mean weights. With a ``teacher`` (a planner
-    on the same env, DAgger) every step's transition carries the teacher's action at its state as
-    its label, and the behaviour is the teacher's action with probability ``beta``, else the
-    student's (no uniform warm-up actions).
-    """
-    env.reset(seed=env_seed, options={"start": start} if start is not None else None)
-    omega = weights.choose(env.state(), rng if explore else None)
-    env.set_weights(omega)
-    obs, state = env.observations(), env.state()
-    agents = env.possible_agents
-    m = len(agents)
-    if learner is not None:
-        learner.episode(sample_rng)
-    # counterfactual actions (planning.counterfactuals) from a stream of their own, so that the
-    # episode's own draws do not depend on how many there are
-    what_rng = np.random.default_rng([env_seed, 1])
-    teacher_rng, pick_rng = np.random.default_rng([env_seed, 2]), np.random.default_rng([env_seed, 3])
-    sums = dict.fromkeys(("reward", "throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate",
-                          "blocked", "detoured", "saturated", "edge"), 0.0)
-    w = env.world
-    lo, hi = np.array(w.bounds[:2]) + 1.0, np.array(w.bounds[2:]) - 1.0
-    phis = []
-    steps = 0
-    while env.agents:
-        o = np.stack([obs[a] for a in agents])
-        warm = learner is not None and learner.warming_up
-        label = None if teacher is None else teacher.act(o, state, noise=0.0, rng=teacher_rng)
-        if label is not None and pick_rng.random() < beta:
-            action = label
-        elif warm and explore and teacher is None:
-            action = rng.uniform(-1.0, 1.0, (m, 3))
-        else:
-            action = agent.act(o, state, noise=noise if explore else 0.0, rng=rng)
-        obs, rewards, terms, truncs, infos = env.step({a: action[i].astype(np.float32) for i, a in enumerate(agents)})
-        next_state = env.state()
-        info = infos[agents[0]]
-        if on_step is not None:
-            on_step(env)
-        if learner is not None:
-            done = float(terms[agents[0]])
-            real = dict(obs=o, state=state, action=action, phi=info["phi"], omega=omega,
-                        next_obs=np.stack([obs[a] for a in agents]), next_state=next_state, done=done)
-            if label is not None:
-                real.update(best_action=label, has_best=1.0)
-            if explore and learner.config.counterfactuals:
-                real = learner.what_ifs(env, real, what_rng)
-            learner.observe(sample_rng, **real, last=not env.agents)
-        state = next_state
-        sums["reward"] += rewards[agents[0]]
-        for k in ("throughput_mbps", "urllc_cr", "embb_cr", "energy_j", "jain", "q_u_rate", "blocked", "detoured"):
-            sums[k] += info[k]
-        sums["saturated"] += float((np.abs(action) >= 0.99).mean())
-        sums["edge"] += float(((w.pos[:, :2] <= lo) | (w.pos[:, :2] >= hi)).any(1).mean())
-        phis.append(info["phi"])
-        steps += 1
-    if learner is not None:
-        learner.finish()
-    phis_arr = np.asarray(phis)
-    record = {
-        "reward": sums["reward"],
-        "throughput_mbps": sums["throughput_mbps"] / steps,
-        "urllc_cr": sums["urllc_cr"] / steps,
-        "embb_cr": sums["embb_cr"] / steps,
-        "energy_kj": sums["energy_j"] / 1000.0,
-        "jain": sums["jain"] / steps,
-        "q_u_rate": sums["q_u_rate"] / steps,
-        "blocked": sums["blocked"] / steps,
-        "detoured": sums["detoured"] / steps,
-        "saturated": sums["saturated"] / steps,
-        "edge": sums["edge"] / steps,
-        "utility": weights.utility(phis_arr, env.config.gamma),
-        "phi": phis_arr.mean(0).round(6).tolist(),
-        "omega": np.round(omega, 6).tolist(),
-        "steps": steps,
-    }
-    return record, phis_arr
 
 
 # ---------------------------------------------------------------------- trainer

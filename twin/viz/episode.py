@@ -157,10 +157,10 @@ def _decision_metrics(ep: Episode, st: Any, traffic: Any) -> None:
 
 def run_episode(scenario: Any, steps: int, *, policy: str | Path | None = None, algo: str = "kmeans",
                 method: str | None = None, seed: int = 0, frames_per_decision: int | None = None) -> Episode:
-    """Play ``steps`` decision steps on the planning env (:func:`twin.planning.rollout.play`: a
+    """Play ``steps`` decision steps on the planning env (:func:`twin.planning.playback.play`: a
     trained run's policy from the folder ``policy``, else the planner ``algo``; the env's coverage
     check ``method``, default the run's own or pis) and turn its trace into an Episode."""
-    from twin.planning.rollout import play
+    from twin.planning.playback import play
 
     method = METHOD_ALIASES.get(method, method)
     if method is not None and method not in METHODS:
