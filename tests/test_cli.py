@@ -60,7 +60,7 @@ def test_scenarios_lists_bundled() -> None:
     (["info", "atlantis"], "unknown scenario 'atlantis'"),
     (["build", "nowhere/x.toml"], "no such scenario file"),
     (["simulate", "tiny", "--steps", "0"], "--steps 0"),
-    (["frobnicate"], "invalid choice"),
+    (["frobnicate"], "unknown command 'frobnicate'; use one of"),
     (["bench", "warp"], "unknown benchmark 'warp'"),
     (["bench", "step", "--set", "hidden=8"], "--set applies to 'twin bench learn' only"),
     (["bench", "learn", "--rung", "1", "--set", "nokey=1"], "unknown key 'nokey'"),

@@ -20,8 +20,9 @@ ROOT = Path(twin.__file__).resolve().parent
 # Lowest first. A module belongs to the layer of the longest prefix that names it; an import may
 # go to its own layer or any layer below, never above. Within a layer only cycles are forbidden.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("twin.errors", "twin.version", "twin.jit", "twin.geometry", "twin.child"),  # the error type, the version,
-    # the numba switch, plain geometry (the weighted k-means), child interpreters that import this twin
+    ("twin.errors", "twin.version", "twin.jit", "twin.geometry", "twin.child", "twin.tomlfile", "twin.atomic"),
+    # the error type, the version, the numba switch, plain geometry (the weighted k-means), child processes,
+    # bounded TOML reading, atomic writes
     ("twin.sumo_tools",),  # finding and running SUMO's binaries and tools
     ("twin.config",),  # scenario files: typed, validated sections
     ("twin.city",),  # network geometry, buildings, mesh, OSM

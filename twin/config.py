@@ -12,16 +12,24 @@ import hashlib
 import json
 import math
 import re
-import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from twin.errors import TwinError
+from twin.errors import TwinError, shown
 from twin.sumo_tools import sumo_home
+from twin.tomlfile import read_toml
 
 SEED_MAX = 2**31 - 1  # the largest seed anywhere in twin (scenario seed, --seed flags)
+
+# Work a scenario may ask of a build (docs/TRAFFIC.md, "Limits"): with SUMO's ~0.1 MB per person or
+# vehicle alive, ~80 B per recorded sample and ~20 kB per building lot, each bound at its maximum
+# stays within a 24 GB machine; the largest shipped scenario (metropolis) asks for under 10 % of each.
+MAX_TRIPS = 100_000  # trips generated over warm-up + duration, pedestrians and vehicles together
+MAX_SIM_STEPS = 200_000  # simulated SUMO steps, (warmup_s + duration_s) / step_s
+MAX_SAMPLES = 100_000_000  # recorded (user, step) samples; checked while SUMO runs
+MAX_LOTS = 250_000  # generated building lots, blocks_x * blocks_y * lots_x * lots_y
 
 
 def _f(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
@@ -42,8 +50,8 @@ class NetworkConfig:
     file: str = _f("", "the .net.xml (source = 'file') or OSM extract (source = 'osm'); relative to the scenario "
                        "file, or 'sumo:<path>' inside SUMO_HOME, or 'assets:<path>' inside twin's assets")
     bbox: list = _f([], "osm: crop to [west, south, east, north] in degrees (empty = whole file)", choices=None)
-    width_m: float = _f(1500.0, "grid extent in x [m]", lo=0.0, lo_open=True)
-    height_m: float = _f(1500.0, "grid extent in y [m]", lo=0.0, lo_open=True)
+    width_m: float = _f(1500.0, "grid extent in x [m]", lo=0.0, lo_open=True, hi=25_000.0)
+    height_m: float = _f(1500.0, "grid extent in y [m]", lo=0.0, lo_open=True, hi=25_000.0)
     blocks_x: int = _f(8, "number of blocks along x (grid: junctions = blocks + 1)", lo=1, hi=200)
     blocks_y: int = _f(8, "number of blocks along y", lo=1, hi=200)
     lanes: int = _f(2, "car lanes per direction", lo=1, hi=6)
@@ -64,9 +72,9 @@ class BuildingsConfig:
     lots_x: int = _f(2, "lots per block along x", lo=1, hi=20)
     lots_y: int = _f(2, "lots per block along y", lo=1, hi=20)
     lot_gap_m: float = _f(8.0, "gap between neighbouring lots of one block [m]", lo=0.0, hi=100.0)
-    min_area_m2: float = _f(50.0, "footprints smaller than this are dropped [m^2]", lo=0.0)
-    height_min_m: float = _f(20.0, "lowest building [m]", lo=0.0, lo_open=True)
-    height_max_m: float = _f(80.0, "tallest building [m]", lo=0.0, lo_open=True)
+    min_area_m2: float = _f(50.0, "footprints smaller than this are dropped [m^2]", lo=0.0, hi=1e6)
+    height_min_m: float = _f(20.0, "lowest building [m]", lo=0.0, lo_open=True, hi=1000.0)
+    height_max_m: float = _f(80.0, "tallest building [m]", lo=0.0, lo_open=True, hi=1000.0)
     height_distribution: str = _f("uniform", "uniform | lognormal (clipped to [min, max])",
                                   choices=("uniform", "lognormal"))
     keep_fraction: float = _f(1.0, "share of lots that get a building (the rest stay open) [0-1]", lo=0.0, hi=1.0)
@@ -83,10 +91,11 @@ class DemandConfig:
     begin_s: float = _f(0.0, "simulation clock at the start (files: e.g. 54000 for 15:00) [s]", lo=0.0, hi=1e7)
     duration_s: float = _f(1800.0, "recorded traffic duration [s]", lo=0.0, lo_open=True, hi=86400.0)
     warmup_s: float = _f(300.0, "simulated before recording so that the streets are full [s]", lo=0.0, hi=86400.0)
-    step_s: float = _f(1.0, "SUMO step length = trajectory sample period [s]", lo=0.0, lo_open=True, hi=10.0)
-    pedestrian_period_s: float = _f(0.6, "one new pedestrian trip every this many seconds [s]", lo=0.0, lo_open=True)
-    vehicle_period_s: float = _f(1.5, "one new vehicle trip every this many seconds [s]", lo=0.0, lo_open=True)
-    min_trip_m: float = _f(300.0, "shortest straight-line trip [m]", lo=0.0)
+    step_s: float = _f(1.0, "SUMO step length = trajectory sample period [s]", lo=0.01, hi=10.0)
+    pedestrian_period_s: float = _f(0.6, "one new pedestrian trip every this many seconds [s]", lo=0.01,
+                                   hi=86400.0)
+    vehicle_period_s: float = _f(1.5, "one new vehicle trip every this many seconds [s]", lo=0.01, hi=86400.0)
+    min_trip_m: float = _f(300.0, "shortest straight-line trip [m]", lo=0.0, hi=100_000.0)
     pedestrians: bool = _f(True, "generate pedestrian trips")
     vehicles: bool = _f(True, "generate vehicle trips")
     pedestrian_model: str = _f("striping", "SUMO's --pedestrian.model: striping (pedestrians keep stripes on "
@@ -108,7 +117,7 @@ class UsersConfig:
     embb: int = _f(200, "eMBB users kept present at every decision step", lo=0, hi=100000)
     urllc_kinds: list = _f(["pedestrian", "vehicle"], "kinds eligible for URLLC")
     embb_kinds: list = _f(["pedestrian", "vehicle"], "kinds eligible for eMBB")
-    min_presence_s: float = _f(20.0, "a user must stay at least this long to be picked [s]", lo=0.0)
+    min_presence_s: float = _f(20.0, "a user must stay at least this long to be picked [s]", lo=0.0, hi=86400.0)
 
 
 @dataclass(frozen=True)
@@ -116,8 +125,8 @@ class UavsConfig:
     """The UAV fleet."""
 
     count: int = _f(5, "number of UAVs", lo=1, hi=1000)
-    altitude_min_m: float = _f(22.0, "lowest flight altitude h_min [m]", lo=0.0, lo_open=True)
-    altitude_max_m: float = _f(150.0, "highest flight altitude h_max [m]", lo=0.0, lo_open=True)
+    altitude_min_m: float = _f(22.0, "lowest flight altitude h_min [m]", lo=0.0, lo_open=True, hi=5000.0)
+    altitude_max_m: float = _f(150.0, "highest flight altitude h_max [m]", lo=0.0, lo_open=True, hi=5000.0)
     max_speed_mps: float = _f(30.0, "maximum UAV speed v_max [m/s]", lo=0.0, lo_open=True, hi=200.0)
     decision_interval_s: float = _f(10.0, "decision interval Delta t [s]", lo=0.0, lo_open=True, hi=3600.0)
 
@@ -126,21 +135,22 @@ class UavsConfig:
 class RadioConfig:
     """Channel constants (the paper's Simulation Parameters table where it gives them)."""
 
-    carrier_ghz: float = _f(73.0, "carrier frequency [GHz]", lo=0.0, lo_open=True)
+    carrier_ghz: float = _f(73.0, "carrier frequency [GHz]", lo=0.0, lo_open=True, hi=1000.0)
     tx_power_dbm: float = _f(30.0, "UAV transmit power P_i [dBm]", lo=-50.0, hi=60.0)
     tx_gain_dbi: float = _f(10.0, "UAV antenna gain G_i [dBi]", lo=-20.0, hi=60.0)
     rx_gain_dbi: float = _f(0.0, "user antenna gain G_j [dBi]", lo=-20.0, hi=60.0)
-    bandwidth_mhz: float = _f(100.0, "bandwidth per UAV, shared equally among its users [MHz]", lo=0.0, lo_open=True)
+    bandwidth_mhz: float = _f(100.0, "bandwidth per UAV, shared equally among its users [MHz]", lo=0.0, lo_open=True,
+                                hi=100_000.0)
     noise_figure_db: float = _f(7.0, "receiver noise figure [dB]", lo=0.0, hi=30.0)
     noise_psd_dbm_hz: float = _f(-174.0, "thermal noise density [dBm/Hz]", lo=-200.0, hi=-100.0)
-    los_alpha_db: float = _f(69.8, "LoS path-loss intercept alpha [dB]", lo=0.0)
-    los_beta: float = _f(2.0, "LoS path-loss exponent beta", lo=0.0, lo_open=True)
-    los_sigma_db: float = _f(3.1, "LoS shadowing std [dB]", lo=0.0)
-    nlos_alpha_db: float = _f(86.6, "NLoS path-loss intercept [dB]", lo=0.0)
-    nlos_beta: float = _f(2.45, "NLoS path-loss exponent", lo=0.0, lo_open=True)
-    nlos_sigma_db: float = _f(8.0, "NLoS shadowing std [dB]", lo=0.0)
-    rician_k: float = _f(2.0, "Rician K factor under LoS (linear)", lo=0.0)
-    range_m: float = _f(300.0, "UAV communication range [m]", lo=0.0, lo_open=True)
+    los_alpha_db: float = _f(69.8, "LoS path-loss intercept alpha [dB]", lo=0.0, hi=500.0)
+    los_beta: float = _f(2.0, "LoS path-loss exponent beta", lo=0.0, lo_open=True, hi=10.0)
+    los_sigma_db: float = _f(3.1, "LoS shadowing std [dB]", lo=0.0, hi=100.0)
+    nlos_alpha_db: float = _f(86.6, "NLoS path-loss intercept [dB]", lo=0.0, hi=500.0)
+    nlos_beta: float = _f(2.45, "NLoS path-loss exponent", lo=0.0, lo_open=True, hi=10.0)
+    nlos_sigma_db: float = _f(8.0, "NLoS shadowing std [dB]", lo=0.0, hi=100.0)
+    rician_k: float = _f(2.0, "Rician K factor under LoS (linear)", lo=0.0, hi=10_000.0)
+    range_m: float = _f(300.0, "UAV communication range [m]", lo=0.0, lo_open=True, hi=100_000.0)
     user_height_m: float = _f(1.5, "antenna height of ground users [m]", lo=0.0, hi=10.0)
     shadowing: bool = _f(True, "draw log-normal shadowing")
     fading: bool = _f(True, "draw small-scale fading")
@@ -158,7 +168,8 @@ class CoverageConfig:
                          "right turn)", lo=1, hi=64)
     region: str = _f("disc", "disc (the paper's worst case) | street (disc within walkable/drivable area)",
                      choices=("disc", "street"))
-    min_radius_m: float = _f(0.5, "mobility radius floor for users standing still [m]", lo=0.0, lo_open=True)
+    min_radius_m: float = _f(0.5, "mobility radius floor for users standing still [m]", lo=0.0, lo_open=True,
+                          hi=1000.0)
 
 
 @dataclass(frozen=True)
@@ -201,34 +212,36 @@ class PlanningConfig:
     observe_walls: bool = _f(False, "observation: the distance from the UAV to each of the flight box's four side "
                              "walls over one step's reach (v_max dt), clipped to 1: egocentric, so a policy can "
                              "tell a wall it would push into from open air without seeing its absolute x, y")
-    probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0)
+    probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0, hi=100_000.0)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)
-    grid_cell_m: float = _f(120.0, "egocentric observation grid cell size [m]", lo=1.0)
+    grid_cell_m: float = _f(120.0, "egocentric observation grid cell size [m]", lo=1.0, hi=100_000.0)
     state_cells: int = _f(6, "global-state density grid: cells per side (over the whole area)", lo=1, hi=64)
-    building_clearance_m: float = _f(5.0, "a UAV keeps at least this far above any roof below it [m]", lo=0.0)
+    building_clearance_m: float = _f(5.0, "a UAV keeps at least this far above any roof below it [m]", lo=0.0,
+                                   hi=1000.0)
     snr_min_db: float = _f(0.0, "a served user counts as covered when its LoS link has at least this SNR [dB]",
                            lo=-50.0, hi=60.0)
     dense_substeps: int = _f(4, "coverage_gap: points per trajectory sample along the true path", lo=1, hi=100)
     # reward
     weights: str = _f("adaptive", "reward weights: adaptive (WeightNet) | fixed", choices=("adaptive", "fixed"))
-    w_thr: float = _f(0.3, "fixed weight (and reference utility weight) of Phi_thr", lo=0.0)
-    w_cov: float = _f(0.4, "fixed weight of Phi_cov", lo=0.0)
-    w_bal: float = _f(0.1, "fixed weight of Phi_bal", lo=0.0)
-    w_energy: float = _f(0.1, "fixed weight of Phi_energy", lo=0.0)
-    w_coll: float = _f(0.1, "fixed weight of Phi_coll", lo=0.0)
+    w_thr: float = _f(0.3, "fixed weight (and reference utility weight) of Phi_thr", lo=0.0, hi=1e6)
+    w_cov: float = _f(0.4, "fixed weight of Phi_cov", lo=0.0, hi=1e6)
+    w_bal: float = _f(0.1, "fixed weight of Phi_bal", lo=0.0, hi=1e6)
+    w_energy: float = _f(0.1, "fixed weight of Phi_energy", lo=0.0, hi=1e6)
+    w_coll: float = _f(0.1, "fixed weight of Phi_coll", lo=0.0, hi=1e6)
     energy_term: str = _f("distance", "Phi_energy: distance (the paper's 1 - sum |dp| / (N v_max dt)) | propulsion "
                           "(1 - the fleet's propulsion energy between the cheapest cruise and a full climb: the energy "
                           "metric's own model, where hovering costs more than cruising near 10 m/s)",
                           choices=("distance", "propulsion"))
-    d_shift_m: float = _f(20.0, "Phi_coll: a UAV pair closer than d_shift costs the full penalty [m]", lo=0.0)
+    d_shift_m: float = _f(20.0, "Phi_coll: a UAV pair closer than d_shift costs the full penalty [m]", lo=0.0, hi=100_000.0)
     k_scale_m: float = _f(30.0, "Phi_coll: decay length k_scale of the penalty beyond d_shift [m]", lo=0.0,
-                          lo_open=True)
+                          lo_open=True, hi=100_000.0)
     weight_lr: float = _f(3e-3, "WeightNet learning rate", lo=0.0, lo_open=True, hi=1.0)
-    weight_sigma: float = _f(0.5, "WeightNet exploration: std of the Gaussian on its logits", lo=0.0, lo_open=True)
+    weight_sigma: float = _f(0.5, "WeightNet exploration: std of the Gaussian on its logits", lo=0.0, lo_open=True,
+                           hi=100.0)
     weight_prior: float = _f(0.1, "WeightNet: strength of an L2 pull of its (centred) mean logits towards the fixed "
                              "weights' (a Gaussian prior; 0 = none, the paper's WeightNet: the REINFORCE noise then "
-                             "walks omega to a face of the simplex on long runs)", lo=0.0)
+                             "walks omega to a face of the simplex on long runs)", lo=0.0, hi=1e6)
     # learners
     gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
     n_step: int = _f(1, "n-step returns: each stored transition sums n steps' discounted terms and bootstraps "
@@ -239,7 +252,8 @@ class PlanningConfig:
     hidden: int = _f(128, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
     batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)
     buffer_size: int = _f(100000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
-    warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0)
+    warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0,
+                            hi=100_000_000)
     update_every: int = _f(2, "one gradient update of every network per this many env steps (2: 0.5 updates "
                            "per step)", lo=1, hi=1000)
     updates_per_round: int = _f(1, "gradient updates of every network in each update round (one round per update_every "
@@ -272,16 +286,18 @@ class PlanningConfig:
                              "one-step lookahead omega . Phi + gamma omega . Q'(s', mu'(o')); 0 = off; needs "
                              "counterfactuals >= 1", lo=0.0, hi=1e6)
     critic_warmup_updates: int = _f(500, "MADDPG: critic-only updates before the actor's first step (an untrained "
-                                    "critic's slope would steer the actor, at Adam's full step size)", lo=0)
+                                    "critic's slope would steer the actor, at Adam's full step size)", lo=0,
+                                    hi=100_000_000)
     target_noise: float = _f(0.2, "MADDPG: std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)
     target_noise_clip: float = _f(0.5, "MADDPG: the smoothing noise is clipped to +-this", lo=0.0, hi=2.0)
     preact_penalty: float = _f(1e-3, "actor loss + this * mean(pre-tanh action^2): keeps the tanh out of "
                                "saturation (openai/maddpg's 1e-3)", lo=0.0, hi=10.0)
     grad_clip: float = _f(0.5, "max gradient norm of every actor and critic step (openai/maddpg's 0.5; 0 = off)",
-                          lo=0.0)
-    noise_start: float = _f(0.15, "Gaussian exploration std at episode 1 (fraction of the action bound)", lo=0.0)
-    noise_end: float = _f(0.02, "exploration std after the decay", lo=0.0)
-    noise_decay_episodes: int = _f(1000, "episodes of linear noise decay", lo=1)
+                          lo=0.0, hi=1e6)
+    noise_start: float = _f(0.15, "Gaussian exploration std at episode 1 (fraction of the action bound)", lo=0.0,
+                         hi=10.0)
+    noise_end: float = _f(0.02, "exploration std after the decay", lo=0.0, hi=10.0)
+    noise_decay_episodes: int = _f(1000, "episodes of linear noise decay", lo=1, hi=10_000_000)
     sac_alpha_lr: float = _f(1e-3, "SAC entropy-temperature learning rate", lo=0.0, lo_open=True, hi=1.0)
     sac_alpha_init: float = _f(0.05, "SAC initial entropy temperature (rewards are ~0.3 per step: 1 would drown "
                                "them)", lo=0.0, lo_open=True, hi=10.0)
@@ -291,7 +307,7 @@ class PlanningConfig:
     bo_episodes: int = _f(40, "MADDPG-BO: training episodes per trial (more than the warm-up)", lo=1, hi=100000)
     bo_eval_episodes: int = _f(3, "MADDPG-BO: held-out validation windows scoring each trial (deterministic "
                                "policy)", lo=1, hi=1000)
-    checkpoint_every: int = _f(50, "write a checkpoint every this many episodes", lo=1)
+    checkpoint_every: int = _f(50, "write a checkpoint every this many episodes", lo=1, hi=10_000_000)
 
     @property
     def fixed_weights(self) -> tuple[float, float, float, float, float]:
@@ -345,10 +361,9 @@ NAME_RULE = "use letters, digits, '_', '-' or '.' (at most 64, starting with a l
 def check_name(name: Any, where: str) -> str:
     """A scenario name as a safe slug: it becomes a folder name in the bundle cache."""
     if not isinstance(name, str):
-        raise TwinError(f"{where}: expected a string, got {name!r}; write it in quotes")
+        raise TwinError(f"{where}: expected a string, got {shown(name)}; write it in quotes")
     if not NAME_RE.match(name):
-        shown = name if len(name) <= 40 else name[:37] + "..."
-        raise TwinError(f"{where} = {shown!r} is not a valid scenario name; {NAME_RULE}")
+        raise TwinError(f"{where} = {shown(name, 40)} is not a valid scenario name; {NAME_RULE}")
     return name
 
 
@@ -394,47 +409,47 @@ def _check_value(where: str, f: dataclasses.Field, value: Any, hint: type) -> An
     origin = typing.get_origin(hint) or hint
     if hint is bool or origin is bool:
         if not isinstance(value, bool):
-            raise TwinError(f"{where}: expected true or false, got {value!r}; write true or false")
+            raise TwinError(f"{where}: expected true or false, got {shown(value)}; write true or false")
         return value
     if hint is int or origin is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise TwinError(f"{where}: expected an integer, got {value!r}; write a whole number")
+            raise TwinError(f"{where}: expected an integer, got {shown(value)}; write a whole number")
     elif hint is float or origin is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TwinError(f"{where}: expected a number, got {value!r}; write a number")
+            raise TwinError(f"{where}: expected a number, got {shown(value)}; write a number")
         value = float(value)
         if not math.isfinite(value):
-            raise TwinError(f"{where}: expected a finite number, got {value!r}; write a finite number")
+            raise TwinError(f"{where}: expected a finite number, got {shown(value)}; write a finite number")
     elif hint is str or origin is str:
         if not isinstance(value, str):
-            raise TwinError(f"{where}: expected a string, got {value!r}; write it in quotes")
+            raise TwinError(f"{where}: expected a string, got {shown(value)}; write it in quotes")
     elif origin is list:
         if not isinstance(value, list):
-            raise TwinError(f"{where}: expected a list, got {value!r}; write it as [..., ...]")
+            raise TwinError(f"{where}: expected a list, got {shown(value)}; write it as [..., ...]")
         if f.name.endswith("_kinds"):
             bad = [v for v in value if v not in _KINDS]
             if bad:
-                raise TwinError(f"{where}: unknown kind {bad[0]!r}; use any of {list(_KINDS)}")
+                raise TwinError(f"{where}: unknown kind {shown(bad[0])}; use any of {list(_KINDS)}")
         elif f.name == "bbox":
             ok = len(value) in (0, 4) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
             if not ok:
-                raise TwinError(f"{where}: expected [west, south, east, north] in degrees, got {value!r}; give four numbers")
+                raise TwinError(f"{where}: expected [west, south, east, north] in degrees, got {shown(value)}; give four numbers")
             if value and not (-180 <= value[0] < value[2] <= 180 and -90 <= value[1] < value[3] <= 90):
-                raise TwinError(f"{where} = {value!r} is an empty or invalid box; give west < east and south < north")
+                raise TwinError(f"{where} = {shown(value)} is an empty or invalid box; give west < east and south < north")
             return [float(v) for v in value]
         elif not all(isinstance(v, str) for v in value):
-            raise TwinError(f"{where}: expected a list of strings, got {value!r}; quote each entry")
+            raise TwinError(f"{where}: expected a list of strings, got {shown(value)}; quote each entry")
         return list(value)
     m = f.metadata
     if m.get("choices") and value not in m["choices"]:
-        raise TwinError(f"{where}: {value!r} is not one of {list(m['choices'])}; use one of those")
+        raise TwinError(f"{where}: {shown(value)} is not one of {list(m['choices'])}; use one of those")
     lo, hi = m.get("lo"), m.get("hi")
     if lo is not None and (value < lo or (m.get("lo_open") and value == lo)):
         rel = ">" if m.get("lo_open") else ">="
         rng = f"{rel} {lo}" + (f" and <= {hi}" if hi is not None else "")
-        raise TwinError(f"{where} = {value!r} is out of range; use a value {rng}")
+        raise TwinError(f"{where} = {shown(value)} is out of range; use a value {rng}")
     if hi is not None and value > hi:
-        raise TwinError(f"{where} = {value!r} is out of range; use a value <= {hi}")
+        raise TwinError(f"{where} = {shown(value)} is out of range; use a value <= {hi}")
     return value
 
 
@@ -445,7 +460,7 @@ def _build(cls: type, data: dict, where: str) -> Any:
     for key, value in data.items():
         if key not in fields:
             known = ", ".join(sorted(fields))
-            raise TwinError(f"{where}: unknown key {key!r}; known keys here: {known}")
+            raise TwinError(f"{where}: unknown key {shown(key)}; known keys here: {known}")
         kwargs[key] = _check_value(f"{where}.{key}" if where else key, fields[key], value, hints[key])
     return cls(**kwargs)
 
@@ -458,12 +473,12 @@ def from_dict(data: dict, *, origin: str = "<dict>", source_dir: str = "") -> Sc
     for key, value in data.items():
         if key in SECTIONS:
             if not isinstance(value, dict):
-                raise TwinError(f"{origin}: [{key}] must be a table, got {value!r}; write it as a [{key}] section")
+                raise TwinError(f"{origin}: [{key}] must be a table, got {shown(value)}; write it as a [{key}] section")
             sub[key] = _build(hints[key], value, f"{origin}: {key}")
         elif key in ("name", "seed"):
             top[key] = value
         else:
-            raise TwinError(f"{origin}: unknown key {key!r}; known top-level keys: name, seed, "
+            raise TwinError(f"{origin}: unknown key {shown(key)}; known top-level keys: name, seed, "
                             + ", ".join(f"[{s}]" for s in SECTIONS))
     top_fields = {f.name: f for f in dataclasses.fields(ScenarioConfig)}
     for key, value in list(top.items()):
@@ -500,6 +515,29 @@ def _cross_check(cfg: ScenarioConfig, origin: str) -> None:
                         f"({pl.noise_start}); make the exploration noise decay")
     if cfg.demand.duration_s < cfg.demand.step_s:
         raise TwinError(f"{origin}: demand.duration_s is shorter than one demand.step_s; record at least one step")
+    _check_work(cfg, origin)
+
+
+def _check_work(cfg: ScenarioConfig, origin: str) -> None:
+    """The build's size within MAX_TRIPS, MAX_SIM_STEPS and MAX_LOTS, before anything runs."""
+    d, n, b = cfg.demand, cfg.network, cfg.buildings
+    window = d.warmup_s + d.duration_s
+    steps = window / d.step_s
+    if steps > MAX_SIM_STEPS:
+        raise TwinError(f"{origin}: (demand.warmup_s + demand.duration_s) / demand.step_s = {steps:.0f} SUMO steps, "
+                        f"more than {MAX_SIM_STEPS}; raise demand.step_s to at least {window / MAX_SIM_STEPS:.3g} "
+                        "or shorten the window")
+    if d.source == "random":
+        rate = d.pedestrians / d.pedestrian_period_s + d.vehicles / d.vehicle_period_s  # trips per second
+        if window * rate > MAX_TRIPS:
+            raise TwinError(f"{origin}: the demand asks for {window * rate:.0f} trips over warm-up and duration, more "
+                            f"than {MAX_TRIPS}; raise demand.pedestrian_period_s / demand.vehicle_period_s (at least "
+                            f"{window * (d.pedestrians + d.vehicles) / MAX_TRIPS:.3g} s each) or shorten the window")
+    if n.source == "grid" and b.source == "blocks":
+        lots = n.blocks_x * n.blocks_y * b.lots_x * b.lots_y
+        if lots > MAX_LOTS:
+            raise TwinError(f"{origin}: network.blocks_x * blocks_y * buildings.lots_x * lots_y = {lots} building "
+                            f"lots, more than {MAX_LOTS}; use fewer blocks or lots")
 
 
 def load_config(path: str | Path) -> ScenarioConfig:
@@ -507,14 +545,7 @@ def load_config(path: str | Path) -> ScenarioConfig:
     p = Path(path)
     if not p.is_file():
         raise TwinError(f"{p}: no such scenario file; check the path or run 'twin scenarios'")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as e:
-        raise TwinError(f"{p}: malformed TOML ({e}); fix the syntax at that line") from None
-    except UnicodeDecodeError:
-        raise TwinError(f"{p}: not a UTF-8 text file; give a scenario .toml") from None
-    except OSError as e:
-        raise TwinError(f"{p}: cannot read the scenario file ({e.strerror}); check its permissions") from None
+    data = read_toml(p)
     if not data:
         raise TwinError(f"{p}: the scenario file is empty; give at least a name and a [network] section "
                         "(see scenarios/tiny.toml)")

@@ -10,18 +10,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twin.atomic import copy_atomic, remove_stale_temporaries, write_bytes
 from twin.city.osm import EXTRACT_NAME
 from twin.city.osm_extract import OsmInput, check_input, write_extract
 from twin.config import NAME_RE, NAME_RULE, DemandConfig, ScenarioConfig, _sha256_file, from_dict
 from twin.errors import TwinError
 from twin.scenario import Progress, build_bundle, bundled_scenario_dir, user_scenario_dir
+from twin.tomlfile import read_toml
 
 MAX_EXTENT_M = 25_000.0  # the largest side of an imported area [m]; a city district, not a country
 
@@ -122,9 +122,7 @@ def to_toml(data: dict[str, Any], header: str = "") -> str:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_bytes(path, text.encode("utf-8"))
 
 
 def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, cache: str | Path | None = None,
@@ -139,7 +137,7 @@ def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, 
     the written scenario's sections, e.g. ``{"demand": {"duration_s": 60.0}}``.
     """
     if not NAME_RE.match(name):
-        raise TwinError(f"--name {name[:40]!r}: {NAME_RULE}")
+        raise TwinError(f"--name {name[:40]!r} is not a valid name; {NAME_RULE}")
     if (bundled_scenario_dir() / f"{name}.toml").is_file():
         raise TwinError(f"--name {name!r} is a bundled scenario; choose another name")
     folder = user_scenario_dir()
@@ -157,13 +155,13 @@ def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, 
                         "coordinate); crop it with --bbox W,S,E,N")
     data_dir = folder / "osm"
     data_dir.mkdir(parents=True, exist_ok=True)
+    for d in (folder, data_dir):  # what imports killed mid-copy left
+        remove_stale_temporaries(d)
     suffix = {"pbf": ".osm.pbf", "osm": ".osm", "osm.gz": ".osm.gz", "osm.bz2": ".osm.bz2"}[src.format]
     copy = data_dir / f"{name}-{_sha256_file(src.path)[:12]}{suffix}"
     copied_now = not copy.is_file()
     if copied_now:
-        tmp = copy.with_name(f".{copy.name}.{os.getpid()}.tmp")
-        shutil.copyfile(src.path, tmp)
-        os.replace(tmp, copy)
+        copy_atomic(src.path, copy)
     data = scenario_data(name, copy.resolve(), box or None, extent)
     for sec, vals in (overrides or {}).items():
         data.setdefault(sec, {}).update(vals)
@@ -201,9 +199,8 @@ def _previous_copy(toml_path: Path) -> Path | None:
     if not toml_path.is_file():
         return None
     try:
-        import tomllib
-
-        ref = tomllib.loads(toml_path.read_text(encoding="utf-8")).get("network", {}).get("file", "")
-        return Path(ref).resolve() if ref else None
-    except (OSError, ValueError):
+        net = read_toml(toml_path).get("network", {})
+        ref = net.get("file", "") if isinstance(net, dict) else ""
+        return Path(ref).resolve() if isinstance(ref, str) and ref else None
+    except (TwinError, OSError, ValueError):
         return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import os
@@ -16,13 +17,14 @@ from typing import Any, Literal, overload
 
 import numpy as np
 
+from twin.atomic import alive, folder_bytes, full_disk, is_full
 from twin.city.buildings import make_buildings
 from twin.city.model import City
 from twin.city.netgen import generate_network
 from twin.city.network import parse_network
 from twin.city.osm import osm_buildings
 from twin.config import NAME_RULE, ScenarioConfig, check_name, load_config, resolve_path, to_dict
-from twin.errors import TwinError
+from twin.errors import TwinError, shown
 from twin.radio.embree import EmbreeLos
 from twin.radio.engines import make_los
 from twin.radio.los import LosEngine
@@ -55,17 +57,23 @@ def user_scenario_dir() -> Path:
     """Where imported scenarios go: $TWIN_SCENARIO_DIR, else ~/.local/share/twin/scenarios."""
     env = os.environ.get("TWIN_SCENARIO_DIR")
     base = Path(env) if env else Path(os.environ.get("XDG_DATA_HOME", Path.home() / ".local" / "share")) / "twin" / "scenarios"
-    return base
+    return absolute(base)
 
 
 def cache_dir(override: str | Path | None = None) -> Path:
-    """Bundle cache: the argument, else $TWIN_CACHE_DIR, else ~/.cache/twin."""
+    """Bundle cache: the argument, else $TWIN_CACHE_DIR, else ~/.cache/twin; always absolute."""
     if override:
-        return Path(override)
+        return absolute(override)
     env = os.environ.get("TWIN_CACHE_DIR")
     if env:
-        return Path(env)
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "twin"
+        return absolute(env)
+    return absolute(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "twin")
+
+
+def absolute(path: str | Path) -> Path:
+    """A folder as a user typed it (relative, with '~', spaces or any script), made absolute once here:
+    SUMO's tools run in other working directories and must get paths that do not depend on it."""
+    return Path(os.path.abspath(os.path.expanduser(str(path))))
 
 
 def list_scenarios() -> dict[str, Path]:
@@ -127,6 +135,8 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
     previous bundle stays intact.
     """
     final = bundle_path(cfg, cache)
+    if final.parent.is_dir():
+        remove_stale(final)
     if (final / "manifest.json").is_file() and not force:
         return final, False
     _make_cache(final.parent)
@@ -134,9 +144,53 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         tmp.mkdir()
+        held = _hold(tmp)
     except OSError as e:
         raise TwinError(f"cannot write into the bundle cache {final.parent} ({e.strerror}); pass a writable "
                         "--cache-dir or set TWIN_CACHE_DIR") from None
+    try:
+        return _build_into(cfg, final, tmp, progress)
+    finally:
+        os.close(held)
+
+
+def _hold(folder: Path) -> int:
+    """An open descriptor of ``folder`` holding an exclusive ``flock`` on it: the mark of a live build,
+    which the kernel drops when the building process ends, however it ends."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return fd
+
+
+def remove_stale(final: Path) -> list[Path]:
+    """Remove what dead builds of the bundle ``final`` left beside it: ``.tmp-NAME-PID`` folders that
+    no live build holds (a SIGKILL leaves no way to remove them), and ``.old-NAME-PID`` folders of a
+    ``--force`` swap whose process is gone. Returns what was removed."""
+    gone = []
+    for p in final.parent.glob(f".tmp-{final.name}-*"):
+        try:
+            fd = os.open(p, os.O_RDONLY | os.O_DIRECTORY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue  # a live build of the same bundle
+        finally:
+            os.close(fd)
+        shutil.rmtree(p, ignore_errors=True)
+        gone.append(p)
+    for p in final.parent.glob(f".old-{final.name}-*"):
+        pid = p.name.rpartition("-")[2]
+        if pid.isdigit() and not alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+            gone.append(p)
+    if gone:
+        log.info("removed %d folder%s left by dead builds of %s", len(gone), "s" * (len(gone) > 1), final.name)
+    return gone
+
+
+def _build_into(cfg: ScenarioConfig, final: Path, tmp: Path, progress: Progress | None) -> tuple[Path, bool]:
     say = progress or (lambda stage, frac: None)
     timings: dict[str, float] = {}
     try:
@@ -197,8 +251,12 @@ def build_bundle(cfg: ScenarioConfig, *, cache: str | Path | None = None, force:
             os.replace(tmp, final)
         say("done", 1.0)
         return final, True
-    except BaseException:
+    except BaseException as e:
+        full = is_full(e) or (isinstance(e, TwinError) and "No space left on device" in str(e))
+        written = folder_bytes(tmp) if full else 0
         shutil.rmtree(tmp, ignore_errors=True)
+        if full:
+            raise full_disk(final, written, more=True) from None
         raise
 
 
@@ -217,16 +275,39 @@ def sumo_warnings(log: Path) -> dict[str, int]:
 
 
 # ---------------------------------------------------------------------- loading
+# manifest.json keys and their types; name and config_hash are required, the rest may be absent
+MANIFEST_TYPES: dict[str, type | tuple[type, ...]] = {
+    "name": str, "config_hash": str, "config": dict, "twin_version": str, "sumo_version": str,
+    "created_unix": (int, float), "timings": dict, "shortfall_max": dict, "shortfall_steps": int,
+    "sumo_warnings": dict, "height_sources": dict}
+
+
+def read_manifest(folder: Path, config: ScenarioConfig) -> dict[str, Any]:
+    """A bundle's manifest.json, checked: a JSON object with the types above, of this config's bundle."""
+    fix = f"rebuild with 'twin build {config.name} --force'"
+    try:
+        m = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise TwinError(f"{folder}: damaged bundle (manifest.json unreadable); {fix}") from None
+    if not isinstance(m, dict):
+        raise TwinError(f"{folder}: damaged bundle (manifest.json holds {type(m).__name__}, not an object); {fix}")
+    for key, typ in MANIFEST_TYPES.items():
+        v = m.get(key)
+        if (key in m or key in ("name", "config_hash")) and (not isinstance(v, typ) or isinstance(v, bool)):
+            raise TwinError(f"{folder}: damaged bundle (manifest.json: {key} = {shown(v, 40)}); {fix}")
+    if m["config_hash"] != config.build_hash():
+        raise TwinError(f"{folder}: damaged bundle (manifest.json: built from config {shown(m['config_hash'], 40)}, "
+                        f"not {config.build_hash()}); {fix}")
+    return m
+
+
 class Scenario:
     """A loaded scenario: config, city, traffic and (lazily) the LoS engine."""
 
     def __init__(self, config: ScenarioConfig, folder: Path):
         self.config = config
         self.folder = folder
-        try:
-            self.manifest: dict[str, Any] = json.loads((folder / "manifest.json").read_text())
-        except (OSError, ValueError):
-            raise TwinError(f"{folder}: damaged bundle; rebuild with 'twin build {config.name} --force'") from None
+        self.manifest: dict[str, Any] = read_manifest(folder, config)
 
     def _damaged(self, what: str, e: BaseException) -> TwinError:
         detail = (str(e).splitlines() or [type(e).__name__])[0][:120] or type(e).__name__

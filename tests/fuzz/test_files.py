@@ -72,7 +72,7 @@ def test_damaged_bundle_file(world: dict[str, Path], tmp_path: Path, capsys: pyt
     if name == "traffic.npz" and how == "bit-flipped":  # every reader of the bundle, once
         commands += [["simulate", world["toml"], "--steps", "2"], ["verify", world["toml"], "--users", "1",
                                                                    "--samples", "10"],
-                     ["train", world["toml"], "--algo", "kmeans", "--episodes", "1", "--out", tmp_path / "r"]]
+                     ["train", world["toml"], "--algo", "kmeans", "--episodes", "1", "--out", tmp_path / "r", *SMALL]]
     for argv in commands:
         rc, _, err = cli(capsys, *argv, "--cache-dir", cache)
         refused(rc, err, "damaged" if name != "manifest.json" or how != "x" else "", "twin build tinytest --force")

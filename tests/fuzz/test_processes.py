@@ -77,7 +77,7 @@ def test_a_held_lock_names_its_process(world: dict[str, Path], tmp_path: Path, c
                          "--resume", "--cache-dir", world["cache"])
         refused(rc, err, f"process {os.getpid()}", "run.lock", "wait for it")
         rc, _, err = cli(capsys, "train", world["toml"], "--algo", "kmeans", "--episodes", "4", "--out", run,
-                         "--cache-dir", world["cache"])  # a new run in the same folder: the same answer
+                         "--cache-dir", world["cache"], *SMALL)  # a new run in the same folder: the same answer
         refused(rc, err, "is being written by")
         assert {k: v for k, v in snapshot(run).items() if not k.endswith("run.lock")} == before
         assert RunDir(run).holder() == os.getpid()

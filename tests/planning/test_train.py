@@ -99,6 +99,7 @@ def test_corrupt_and_mismatched_checkpoints(scn: Scenario, tmp_path: Path) -> No
     # a checkpoint of another fleet size does not fit
     good = torch.load(p2, weights_only=True)
     good["n_agents"] = 7
+    good["episode"] = e4  # (a payload must name the episode its file does)
     torch.save(good, p4)
     with pytest.raises(TwinError, match="does not fit"):
         train(scn, "maddpg", episodes=6, seed=0, out=out, resume=True)

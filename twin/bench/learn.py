@@ -121,7 +121,8 @@ class Ladder:
         cmd = child.python("-c", "from twin.cli.main import entry; entry()", *args)
         if self.cache:
             cmd += ["--cache-dir", self.cache]
-        return subprocess.run(cmd, capture_output=True, text=True, env=child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
+        return subprocess.run(cmd, capture_output=True, text=True, env=child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"),
+                              preexec_fn=child.die_with_parent())
 
     def _one(self, rung: int, run: Run) -> dict[str, Any]:
         from twin.planning.evaluate import evaluation_file
@@ -140,7 +141,7 @@ class Ladder:
         cov = ["--coverage", run.coverage] if run.coverage else []
         p = self._cli("evaluate", str(folder), "--episodes", str(EVAL_EPISODES), "--json", *cov)
         if p.returncode != 0:
-            raise TwinError(f"ladder run {folder} failed to evaluate: {p.stderr.strip().splitlines()[-1:]}")
+            raise TwinError(f"ladder run {folder} failed to evaluate: {p.stderr.strip().splitlines()[-1:]}; see its log and run it again")
         return json.loads(done.read_text())
 
     def predictor(self, scenario: str) -> str:
@@ -353,7 +354,7 @@ def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None
     if rung is not None and rung not in RUNGS:
         raise TwinError(f"unknown rung {rung}; choose one of {', '.join(map(str, RUNGS))}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise TwinError(f"--jobs {jobs!r} must be a positive integer")
+        raise TwinError(f"--jobs {jobs!r} must be a positive integer; give at least 1")
     sets = tuple(sets)
     planning_config(parse_overrides(sets), origin="--set")  # a bad item, key or value: one line, now
     ladder = Ladder(Path(out or "runs/learn"), jobs=jobs, cache=cache, sets=sets)

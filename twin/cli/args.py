@@ -14,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from twin.config import SEED_MAX
-from twin.errors import TwinError
+from twin.errors import TwinError, clipped, shown
 
 
 def int_range(lo: int | None = None, hi: int | None = None, what: str = "an integer") -> Callable[[str], int]:
@@ -24,9 +24,9 @@ def int_range(lo: int | None = None, hi: int | None = None, what: str = "an inte
         try:
             value = int(text.strip(), 10)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; give {what}{_span(lo, hi)}") from None
+            raise argparse.ArgumentTypeError(f"{shown(text)} is not a whole number; give {what}{_span(lo, hi)}") from None
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise argparse.ArgumentTypeError(f"{text} is out of range; give {what}{_span(lo, hi)}")
+            raise argparse.ArgumentTypeError(f"{clipped(text)} is out of range; give {what}{_span(lo, hi)}")
         return value
 
     return parse
@@ -44,7 +44,7 @@ def float_range(lo: float | None = None, hi: float | None = None, *, lo_open: bo
         bad = (not math.isfinite(value) or (lo is not None and (value < lo or (lo_open and value == lo)))
                or (hi is not None and value > hi))
         if bad:
-            raise argparse.ArgumentTypeError(f"{text!r} is not allowed; give {what}{_span(lo, hi, lo_open)}")
+            raise argparse.ArgumentTypeError(f"{shown(text)} is not allowed; give {what}{_span(lo, hi, lo_open)}")
         return value
 
     return parse
@@ -109,7 +109,7 @@ def check_out_dir(path: str | Path, flag: str = "--out") -> Path:
     if not base.is_dir():
         raise TwinError(f"{flag} {p}: {base} is a file, not a folder; choose another {flag}")
     _probe(base, flag, p)
-    return p
+    return p.absolute()
 
 
 def check_out_file(path: str | Path, flag: str = "--out") -> Path:
@@ -124,4 +124,4 @@ def check_out_file(path: str | Path, flag: str = "--out") -> Path:
     if p.exists() and not p.is_file():
         raise TwinError(f"{flag} {p}: exists and is not a regular file; pick another {flag}")
     _probe(p.parent, flag, p)
-    return p
+    return p.absolute()

@@ -45,7 +45,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.name not in BENCHES:
         raise TwinError(f"unknown benchmark {args.name!r}; choose one of {', '.join(BENCHES)}")
     if args.set and args.name != "learn":
-        raise TwinError(f"--set applies to 'twin bench learn' only, not to {args.name!r}")
+        raise TwinError(f"--set applies to 'twin bench learn' only, not to {args.name!r}; drop --set")
     mod = importlib.import_module(BENCHES[args.name])
     name = args.scenario if args.scenario is not None else getattr(mod, "DEFAULT_SCENARIO", "manhattan")
     if getattr(mod, "NEEDS_SCENARIO", True):

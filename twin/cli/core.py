@@ -90,7 +90,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from twin.coverage.cases import decision_stride
 
     if args.steps <= 0:
-        raise TwinError(f"--steps {args.steps}: give a positive number of steps")
+        raise TwinError(f"--steps {args.steps} is not allowed; give a positive number of steps")
     scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     tr = scn.traffic
     every = args.every if args.every is not None else scn.config.uavs.decision_interval_s

@@ -8,7 +8,7 @@ import logging
 from twin.cli.args import SEED, check_out_file, field_range, float_range, int_range
 from twin.cli.common import add_cache_arg, emit_json, emit_result, emit_table, open_scenario, scalars
 from twin.config import CoverageConfig
-from twin.errors import TwinError
+from twin.errors import TwinError, shown
 
 log = logging.getLogger(__name__)
 
@@ -53,11 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     if args.seconds is not None and args.seconds <= 0:
-        raise TwinError(f"--seconds {args.seconds}: give a positive time budget")
+        raise TwinError(f"--seconds {args.seconds} is not allowed; give a positive time budget")
     if args.epochs <= 0:
-        raise TwinError(f"--epochs {args.epochs}: give a positive number of epochs")
+        raise TwinError(f"--epochs {args.epochs} is not allowed; give a positive number of epochs")
     if args.hidden <= 0:
-        raise TwinError(f"--hidden {args.hidden}: give a positive hidden size")
+        raise TwinError(f"--hidden {args.hidden} is not allowed; give a positive hidden size")
     if args.checkpoint is not None:
         check_out_file(args.checkpoint, "--checkpoint")
     scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
@@ -84,19 +84,19 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     # bad input fails before anything is loaded or built
     if args.method not in METHODS:
-        raise TwinError(f"--method {args.method!r}: use one of {', '.join(METHODS)}")
+        raise TwinError(f"--method {shown(args.method)} is not a method; use one of {', '.join(METHODS)}")
     if args.samples is not None:
         check_samples(args.samples)
     if args.alpha is not None:
         check_alpha(args.alpha, "--alpha")
     if args.truncation not in ("zero", "renormalise"):
-        raise TwinError(f"--truncation {args.truncation!r}: use zero or renormalise")
+        raise TwinError(f"--truncation {args.truncation!r} is not allowed; use zero or renormalise")
     if args.region not in (None, "disc", "street"):
-        raise TwinError(f"--region {args.region!r}: use disc or street")
+        raise TwinError(f"--region {args.region!r} is not allowed; use disc or street")
     if args.users is not None and args.users <= 0:
-        raise TwinError(f"--users {args.users}: give a positive number of users")
+        raise TwinError(f"--users {args.users} is not allowed; give a positive number of users")
     if args.step is not None and args.step < 0:
-        raise TwinError(f"--step {args.step}: give a decision step >= 0")
+        raise TwinError(f"--step {args.step} is not allowed; give a decision step >= 0")
     scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     out = run_verify(scn, method=args.method, samples=args.samples, alpha=args.alpha, users=args.users,
                      step=args.step, seed=args.seed, region=args.region, truncation=args.truncation,

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from twin.atomic import write_bytes
 from twin.cli.args import check_out_dir, int_range
 from twin.cli.common import add_cache_arg, open_scenario
 from twin.errors import TwinError
@@ -41,7 +42,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.name != "paper":
         raise TwinError(f"unknown experiment {args.name!r}; the one defined is 'paper'")
     if args.workers is not None and args.workers < 1:
-        raise TwinError(f"--workers {args.workers}: give at least 1")
+        raise TwinError(f"--workers {args.workers} is not allowed; give at least 1")
     for name in _scenarios(args):
         resolve(name)  # an unknown scenario fails before anything is written
     jobs = paper_grid(args.scenario, _scenarios(args)[1:], args.budget, args.seeds)
@@ -133,7 +134,5 @@ def write_report(out: Path, args: argparse.Namespace, jobs: list, outcomes: list
     if figs:
         lines += [f"## Fig. 3 on `{args.scenario}` (seed 0)", ""] + [f"![{f.stem}](figures/{f.name})" for f in figs if f.suffix == ".png"]
     path = out / "EXPERIMENTS.md"
-    tmp = out / "EXPERIMENTS.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    write_bytes(path, ("\n".join(lines) + "\n").encode())
     return path

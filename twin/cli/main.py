@@ -17,7 +17,7 @@ import signal
 import sys
 import warnings
 
-from twin.errors import TwinError
+from twin.errors import QUOTE_CHARS, TwinError, shown
 from twin.version import __version__
 
 COMMAND_MODULES = (
@@ -33,10 +33,31 @@ COMMAND_MODULES = (
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        m = re.match(r"argument (-[^:/ ]+)(?:/-[^: ]+)?: (.*)", message)
-        if m:  # "argument --steps: 0 is out of range; ..." -> "--steps 0 is out of range; ..."
-            message = f"{m[1]} {m[2]}"
-        raise TwinError(f"{message} (see '{self.prog} --help')")
+        raise TwinError(parser_message(message, self.prog))
+
+
+def parser_message(message: str, prog: str) -> str:
+    """argparse's complaint as one twin error line: the flag first, the user's input cut to a quote,
+    and a fix."""
+    see = f"see '{prog} --help'"
+    m = re.match(r"argument (\S+?)(?:/-[^: ]+)?: invalid choice: (.*) \(choose from (.*)\)$", message, re.S)
+    if m:
+        value = m[2].strip("'\"")
+        choices = ", ".join(c.strip("'\"") for c in m[3].split(", "))
+        if m[1] == "COMMAND":
+            return f"unknown command {shown(value)}; use one of {choices} ({see})"
+        return f"{m[1]} {shown(value)} is not a choice; use one of {choices}"
+    m = re.match(r"argument (-[^:/ ]+)(?:/-[^: ]+)?: (.*)", message, re.S)
+    if m:  # "argument --steps: 0 is out of range; ..." -> "--steps 0 is out of range; ..."
+        message = f"{m[1]} {m[2]}"
+    m = re.match(r"unrecognized arguments: (.*)", message, re.S)
+    if m:
+        return f"unrecognized arguments: {shown(m[1])}; remove them ({see})"
+    if message.startswith("the following arguments are required"):
+        return f"{message}; give them ({see})"
+    if len(message) > 4 * QUOTE_CHARS:  # whatever else quotes the user at length
+        message = message[: 2 * QUOTE_CHARS] + "..."
+    return f"{message} ({see})" if "; " in message else f"{message}; {see}"
 
 
 def build_parser() -> argparse.ArgumentParser:

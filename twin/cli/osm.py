@@ -37,7 +37,7 @@ def parse_bbox(text: str | None) -> list[float] | None:
     except ValueError:
         vals = []
     if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
-        raise TwinError(f"--bbox {text!r}: give four numbers west,south,east,north in degrees, "
+        raise TwinError(f"--bbox {text!r} is not allowed; give four numbers west,south,east,north in degrees, "
                         "e.g. --bbox 13.38,52.51,13.41,52.53")
     return vals
 

@@ -52,31 +52,37 @@ def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
     from twin.planning import config_dict, planning_config
-    from twin.planning.train import Trainer, check_algo
+    from twin.planning.train import Trainer, check_algo, check_budget
 
     check_algo(args.algo)
     if args.episodes <= 0:
         raise TwinError(f"--episodes {args.episodes} must be a positive integer; ask for at least 1 episode")
     if args.threads <= 0:
-        raise TwinError(f"--threads {args.threads} must be at least 1")
+        raise TwinError(f"--threads {args.threads} must be at least 1; give a positive number of threads")
     if args.set and args.resume:
         raise TwinError("--set applies to new runs only; a resumed run keeps its run.json config")
     overrides = parse_overrides(args.set)
     check_out_dir(args.out)
-    if args.resume:  # a missing or foreign run, or another world, fails before the scenario is built
-        from twin.config import load_config
+    from twin.config import load_config
+    from twin.scenario import resolve
+
+    # everything that can be checked on the scenario file is, before its bundle is built: the
+    # scenario's [planning] section with the --set overrides, the episode against the traffic, and
+    # (a resume) the run folder against the world
+    cfg = load_config(resolve(args.scenario))
+    config = planning_config({**config_dict(cfg.planning), **overrides}, origin="--set")
+    if args.resume:
         from twin.planning.train import RunDir
-        from twin.scenario import resolve
 
         rd = RunDir(args.out)
         run = rd.read_run()
-        cfg = load_config(resolve(args.scenario))
         if run["scenario"] == cfg.name:  # (another name is refused by the trainer, naming both)
             rd.check_world(run, cfg)
+    else:
+        check_budget(args.algo, args.episodes, config)
+        check_episode_fits(cfg, config)
     torch.set_num_threads(args.threads)
     scn, _ = open_scenario(args.scenario, args.cache_dir)
-    # the scenario's [planning] section, then --set overrides
-    config = planning_config({**config_dict(scn.config.planning), **overrides}, origin="--set")
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -112,6 +118,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     print(f"trained {args.algo}: {result.episodes_done} episodes in {result.wall_s:.1f} s; "
           f"last checkpoint {result.checkpoint}; metrics in {Path(args.out) / 'metrics.jsonl'}")
     return 0
+
+
+def check_episode_fits(cfg: Any, config: Any) -> None:
+    """An episode of ``config.episode_steps`` decisions within the training part of the traffic that
+    ``cfg`` records (what twin.planning.world checks on the built traffic, here from the file)."""
+    need_s = (config.episode_steps + 1) * cfg.uavs.decision_interval_s
+    span_s = config.train_fraction * cfg.demand.duration_s
+    if need_s > span_s + cfg.uavs.decision_interval_s:
+        raise TwinError(f"an episode of {config.episode_steps} decision steps needs {need_s:.0f} s of traffic but "
+                        f"the train part has about {span_s:.0f} s; lower planning.episode_steps (--set "
+                        "episode_steps=...) or record longer traffic (demand.duration_s)")
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:

@@ -34,7 +34,7 @@ def cross_entropy(los: Any, region: Discs, n: int, rng: np.random.Generator, uav
     if not isinstance(region, Discs):
         raise TwinError("cross-entropy IS needs disc regions; use coverage.region = 'disc'")
     if not 0.0 < pilot <= 1.0 or stages < 1:
-        raise TwinError(f"pilot {pilot}, stages {stages}: give a pilot share in (0, 1] and >= 1 stage")
+        raise TwinError(f"pilot {pilot}, stages {stages} are out of range; give a pilot share in (0, 1] and >= 1 stage")
     m = len(region)
     u = _uav_rows(uavs, m)
     n0 = min(n, max(1, int(round(pilot * n))))

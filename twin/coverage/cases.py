@@ -129,13 +129,13 @@ def step_cases(scn: Any, step: int, *, users: int | None = None, all_uavs: bool 
     against the nearest fleet UAV (every fleet UAV with ``all_uavs``); ``uavs="near"`` checks
     each against its own nearby UAVs instead, ``"both"`` adds those to the fleet cases."""
     if uavs not in ("fleet", "near", "both"):
-        raise TwinError(f"--uavs {uavs!r}: use fleet, near or both")
+        raise TwinError(f"--uavs {uavs!r} is not allowed; use fleet, near or both")
     tr, cov = scn.traffic, scn.config.coverage
     snap = tr.snapshot(step)
     sel = np.flatnonzero(np.isin(snap.user_class, classes))
     if users is not None:
         if users <= 0:
-            raise TwinError(f"--users {users}: give a positive number of users")
+            raise TwinError(f"--users {users} is not allowed; give a positive number of users")
         sel = sel[:users]
     cols = snap.index[sel]
     hist, _ = tr.velocity_history(cols, step, cov.history)

@@ -318,7 +318,7 @@ def q_pred_source(scenario: Any, choice: str, stride: int) -> tuple[str, Constan
     from twin.coverage.predictor import auto_predictor, checkpoint_file, load_predictor
 
     if choice not in ENGINES:
-        raise TwinError(f"planning.pis_estimator = {choice!r}: use one of {', '.join(ENGINES)}")
+        raise TwinError(f"planning.pis_estimator = {choice!r} is not an estimator; use one of {', '.join(ENGINES)}")
     cfg = scenario.config
     dt, r_min = float(cfg.uavs.decision_interval_s), float(cfg.coverage.min_radius_m)
     cv = ConstantVelocity(scenario.traffic, dt, r_min)
@@ -421,9 +421,9 @@ class CoverageCheck:
                  allocation: str = "random", coarse: Any = None, street: Any = None, samples: int | None = None,
                  alpha: float | None = None) -> None:
         if method not in METHODS:
-            raise TwinError(f"coverage {method!r}: use one of {', '.join(METHODS)}")
+            raise TwinError(f"coverage {method!r} is not a check; use one of {', '.join(METHODS)}")
         if method == "fa" and coarse is None:
-            raise TwinError("coverage 'fa' needs the scenario's coarse city (twin.coverage.guide.CoarseCity.of)")
+            raise TwinError("coverage 'fa' needs the scenario's coarse city; pass coarse=twin.coverage.guide.CoarseCity.of(scenario)")
         self.los, self.method, self.user_height = los, method, float(user_height)
         self.q_pred, self.allocation, self.coarse, self.street = q_pred, allocation, coarse, street
         self.n = check_samples(int(coverage_cfg.samples) if samples is None else samples)
@@ -441,7 +441,7 @@ class CoverageCheck:
         if self.method == "snapshot":
             return None
         if self.q_pred is None:
-            raise TwinError(f"coverage {self.method!r}: this check was made without a q_pred source")
+            raise TwinError(f"coverage {self.method!r}: this check was made without a q_pred source; make it with one")
         return self.q_pred.advance(step, users)
 
     def __call__(self, xy: np.ndarray, uavs: np.ndarray, rng: np.random.Generator, *,
@@ -456,7 +456,7 @@ class CoverageCheck:
             return Check("snapshot" if self.method == "snapshot" else self.method, (~now).astype(np.float64),
                          np.zeros(k), now.copy(), np.zeros(k, np.int64), np.full(k, np.nan), r)
         if prediction is None or len(prediction) != k:
-            raise TwinError(f"coverage {self.method!r} needs a prediction for each of the {k} users")
+            raise TwinError(f"coverage {self.method!r} needs a prediction for each of the {k} users; pass one per user")
         r = prediction.radius
         if self.street is None:
             est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng)

@@ -69,7 +69,7 @@ class Estimate:
 def check_samples(n: Any) -> int:
     """N as a positive int; TwinError otherwise."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
-        raise TwinError(f"N = {n}: give a positive whole number of samples per user (for example --samples 100)")
+        raise TwinError(f"N = {n} is not allowed; give a positive whole number of samples per user (for example --samples 100)")
     return int(n)
 
 
@@ -222,7 +222,7 @@ def importance_sampling(los: Any, region: Region, proposal: Any, n: int, rng: np
     """
     n = check_samples(n)
     if truncation not in TRUNCATIONS:
-        raise TwinError(f"truncation {truncation!r}: use one of {', '.join(TRUNCATIONS)}")
+        raise TwinError(f"truncation {truncation!r} is not known; use one of {', '.join(TRUNCATIONS)}")
     if proposal.m != len(region):
         raise TwinError(f"the proposal has {proposal.m} users but the region {len(region)}; build them together")
     u = _uav_rows(uavs, len(region))
@@ -258,16 +258,16 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
     a = check_alpha(alpha)
     n = check_samples(n)
     if truncation not in TRUNCATIONS:
-        raise TwinError(f"truncation {truncation!r}: use one of {', '.join(TRUNCATIONS)}")
+        raise TwinError(f"truncation {truncation!r} is not known; use one of {', '.join(TRUNCATIONS)}")
     if allocation not in ALLOCATIONS:
-        raise TwinError(f"allocation {allocation!r}: use one of {', '.join(ALLOCATIONS)}")
+        raise TwinError(f"allocation {allocation!r} is not known; use one of {', '.join(ALLOCATIONS)}")
     u = _uav_rows(uavs, len(region))
     if allocation == "random" and truncation == "zero" and path_points == 0 and type(region) is Discs \
             and type(pred) is GaussianMixture and _one_call(los):
         return _pis_discs(los, region, pred, a, n, rng, u, user_height, epsilon)
     if allocation == "fixed":
         if not isinstance(region, Discs) or truncation != "zero":
-            raise TwinError("allocation 'fixed' needs disc regions and truncation 'zero'")
+            raise TwinError("allocation 'fixed' needs disc regions and truncation 'zero'; use those or another allocation")
         z = _fixed_draw(pred, region, a, n, rng)
         inside = region.contains(z)
         scale = 1.0

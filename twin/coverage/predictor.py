@@ -26,8 +26,8 @@ user id and the training metrics; a checkpoint for another H, K or scenario is r
 
 from __future__ import annotations
 
+import io
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from twin.atomic import write_bytes
 from twin.coverage.proposals import GaussianMixture
 from twin.errors import TwinError
 
@@ -300,16 +301,13 @@ class Predictor:
         """Write atomically (a temporary file renamed into place)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         blob = {"format": FORMAT, "meta": self.meta,
                 "sizes": {"history": self.history, "components": self.components, "hidden": self.model.hidden,
                           "layers": self.model.layers, "disp_scale": self.model.disp_scale},
                 "state_dict": {k: v.detach().clone() for k, v in self.model.state_dict().items()}}
-        try:
-            torch.save(blob, tmp)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        data = io.BytesIO()  # torch's own writer reports a full disk as a RuntimeError without the path
+        torch.save(blob, data)
+        write_bytes(path, data.getvalue())
 
 
 def load_predictor(path: str | Path, *, scenario: Any = None, hint: str = "NAME") -> Predictor:
@@ -368,7 +366,8 @@ def train_if_missing(name: str, cache: str | None = None, *, seconds: str | None
         announce(f"training the LSTM-MDN of {name} (twin train-predictor {name}) into {path}")
     cmd = child.python("-m", "twin.cli", "train-predictor", name, "--json", *(["--seconds", seconds] if seconds else []),
                        *(["--cache-dir", cache] if cache else []))
-    r = subprocess.run(cmd, capture_output=True, text=True, check=False, env=child.env(**env))
+    r = subprocess.run(cmd, capture_output=True, text=True, check=False, env=child.env(**env),
+                       preexec_fn=child.die_with_parent())
     if r.returncode != 0:
         raise TwinError(f"training the LSTM-MDN of {name} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}; "
                         f"see 'twin train-predictor {name}'")

@@ -58,7 +58,7 @@ class UniformProposal:
 
     def mass(self, region: Region) -> np.ndarray:
         if region is not self.region:
-            raise TwinError("the uniform proposal's mass is known only on its own region")
+            raise TwinError("the uniform proposal's mass is known only on its own region; pass that region")
         return np.ones(self.m)
 
     def take(self, index: Any) -> UniformProposal:
@@ -263,7 +263,7 @@ class Mixture:
         self.m = self.components[0].m
         w = np.broadcast_to(np.asarray(weights, dtype=np.float64), (self.m, len(self.components))).copy()
         if (w < 0).any() or not (w.sum(1) > 0).all():
-            raise TwinError("mixture weights must be >= 0 with a positive sum per user")
+            raise TwinError("mixture weights must be >= 0 with a positive sum per user; fix the weights")
         self.weights = w / w.sum(1, keepdims=True)
         self._cum = np.cumsum(self.weights, axis=1)
 

@@ -225,7 +225,7 @@ def mobility_radius(speed_history: np.ndarray, interval_s: float, min_radius_m: 
         min_radius_m: floor for users standing still [m], > 0.
     """
     if not min_radius_m > 0:
-        raise TwinError(f"coverage.min_radius_m = {min_radius_m}: give a radius floor > 0 m")
+        raise TwinError(f"coverage.min_radius_m = {min_radius_m} is not allowed; give a radius floor > 0 m")
     s = np.array(speed_history, dtype=np.float64)
     s[np.isnan(s)] = 0.0  # (np.nan_to_num, without its overhead: +inf stays +inf, as it should)
     vmax = s.max(axis=1) if s.ndim == 2 and s.shape[1] else np.zeros(len(s))

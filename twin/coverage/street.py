@@ -18,6 +18,7 @@ disc smaller than a cell) is used whole, as the paper's disc.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,9 @@ from typing import Any
 import numpy as np
 
 from twin.jit import compiled
+from twin.scenario import DAMAGED
+
+log = logging.getLogger(__name__)
 
 CELL_M = 1.0
 """Raster cell size [m]."""
@@ -48,11 +52,11 @@ class StreetMask:
         path = Path(scenario.folder) / FILE
         if path.is_file():
             try:
-                with np.load(path) as d:
-                    if float(d["cell"]) == cell:
-                        return cls(d["mask"], tuple(d["origin"]), cell)
-            except (OSError, ValueError, KeyError):
-                pass  # damaged or older: rasterise again
+                got = cls._read(path, scenario.city, cell)
+                if got is not None:
+                    return got
+            except DAMAGED as e:
+                log.warning("%s: damaged street raster (%s); rasterising it again", path, str(e)[:80])
         m = cls.rasterise(scenario.city, cell)
         tmp = path.with_name(f".{FILE}.{os.getpid()}.tmp")
         try:
@@ -62,6 +66,20 @@ class StreetMask:
         except OSError:
             tmp.unlink(missing_ok=True)  # a read-only bundle: keep it in memory only
         return m
+
+    @classmethod
+    def _read(cls, path: Path, city: Any, cell: float) -> StreetMask | None:
+        """The raster in ``path`` when it is this city's at ``cell`` m: a (H, W) bool mask of the city's
+        extent, a finite origin at its corner; None when it is another's (or an older layout)."""
+        with np.load(path, allow_pickle=False) as d:
+            mask, origin, c = d["mask"], d["origin"], d["cell"]
+        x0, y0, x1, y1 = (float(v) for v in city.bounds)
+        shape = (max(1, int(np.ceil((y1 - y0) / cell))), max(1, int(np.ceil((x1 - x0) / cell))))
+        if (c.shape != () or float(c) != cell or mask.dtype != np.bool_ or mask.shape != shape
+                or origin.shape != (2,) or not np.allclose(origin, (x0, y0))):
+            log.info("%s: a street raster of another city or cell size; rasterising it again", path)
+            return None
+        return cls(mask, (float(origin[0]), float(origin[1])), cell)
 
     @classmethod
     def rasterise(cls, city: Any, cell: float = CELL_M) -> StreetMask:

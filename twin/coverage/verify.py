@@ -36,7 +36,7 @@ def make_region(scn: Any, cases: Cases, kind: str | None = None) -> Region:
         return discs
     if kind == "street":
         return street_regions(discs, cases.kind, scn.city.walkable, scn.city.drivable)
-    raise TwinError(f"region {kind!r}: use 'disc' or 'street'")
+    raise TwinError(f"region {kind!r} is not allowed; use 'disc' or 'street'")
 
 
 def resolve_predictor(scn: Any, checkpoint: str | Path | None = None, hint: str = "NAME") -> Predictor | None:
@@ -71,11 +71,11 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
     """Verify the URLLC users of decision step ``step``: {"users": [...], "summary": {...}}."""
     cov = scn.config.coverage
     if method not in METHODS:
-        raise TwinError(f"--method {method!r}: use one of {', '.join(METHODS)}")
+        raise TwinError(f"--method {method!r} is not a method; use one of {', '.join(METHODS)}")
     n = check_samples(cov.samples if samples is None else samples)
     a = check_alpha(cov.alpha if alpha is None else alpha)
     if path_points < 0:
-        raise TwinError(f"--continuous {path_points}: give the number of points along the path (>= 1), or 0")
+        raise TwinError(f"--continuous {path_points} is not allowed; give the number of points along the path (>= 1), or 0")
     if step is None:  # decision step 10 (100 s into the default traffic), or the last one
         step = min(10, len(decision_steps(scn)) - 1)
     k = store_step(scn, step)

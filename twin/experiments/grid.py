@@ -85,7 +85,7 @@ def paper_grid(scenario: str, others: str | list[str] | None, budget: str, seeds
     if budget not in BUDGETS:
         raise TwinError(f"unknown budget {budget!r}; use one of {', '.join(BUDGETS)}")
     if seeds < 1:
-        raise TwinError(f"--seeds {seeds}: give at least 1 seed")
+        raise TwinError(f"--seeds {seeds} is not allowed; give at least 1 seed")
     b = BUDGETS[budget]
     jobs: list[Job] = []
     names = [others] if isinstance(others, str) else list(others or [])

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from twin.atomic import write_bytes
 from twin.errors import TwinError
 from twin.experiments.grid import Job
 
@@ -39,9 +39,7 @@ def run_job(job: Job, run_dir: Path, cache: str | None = None) -> dict[str, Any]
     metrics = evaluate(run_dir / "train", scn, episodes=job.eval_episodes)
     result = {"job": job.to_dict(), "id": job.id, "metrics": metrics, "train_s": train_s,
               "eval_s": time.perf_counter() - t0 - train_s}
-    tmp = run_dir / "result.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, run_dir / "result.json")
+    write_bytes(run_dir / "result.json", json.dumps(result, indent=2).encode())
     return result
 
 

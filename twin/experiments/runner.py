@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from twin import child
+from twin.atomic import write_bytes
 from twin.errors import TwinError
 from twin.experiments.grid import Job, grid_digest
 
@@ -51,9 +52,7 @@ def prepare_out(out: Path, jobs: list[Job], resume: bool) -> None:
     elif out.exists() and any(out.iterdir()) and not resume:
         raise TwinError(f"{out} is not empty and holds no grid; choose an empty or new --out")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    tmp = out / "grid.json.tmp"
-    tmp.write_text(json.dumps({"digest": digest, "jobs": [j.to_dict() for j in jobs]}, indent=1))
-    os.replace(tmp, grid_file)
+    write_bytes(grid_file, json.dumps({"digest": digest, "jobs": [j.to_dict() for j in jobs]}, indent=1).encode())
 
 
 def run_dir(out: Path, job: Job) -> Path:
@@ -89,7 +88,7 @@ def run_local(jobs: list[Job], out: Path, *, workers: int | None = None, cache: 
             (rd / "spec.json").write_text(json.dumps(job.to_dict(), indent=1))
             logf = open(rd / f"log-{attempt}.txt", "w")  # noqa: SIM115 - closed when the job ends
             proc = subprocess.Popen([*cmd, str(rd / "spec.json"), cache or ""], stdout=logf,
-                                    stderr=subprocess.STDOUT, env=env)
+                                    stderr=subprocess.STDOUT, env=env, preexec_fn=child.die_with_parent())
             running.append((job, attempt, proc, time.perf_counter(), logf))
         time.sleep(0.2)
         for item in list(running):

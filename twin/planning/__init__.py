@@ -20,7 +20,8 @@ import tomllib
 from typing import Any
 
 from twin.config import PlanningConfig, _build, to_dict
-from twin.errors import TwinError
+from twin.errors import TwinError, shown
+from twin.tomlfile import scan
 
 ALGOS = ("maddpg-pis", "maddpg-fa", "maddpg", "sac", "maddpg-bo", "kmeans", "random", "hover", "climb", "probe",
          "oracle")
@@ -58,9 +59,11 @@ def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise TwinError(f"--set {item!r}: expected KEY=VALUE, e.g. --set episode_steps=20")
+            raise TwinError(f"--set {shown(item)}: expected KEY=VALUE; write it like --set episode_steps=20")
+        text = f"v = {value.strip()}"
+        scan(text, f"--set {shown(item)}")
         try:
-            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+            out[key.strip()] = tomllib.loads(text)["v"]
         except tomllib.TOMLDecodeError:
             out[key.strip()] = value.strip()
     return out

@@ -7,12 +7,12 @@ the transition was collected under. Saved and loaded as a plain ``.npz`` (no pic
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from twin.atomic import write_atomic
 from twin.errors import TwinError
 
 FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done", "discount", "best_action",
@@ -59,15 +59,11 @@ class ReplayBuffer:
     # ------------------------------------------------------------------ disk
     def save(self, path: Path) -> None:
         """Write the filled part atomically (temporary file, then rename)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
         n = self.size
         order = np.arange(n) if n < self.capacity else (np.arange(n) + self.pos) % n  # oldest first
-        with open(tmp, "wb") as f:
-            np.savez(f, **{k: v[order] for k, v in self.data.items()}, capacity=self.capacity)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        arrays = {k: v[order] for k, v in self.data.items()}
+        write_atomic(path, lambda f: np.savez(f, **arrays, capacity=self.capacity),
+                     size_hint=sum(a.nbytes for a in arrays.values()))
 
     def load(self, path: Path) -> None:
         """Refill from :meth:`save` output; TwinError when the file is damaged or does not fit."""

@@ -29,13 +29,13 @@ Metrics (means over episodes; per-step values averaged over the episode's steps)
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from twin.atomic import write_bytes
 from twin.errors import TwinError
 from twin.planning import TERMS, planning_config, replace_config
 from twin.planning.env import UavCoverageEnv, segments_clear
@@ -167,7 +167,5 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage
                 "episode_steps": env.config.episode_steps, "windows": [int(s) for s in env.world.eval_starts(episodes)],
                 "dense_rays": gap.rays})
     path = Path(run_dir) / evaluation_file(coverage, split)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(out, indent=2))
-    os.replace(tmp, path)
+    write_bytes(path, json.dumps(out, indent=2).encode())
     return out

@@ -253,7 +253,8 @@ class UpdateProcess:
         ours, theirs = socket.socketpair()
         fd = theirs.fileno()
         self._proc = subprocess.Popen(child.python("-m", "twin.planning.learner", str(fd)), pass_fds=[fd],
-                                      env=child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
+                                      env=child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"),
+                                      preexec_fn=child.die_with_parent())
         theirs.close()
         self._conn = Connection(ours.detach())
         self.busy = False
@@ -282,7 +283,7 @@ class UpdateProcess:
         if kind == "nan":
             raise NanLoss(value)
         if kind == "error":
-            raise TwinError(f"the update process failed: {value}")
+            raise TwinError(f"the update process failed: {value}; run again with --set learner=inline to see it in place")
         return value
 
     def submit(self, batches: list[dict[str, torch.Tensor]]) -> None:

@@ -58,7 +58,7 @@ def report(runs: list[str | Path], out: str | Path, labels: list[str] | None = N
     """Write performance.md, performance.csv and the three Fig. 3 PNGs into ``out``; returns the paths.
     ``labels`` name the runs in the table and the legends (default: the method and the folder's name)."""
     if not runs:
-        raise TwinError("give at least one run folder to report on")
+        raise TwinError("no run folder to report on; give at least one")
     if labels is not None and len(labels) != len(runs):
         raise TwinError(f"{len(labels)} labels for {len(runs)} runs; give one label per run")
     data = [_load(Path(r), label) for r, label in zip(runs, labels or [None] * len(runs))]

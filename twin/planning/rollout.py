@@ -178,7 +178,7 @@ def play(scenario: Any, steps: int, *, run_dir: str | Path | None = None, algo: 
     from twin.planning.train import COVERAGE
 
     if isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0:
-        raise TwinError(f"--steps {steps!r}: give a positive number of decision steps")
+        raise TwinError(f"--steps {steps!r} is not allowed; give a positive number of decision steps")
     weights, name = None, None
     config = scenario.config.planning
     if run_dir is not None:

@@ -11,18 +11,22 @@ intact records the checkpoint has seen.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
+import io
 import json
 import logging
 import os
+import re
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from twin.config import to_dict
-from twin.errors import TwinError
+from twin.atomic import full_disk, is_full, write_bytes
+from twin.config import SEED_MAX, to_dict
+from twin.errors import TwinError, shown
 from twin.planning.buffer import ReplayBuffer
 
 log = logging.getLogger(__name__)
@@ -30,8 +34,17 @@ log = logging.getLogger(__name__)
 FORMAT = 1
 KEEP_CHECKPOINTS = 3
 LOCK_NAME = "run.lock"
-# run.json keys every twin run has, with their types
+# run.json keys every twin run has, with their types; then the keys a run may have, with theirs
 RUN_KEYS = {"format": int, "algo": str, "seed": int, "scenario": str, "config": dict}
+RUN_OPTIONAL: dict[str, type | tuple[type, ...]] = {
+    "scenario_ref": str, "scenario_hash": str, "episodes": int, "scenario_config": dict, "scenario_defaults": dict,
+    "created_unix": (int, float)}
+# checkpoint payload keys and types (``due`` and ``buffer`` may be absent)
+CKPT_KEYS: dict[str, type | tuple[type, ...]] = {
+    "algo": str, "seed": int, "episode": int, "total_steps": int, "n_agents": int, "obs_dim": int, "state_dim": int,
+    "config": dict, "agent": dict, "weights": dict}
+CKPT_OPTIONAL: dict[str, type | tuple[type, ...]] = {"due": int, "buffer": str}
+BUFFER_NAME = re.compile(r"^buffer-\d{6}\.npz$")
 
 
 class RunDir:
@@ -90,8 +103,19 @@ class RunDir:
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
             self._lock_fd = fd
+            self._remove_temporaries()
             return
         raise TwinError(f"{self.lock_path}: the lock keeps changing hands; try again")
+
+    def _remove_temporaries(self) -> None:
+        """Remove the temporary files of writes that a killed writer left (only the lock holder writes
+        here, so every one is stale): ``.NAME.PID.tmp`` and the older ``NAME.tmp`` / ``NAME.tmp.npz``."""
+        for folder in (self.root, self.ckpts):
+            for pattern in (".*.tmp", "*.tmp", "*.tmp.npz"):
+                for p in folder.glob(pattern):
+                    if p.is_file() and not p.is_symlink():
+                        log.debug("%s: removing a stale temporary file", p)
+                        p.unlink(missing_ok=True)
 
     def unlock(self) -> None:
         """Stop being the writer (the lock file goes with it)."""
@@ -148,6 +172,14 @@ class RunDir:
         if run["format"] != FORMAT:
             raise TwinError(f"{self.run_json}: run format {run['format']} (this twin reads {FORMAT}); train it again "
                             "with this twin")
+        bad = _bad_field(run, RUN_OPTIONAL, optional=True)
+        if bad is None and not 0 <= run["seed"] <= SEED_MAX:
+            bad = "seed"
+        if bad is None and "episodes" in run and run["episodes"] < 1:
+            bad = "episodes"
+        if bad is not None:
+            raise TwinError(f"{self.run_json}: not a twin training run ({bad} = {shown(run.get(bad), 40)}); point at a "
+                            "folder written by 'twin train'")
         return run
 
     def check_world(self, run: dict[str, Any], scfg: Any) -> None:
@@ -155,6 +187,9 @@ class RunDir:
         the scenario's config (network ... planning, whatever fields the config classes have) and the
         bundle hash (which also covers the files the scenario reads)."""
         stored = run.get("scenario_config")
+        if not isinstance(stored, dict) or not isinstance(run.get("scenario_hash"), str):
+            raise TwinError(f"{self.run_json}: holds no scenario_config or scenario_hash to check the world against; "
+                            "start a new run in another --out")
         if isinstance(stored, dict):
             then_defaults = run.get("scenario_defaults")
             now_defaults = plain_config(type(scfg)())
@@ -173,9 +208,7 @@ class RunDir:
                             "changed); resume on the scenario it was trained with or start a new run in another --out")
 
     def write_json(self, path: Path, obj: Any) -> None:
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(obj, indent=2))
-        os.replace(tmp, path)
+        write_bytes(path, json.dumps(obj, indent=2).encode())
 
     def checkpoints(self) -> list[tuple[int, Path]]:
         """(episode, path) of every checkpoint, oldest first."""
@@ -197,14 +230,13 @@ class RunDir:
         rows = []
         with open(self.metrics, "rb") as f:
             for i, raw in enumerate(f, 1):
-                try:
-                    row = json.loads(raw)
-                except ValueError:
-                    row = None
-                ep = row.get("episode") if isinstance(row, dict) else None
-                if isinstance(ep, int) and not isinstance(ep, bool) and ep >= 1:
+                row = _record(raw)
+                torn = row is None
+                if torn:  # a torn prefix, then (on the same line) the record written after it
+                    row = _record_after_torn_prefix(raw)
+                if row is not None:
                     rows.append(row)
-                elif raw.strip():
+                if torn and raw.strip():
                     self.torn_lines.append(i)
         if self.torn_lines:
             log.warning("%s: skipped damaged line%s %s", self.metrics, "s" * (len(self.torn_lines) > 1),
@@ -222,6 +254,10 @@ class RunDir:
             if r["episode"] <= episodes:
                 keep.setdefault(r["episode"], r)
         missing = [e for e in range(1, episodes + 1) if e not in keep]
+        if len(missing) > len(self.torn_lines):  # more than torn lines can have cost: not this run's metrics
+            raise TwinError(f"{self.metrics}: holds {episodes - len(missing)} of the {episodes} episode records the "
+                            f"last checkpoint has trained ({len(self.torn_lines)} lines torn); restore the run's "
+                            "metrics.jsonl or delete the checkpoints to train it again")
         if later:
             log.warning("%s: episode%s %s come after the last checkpoint (episode %d) and are trained again",
                         self.metrics, "s" * (len(later) > 1), _span_text(later), episodes)
@@ -232,12 +268,7 @@ class RunDir:
         text = "".join(json.dumps(keep[e]) + "\n" for e in sorted(keep))
         if self.metrics.is_file() and self.metrics.read_bytes() == text.encode():
             return
-        tmp = self.metrics.with_name(self.metrics.name + ".tmp")
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.metrics)
+        write_bytes(self.metrics, text.encode())
 
     def append_metrics(self, record: dict[str, Any]) -> None:
         """Append one record as one whole line, in one write (after a newline if the file ends torn)."""
@@ -247,8 +278,16 @@ class RunDir:
             size = os.fstat(fd).st_size
             if size and _last_byte(self.metrics, size) != b"\n":
                 line = b"\n" + line
-            os.write(fd, line)
-            os.fsync(fd)
+            try:
+                if os.write(fd, line) != len(line):
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                os.fsync(fd)
+            except OSError as e:  # a full disk: the file as it was, not a torn line
+                with contextlib.suppress(OSError):
+                    os.ftruncate(fd, size)
+                if is_full(e):
+                    raise full_disk(self.metrics, len(line)) from None
+                raise
         finally:
             os.close(fd)
 
@@ -259,12 +298,9 @@ class RunDir:
             buffer.save(bpath)
             payload["buffer"] = bpath.name
         path = self.ckpts / f"ckpt-{episode:06d}.pt"
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        blob = io.BytesIO()  # torch's own writer reports a full disk as a RuntimeError without the path
+        torch.save(payload, blob)
+        write_bytes(path, blob.getvalue())
         keep = self.checkpoints()[-KEEP_CHECKPOINTS:]
         for _, p in self.checkpoints()[:-KEEP_CHECKPOINTS]:
             p.unlink(missing_ok=True)
@@ -287,11 +323,57 @@ class RunDir:
                             "from the previous one") from None
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise TwinError(f"{path}: not a twin planning checkpoint; delete it to resume from the previous one")
+        bad = _bad_field(payload, CKPT_KEYS) or _bad_field(payload, CKPT_OPTIONAL, optional=True)
+        if bad is None:
+            named = next((e for e, p in self.checkpoints() if p == path), payload["episode"])
+            checks = {"episode": payload["episode"] == named and payload["episode"] >= 0,
+                      "total_steps": payload["total_steps"] >= 0, "due": payload.get("due", 0) >= 0,
+                      "n_agents": payload["n_agents"] >= 1, "obs_dim": payload["obs_dim"] >= 1,
+                      "state_dim": payload["state_dim"] >= 1,
+                      "buffer": BUFFER_NAME.match(payload.get("buffer", "buffer-000000.npz")) is not None}
+            bad = next((k for k, ok in checks.items() if not ok), None)
+        if bad is not None:
+            raise TwinError(f"{path}: damaged or foreign checkpoint ({bad} = {shown(payload.get(bad), 40)}); delete it "
+                            "to resume from the previous one")
         return payload
 
     def latest(self) -> tuple[int, Path] | None:
         c = self.checkpoints()
         return c[-1] if c else None
+
+
+def _bad_field(d: dict[str, Any], types: dict[str, type | tuple[type, ...]], optional: bool = False) -> str | None:
+    """The first key of ``types`` whose value in ``d`` has another type (bools are not numbers); a
+    missing key counts unless ``optional``."""
+    for key, typ in types.items():
+        if key not in d and optional:
+            continue
+        v = d.get(key)
+        if not isinstance(v, typ) or isinstance(v, bool):
+            return key
+    return None
+
+
+def _record(raw: bytes) -> dict[str, Any] | None:
+    """One metrics line as an episode record (a JSON object with an ``episode`` >= 1), else None."""
+    try:
+        row = json.loads(raw)
+    except ValueError:
+        return None
+    ep = row.get("episode") if isinstance(row, dict) else None
+    return row if isinstance(ep, int) and not isinstance(ep, bool) and ep >= 1 else None
+
+
+def _record_after_torn_prefix(raw: bytes) -> dict[str, Any] | None:
+    """The last whole record on a line that starts with a torn one (a write cut short, then the next
+    record appended after it): the bytes from the last ``{"episode"`` that parse to the line's end."""
+    at = raw.rfind(b'{"episode"')
+    while at > 0:
+        row = _record(raw[at:])
+        if row is not None:
+            return row
+        at = raw.rfind(b'{"episode"', 0, at)
+    return None
 
 
 def _read_pid(fd: int) -> int | None:

@@ -46,11 +46,11 @@ def associate(snr_db: np.ndarray, in_range: np.ndarray, bandwidth_hz: float,
     snr = np.asarray(snr_db, dtype=np.float64)
     ok = np.asarray(in_range, dtype=bool)
     if snr.ndim != 2 or ok.shape != snr.shape:
-        raise TwinError(f"snr_db {snr.shape} and in_range {ok.shape} must both be (users, UAVs)")
+        raise TwinError(f"snr_db {snr.shape} and in_range {ok.shape} must both be (users, UAVs); pass them so")
     if np.isnan(snr).any():
         raise TwinError("snr_db contains NaN; check user and UAV positions")
     if not bandwidth_hz > 0:
-        raise TwinError(f"bandwidth_hz = {bandwidth_hz} must be > 0")
+        raise TwinError(f"bandwidth_hz = {bandwidth_hz} must be > 0; give a positive bandwidth")
     n, m = snr.shape
     eligible = ok & (snr >= min_snr_db)
     masked = np.where(eligible, snr, -np.inf)

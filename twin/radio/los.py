@@ -111,5 +111,5 @@ def check_segments(points: npt.ArrayLike, uavs: npt.ArrayLike) -> tuple[np.ndarr
     p = check_points(points)
     q = check_points(uavs, "UAV positions")
     if p.shape != q.shape:
-        raise TwinError(f"points {p.shape} and uavs {q.shape} must match row for row")
+        raise TwinError(f"points {p.shape} and uavs {q.shape} must match row for row; pass one UAV row per point")
     return p, q

@@ -164,6 +164,6 @@ def run_episode(scenario: Any, steps: int, *, policy: str | Path | None = None, 
 
     method = METHOD_ALIASES.get(method, method)
     if method is not None and method not in METHODS:
-        raise TwinError(f"--method {method!r}: use pis, fa, uniform (mc) or snapshot")
+        raise TwinError(f"--method {method!r} is not a method; use pis, fa, uniform (mc) or snapshot")
     trace = play(scenario, steps, run_dir=policy, algo=algo, coverage=method, seed=seed)
     return episode_of(trace, scenario.traffic, frames_per_decision)

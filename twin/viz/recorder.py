@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.atomic import write_bytes
 from twin.errors import TwinError
 from twin.viz import layers
 from twin.viz.episode import Episode
@@ -92,11 +93,13 @@ def record(scenario: Any, episode: Episode, out: str | Path) -> dict[str, Any]:
         raise TwinError(f"{out.parent}: no such folder; create it or pick another --out")
     if not episode.frames:
         raise TwinError("nothing to record: the episode has no frames; give --steps >= 1")
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     t0 = time.perf_counter()
     rec = rr.RecordingStream("twin", recording_id=f"twin-{episode.scenario_name}-{os.getpid()}-{time.time_ns()}")
+    # encoded in memory and written here: the SDK's own file sink reports a full disk on its thread,
+    # as log lines, and leaves a torn file; write_atomic names the path and leaves the old file
+    stream = rec.binary_stream()
+    rec.send_blueprint(blueprint(list(episode.metrics)), make_active=False, make_default=True)
     try:
-        rec.save(tmp, default_blueprint=blueprint(list(episode.metrics)))
         rec.send_recording_name(f"{episode.scenario_name} ({episode.pilot}, {len(episode.metric_times)} steps)")
         _log_city(rr, rec, scenario.city)
         _log_users(rr, rec, episode)
@@ -104,12 +107,10 @@ def record(scenario: Any, episode: Episode, out: str | Path) -> dict[str, Any]:
         _log_links(rr, rec, episode)
         _log_coverage(rr, rec, episode)
         _log_metrics(rr, rec, episode)
-        rec.flush()
+        data = stream.read(flush=True)
+    finally:
         rec.disconnect()
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_bytes(out, data or b"")
     return {"file": str(out), "frames": len(episode.frames), "decision_steps": len(episode.metric_times),
             "seconds": round(time.perf_counter() - t0, 3), "size_mb": round(out.stat().st_size / 2**20, 3),
             "pilot": episode.pilot, "method": episode.method}
