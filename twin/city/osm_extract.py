@@ -41,6 +41,7 @@ MAX_PBF_BYTES = 256 * 1024**2  # a large city region as .osm.pbf (~30 M nodes); 
 MAX_XML_BYTES = 2 * 1024**3  # OSM XML (decompressed), about the same number of nodes
 MAX_WAY_NODES = 100_000  # OSM's own API caps a way at 2000 nodes
 MAX_RELATION_MEMBERS = 50_000  # OSM's API caps a relation at 32000 members
+MAX_WAYS = 2_000_000  # ways kept in the box (streets and buildings); Berlin as a whole has about 1.5 M
 HEAD_BYTES = 64 * 1024  # how much of the (decompressed) head is scanned before any parser runs
 
 _FORMATS = {"pbf": "pbf", "xml": "osm", "xml.gz": "osm.gz", "xml.bz2": "osm.bz2"}
@@ -211,6 +212,9 @@ def write_extract(src: OsmInput, out: Path, bbox: list[float] | None = None) -> 
                     if hit:
                         kept_ways.set(obj.id)
                         stats.ways_kept += 1
+                        if stats.ways_kept > MAX_WAYS:
+                            raise TwinError(f"{src.path}: more than {MAX_WAYS} ways in the area (a city holds fewer); "
+                                            "crop it with --bbox W,S,E,N")
                         writer.add_way(obj)
                 elif obj.is_relation():
                     members = obj.members

@@ -321,6 +321,12 @@ def load_predictor(path: str | Path, *, scenario: Any = None, hint: str = "NAME"
         if not isinstance(blob, dict) or blob.get("format") != FORMAT:
             raise ValueError("not a twin LSTM-MDN checkpoint")
         sz, meta = blob["sizes"], blob["meta"]
+        bounds = {"history": (1, 1000), "components": (1, 64), "hidden": (1, 4096), "layers": (1, 8)}
+        for key, (lo, hi) in bounds.items():  # a forged size would ask torch for any amount of memory
+            if isinstance(sz[key], bool) or not isinstance(sz[key], int) or not lo <= sz[key] <= hi:
+                raise ValueError(f"sizes.{key} = {str(sz[key])[:40]} is not a whole number in {lo}..{hi}")
+        if not isinstance(meta, dict) or not math.isfinite(float(sz["disp_scale"])) or float(sz["disp_scale"]) <= 0:
+            raise ValueError("meta or sizes.disp_scale out of range")
         model = MDN(int(sz["history"]), int(sz["components"]), int(sz["hidden"]), int(sz["layers"]),
                     float(sz["disp_scale"]))
         model.load_state_dict(blob["state_dict"])

@@ -12,12 +12,14 @@ throughput, URLLC CR, eMBB CR, Jain's index and energy efficiency, each divided 
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from twin.atomic import write_atomic, write_bytes
 from twin.errors import TwinError
 
 COLUMNS = (("throughput_mbps", "Throughput (Mbps)"), ("urllc_cr", "URLLC CR (%)"), ("embb_cr", "eMBB CR (%)"),
@@ -78,14 +80,15 @@ def _table(data: list[dict[str, Any]], out: Path) -> Path:
         body.append([d["label"], *("" if v is None else f"{v:.4g}" if k != "jain" else f"{v:.3f}"
                                    for (k, _), v in zip(COLUMNS, vals)), f"{iqr:.4g}", str(len(d["rows"])),
                      d["source"]])
-    with open(out / "performance.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(head)
-        w.writerows(body)
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(head)
+    w.writerows(body)
+    write_bytes(out / "performance.csv", text.getvalue().encode())
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(row) + " |" for row in body]
     md = out / "performance.md"
-    md.write_text("# Performance Comparison\n\n" + "\n".join(lines) + "\n")
+    write_bytes(md, ("# Performance Comparison\n\n" + "\n".join(lines) + "\n").encode())
     return md
 
 
@@ -117,7 +120,7 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
     ax.legend(fontsize=7)
     fig.tight_layout()
     paths.append(out / "fig3a_throughput.png")
-    fig.savefig(paths[-1], dpi=120)
+    write_atomic(paths[-1], lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     # (b) box plots of the final episodes
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
@@ -134,7 +137,7 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
     ax.set(ylabel="throughput (Mbps)", title=f"(b) Throughput, final {n_tail} episodes")
     fig.tight_layout()
     paths.append(out / "fig3b_boxplot.png")
-    fig.savefig(paths[-1], dpi=120)
+    write_atomic(paths[-1], lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     # (c) normalised radar chart
     keys = ["throughput_mbps", "urllc_cr", "embb_cr", "jain", "energy_kj"]
@@ -162,6 +165,6 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
     ax.legend(fontsize=6, loc="lower right", bbox_to_anchor=(1.15, -0.1))
     fig.tight_layout()
     paths.append(out / "fig3c_radar.png")
-    fig.savefig(paths[-1], dpi=120)
+    write_atomic(paths[-1], lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     return paths

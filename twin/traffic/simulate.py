@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twin.config import DemandConfig, UsersConfig
+from twin.config import MAX_SAMPLES, DemandConfig, UsersConfig
 from twin.errors import TwinError
 from twin.traffic.store import TrajectoryStore
 from twin.traffic.sumo import SumoRun, velocity
@@ -33,6 +33,7 @@ def record_samples(net: Path, routes: list[Path], demand: DemandConfig, seed: in
     index: dict[tuple[int, str], int] = {}
     rows: Rows = []
     times: list[float] = []
+    held = [0]  # samples recorded so far
 
     def on_step(t: float, domains: list) -> None:
         # an object between teleport ends has no position (SUMO's INVALID_DOUBLE_VALUE, -2^30): absent
@@ -42,6 +43,10 @@ def record_samples(net: Path, routes: list[Path], demand: DemandConfig, seed: in
                 for kind, ids, _ in domains]
         rows.append((np.concatenate(cols), np.vstack([vals for _, _, vals in domains])))
         times.append(t)
+        held[0] += len(rows[-1][0])
+        if held[0] > MAX_SAMPLES:
+            raise TwinError(f"the recording holds more than {MAX_SAMPLES} user samples (~80 B each) after "
+                            f"{len(times)} steps; record a shorter demand.duration_s or raise the demand periods")
 
     begin = demand.begin_s
     end = begin + demand.warmup_s + demand.duration_s + demand.step_s  # one extra step: duration is the span
