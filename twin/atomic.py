@@ -45,6 +45,14 @@ def full_disk(path: str | Path, need_bytes: int, *, more: bool = False) -> TwinE
                      "another place")
 
 
+def nearly_full(path: Path, margin: int = 1 << 20) -> bool:
+    """Whether the file system of ``path`` has less than ``margin`` bytes free."""
+    try:
+        return shutil.disk_usage(path).free < margin
+    except OSError:
+        return False
+
+
 def temporary(path: Path) -> Path:
     """Where :func:`write_atomic` writes ``path`` before renaming it."""
     return path.with_name(f".{path.name}.{os.getpid()}.tmp")

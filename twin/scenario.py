@@ -17,7 +17,7 @@ from typing import Any, Literal, overload
 
 import numpy as np
 
-from twin.atomic import alive, folder_bytes, full_disk, is_full
+from twin.atomic import alive, folder_bytes, full_disk, is_full, nearly_full
 from twin.city.buildings import make_buildings
 from twin.city.model import City
 from twin.city.netgen import generate_network
@@ -252,7 +252,9 @@ def _build_into(cfg: ScenarioConfig, final: Path, tmp: Path, progress: Progress 
         say("done", 1.0)
         return final, True
     except BaseException as e:
-        full = is_full(e) or (isinstance(e, TwinError) and "No space left on device" in str(e))
+        # SUMO's tools do not all notice a full disk (netgenerate exits 0 with a truncated network):
+        # a failure with next to no space left is the disk's
+        full = is_full(e) or (isinstance(e, (TwinError, OSError)) and nearly_full(tmp))
         written = folder_bytes(tmp) if full else 0
         shutil.rmtree(tmp, ignore_errors=True)
         if full:

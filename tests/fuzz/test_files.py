@@ -276,3 +276,108 @@ def test_a_moved_default(world: dict[str, Path], tmp_path: Path, capsys: pytest.
     else:
         rc, _, err = cli(capsys, *argv)
         assert rc == 0, err
+
+
+# ---------------------------------------------------------------------- forged files: types and ranges
+MANIFESTS = {"[]": "[]", "null": "null", "a string": '"x"', "name a number": None, "another bundle's": None}
+
+
+@pytest.mark.parametrize("how", list(MANIFESTS))
+def test_forged_manifest(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, how: str) -> None:
+    cache = tmp_path / "cache"
+    bundle = copy_bundle(world["bundle"], cache)
+    m = json.loads((bundle / "manifest.json").read_text())
+    text = MANIFESTS[how] or json.dumps({**m, "name": 3} if how == "name a number" else {**m, "config_hash": "f" * 16})
+    (bundle / "manifest.json").write_text(text)
+    before = snapshot(cache)
+    for argv in (["info", world["toml"]], ["train", world["toml"], "--algo", "kmeans", "--episodes", "1", "--out",
+                                           tmp_path / "r", *SMALL]):
+        refused(*cli(capsys, *argv, "--cache-dir", cache)[::2], "damaged bundle", "twin build tinytest --force")
+        assert snapshot(cache) == before
+
+
+@pytest.mark.parametrize("how", ["truncated", "bit-flipped", "garbage", "another city's"])
+def test_a_damaged_street_raster_is_rebuilt(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture,
+                                            how: str) -> None:
+    """street-mask.npz is a cache: damaged, it is made again (and training goes on)."""
+    import numpy as np
+
+    cache = tmp_path / "cache"
+    bundle = copy_bundle(world["bundle"], cache)
+    mask = bundle / "street-mask.npz"
+    train = ["train", world["toml"], "--algo", "maddpg-pis", "--episodes", "2", "--cache-dir", cache, *SMALL]
+    assert main([*map(str, train), "--out", str(tmp_path / "r0")]) == 0 and mask.is_file()  # made by the env
+    good = mask.read_bytes()
+    if how == "another city's":
+        with np.load(mask) as d:
+            np.savez(mask, mask=d["mask"][:-3], origin=d["origin"], cell=d["cell"])
+    else:
+        CORRUPT[how](mask)
+    rc, _, err = cli(capsys, *train, "--out", tmp_path / "r")
+    assert rc == 0 and "Traceback" not in err, err
+    assert mask.read_bytes() == good  # rasterised again, the same
+
+
+CKPT_FORGED = {"no total_steps": lambda p: {k: v for k, v in p.items() if k != "total_steps"},
+               "episode 'abc'": lambda p: {**p, "episode": "abc"}, "due [1]": lambda p: {**p, "due": [1]},
+               "episode of another file": lambda p: {**p, "episode": 3}, "negative steps": lambda p: {**p, "total_steps": -5},
+               "a buffer elsewhere": lambda p: {**p, "buffer": "../../run.json"}, "agent a list": lambda p: {**p, "agent": []}}
+
+
+@pytest.mark.parametrize("how", list(CKPT_FORGED))
+def test_forged_checkpoint_fields(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture,
+                                  how: str) -> None:
+    run = _private_run(world, tmp_path)
+    path = run / "checkpoints" / "ckpt-000004.pt"
+    torch.save(CKPT_FORGED[how](torch.load(path, weights_only=True)), path)
+    before = snapshot(run)
+    for argv in (["train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume"],
+                 ["evaluate", run, "--episodes", "1"]):
+        refused(*cli(capsys, *argv, "--cache-dir", world["cache"])[::2], "ckpt-000004.pt", "delete it")
+        assert snapshot(run) == before
+
+
+RUN_FORGED = {"scenario_config a list": lambda r: {**r, "scenario_config": [1, 2]},
+              "no scenario_config": lambda r: {k: v for k, v in r.items() if k != "scenario_config"},
+              "scenario_hash a number": lambda r: {**r, "scenario_hash": 7},
+              "seed -1": lambda r: {**r, "seed": -1}, "episodes 'x'": lambda r: {**r, "episodes": "x"}}
+
+
+@pytest.mark.parametrize("how", list(RUN_FORGED))
+def test_forged_run_json_fields(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture,
+                                how: str) -> None:
+    run = _private_run(world, tmp_path)
+    (run / "run.json").write_text(json.dumps(RUN_FORGED[how](json.loads((run / "run.json").read_text()))))
+    before = snapshot(run)
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    refused(rc, err, "run.json")
+    assert snapshot(run) == before
+
+
+def test_an_episode_count_the_metrics_do_not_hold(world: dict[str, Path], tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture) -> None:
+    run = _private_run(world, tmp_path)
+    m = run / "metrics.jsonl"
+    m.write_text("".join(m.read_text().splitlines(keepends=True)[:2]))  # the checkpoint says 4 episodes
+    before = snapshot(run)
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    refused(rc, err, "metrics.jsonl", "holds 2 of the 4")
+    assert snapshot(run) == before
+
+
+@pytest.mark.parametrize("line", [1, 2, 3])
+def test_a_record_after_a_torn_prefix_is_recovered(world: dict[str, Path], tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture, line: int) -> None:
+    """A line torn without its newline: the next record sits on the same line, and is kept."""
+    run = _private_run(world, tmp_path)
+    m = run / "metrics.jsonl"
+    rows = m.read_text().splitlines(keepends=True)
+    rows[line - 1] = rows[line - 1][: len(rows[line - 1]) // 2]  # cut mid-way, its newline with it
+    m.write_text("".join(rows))
+    assert [r["episode"] for r in RunDir(run).read_metrics()] == [e for e in (1, 2, 3, 4) if e != line]
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    assert rc == 0, err
+    assert _episodes(run) == [e for e in range(1, 7) if e != line]

@@ -300,7 +300,12 @@ class RunDir:
         path = self.ckpts / f"ckpt-{episode:06d}.pt"
         blob = io.BytesIO()  # torch's own writer reports a full disk as a RuntimeError without the path
         torch.save(payload, blob)
-        write_bytes(path, blob.getvalue())
+        try:
+            write_bytes(path, blob.getvalue())
+        except BaseException:  # the previous checkpoint and its buffer stay the latest; this buffer goes
+            if buffer is not None and not path.exists():
+                (self.ckpts / payload["buffer"]).unlink(missing_ok=True)
+            raise
         keep = self.checkpoints()[-KEEP_CHECKPOINTS:]
         for _, p in self.checkpoints()[:-KEEP_CHECKPOINTS]:
             p.unlink(missing_ok=True)
