@@ -253,12 +253,24 @@ class MdnTable:
         try:
             if self._file is None:
                 self._file = np.load(self.cache, allow_pickle=False)
-            return {k: self._file[f"p{phase}_{k}"] for k in self.FIELDS}
+            d = {k: self._file[f"p{phase}_{k}"] for k in self.FIELDS}
+            self._check(phase, d)
+            return d
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
             log.warning("%s: damaged q_pred table (%s); computing it again", self.cache, str(e)[:80])
             self._file = None
             self.cache.unlink(missing_ok=True)
             return None
+
+    def _check(self, phase: int, d: dict[str, np.ndarray]) -> None:
+        """ValueError unless ``d`` is a phase of this store: one offsets row per step of the phase,
+        rising from 0 to the number of rows that every other field has."""
+        off, n = d["offsets"], len(d["users"])
+        steps = len(range(phase, self.store.n_steps, self.stride))
+        if (off.ndim != 1 or len(off) != steps + 1 or off[0] != 0 or off[-1] != n or (np.diff(off) < 0).any()
+                or any(len(d[k]) != n for k in self.FIELDS[1:])
+                or (n and (d["users"].min() < 0 or d["users"].max() >= self.store.n_users))):
+            raise ValueError(f"phase {phase} does not fit this traffic")
 
     def _write(self) -> None:
         """Every phase into the cache file, atomically, once all are in memory and none came from it."""

@@ -41,7 +41,8 @@ def prepare_out(out: Path, jobs: list[Job], resume: bool) -> None:
     grid_file = out / "grid.json"
     if grid_file.is_file():
         try:
-            old = json.loads(grid_file.read_text()).get("digest")
+            old = json.loads(grid_file.read_text())
+            old = old.get("digest") if isinstance(old, dict) else None
         except ValueError:
             raise TwinError(f"{grid_file} is damaged; remove it or choose another --out") from None
         if old != digest:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.errors import TwinError
 from twin.experiments.grid import ABLATION, METHODS, PLANNERS
 
 METRICS = (  # (key, column title, decimals)
@@ -54,7 +55,18 @@ def fmt(m: float, h: float, d: int) -> str:
 
 
 def load_results(out: Path) -> list[dict[str, Any]]:
-    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/result.json"))]
+    """Every finished run's result.json; TwinError naming one that is not a result."""
+    out_rows = []
+    for p in sorted((out / "runs").glob("*/result.json")):
+        try:
+            r = json.loads(p.read_text())
+            if not isinstance(r, dict) or not isinstance(r.get("job"), dict) or not isinstance(r.get("metrics"), dict):
+                raise ValueError("not a run result")
+        except ValueError as e:
+            raise TwinError(f"{p}: damaged ({str(e)[:60]}); delete its run folder and resume the grid to run it "
+                            "again") from None
+        out_rows.append(r)
+    return out_rows
 
 
 def figure_runs(results: list[dict[str, Any]], out: Path, scenario: str) -> tuple[list[Path], list[str]]:

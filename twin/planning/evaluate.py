@@ -96,6 +96,8 @@ def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval", coverag
     if algo == "maddpg-bo" and bo.is_file():
         try:
             best = json.loads(bo.read_text())["best"]
+            if not isinstance(best, dict):
+                raise TypeError("best is not a table")
         except (ValueError, KeyError, TypeError, UnicodeDecodeError):
             raise TwinError(f"{bo}: damaged MADDPG-BO result; delete it and resume the run to search again") from None
         config = replace_config(config, **best)

@@ -40,6 +40,10 @@ def _load(run: Path, label: str | None = None) -> dict[str, Any]:
     if ev.is_file():
         try:
             summary, source = json.loads(ev.read_text()), "evaluation"
+            if not isinstance(summary, dict) or any(
+                    k in summary and (isinstance(summary[k], bool) or not isinstance(summary[k], (int, float)))
+                    for k, _ in COLUMNS):
+                raise ValueError("not an evaluation summary")
         except ValueError:
             raise TwinError(f"{ev}: damaged; run 'twin evaluate {run}' again") from None
     else:
