@@ -90,15 +90,22 @@ def resolve(name_or_path: str | Path) -> Path:
     """A scenario name (bundled or user) or a path to a .toml file."""
     s = str(name_or_path)
     p = Path(s)
-    if s.endswith(".toml") or os.sep in s or p.is_file():
-        if not p.is_file():
+    if s.endswith(".toml") or os.sep in s or _is_file(p):
+        if not _is_file(p):
             raise TwinError(f"{p}: no such scenario file; check the path or run 'twin scenarios'")
         return p
     known = list_scenarios()
     if s not in known:
         names = ", ".join(known) or "none"
-        raise TwinError(f"unknown scenario {s!r}; known: {names} (or give a path to a .toml)")
+        raise TwinError(f"unknown scenario {shown(s)}; known: {names} (or give a path to a .toml)")
     return known[s]
+
+
+def _is_file(p: Path) -> bool:
+    try:
+        return p.is_file()
+    except OSError:  # a name too long for the file system, say: no such file
+        return False
 
 
 # ---------------------------------------------------------------------- building

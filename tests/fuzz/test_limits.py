@@ -171,6 +171,8 @@ ARGPARSE = [
     (["simulate", "tiny", "--steps"], "--steps expected one argument"),
     (["verify", "tiny", "--method", "zz"], "--method 'zz' is not a method; use one of"),
     (["verify", "tiny", "--samples", "9" * 5000], "--samples"),
+    (["info", "a" * 100_000], "unknown scenario 'aaa"),
+    (["info", "/b" * 2000 + ".toml"], "no such scenario file"),
 ]
 
 

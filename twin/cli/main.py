@@ -109,13 +109,23 @@ def os_error_line(e: OSError) -> str:
     """One line for an OSError that escaped a command: the path, the reason and what to do."""
     where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None) or "a file"
     fix = _WRITE_FIX.get(e.errno, "check the path, its permissions and the free space")
+    if e.errno in (errno.ENOSPC, errno.EDQUOT) and e.filename is not None:
+        from twin.atomic import full_disk
+
+        return str(full_disk(e.filename, 1, more=True))
     return f"{where}: {e.strerror or type(e).__name__}; {fix}"
 
 
+TOKEN_CHARS = 240  # the longest word of an error line (a path); longer ones are cut in the middle
+
+
 def _error(message: str) -> int:
-    # a clean line of its own, the last one on stderr (a progress bar may have left the cursor mid-line)
+    # a clean line of its own, the last one on stderr (a progress bar may have left the cursor mid-line);
+    # no word of it longer than TOKEN_CHARS: whatever a message quotes, a line stays a line
+    words = [w if len(w) <= TOKEN_CHARS else w[: TOKEN_CHARS // 2] + "..." + w[-TOKEN_CHARS // 3:]
+             for w in str(message).split()]
     sys.stderr.flush()
-    print(f"twin: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+    print(f"twin: error: {' '.join(words)}", file=sys.stderr, flush=True)
     return 2
 
 
