@@ -24,13 +24,18 @@ FUZZ = settings(max_examples=25, deadline=None, derandomize=True, suppress_healt
 LINE_BUDGET = 3 * QUOTE_CHARS  # what a refusal may add to the paths and the fix it names
 
 
-def build_refused(capsys: pytest.CaptureFixture, tmp_path: Path, toml: Path, *fragments: str) -> str:
+def build_refused(capsys: pytest.CaptureFixture, tmp_path: Path, toml: Path, *fragments: str,
+                  cache_made: bool = False) -> str:
+    """Refused in one line within seconds; nothing written (but an empty cache folder, with ``cache_made``)."""
     before = snapshot(tmp_path)
     t0 = time.perf_counter()
     rc, _, err = cli(capsys, "build", toml, "--cache-dir", tmp_path / "cache")
     msg = refused(rc, err, *fragments)
     assert time.perf_counter() - t0 < 10, "refused, but only after real work"
-    assert snapshot(tmp_path) == before  # nothing built, nothing written
+    after = snapshot(tmp_path)
+    if cache_made:
+        assert after.pop(str(tmp_path / "cache"), "absent") is None
+    assert after == before  # nothing built, nothing written
     return msg
 
 
@@ -215,3 +220,32 @@ def test_an_out_of_range_message_names_key_bound_and_fix(tmp_path: Path, capsys:
     toml = write_toml(tmp_path / "r.toml", extra={"demand": {"step_s": 0.001}})
     msg = build_refused(capsys, tmp_path, toml, "demand.step_s = 0.001 is out of range", "use a value >= 0.01")
     assert math.isclose(float(msg.split(">= ")[1].split()[0]), 0.01)
+
+
+# ---------------------------------------------------------------------- files a scenario names
+@pytest.mark.parametrize("compressed", [False, True])
+def test_a_network_file_over_the_cap(tmp_path: Path, capsys: pytest.CaptureFixture, tiny_scenario, compressed: bool,
+                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """A .net.xml over the cap, counted decompressed for .gz (a compression bomb stops there); the
+    cap lowered to a few kB so that a real network is over it."""
+    import gzip
+
+    from twin.city import netgen
+
+    net = (tiny_scenario.folder / "net.net.xml").read_bytes()
+    src = tmp_path / ("city.net.xml.gz" if compressed else "city.net.xml")
+    src.write_bytes(gzip.compress(net) if compressed else net)
+    monkeypatch.setattr(netgen, "MAX_NET_BYTES", len(net) // 2 if compressed else len(src.read_bytes()) - 1)
+    toml = write_toml(tmp_path / "net.toml", extra={"network": {"source": "file", "file": src.name}})
+    build_refused(capsys, tmp_path, toml, "network.file", "MiB", cache_made=True)
+
+
+def test_demand_files_over_the_cap(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    from twin.traffic import demand
+
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text("<routes>" + " " * 5000 + "</routes>\n")
+    monkeypatch.setattr(demand, "MAX_DEMAND_BYTES", 4096)
+    toml = write_toml(tmp_path / "dem.toml", extra={"demand": {"source": "files", "files": [routes.name]}})
+    build_refused(capsys, tmp_path, toml, "demand.files", "MiB", cache_made=True)

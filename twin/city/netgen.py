@@ -12,6 +12,8 @@ from twin.config import NetworkConfig, resolve_path
 from twin.errors import TwinError
 from twin.sumo_tools import run_tool
 
+MAX_NET_BYTES = 2 * 1024**3  # a .net.xml (decompressed); a country's network, not a city's
+
 
 def generate_network(cfg: NetworkConfig, out: Path, seed: int, source_dir: str = "") -> Path:
     """Write ``out`` (a .net.xml) with netgenerate, or copy the configured file."""
@@ -20,9 +22,18 @@ def generate_network(cfg: NetworkConfig, out: Path, seed: int, source_dir: str =
         if not src.is_file():
             raise TwinError(f"network.file: {src} does not exist; give the path to a .net.xml "
                             "(relative to the scenario file)")
+        if src.stat().st_size > MAX_NET_BYTES:
+            raise TwinError(f"network.file: {src} is {src.stat().st_size / 1024**2:.0f} MiB, over the "
+                            f"{MAX_NET_BYTES // 1024**2} MiB a network may have; cut the network to the city first")
         if src.suffix == ".gz":
             with gzip.open(src, "rb") as fin, open(out, "wb") as fout:
-                shutil.copyfileobj(fin, fout)
+                copied = 0
+                while chunk := fin.read(1 << 20):  # a compression bomb stops at the cap
+                    copied += len(chunk)
+                    if copied > MAX_NET_BYTES:
+                        raise TwinError(f"network.file: {src} holds more than {MAX_NET_BYTES // 1024**2} MiB "
+                                        "decompressed; cut the network to the city first")
+                    fout.write(chunk)
         else:
             shutil.copyfile(src, out)
         return out

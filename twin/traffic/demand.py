@@ -7,19 +7,28 @@ import os
 from pathlib import Path
 
 from twin.config import DemandConfig, resolve_path
-from twin.errors import TwinError
+from twin.errors import TwinError, shown
 from twin.sumo_tools import run_tool
+
+MAX_DEMAND_BYTES = 2 * 1024**3  # the route and additional files together, as on disk
 
 
 def demand_files(cfg: DemandConfig, source_dir: str) -> tuple[list[Path], list[Path]]:
-    """The route and additional files of a ``source = 'files'`` demand, checked to exist."""
-    out = []
+    """The route and additional files of a ``source = 'files'`` demand, checked to exist and to be
+    regular files of at most MAX_DEMAND_BYTES together (SUMO reads them whole, in this process)."""
+    out, total = [], 0
     for group in (cfg.files, cfg.additional):
         paths = [resolve_path(ref, source_dir) for ref in group]
         for ref, p in zip(group, paths):
             if not p.is_file():
-                raise TwinError(f"demand file {ref!r} ({p}) does not exist; fix the path in the scenario's [demand]")
+                raise TwinError(f"demand file {shown(ref)} ({p}) does not exist or is not a file; fix the path in "
+                                "the scenario's [demand]")
+            total += p.stat().st_size
         out.append(paths)
+    if total > MAX_DEMAND_BYTES:
+        raise TwinError(f"demand.files and demand.additional hold {total / 1024**2:.0f} MiB, over the "
+                        f"{MAX_DEMAND_BYTES // 1024**2} MiB a scenario's demand may have; cut the demand to the "
+                        "city and the recorded window")
     return out[0], out[1]
 
 
