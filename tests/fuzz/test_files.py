@@ -381,3 +381,18 @@ def test_a_record_after_a_torn_prefix_is_recovered(world: dict[str, Path], tmp_p
                      "--cache-dir", world["cache"])
     assert rc == 0, err
     assert _episodes(run) == [e for e in range(1, 7) if e != line]
+
+
+def test_temporaries_of_a_killed_writer_are_removed(world: dict[str, Path], tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture) -> None:
+    """What a writer killed mid-write leaves goes with the next resume; a file of the user's stays."""
+    run = _private_run(world, tmp_path)
+    stale = [run / "checkpoints" / ".ckpt-000006.pt.999999.tmp", run / "checkpoints" / "buffer-000004.npz.tmp.npz",
+             run / ".metrics.jsonl.999999.tmp", run / "run.json.tmp"]
+    for p in stale:
+        p.write_bytes(b"half")
+    (run / "notes.tmp").write_text("mine\n")
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "5", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    assert rc == 0, err
+    assert [p for p in stale if p.exists()] == [] and (run / "notes.tmp").read_text() == "mine\n"

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.atomic import write_atomic
 from twin.coverage.cases import decision_steps
 from twin.coverage.predictor import load_predictor
 from twin.coverage.verify import checkpoint_path, run_verify
@@ -64,7 +65,7 @@ def _figures(scn: Any, res: dict, p: dict, out: Path) -> list[str]:
     ax.set_ylabel("estimate")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "coverage_pis_vs_exact.png", dpi=120)
+    write_atomic(out / "coverage_pis_vs_exact.png", lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     names.append("coverage_pis_vs_exact.png")
     # one user's mobility disc, the UAV's shadow and the exact NLoS share
@@ -85,7 +86,7 @@ def _figures(scn: Any, res: dict, p: dict, out: Path) -> list[str]:
         ax.set_aspect("equal")
         ax.set_title(f"user {r['user']}: exact P_f = {r['p_fail']:.3g}", fontsize=9)
         fig.tight_layout()
-        fig.savefig(out / "coverage_disc_shadow.png", dpi=120)
+        write_atomic(out / "coverage_disc_shadow.png", lambda f: fig.savefig(f, dpi=120, format="png"))
         plt.close(fig)
         names.append("coverage_disc_shadow.png")
     return names

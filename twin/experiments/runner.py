@@ -86,7 +86,7 @@ def run_local(jobs: list[Job], out: Path, *, workers: int | None = None, cache: 
             job, attempt = pending.pop(0)
             rd = run_dir(out, job)
             rd.mkdir(parents=True, exist_ok=True)
-            (rd / "spec.json").write_text(json.dumps(job.to_dict(), indent=1))
+            write_bytes(rd / "spec.json", json.dumps(job.to_dict(), indent=1).encode())
             logf = open(rd / f"log-{attempt}.txt", "w")  # noqa: SIM115 - closed when the job ends
             proc = subprocess.Popen([*cmd, str(rd / "spec.json"), cache or ""], stdout=logf,
                                     stderr=subprocess.STDOUT, env=env, preexec_fn=child.die_with_parent())
@@ -146,7 +146,7 @@ def run_ray(jobs: list[Job], out: Path, address: str, *, cache: str | None = Non
             continue
         rd = run_dir(out, job)
         rd.mkdir(parents=True, exist_ok=True)
-        (rd / "spec.json").write_text(json.dumps(job.to_dict(), indent=1))
+        write_bytes(rd / "spec.json", json.dumps(job.to_dict(), indent=1).encode())
         refs[task.remote(job.to_dict(), str(rd), cache)] = (job, time.perf_counter())
     try:
         while refs:

@@ -108,14 +108,18 @@ class RunDir:
         raise TwinError(f"{self.lock_path}: the lock keeps changing hands; try again")
 
     def _remove_temporaries(self) -> None:
-        """Remove the temporary files of writes that a killed writer left (only the lock holder writes
-        here, so every one is stale): ``.NAME.PID.tmp`` and the older ``NAME.tmp`` / ``NAME.tmp.npz``."""
+        """Remove the temporary files of a run's writes that a killed writer left (only the lock holder
+        writes here, so every one is stale): ``.NAME.PID.tmp`` of the run's own files, and the older
+        ``NAME.tmp`` / ``NAME.tmp.npz``. A folder that holds no run is left alone."""
+        if not self.run_json.is_file():
+            return
+        ours = re.compile(r"^\.?(run\.json|metrics\.jsonl|bo\.json|fit\.json|evaluation[\w-]*\.json|ckpt-\d+\.pt"
+                          r"|buffer-\d+\.npz)(\.\d+\.tmp|\.tmp|\.tmp\.npz)$")
         for folder in (self.root, self.ckpts):
-            for pattern in (".*.tmp", "*.tmp", "*.tmp.npz"):
-                for p in folder.glob(pattern):
-                    if p.is_file() and not p.is_symlink():
-                        log.debug("%s: removing a stale temporary file", p)
-                        p.unlink(missing_ok=True)
+            for p in folder.glob("*tmp*"):
+                if ours.match(p.name) and p.is_file() and not p.is_symlink():
+                    log.debug("%s: removing a stale temporary file", p)
+                    p.unlink(missing_ok=True)
 
     def unlock(self) -> None:
         """Stop being the writer (the lock file goes with it)."""
