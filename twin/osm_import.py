@@ -20,7 +20,7 @@ from twin.city.osm import EXTRACT_NAME
 from twin.city.osm_extract import OsmInput, check_input, write_extract
 from twin.config import NAME_RE, NAME_RULE, DemandConfig, ScenarioConfig, _sha256_file, from_dict
 from twin.errors import TwinError
-from twin.scenario import Progress, build_bundle, bundled_scenario_dir, user_scenario_dir
+from twin.scenario import Progress, build_bundle, bundled_scenario_dir, read_manifest, user_scenario_dir
 from twin.tomlfile import read_toml
 
 MAX_EXTENT_M = 25_000.0  # the largest side of an imported area [m]; a city district, not a country
@@ -175,7 +175,7 @@ def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, 
     except BaseException:
         _discard(copy, data_dir, copied_now)
         raise
-    manifest = json.loads((bundle / "manifest.json").read_text())
+    manifest = read_manifest(bundle, cfg)
     old = _previous_copy(toml_path)
     header = (f"Imported by 'twin import-osm' from {src.path.name}" + (f", cropped to {box}" if box else "")
               + f".\nOSM data (c) OpenStreetMap contributors, ODbL 1.0. Users scaled to the extract "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import logging
@@ -165,7 +166,13 @@ def _hold(folder: Path) -> int:
     """An open descriptor of ``folder`` holding an exclusive ``flock`` on it: the mark of a live build,
     which the kernel drops when the building process ends, however it ends."""
     fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:  # a file system without flock: no mark, and remove_stale leaves such folders alone
+        if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+            os.close(fd)
+            raise
+        log.debug("%s: no flock here (%s)", folder, e.strerror)
     return fd
 
 
@@ -181,8 +188,10 @@ def remove_stale(final: Path) -> list[Path]:
             continue
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            continue  # a live build of the same bundle
+        except OSError as e:
+            pid = p.name.rpartition("-")[2]
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN) or not pid.isdigit() or alive(int(pid)):
+                continue  # a live build of the same bundle (without flock: its process is there)
         finally:
             os.close(fd)
         shutil.rmtree(p, ignore_errors=True)
