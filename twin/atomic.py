@@ -13,6 +13,7 @@ import contextlib
 import errno
 import os
 import shutil
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
@@ -105,6 +106,16 @@ def remove_stale_temporaries(folder: Path) -> list[Path]:
             p.unlink(missing_ok=True)
             gone.append(p)
     return gone
+
+
+def temp_dir(prefix: str) -> tempfile.TemporaryDirectory:
+    """A ``tempfile.TemporaryDirectory`` named ``PREFIX-PID-...``, after removing the ones of that
+    prefix whose process is gone (a SIGKILL leaves them in the system's temporary folder)."""
+    for p in Path(tempfile.gettempdir()).glob(f"{prefix}-*-*"):
+        pid = p.name[len(prefix) + 1:].partition("-")[0]
+        if pid.isdigit() and not alive(int(pid)) and p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+    return tempfile.TemporaryDirectory(prefix=f"{prefix}-{os.getpid()}-")
 
 
 def alive(pid: int) -> bool:

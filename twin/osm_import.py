@@ -10,12 +10,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from twin.atomic import copy_atomic, remove_stale_temporaries, write_bytes
+from twin.atomic import copy_atomic, remove_stale_temporaries, temp_dir, write_bytes
 from twin.city.osm import EXTRACT_NAME
 from twin.city.osm_extract import OsmInput, check_input, write_extract
 from twin.config import NAME_RE, NAME_RULE, DemandConfig, ScenarioConfig, _sha256_file, from_dict
@@ -63,7 +62,7 @@ def file_extent(src: OsmInput) -> list[float]:
             return [b.bottom_left.lon, b.bottom_left.lat, b.top_right.lon, b.top_right.lat]
     except (RuntimeError, osmium.InvalidLocationError):
         pass
-    with tempfile.TemporaryDirectory(prefix="twin-osm-") as tmp:
+    with temp_dir("twin-osm") as tmp:
         return write_extract(src, Path(tmp) / EXTRACT_NAME, None).extent
 
 

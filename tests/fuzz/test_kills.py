@@ -6,6 +6,7 @@ killed one left (``.tmp-*`` build folders, temporary files, the run lock)."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -260,3 +261,21 @@ def test_sigkill_during_an_import(tmp_path: Path, moment: str) -> None:
     assert [p.name for p in cache.iterdir() if p.name.startswith(".")] == []
     copies = sorted(p.name for p in (scen / "osm").iterdir())
     assert len(copies) == 1 and copies[0].startswith("smallcity-"), copies  # one copy, no temporary file
+
+
+def test_temporary_folders_of_dead_processes_are_removed() -> None:
+    import tempfile
+
+    from twin.atomic import temp_dir
+
+    base = Path(tempfile.gettempdir())
+    dead, live = base / "twin-fuzzt-999999999-x", base / f"twin-fuzzt-{os.getpid()}-y"
+    dead.mkdir(exist_ok=True)
+    live.mkdir(exist_ok=True)
+    try:
+        with temp_dir("twin-fuzzt") as tmp:
+            assert Path(tmp).name.startswith(f"twin-fuzzt-{os.getpid()}-")
+        assert not dead.exists() and live.is_dir()
+    finally:
+        shutil.rmtree(live, ignore_errors=True)
+        shutil.rmtree(dead, ignore_errors=True)

@@ -11,13 +11,13 @@ Importing an extract as a user scenario (``twin import-osm``) is :mod:`twin.osm_
 from __future__ import annotations
 
 import logging
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 from shapely.geometry import Polygon
 
+from twin.atomic import temp_dir
 from twin.city.network import NetworkGeometry
 from twin.city.osm_buildings import buildings_from_extract
 from twin.city.osm_extract import check_input, write_extract
@@ -106,7 +106,7 @@ def osm_buildings(src_path: Path, net_file: Path, geom: NetworkGeometry, cfg: Bu
     extract = Path(net_file).parent / EXTRACT_NAME
     if extract.is_file():
         return buildings_from_extract(extract, Path(net_file), geom, cfg, rng)
-    with tempfile.TemporaryDirectory(prefix="twin-osm-") as tmp:
+    with temp_dir("twin-osm") as tmp:
         path = Path(tmp) / EXTRACT_NAME
         write_extract(check_input(src_path), path, None)
         return buildings_from_extract(path, Path(net_file), geom, cfg, rng)
