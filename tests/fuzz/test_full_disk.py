@@ -99,7 +99,7 @@ def world(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> 
     return {"toml": toml, "cache": cache, "run": run}
 
 
-@pytest.mark.parametrize("free", [0, 8 * 1024, 40 * 1024, 160 * 1024])
+@pytest.mark.parametrize("free", [0, 8 * 1024, 14 * 1024, 20 * 1024, 40 * 1024, 160 * 1024])
 def test_training_on_a_full_disk(world: dict[str, Path], disk: Disk, capsys: pytest.CaptureFixture, free: int) -> None:
     run = disk.root / "run"
     shutil.copytree(world["run"], run)
@@ -143,3 +143,18 @@ def test_building_on_a_full_disk(world: dict[str, Path], disk: Disk, capsys: pyt
     rc, _, err = cli(capsys, "build", world["toml"], "--cache-dir", cache)
     refused(rc, err, str(cache), "the disk is full")
     assert list(cache.iterdir()) == []  # no half bundle, no .tmp-* folder
+
+
+def test_a_metrics_line_that_does_not_fit_is_not_torn(disk: Disk) -> None:
+    rd = RunDir(disk.root / "run")
+    rd.root.mkdir()
+    rd.append_metrics({"episode": 1, "reward": 0.5})
+    before = rd.metrics.read_bytes()
+    disk.leave(0)
+    big = {"episode": 2, "pad": "x" * 50_000}
+    with pytest.raises(TwinError, match=r"metrics.jsonl: the disk is full \(it needs about 49 kB"):
+        rd.append_metrics(big)
+    assert rd.metrics.read_bytes() == before
+    disk.filler.unlink()
+    rd.append_metrics(big)
+    assert [r["episode"] for r in rd.read_metrics()] == [1, 2]
