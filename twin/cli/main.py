@@ -44,8 +44,9 @@ def parser_message(message: str, prog: str) -> str:
     if m:
         value = m[2].strip("'\"")
         choices = ", ".join(c.strip("'\"") for c in m[3].split(", "))
-        if m[1] == "COMMAND":
-            return f"unknown command {shown(value)}; use one of {choices} ({see})"
+        if not m[1].startswith("-"):  # a subcommand: twin COMMAND, twin bench NAME
+            what = "command" if m[1] == "COMMAND" else "benchmark" if prog.endswith(" bench") else m[1].lower()
+            return f"unknown {what} {shown(value)}; use one of {choices} ({see})"
         return f"{m[1]} {shown(value)} is not a choice; use one of {choices}"
     m = re.match(r"argument (-[^:/ ]+)(?:/-[^: ]+)?: (.*)", message, re.S)
     if m:  # "argument --steps: 0 is out of range; ..." -> "--steps 0 is out of range; ..."
