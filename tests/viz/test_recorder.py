@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +16,18 @@ from tests.conftest import TINY
 from twin.errors import TwinError
 from twin.viz.episode import run_episode
 
-needs_rerun_cli = pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun CLI (rerun-sdk) is not on PATH")
+
+def _has_rerun_cli() -> bool:
+    from twin.errors import TwinError
+    from twin.viz.demo import rerun_command
+
+    try:
+        return bool(rerun_command())
+    except TwinError:
+        return False
+
+
+needs_rerun_cli = pytest.mark.skipif(not _has_rerun_cli(), reason="the rerun CLI (rerun-sdk) is missing")
 
 
 def tiny_toml(folder: Path) -> Path:
@@ -108,7 +118,10 @@ def test_record_verifies_and_holds_the_layers(tiny_scenario, episode, tmp_path: 
     assert out.is_file() and facts["frames"] == len(episode.frames) and facts["size_mb"] > 0
     assert [p.name for p in tmp_path.iterdir()] == ["tiny.rrd"]  # no temporary file left behind
     assert "verified" in verify_rrd(out)
-    printed = subprocess.run(["rerun", "rrd", "print", str(out)], capture_output=True, text=True, timeout=120)
+    from twin.viz.demo import rerun_command
+
+    printed = subprocess.run([*rerun_command(), "rrd", "print", str(out)], capture_output=True, text=True,
+                             timeout=120)
     assert printed.returncode == 0, printed.stderr
     paths = set(re.findall(r" - /(\S+) - data columns", printed.stdout))
     missing = set(ENTITY_PATHS) - paths
