@@ -396,3 +396,15 @@ def test_temporaries_of_a_killed_writer_are_removed(world: dict[str, Path], tmp_
                      "--cache-dir", world["cache"])
     assert rc == 0, err
     assert [p for p in stale if p.exists()] == [] and (run / "notes.tmp").read_text() == "mine\n"
+
+
+def test_a_forged_long_value_in_run_json_is_quoted_short(world: dict[str, Path], tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    run = _private_run(world, tmp_path)
+    info = json.loads((run / "run.json").read_text())
+    info["scenario_config"]["radio"]["tx_power_dbm"] = "watt " * 20_000
+    (run / "run.json").write_text(json.dumps(info))
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    msg = refused(rc, err, "radio.tx_power_dbm = 'watt watt")
+    assert len(msg) < len(str(run)) + 400, msg

@@ -249,3 +249,15 @@ def test_demand_files_over_the_cap(tmp_path: Path, capsys: pytest.CaptureFixture
     monkeypatch.setattr(demand, "MAX_DEMAND_BYTES", 4096)
     toml = write_toml(tmp_path / "dem.toml", extra={"demand": {"source": "files", "files": [routes.name]}})
     build_refused(capsys, tmp_path, toml, "demand.files", "MiB", cache_made=True)
+
+
+def test_an_error_line_stays_a_line(capsys: pytest.CaptureFixture) -> None:
+    """Whatever a message quotes: words cut to 240 characters, the line to 2000, its fix kept."""
+    from twin.cli.main import LINE_CHARS, TOKEN_CHARS, _error
+
+    for message in ("word " * 5000 + "; do this", "x" * 100_000 + "; do this", "a\nb\r\nc; do this"):
+        capsys.readouterr()
+        assert _error(message) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.rstrip().endswith("; do this"), err[-100:]
+        assert len(err) < LINE_CHARS + 40 and max(len(w) for w in err.split()) <= TOKEN_CHARS + 3

@@ -118,6 +118,7 @@ def os_error_line(e: OSError) -> str:
 
 
 TOKEN_CHARS = 240  # the longest word of an error line (a path); longer ones are cut in the middle
+LINE_CHARS = 2000  # the longest error line; a longer one keeps its start and its end (the fix)
 
 
 def _error(message: str) -> int:
@@ -125,8 +126,11 @@ def _error(message: str) -> int:
     # no word of it longer than TOKEN_CHARS: whatever a message quotes, a line stays a line
     words = [w if len(w) <= TOKEN_CHARS else w[: TOKEN_CHARS // 2] + "..." + w[-TOKEN_CHARS // 3:]
              for w in str(message).split()]
+    line = " ".join(words)
+    if len(line) > LINE_CHARS:  # the problem's start and the fix at the end
+        line = line[: LINE_CHARS // 2] + " ... " + line[-LINE_CHARS // 4:]
     sys.stderr.flush()
-    print(f"twin: error: {' '.join(words)}", file=sys.stderr, flush=True)
+    print(f"twin: error: {line}", file=sys.stderr, flush=True)
     return 2
 
 

@@ -194,21 +194,20 @@ class RunDir:
         if not isinstance(stored, dict) or not isinstance(run.get("scenario_hash"), str):
             raise TwinError(f"{self.run_json}: holds no scenario_config or scenario_hash to check the world against; "
                             "start a new run in another --out")
-        if isinstance(stored, dict):
-            then_defaults = run.get("scenario_defaults")
-            now_defaults = plain_config(type(scfg)())
-            for key, was, now in config_differences(stored, plain_config(scfg), now_defaults):
-                by_code = isinstance(then_defaults, dict) and _lookup(then_defaults, key) == was \
-                    and _lookup(now_defaults, key) == now
-                if key.startswith("planning.") and (by_code or not isinstance(then_defaults, dict)):
-                    continue  # twin's default moved, not the file; the run keeps its own planning config
-                why = " (twin's default changed)" if by_code else ""
-                raise TwinError(f"{self.root} was trained with {key} = {was!r}, the scenario now has {now!r}{why}; "
-                                f"resume on the config it was trained with (set {key} = {was!r}) or start a new run "
-                                "in another --out")
+        then_defaults = run.get("scenario_defaults")
+        now_defaults = plain_config(type(scfg)())
+        for key, was, now in config_differences(stored, plain_config(scfg), now_defaults):
+            by_code = isinstance(then_defaults, dict) and _lookup(then_defaults, key) == was \
+                and _lookup(now_defaults, key) == now
+            if key.startswith("planning.") and (by_code or not isinstance(then_defaults, dict)):
+                continue  # twin's default moved, not the file; the run keeps its own planning config
+            why = " (twin's default changed)" if by_code else ""
+            raise TwinError(f"{self.root} was trained with {key} = {shown(was)}, the scenario now has {shown(now)}{why}; "
+                            f"resume on the config it was trained with (set {key} = {shown(was)}) or start a new run "
+                            "in another --out")
         if run.get("scenario_hash") != scfg.build_hash():
-            raise TwinError(f"{self.root} was trained on scenario {run['scenario']!r} with bundle "
-                            f"{run.get('scenario_hash')}, which now builds as {scfg.build_hash()} (its input files "
+            raise TwinError(f"{self.root} was trained on scenario {shown(run['scenario'])} with bundle "
+                            f"{shown(run.get('scenario_hash'), 40)}, which now builds as {scfg.build_hash()} (its input files "
                             "changed); resume on the scenario it was trained with or start a new run in another --out")
 
     def write_json(self, path: Path, obj: Any) -> None:
