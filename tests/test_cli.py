@@ -60,9 +60,9 @@ def test_scenarios_lists_bundled() -> None:
     (["info", "atlantis"], "unknown scenario 'atlantis'"),
     (["build", "nowhere/x.toml"], "no such scenario file"),
     (["simulate", "tiny", "--steps", "0"], "--steps 0"),
-    (["frobnicate"], "invalid choice"),
-    (["bench", "warp"], "invalid choice: 'warp'"),
-    (["bench", "step", "tiny", "--set", "hidden=8"], "unrecognized arguments: --set hidden=8 (see 'twin bench step --help')"),
+    (["frobnicate"], "unknown command 'frobnicate'; use one of"),
+    (["bench", "warp"], "unknown benchmark 'warp'; use one of"),
+    (["bench", "step", "tiny", "--set", "hidden=8"], "unrecognized arguments: '--set hidden=8'; remove them (see 'twin bench step --help')"),
     (["bench", "learn", "--rung", "1", "--set", "nokey=1"], "unknown key 'nokey'"),
     (["bench", "learn", "--rung", "1", "--set", "energy_term"], "expected KEY=VALUE"),
 ])

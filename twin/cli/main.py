@@ -17,7 +17,7 @@ import signal
 import sys
 import warnings
 
-from twin.errors import TwinError
+from twin.errors import QUOTE_CHARS, TwinError, shown
 from twin.version import __version__
 
 COMMAND_MODULES = (
@@ -33,10 +33,32 @@ COMMAND_MODULES = (
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        m = re.match(r"argument (-[^:/ ]+)(?:/-[^: ]+)?: (.*)", message)
-        if m:  # "argument --steps: 0 is out of range; ..." -> "--steps 0 is out of range; ..."
-            message = f"{m[1]} {m[2]}"
-        raise TwinError(f"{message} (see '{self.prog} --help')")
+        raise TwinError(parser_message(message, self.prog))
+
+
+def parser_message(message: str, prog: str) -> str:
+    """argparse's complaint as one twin error line: the flag first, the user's input cut to a quote,
+    and a fix."""
+    see = f"see '{prog} --help'"
+    m = re.match(r"argument (\S+?)(?:/-[^: ]+)?: invalid choice: (.*) \(choose from (.*)\)$", message, re.S)
+    if m:
+        value = m[2].strip("'\"")
+        choices = ", ".join(c.strip("'\"") for c in m[3].split(", "))
+        if not m[1].startswith("-"):  # a subcommand: twin COMMAND, twin bench NAME
+            what = "command" if m[1] == "COMMAND" else "benchmark" if prog.endswith(" bench") else m[1].lower()
+            return f"unknown {what} {shown(value)}; use one of {choices} ({see})"
+        return f"{m[1]} {shown(value)} is not a choice; use one of {choices}"
+    m = re.match(r"argument (-[^:/ ]+)(?:/-[^: ]+)?: (.*)", message, re.S)
+    if m:  # "argument --steps: 0 is out of range; ..." -> "--steps 0 is out of range; ..."
+        message = f"{m[1]} {m[2]}"
+    m = re.match(r"unrecognized arguments: (.*)", message, re.S)
+    if m:
+        return f"unrecognized arguments: {shown(m[1])}; remove them ({see})"
+    if message.startswith("the following arguments are required"):
+        return f"{message}; give them ({see})"
+    if len(message) > 4 * QUOTE_CHARS:  # whatever else quotes the user at length
+        message = message[: 2 * QUOTE_CHARS] + "..."
+    return f"{message} ({see})" if "; " in message else f"{message}; {see}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -88,13 +110,27 @@ def os_error_line(e: OSError) -> str:
     """One line for an OSError that escaped a command: the path, the reason and what to do."""
     where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None) or "a file"
     fix = _WRITE_FIX.get(e.errno, "check the path, its permissions and the free space")
+    if e.errno in (errno.ENOSPC, errno.EDQUOT) and e.filename is not None:
+        from twin.atomic import full_disk
+
+        return str(full_disk(e.filename, 1, more=True))
     return f"{where}: {e.strerror or type(e).__name__}; {fix}"
 
 
+TOKEN_CHARS = 240  # the longest word of an error line (a path); longer ones are cut in the middle
+LINE_CHARS = 2000  # the longest error line; a longer one keeps its start and its end (the fix)
+
+
 def _error(message: str) -> int:
-    # a clean line of its own, the last one on stderr (a progress bar may have left the cursor mid-line)
+    # a clean line of its own, the last one on stderr (a progress bar may have left the cursor mid-line);
+    # no word of it longer than TOKEN_CHARS: whatever a message quotes, a line stays a line
+    words = [w if len(w) <= TOKEN_CHARS else w[: TOKEN_CHARS // 2] + "..." + w[-TOKEN_CHARS // 3:]
+             for w in str(message).split()]
+    line = " ".join(words)
+    if len(line) > LINE_CHARS:  # the problem's start and the fix at the end
+        line = line[: LINE_CHARS // 2] + " ... " + line[-LINE_CHARS // 4:]
     sys.stderr.flush()
-    print(f"twin: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+    print(f"twin: error: {line}", file=sys.stderr, flush=True)
     return 2
 
 

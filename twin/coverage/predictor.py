@@ -26,8 +26,8 @@ user id and the training metrics; a checkpoint for another H, K or scenario is r
 
 from __future__ import annotations
 
+import io
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from twin.atomic import write_bytes
 from twin.coverage.proposals import GaussianMixture
 from twin.errors import TwinError
 
@@ -300,16 +301,13 @@ class Predictor:
         """Write atomically (a temporary file renamed into place)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         blob = {"format": FORMAT, "meta": self.meta,
                 "sizes": {"history": self.history, "components": self.components, "hidden": self.model.hidden,
                           "layers": self.model.layers, "disp_scale": self.model.disp_scale},
                 "state_dict": {k: v.detach().clone() for k, v in self.model.state_dict().items()}}
-        try:
-            torch.save(blob, tmp)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        data = io.BytesIO()  # torch's own writer reports a full disk as a RuntimeError without the path
+        torch.save(blob, data)
+        write_bytes(path, data.getvalue())
 
 
 def load_predictor(path: str | Path, *, scenario: Any = None, hint: str = "NAME") -> Predictor:
@@ -323,6 +321,12 @@ def load_predictor(path: str | Path, *, scenario: Any = None, hint: str = "NAME"
         if not isinstance(blob, dict) or blob.get("format") != FORMAT:
             raise ValueError("not a twin LSTM-MDN checkpoint")
         sz, meta = blob["sizes"], blob["meta"]
+        bounds = {"history": (1, 1000), "components": (1, 64), "hidden": (1, 4096), "layers": (1, 8)}
+        for key, (lo, hi) in bounds.items():  # a forged size would ask torch for any amount of memory
+            if isinstance(sz[key], bool) or not isinstance(sz[key], int) or not lo <= sz[key] <= hi:
+                raise ValueError(f"sizes.{key} = {str(sz[key])[:40]} is not a whole number in {lo}..{hi}")
+        if not isinstance(meta, dict) or not math.isfinite(float(sz["disp_scale"])) or float(sz["disp_scale"]) <= 0:
+            raise ValueError("meta or sizes.disp_scale out of range")
         model = MDN(int(sz["history"]), int(sz["components"]), int(sz["hidden"]), int(sz["layers"]),
                     float(sz["disp_scale"]))
         model.load_state_dict(blob["state_dict"])
@@ -368,7 +372,8 @@ def train_if_missing(name: str, cache: str | None = None, *, seconds: str | None
         announce(f"training the LSTM-MDN of {name} (twin train-predictor {name}) into {path}")
     cmd = child.python("-m", "twin.cli", "train-predictor", name, "--json", *(["--seconds", seconds] if seconds else []),
                        *(["--cache-dir", cache] if cache else []))
-    r = subprocess.run(cmd, capture_output=True, text=True, check=False, env=child.env(**env))
+    r = subprocess.run(cmd, capture_output=True, text=True, check=False, env=child.env(**env),
+                       preexec_fn=child.die_with_parent())
     if r.returncode != 0:
         raise TwinError(f"training the LSTM-MDN of {name} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}; "
                         f"see 'twin train-predictor {name}'")

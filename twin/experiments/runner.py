@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from twin import child
+from twin.atomic import write_bytes
 from twin.errors import TwinError
 from twin.experiments.grid import Job, grid_digest
 
@@ -40,7 +41,8 @@ def prepare_out(out: Path, jobs: list[Job], resume: bool) -> None:
     grid_file = out / "grid.json"
     if grid_file.is_file():
         try:
-            old = json.loads(grid_file.read_text()).get("digest")
+            old = json.loads(grid_file.read_text())
+            old = old.get("digest") if isinstance(old, dict) else None
         except ValueError:
             raise TwinError(f"{grid_file} is damaged; remove it or choose another --out") from None
         if old != digest:
@@ -51,9 +53,7 @@ def prepare_out(out: Path, jobs: list[Job], resume: bool) -> None:
     elif out.exists() and any(out.iterdir()) and not resume:
         raise TwinError(f"{out} is not empty and holds no grid; choose an empty or new --out")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    tmp = out / "grid.json.tmp"
-    tmp.write_text(json.dumps({"digest": digest, "jobs": [j.to_dict() for j in jobs]}, indent=1))
-    os.replace(tmp, grid_file)
+    write_bytes(grid_file, json.dumps({"digest": digest, "jobs": [j.to_dict() for j in jobs]}, indent=1).encode())
 
 
 def run_dir(out: Path, job: Job) -> Path:
@@ -86,10 +86,10 @@ def run_local(jobs: list[Job], out: Path, *, workers: int | None = None, cache: 
             job, attempt = pending.pop(0)
             rd = run_dir(out, job)
             rd.mkdir(parents=True, exist_ok=True)
-            (rd / "spec.json").write_text(json.dumps(job.to_dict(), indent=1))
+            write_bytes(rd / "spec.json", json.dumps(job.to_dict(), indent=1).encode())
             logf = open(rd / f"log-{attempt}.txt", "w")  # noqa: SIM115 - closed when the job ends
             proc = subprocess.Popen([*cmd, str(rd / "spec.json"), cache or ""], stdout=logf,
-                                    stderr=subprocess.STDOUT, env=env)
+                                    stderr=subprocess.STDOUT, env=env, preexec_fn=child.die_with_parent())
             running.append((job, attempt, proc, time.perf_counter(), logf))
         time.sleep(0.2)
         for item in list(running):
@@ -146,7 +146,7 @@ def run_ray(jobs: list[Job], out: Path, address: str, *, cache: str | None = Non
             continue
         rd = run_dir(out, job)
         rd.mkdir(parents=True, exist_ok=True)
-        (rd / "spec.json").write_text(json.dumps(job.to_dict(), indent=1))
+        write_bytes(rd / "spec.json", json.dumps(job.to_dict(), indent=1).encode())
         refs[task.remote(job.to_dict(), str(rd), cache)] = (job, time.perf_counter())
     try:
         while refs:

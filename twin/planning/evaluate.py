@@ -38,13 +38,13 @@ Metrics (means over episodes; per-step values averaged over the episode's steps)
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from twin.atomic import write_bytes
 from twin.errors import TwinError
 from twin.planning import TERMS, planning_config, replace_config
 from twin.planning.algos import make_agent, make_env
@@ -167,6 +167,8 @@ def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval", coverag
     if algo == "maddpg-bo" and bo.is_file():
         try:
             best = json.loads(bo.read_text())["best"]
+            if not isinstance(best, dict):
+                raise TypeError("best is not a table")
         except (ValueError, KeyError, TypeError, UnicodeDecodeError):
             raise TwinError(f"{bo}: damaged MADDPG-BO result; delete it and resume the run to search again") from None
         config = replace_config(config, **best)
@@ -263,7 +265,5 @@ def evaluate(run_dir: str | Path, scenario: Any, *, episodes: int = 10, coverage
     out = evaluate_policy(env, agent, weights, episodes)
     out.update({"algo": run["algo"], "split": split, "checkpoint": ckpt.name})
     path = Path(run_dir) / evaluation_file(coverage, split)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(out, indent=2))
-    os.replace(tmp, path)
+    write_bytes(path, json.dumps(out, indent=2).encode())
     return out

@@ -12,12 +12,14 @@ throughput, URLLC CR, eMBB CR, Jain's index and energy efficiency, each divided 
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from twin.atomic import write_atomic, write_bytes
 from twin.errors import TwinError
 
 COLUMNS = (("throughput_mbps", "Throughput (Mbps)"), ("urllc_cr", "URLLC CR (%)"), ("embb_cr", "eMBB CR (%)"),
@@ -38,6 +40,10 @@ def _load(run: Path, label: str | None = None) -> dict[str, Any]:
     if ev.is_file():
         try:
             summary, source = json.loads(ev.read_text()), "evaluation"
+            if not isinstance(summary, dict) or any(
+                    k in summary and (isinstance(summary[k], bool) or not isinstance(summary[k], (int, float)))
+                    for k, _ in COLUMNS):
+                raise ValueError("not an evaluation summary")
         except ValueError:
             raise TwinError(f"{ev}: damaged; run 'twin evaluate {run}' again") from None
     else:
@@ -69,7 +75,7 @@ def report(runs: list[str | Path], out: str | Path, labels: list[str] | None = N
     """Write performance.md, performance.csv and the three Fig. 3 PNGs into ``out``; returns the paths.
     ``labels`` name the runs in the table and the legends (default: the method and the folder's name)."""
     if not runs:
-        raise TwinError("give at least one run folder to report on")
+        raise TwinError("no run folder to report on; give at least one")
     if labels is not None and len(labels) != len(runs):
         raise TwinError(f"{len(labels)} labels for {len(runs)} runs; give one label per run")
     data = [_load(Path(r), label) for r, label in zip(runs, labels or [None] * len(runs))]
@@ -89,14 +95,15 @@ def _table(data: list[dict[str, Any]], out: Path) -> Path:
         body.append([d["label"], *("" if v is None else f"{v:.4g}" if k != "jain" else f"{v:.3f}"
                                    for (k, _), v in zip(COLUMNS, vals)), f"{iqr:.4g}", str(len(d["rows"])),
                      d["source"]])
-    with open(out / "performance.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(head)
-        w.writerows(body)
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(head)
+    w.writerows(body)
+    write_bytes(out / "performance.csv", text.getvalue().encode())
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(row) + " |" for row in body]
     md = out / "performance.md"
-    md.write_text("# Performance Comparison\n\n" + "\n".join(lines) + "\n")
+    write_bytes(md, ("# Performance Comparison\n\n" + "\n".join(lines) + "\n").encode())
     return md
 
 
@@ -128,7 +135,7 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
     ax.legend(fontsize=7)
     fig.tight_layout()
     paths.append(out / "fig3a_throughput.png")
-    fig.savefig(paths[-1], dpi=120)
+    write_atomic(paths[-1], lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     # (b) box plots of the final episodes
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
@@ -145,7 +152,7 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
     ax.set_title(box_title([len(t) for t in tails]), fontsize=10)
     fig.tight_layout()
     paths.append(out / "fig3b_boxplot.png")
-    fig.savefig(paths[-1], dpi=120)
+    write_atomic(paths[-1], lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     # (c) normalised radar chart
     keys = ["throughput_mbps", "urllc_cr", "embb_cr", "jain", "energy_kj"]
@@ -173,6 +180,6 @@ def _figures(data: list[dict[str, Any]], out: Path) -> list[Path]:
     ax.legend(fontsize=6, loc="lower right", bbox_to_anchor=(1.15, -0.1))
     fig.tight_layout()
     paths.append(out / "fig3c_radar.png")
-    fig.savefig(paths[-1], dpi=120)
+    write_atomic(paths[-1], lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     return paths

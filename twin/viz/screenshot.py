@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from twin import child
+from twin.atomic import write_atomic
 from twin.errors import TwinError
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome")
@@ -62,7 +64,7 @@ class Chromium:
              "--disable-background-networking", "--disable-component-update", "--no-first-run",
              "--disable-dev-shm-usage", "--hide-scrollbars", f"--user-data-dir={profile}",
              f"--window-size={width},{height}", f"--remote-debugging-port={port}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=child.die_with_parent())
         deadline = time.monotonic() + 60
         while True:
             try:
@@ -88,7 +90,8 @@ class Chromium:
             msg = json.loads(self.ws.recv(timeout=60))
             if msg.get("id") == self._id:
                 if "error" in msg:
-                    raise TwinError(f"Chromium refused {method}: {msg['error'].get('message', msg['error'])}")
+                    raise TwinError(f"Chromium refused {method}: {msg['error'].get('message', msg['error'])}; "
+                                    "update Chromium or run without --screenshot")
                 return msg.get("result", {})
 
     def eval(self, js: str) -> object:
@@ -138,7 +141,8 @@ def wait_for_page(browser: Chromium, url: str, *, timeout_s: float = 120.0, sett
             break
         time.sleep(0.5)
     else:
-        raise TwinError(f"the viewer's controls did not arrive in {timeout_s:.0f} s at {url}")
+        raise TwinError(f"the viewer's controls did not arrive in {timeout_s:.0f} s at {url}; try again on a "
+                        "quieter machine")
     last_img = None
     while time.monotonic() < deadline:
         time.sleep(settle_s)
@@ -148,7 +152,8 @@ def wait_for_page(browser: Chromium, url: str, *, timeout_s: float = 120.0, sett
         if last_img is not None and scene_drawn(img) and float(np.abs(img - last_img).mean()) < 0.5:
             return png
         last_img = img
-    raise TwinError(f"the scene did not finish drawing in {timeout_s:.0f} s at {url}")
+    raise TwinError(f"the scene did not finish drawing in {timeout_s:.0f} s at {url}; try again on a quieter "
+                    "machine")
 
 
 def save_png(png: bytes, out: str | Path, *, colours: int = 256) -> Path:
@@ -157,11 +162,8 @@ def save_png(png: bytes, out: str | Path, *, colours: int = 256) -> Path:
 
     out = Path(out)
     img = Image.open(io.BytesIO(png)).convert("RGB")
-    tmp = out.with_name(f".{out.name}.tmp")
-    img.quantize(colors=colours, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE).save(
-        tmp, format="PNG", optimize=True)
-    tmp.replace(out)
-    return out
+    small = img.quantize(colors=colours, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    return write_atomic(out, lambda f: small.save(f, format="PNG", optimize=True))
 
 
 def capture(url: str, out: str | Path, *, width: int = 1600, height: int = 900, timeout_s: float = 120.0,
