@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.atomic import write_bytes
 from twin.errors import TwinError
 
 NEEDS_SCENARIO = False
@@ -175,9 +175,7 @@ class Ladder:
         d.pop("source_dir", None)
         text = _toml(d)
         if not path.is_file() or path.read_text() != text:
-            tmp = path.with_name(path.name + ".tmp")
-            tmp.write_text(text)
-            os.replace(tmp, path)
+            write_bytes(path, text.encode())
         return str(path)
 
 

@@ -215,12 +215,12 @@ def interval_figure(results: list[dict[str, Any]], path: str | Path) -> Path:
     fig.suptitle("Held-out windows (10 per point): URLLC users covered at the decision instant vs at every "
                  "stored sample until the next", fontsize=10)
     fig.tight_layout()
-    out = Path(path)
-    tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, out)
-    return out
+    from twin.atomic import write_atomic
+
+    try:
+        return write_atomic(Path(path), lambda f: fig.savefig(f, dpi=110, format="png"))
+    finally:
+        plt.close(fig)
 
 
 if __name__ == "__main__":  # python -m twin.bench.plan FIGURE.png RESULT.json ...
