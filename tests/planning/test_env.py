@@ -165,7 +165,7 @@ def test_reset_and_step_infos_have_the_same_numeric_keys(tiny_scenario) -> None:
 
 
 def test_ball_action_maps_the_cube_onto_the_ball_one_to_one() -> None:
-    from twin.planning.env import ball_to_cube, cube_to_ball
+    from twin.planning.actions import ball_to_cube, cube_to_ball
 
     a = np.random.default_rng(3).uniform(-1.0, 1.0, (500, 3))
     b = cube_to_ball(a)

@@ -43,6 +43,7 @@ from twin.errors import TwinError
 from twin.geometry import URLLC_WEIGHT, kmeans, nearest_k
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import reward as rw
+from twin.planning.actions import action_type, ball_to_cube, cube_to_ball  # noqa: F401 (re-exported)
 from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
 from twin.planning.kernels import ego_counts
 from twin.planning.placement import segments_clear
@@ -60,25 +61,6 @@ _NEW = object()
 """``_serve``'s default: advance the q_pred source to the current sample."""
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
-
-
-def cube_to_ball(a: np.ndarray) -> np.ndarray:
-    """(n, 3) points of the cube [-1, 1]^3 (clipped; NaN -> 0) -> the unit ball, radially: a * max_i |a_i| / |a|.
-
-    A bijection that keeps directions and makes the length max_i |a_i|: the faces of the cube go
-    to the sphere, so every action of the box has its own displacement (a norm clip instead maps
-    the 48 % of the cube outside the ball onto the sphere, where a smaller action moves as far and
-    a distance-charged energy term has no gradient)."""
-    a = np.clip(np.nan_to_num(np.asarray(a, dtype=np.float64)), -1.0, 1.0)
-    n = np.linalg.norm(a, axis=-1, keepdims=True)
-    return a * np.abs(a).max(axis=-1, keepdims=True) / np.maximum(n, 1e-12)
-
-
-def ball_to_cube(d: np.ndarray) -> np.ndarray:
-    """The inverse of :func:`cube_to_ball`: (n, 3) points of the unit ball -> the cube."""
-    d = np.asarray(d, dtype=np.float64)
-    m = np.abs(d).max(axis=-1, keepdims=True)
-    return np.clip(d * np.linalg.norm(d, axis=-1, keepdims=True) / np.maximum(m, 1e-12), -1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -180,6 +162,8 @@ class UavCoverageEnv(ParallelEnv):
         self.obs_dim += (3 if self.config.observe_cluster else 0) + (PROBES + 2 if self.config.observe_probes else 0)
         self.obs_dim += 4 if self.config.observe_walls else 0
         self.probe_layout = self._probe_layout()
+        self.actions = action_type(self)
+        """What an action means (:func:`twin.planning.actions.action_type` of ``config.action``)."""
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (self.state_dim,), np.float32)
         self.observation_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
@@ -212,49 +196,17 @@ class UavCoverageEnv(ParallelEnv):
         self.omega = w / w.sum()
 
     def displacement(self, actions: np.ndarray) -> np.ndarray:
-        """(m, 3) displacement actions (the world's dp / (v_max Delta t)) for env ``actions`` (m, 3).
-
-        ``action = "delta"``: the actions themselves (the world clips their norm to 1). ``"ball"``:
-        the actions mapped radially onto the unit ball (:func:`cube_to_ball`). ``"waypoint"``: an
-        action is a point of the flight box (-1 -> the low bound, +1 -> the high bound, per axis;
-        NaN -> stay); the UAV flies
-        straight towards it, at most v_max Delta t per step (the world's flight rules apply).
-        ``"cluster"``: as waypoint, but x, y are an offset from the UAV's own demand-cluster centre
-        (``_cluster``) of up to v_max Delta t per axis: the zero offset is the k-means planner's
-        target, so the policy learns where to stand relative to its users, not where they are."""
-        if self.config.action == "delta":
-            return actions
-        if self.config.action == "ball":
-            return cube_to_ball(actions)
-        w = self.world
-        a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
-        lo, hi = w._lo, w._hi
-        target = lo + (a + 1.0) * 0.5 * (hi - lo)
-        if self.config.action == "cluster":
-            target[:, :2] = self._centre + a[:, :2] * (w.v_max * w.dt_s)
-        target = np.where(np.isfinite(target), target, w.pos)
-        dp = target - w.pos
-        reach = w.v_max * w.dt_s
-        norm = np.linalg.norm(dp, axis=1, keepdims=True)
-        return dp / reach * np.minimum(1.0, reach / np.maximum(norm, 1e-12))
+        """(m, 3) displacement actions (the world's dp / (v_max Delta t)) for env ``actions`` (m, 3):
+        ``planning.action``'s map (:mod:`twin.planning.actions`)."""
+        return self.actions.displacement(actions)
 
     def action_toward(self, target: np.ndarray) -> np.ndarray:
         """(m, 3) env actions flying every UAV straight towards ``target`` (m, 3) [m] (at most v_max)."""
-        w = self.world
-        if self.config.action in ("waypoint", "cluster"):
-            lo, hi = w._lo, w._hi
-            t = np.asarray(target, dtype=np.float64)
-            a = 2.0 * (t - lo) / (hi - lo) - 1.0
-            if self.config.action == "cluster":
-                a[:, :2] = (t[:, :2] - self._centre) / (w.v_max * w.dt_s)
-            return np.clip(a, -1.0, 1.0)
-        d = (np.asarray(target, dtype=np.float64) - w.pos) / (w.v_max * w.dt_s)
-        d = d / np.maximum(1.0, np.linalg.norm(d, axis=1, keepdims=True))  # straight, at most the reach
-        return ball_to_cube(d) if self.config.action == "ball" else d
+        return self.actions.toward(target)
 
     def _hold(self) -> np.ndarray:
-        """The action of an agent missing from ``step``'s dict: stay (its current pose as waypoint)."""
-        return np.zeros(3) if self.config.action in ("delta", "ball") else np.full(3, np.nan)
+        """The action of an agent missing from ``step``'s dict: stay."""
+        return self.actions.hold()
 
     def observations(self) -> dict[str, np.ndarray]:
         """The agents' observations at the current decision instant (as ``reset``/``step`` return)."""
