@@ -158,5 +158,5 @@ def test_wall_features_measure_the_flight_box_from_the_uav(scn: Scenario) -> Non
                                       min(1.0, (w.pos[0, 1] - w._lo[1]) / reach), 0.5])
     half = 0.5 * (w._hi[:2] - w._lo[:2]) / reach
     assert walls[1] == pytest.approx(np.minimum(1.0, [half[0], half[0], half[1], half[1]]))
-    ob = env._observations()
+    ob = env.observations()
     assert ob["uav_0"][-4:] == pytest.approx(walls[0].astype(np.float32))

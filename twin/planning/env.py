@@ -7,26 +7,8 @@ interval is verified from the UAVs' new waypoints (Algorithm 1 in ``coverage="pi
 check at the instant in ``"snapshot"`` mode). The reward R = omega . Phi of those terms is every
 agent's reward (a cooperative game); ``infos[agent]["phi"]`` carries the (5,) Phi vector.
 
-Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
-
-- own pose: x, y over the city size, altitude over [h_min, h_max]        (3)
-- every other UAV's pose relative to i, same scaling, in agent order      (3 (m - 1))
-- ``observe_density`` (off by default): an egocentric G x G grid (cell ``grid_cell_m``) centred
-  on i: URLLC users, eMBB users and URLLC users not covered at the last step, each as density
-  relative to a uniform spread / 4 (3 G^2), and a global 4 x 4 grid over the city: all users and
-  uncovered URLLC users, same scaling (32)
-- the share of the users that i serves                                    (1)
-- its K nearest URLLC users: offset over the radio range, covered by i, covered by another (4 K)
-- the episode's reward weights omega (the WeightNet's choice; the reference weights until
-  ``set_weights``)                                                         (5)
-- ``observe_cluster``: the offset to its own demand cluster's centre and the cluster's share (3)
-- ``observe_probes``: LoS probes around and above it (:meth:`UavCoverageEnv._probes`)  (10)
-- ``observe_walls``: its distance to the flight box's four side walls over one step's reach (4)
-
-``state()`` (critics): all poses (3 m), global S x S grids of URLLC, eMBB and uncovered URLLC
-users (3 S^2), every UAV's load share (m), the episode's elapsed fraction (1) and omega (5).
-Omega is an input of both so that the policy (and its critic) can act on the weights it is
-rewarded by: the WeightNet's choice changes behaviour, which is what gives its update a signal.
+Observations and the global state: :mod:`twin.planning.observations`; actions:
+:mod:`twin.planning.actions`.
 """
 
 from __future__ import annotations
@@ -40,39 +22,18 @@ from pettingzoo import ParallelEnv
 
 from twin.coverage.check import Check, CoverageCheck, q_pred_source
 from twin.errors import TwinError
-from twin.geometry import URLLC_WEIGHT, kmeans, nearest_k
 from twin.planning import TERMS, PlanningConfig
+from twin.planning import observations as obs_blocks
 from twin.planning import reward as rw
 from twin.planning.actions import action_type, ball_to_cube, cube_to_ball  # noqa: F401 (re-exported)
 from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
-from twin.planning.kernels import ego_counts
+from twin.planning.observations import OBS_GLOBAL_CELLS, PROBE_BEARINGS, PROBE_SCALE, PROBES, ProbeLayout  # noqa: F401
 from twin.planning.placement import segments_clear
 from twin.planning.world import Move, UavWorld, Users
 from twin.radio.channel import Channel
 
-OBS_GLOBAL_CELLS = 4
-"""Cells per side of the coarse global grid in every agent's observation."""
-PROBES = 8
-"""Bearings of the LoS probes in the observation (``observe_probes``)."""
-PROBE_BEARINGS = np.column_stack([np.cos(2.0 * np.pi * np.arange(PROBES) / PROBES),
-                                  np.sin(2.0 * np.pi * np.arange(PROBES) / PROBES)])
-"""(PROBES, 2) unit vectors of the probe bearings, in observation order."""
 _NEW = object()
 """``_serve``'s default: advance the q_pred source to the current sample."""
-PROBE_SCALE = 10.0
-"""A probe's user count is observed over this many users (clipped to 1)."""
-
-
-@dataclass(frozen=True)
-class ProbeLayout:
-    """Where an observation holds the LoS probes, read by a policy that acts on them
-    (``policy_base = "probe"``); offsets and lengths are in displacement units (dp / (v_max dt))."""
-
-    start: int  # index of the probe at the UAV; the PROBES bearing probes follow, then the one above
-    offsets: np.ndarray  # (PROBES, 2): the bearing probes' horizontal offsets from the UAV
-    climb: float  # (h_max - h_min) over the reach: the altitude feature's span
-    walls: int | None  # index of the four wall distances (west, east, south, north), or None
-    action: str  # the env's action map ("delta" or "ball" for a base policy)
 
 
 class _StepRays:
@@ -156,12 +117,9 @@ class UavCoverageEnv(ParallelEnv):
         m = self.world.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(m)]
         self.agents: list[str] = []
-        G, S = self.config.grid_cells, self.config.state_cells
-        self.obs_dim = 3 + 3 * (m - 1) + 1 + 4 * self.config.near_users + 5
-        self.obs_dim += 3 * G * G + 2 * OBS_GLOBAL_CELLS**2 if self.config.observe_density else 0
-        self.obs_dim += (3 if self.config.observe_cluster else 0) + (PROBES + 2 if self.config.observe_probes else 0)
-        self.obs_dim += 4 if self.config.observe_walls else 0
-        self.probe_layout = self._probe_layout()
+        S = self.config.state_cells
+        self.obs_dim = obs_blocks.obs_dim(self.config, m)
+        self.probe_layout = obs_blocks.probe_layout(self)
         self.actions = action_type(self)
         """What an action means (:func:`twin.planning.actions.action_type` of ``config.action``)."""
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5
@@ -210,7 +168,7 @@ class UavCoverageEnv(ParallelEnv):
 
     def observations(self) -> dict[str, np.ndarray]:
         """The agents' observations at the current decision instant (as ``reset``/``step`` return)."""
-        return self._observations()
+        return obs_blocks.observations(self)
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """New window and poses. ``options={"start": sample}`` picks the window (evaluation)."""
@@ -227,7 +185,7 @@ class UavCoverageEnv(ParallelEnv):
                      flown_m=np.zeros(m), commanded_m=np.zeros(m))
         phi, metrics = self._terms(self._service, still)  # the same keys as step's infos (RL wrappers
         info = {"phi": phi, **metrics}                    # build their specs from reset's)
-        return self._observations(), {a: dict(info) for a in self.agents}
+        return obs_blocks.observations(self), {a: dict(info) for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         a = np.stack([np.asarray(actions.get(ag, self._hold()), dtype=np.float64).reshape(3)
@@ -240,7 +198,7 @@ class UavCoverageEnv(ParallelEnv):
         phi, metrics = self._terms(svc, move)
         r = float(self.omega @ phi)
         done = self.world.k >= self.config.episode_steps
-        obs = self._observations()
+        obs = obs_blocks.observations(self)
         info = {"phi": phi, **metrics}
         agents = self.agents
         rewards = {ag: r for ag in agents}
@@ -271,7 +229,7 @@ class UavCoverageEnv(ParallelEnv):
             move = w.move(self.displacement(a))
             self._service = self._serve(prediction=self._prediction)
             phi, _ = self._terms(self._service, move)
-            obs = np.stack(list(self._observations().values()))
+            obs = np.stack(list(obs_blocks.observations(self).values()))
             state = self.state()
         finally:
             w.pos, w.k, self._service, self._centre = after[:4]
@@ -279,16 +237,8 @@ class UavCoverageEnv(ParallelEnv):
         return obs, state, phi
 
     def state(self) -> np.ndarray:
-        """(state_dim,) float32 global state for the centralised critics."""
-        w, svc = self.world, self._service
-        S = self.config.state_cells
-        u = svc.users
-        cells = self._global_cells(u.xyz[:, :2], S)
-        uncovered = self._uncovered_mask()
-        grids = [self._density(cells[m], S * S, S * S) for m in (u.urllc, ~u.urllc, uncovered)]
-        load = svc.load / max(1, len(u.index))
-        out = np.concatenate([self._pose_features(w.pos).ravel(), *grids, load, [w.time_fraction], self.omega])
-        return np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
+        """(state_dim,) float32 global state for the centralised critics (:func:`twin.planning.observations.global_state`)."""
+        return obs_blocks.global_state(self)
 
     @property
     def service(self) -> Service:
@@ -381,159 +331,18 @@ class UavCoverageEnv(ParallelEnv):
         }
         return phi, metrics
 
-    def _nearest_urllc(self) -> np.ndarray:
-        """(m, 4 K): each UAV's K nearest URLLC users: offset (dx, dy) over the radio range (clipped
-        to [-1, 1]), whether this UAV covers it (Q_u = 1 through it), whether another UAV does; rows
-        of zeros where there are fewer than K URLLC users."""
-        w, svc, K = self.world, self._service, self.config.near_users
-        m = w.n_uavs
-        out = np.zeros((m, K, 4))
-        if K == 0:
-            return out.reshape(m, 0)
-        u = svc.users
-        sel = np.flatnonzero(u.urllc)
-        if len(sel):
-            xy = u.xyz[sel, :2]
-            d = xy[None, :, :] - w.pos[:, None, :2]  # (m, n, 2)
-            k = min(K, len(sel))
-            near = nearest_k((d * d).sum(-1), k)  # (m, k)
-            rows = np.arange(m)[:, None]
-            out[:, :k, :2] = np.clip(d[rows, near] / self.channel.radio.range_m, -1.0, 1.0)
-            owner = np.where(svc.q_u, svc.uav[sel], -1)[near]  # (m, k) the UAV covering it, -1 none
-            out[:, :k, 2] = owner == rows
-            out[:, :k, 3] = (owner >= 0) & (owner != rows)
-        return out.reshape(m, 4 * K)
-
-    def _cluster(self) -> np.ndarray:
-        """(m, 3): each UAV's offset to its own demand cluster (the weighted k-means centroid of
-        :func:`twin.geometry.kmeans` from the UAVs' positions, the k-means planner's
-        target) over the city's larger side, and the cluster's share of the users' weight; keeps
-        the centres in ``_centre`` (m, 2) for the ``cluster`` action."""
-        w, u = self.world, self._service.users
-        m = w.n_uavs
-        if len(u.index) == 0:
-            self._centre = w.pos[:, :2].copy()
-            return np.zeros((m, 3))
-        wt = np.where(u.urllc, URLLC_WEIGHT, 1.0)
-        c = kmeans(u.xyz[:, :2], wt, w.pos[:, :2])
-        label = ((u.xyz[:, None, :2] - c[None, :, :]) ** 2).sum(-1).argmin(1)
-        share = np.bincount(label, weights=wt, minlength=m) / wt.sum()
-        self._centre = c
-        return np.column_stack([(c - w.pos[:, :2]) / max(w.size), share])
-
     def _probes(self) -> np.ndarray:
-        """(m, PROBES + 2): the twin's ray casting as a sensor. For each UAV, at its own pose, at
-        ``probe_m`` along PROBES bearings (same altitude) and straight above at h_max: the URLLC
-        users in radio range of that point with LoS to it that no other UAV covers now, over
-        PROBE_SCALE (clipped to 1). Relative to the UAV, so a policy learns where LoS is better
-        from geometry it can see, not from places it remembers."""
-        w, svc, c = self.world, self._service, self.config
-        m = w.n_uavs
-        out = np.zeros((m, PROBES + 2))
-        u = svc.users
-        sel = np.flatnonzero(u.urllc)
-        if len(sel) == 0:
-            return out
-        off = np.zeros((PROBES + 2, 3))
-        off[1:PROBES + 1, :2] = c.probe_m * PROBE_BEARINGS
-        cand = w.pos[:, None, :] + off[None, :, :]  # (m, P, 3)
-        cand[:, -1, 2] = w.h_max
-        cand = np.clip(cand, w._lo, w._hi)
-        xyz = u.xyz[sel]
-        owner = np.where(svc.q_u, svc.uav[sel], -1)
-        d = np.sqrt(((cand[:, :, None, :] - xyz[None, None, :, :]) ** 2).sum(-1))  # (m, P, n)
-        want = (d <= self.channel.radio.range_m) & ~((owner >= 0) & (owner != np.arange(m)[:, None]))[:, None, :]
-        mi, pi, ui = np.nonzero(want)
-        if len(mi):
-            ok = segments_clear(w.los, xyz[ui], cand[mi, pi])
-            np.add.at(out, (mi[ok], pi[ok]), 1.0)
-        return np.minimum(out / PROBE_SCALE, 1.0)
-
-    def _probe_layout(self) -> ProbeLayout | None:
-        """Where an observation holds the probes and the walls (``observe_probes``, else None)."""
-        if not self.config.observe_probes:
-            return None
-        walls = self.obs_dim - 4 if self.config.observe_walls else None
-        start = (self.obs_dim if walls is None else walls) - (PROBES + 2)
-        w = self.world
-        reach = w.v_max * w.dt_s
-        off = self.config.probe_m / reach * PROBE_BEARINGS
-        return ProbeLayout(start, off, (w.h_max - w.h_min) / reach, walls, self.config.action)
+        """The LoS probes of every UAV (:func:`twin.planning.observations.probes`)."""
+        return obs_blocks.probes(self)
 
     def _walls(self) -> np.ndarray:
-        """(m, 4): each UAV's distance to the flight box's west, east, south and north walls over one
-        step's reach (v_max Delta t), clipped to 1 (``observe_walls``)."""
-        w = self.world
-        xy = w.pos[:, :2]
-        d = np.concatenate([xy - w._lo[None, :2], w._hi[None, :2] - xy], axis=1)[:, [0, 2, 1, 3]]
-        return np.clip(d / (w.v_max * w.dt_s), 0.0, 1.0)
+        """Every UAV's distance to the flight box's walls (:func:`twin.planning.observations.walls`)."""
+        return obs_blocks.walls(self)
 
     def _covered_load(self, svc: Service) -> np.ndarray:
         """(m,) users each UAV covers (served with LoS and SNR >= snr_min_db): Phi_bal's loads."""
         return np.bincount(svc.uav[svc.covered], minlength=self.world.n_uavs)
 
-    def _pose_features(self, pos: np.ndarray) -> np.ndarray:
-        w = self.world
-        lo = np.array([w.bounds[0], w.bounds[1], w.h_min])
-        span = np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
-        return (pos - lo) / span
-
-    def _global_cells(self, xy: np.ndarray, S: int) -> np.ndarray:
-        w = self.world
-        f = (xy - np.array(w.bounds[:2])) / w.size
-        ij = np.minimum(np.maximum((f * S).astype(np.int64), 0), S - 1)
-        return ij[:, 0] * S + ij[:, 1]
-
-    def _density(self, cells: np.ndarray, n_cells: int, area_cells: float) -> np.ndarray:
-        """Counts per cell over the count expected in a cell under a uniform spread, / 4, clipped."""
-        counts = np.bincount(cells, minlength=n_cells).astype(np.float64)
-        total = max(len(cells), 1)
-        return np.minimum(counts * area_cells / (4.0 * total), 1.0)
-
-    def _uncovered_mask(self) -> np.ndarray:
-        svc = self._service
-        mask = np.zeros(len(svc.users.index), dtype=bool)
-        mask[np.flatnonzero(svc.users.urllc)] = ~svc.q_u
-        return mask
-
-    def _observations(self) -> dict[str, np.ndarray]:
-        w, c, svc = self.world, self.config, self._service
-        m, u = w.n_uavs, svc.users
-        pose = self._pose_features(w.pos)
-        if not c.observe_xy:
-            pose[:, :2] = 0.0
-        rel = w.pos[None, :, :] - w.pos[:, None, :]  # (m, m, 3): j relative to i
-        rel /= np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
-        off = ~np.eye(m, dtype=bool)
-        rel = rel[off].reshape(m, m - 1, 3)
-        load = svc.load / max(1, len(u.index))
-        cluster = self._cluster() if c.observe_cluster or c.action == "cluster" else None
-        extra = [cluster] if c.observe_cluster else []
-        if c.observe_probes:
-            extra.append(self._probes())
-        if c.observe_walls:
-            extra.append(self._walls())
-        dens = self._density_features() if c.observe_density else []
-        out = np.concatenate([pose, rel.reshape(m, -1), *dens, load[:, None], self._nearest_urllc(),
-                              np.broadcast_to(self.omega, (m, 5)), *extra], axis=1)
-        out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
-        return {ag: out[i] for i, ag in enumerate(self.possible_agents)}
-
-    def _density_features(self) -> list[np.ndarray]:
-        """The egocentric grids (m, 3 G^2), all UAVs at once (one compiled pass over UAVs x users),
-        and the global grids (m, 2 OBS_GLOBAL_CELLS^2) of the observation (``observe_density``)."""
-        w, c, svc = self.world, self.config, self._service
-        m, G, u = w.n_uavs, c.grid_cells, svc.users
-        area_cells = w.size[0] * w.size[1] / (c.grid_cell_m**2)
-        uncovered = self._uncovered_mask()
-        counts = ego_counts(u.xyz, w.pos, float(c.grid_cell_m), G, u.urllc, uncovered)
-        n_urllc = int(np.count_nonzero(u.urllc))
-        ego = [np.minimum(counts[k] * area_cells / (4.0 * max(total, 1)), 1.0)
-               for k, total in enumerate((n_urllc, len(u.index) - n_urllc, int(np.count_nonzero(uncovered))))]
-        cells = self._global_cells(u.xyz[:, :2], OBS_GLOBAL_CELLS)
-        n2 = OBS_GLOBAL_CELLS**2
-        glob = np.concatenate([self._density(cells, n2, n2), self._density(cells[uncovered], n2, n2)])
-        return [*ego, np.broadcast_to(glob, (m, len(glob)))]
 
 
 __all__ = ["TERMS", "UavCoverageEnv", "Service", "segments_clear"]
