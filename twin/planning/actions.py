@@ -131,7 +131,7 @@ def action_type(env: Any) -> ActionType:
     """The :class:`ActionType` of ``env.config.action``."""
     name = env.config.action
     if name not in ACTIONS:
-        raise TwinError(f"planning.action = {name!r}: use one of {', '.join(ACTIONS)}")
+        raise TwinError(f"planning.action = {name!r} is not an action map; use one of {', '.join(ACTIONS)}")
     return ACTIONS[name](env)
 
 
