@@ -96,16 +96,12 @@ class _Timed:
 
 
 def _fit_kmeans(env: Any, agent: Any, weights: Any, seed: int, scenario: Any, config: Any) -> None:
-    from twin.planning.train import FIT_SEED_OFFSET, episode_rngs, make_env, play_episode
+    """k-means' altitude sweep on the training windows, as ``twin train`` runs it."""
+    from twin.planning.train import fit_planner, make_env
 
     train_env = make_env(scenario, "kmeans", config, split="train")
     agent.env = train_env
-
-    def play(a: Any, k: int) -> dict[str, Any]:
-        env_seed, rng, _ = episode_rngs(seed + FIT_SEED_OFFSET, k)
-        return play_episode(train_env, a, weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)[0]
-
-    agent.fit(play, seed)
+    fit_planner(agent, train_env, weights, seed)
     agent.env = env
 
 

@@ -41,7 +41,7 @@ def _predictive(score: str) -> Callable[[Any, Any, Any], Any]:
     def make(env: Any, config: Any, generator: Any) -> Any:
         from twin.planning.predictive import PredictivePlanner
 
-        return PredictivePlanner(env, score=score)
+        return PredictivePlanner(env, score=score, estimator=config.pis_estimator)
 
     return make
 

@@ -68,7 +68,6 @@ class GapCounter:
         self.dense_ok = 0
         self.cont_ok = 0
         self.rays = 0
-        self._snr_m: float | None = None
 
     def __call__(self, env: UavCoverageEnv) -> None:
         svc, w = env.service, env.world
@@ -92,13 +91,10 @@ class GapCounter:
         self.missed += int(lost.sum())
         self.dense_ok += int((~lost).sum())
         # the stored samples (every substeps-th point of the dense path): LoS, range and SNR
-        if self._snr_m is None:
-            from twin.planning.predictive import snr_range_m
-
-            self._snr_m = snr_range_m(env.channel, env.config.snr_min_db)
+        reach = env.channel.los_range_m(env.config.snr_min_db)
         stored = np.arange(0, S, self.substeps)
         d2 = ((pts.reshape(S, k, 3) - uav.reshape(S, k, 3)) ** 2).sum(-1)[stored]
-        far = np.isfinite(d2) & (d2 > self._snr_m**2)
+        far = np.isfinite(d2) & (d2 > reach**2)
         self.cont_ok += int((~(blocked.reshape(S, k)[stored] | far).any(0)).sum())
 
 
@@ -125,7 +121,6 @@ class CeilingCounter:
         self.user_steps = 0
         self.inexact = 0
         self.violations = 0
-        self.per_step: list[tuple[int, float, int]] = []  # (covered, bound, coverable)
 
     def __call__(self, env: UavCoverageEnv) -> None:
         from twin.planning.placement import best_cover, cover
@@ -137,7 +132,6 @@ class CeilingCounter:
         self.user_steps += len(pts)
         self.covered += covered
         if len(pts) == 0:
-            self.per_step.append((0, 0.0, 0))
             return
         before = env._before[0] if env._before is not None else w.pos
         rng_m = float(env.channel.radio.range_m)
@@ -148,7 +142,6 @@ class CeilingCounter:
         self.coverable += c.coverable
         self.inexact += int(not c.exact)
         self.violations += int(covered > c.bound + 1e-9)
-        self.per_step.append((covered, c.bound, c.coverable))
 
 
 def load_policy(run_dir: str | Path, scenario: Any, split: str = "eval", coverage: str | None = None

@@ -54,21 +54,13 @@ LATENCY_FLOOR_S = 1.0
 """A decision slower than this (a tenth of the paper's Delta t) is reported once, with its time."""
 
 
-def snr_range_m(channel: Any, snr_min_db: float) -> float:
-    """The largest distance [m] at which the mean LoS channel still meets ``snr_min_db`` (capped at
-    the radio range): SNR(d) = EIRP - noise - PL_LoS(d) is decreasing in d."""
-    r = channel.radio
-    budget = channel.eirp_dbm - channel.noise_dbm - float(snr_min_db)
-    d = 10.0 ** ((budget - r.los_alpha_db) / (10.0 * r.los_beta))
-    return float(min(r.range_m, max(d, 0.0)))
-
-
 class PredictivePlanner(Planner):
-    """Plan on the twin (module doc). ``score``: pis | snapshot | uniform."""
+    """Plan on the twin (module doc). ``score``: pis | snapshot | uniform; ``estimator``: the q_pred
+    rule of ``planning.pis_estimator`` (default: the env's; ``"mdn"`` refuses without the LSTM-MDN)."""
 
     name = "predictive"
 
-    def __init__(self, env: Any, score: str = "pis") -> None:
+    def __init__(self, env: Any, score: str = "pis", estimator: str | None = None) -> None:
         from twin.coverage.check import q_pred_source
 
         super().__init__(env)
@@ -78,7 +70,8 @@ class PredictivePlanner(Planner):
         self.name = "predictive" if score == "pis" else f"predictive-{score}"
         w, cfg = env.world, env.config
         self.grid = CandidateGrid(w)
-        choice = cfg.pis_estimator if cfg.pis_estimator in ("auto", "mdn") else "builtin"
+        estimator = cfg.pis_estimator if estimator is None else estimator
+        choice = estimator if estimator in ("auto", "mdn") else "builtin"
         self.engine, self.q_pred = q_pred_source(env.scenario, choice, w.stride)
         cov = env.scenario.config.coverage
         self.alpha, self.samples = float(cov.alpha), int(cov.samples)
@@ -87,12 +80,9 @@ class PredictivePlanner(Planner):
             from twin.coverage.street import StreetMask
 
             self.street = StreetMask.of(env.scenario)
-        self.reach_m = snr_range_m(env.channel, cfg.snr_min_db)
-        self.latency_s: list[float] = []
+        self.reach_m = env.channel.los_range_m(cfg.snr_min_db)
+        self.decisions = 0
         self._warned = False
-
-    def reset(self) -> None:
-        """Nothing to forget between episodes (the q_pred table holds every window)."""
 
     # ------------------------------------------------------------------ belief
     def _urllc_points(self, xy: np.ndarray, pred: Any, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -153,12 +143,12 @@ class PredictivePlanner(Planner):
         choice = greedy(covers, weight, legs).choice
         target = np.stack([cands[i][choice[i]] for i in range(w.n_uavs)])
         dt = time.perf_counter() - t0
-        self.latency_s.append(dt)
-        if dt > LATENCY_FLOOR_S and len(self.latency_s) > 1 and not self._warned:  # the first compiles
+        self.decisions += 1
+        if dt > LATENCY_FLOOR_S and self.decisions > 1 and not self._warned:  # the first compiles
             self._warned = True
             log.warning("%s: one decision took %.2f s, above the %.1f s floor (%d users, %d candidates per UAV, "
                         "%d points)", self.name, dt, LATENCY_FLOOR_S, len(users.index), len(self.grid), len(points))
         return self._toward(target)
 
 
-__all__ = ["SCORES", "PredictivePlanner", "snr_range_m"]
+__all__ = ["SCORES", "PredictivePlanner"]

@@ -122,6 +122,12 @@ class WeightNet(nn.Module):
         return self.net(state)
 
 
+def utility(phis: np.ndarray, reference: np.ndarray, gamma: float) -> float:
+    """Discounted reference utility sum_t gamma^t (w_ref . Phi_t) of an episode's (T, 5) terms."""
+    phis = np.asarray(phis, dtype=np.float64).reshape(-1, 5)
+    return float((gamma ** np.arange(len(phis)) * (phis @ np.asarray(reference, dtype=np.float64))).sum())
+
+
 class AdaptiveWeights:
     """The reward weights of a run: fixed, or the WeightNet trained by REINFORCE (module doc).
 
@@ -163,8 +169,7 @@ class AdaptiveWeights:
 
     def utility(self, phis: np.ndarray, gamma: float) -> float:
         """Discounted reference utility sum_t gamma^t (w_ref . Phi_t) of an episode's (T, 5) terms."""
-        phis = np.asarray(phis, dtype=np.float64).reshape(-1, 5)
-        return float((gamma ** np.arange(len(phis)) * (phis @ self.reference)).sum())
+        return utility(phis, self.reference, gamma)
 
     def update(self, utility: float) -> float | None:
         """One REINFORCE step for the episode just played; returns the loss (None when fixed)."""

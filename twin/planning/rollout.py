@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from twin.coverage.check import Check
-from twin.planning import PlanningConfig
 from twin.planning.env import UavCoverageEnv
+from twin.planning.reward import utility
 
 log = logging.getLogger(__name__)
 
@@ -116,13 +116,6 @@ def rollout(env: UavCoverageEnv, policy: Any, *, seed: int, start: int | None = 
                   float(env.world.traffic.dt), float(env.world.dt_s), float(env.world.user_height))
     episode(env, policy, weights, env_seed=int(seed), explore=False, noise=0.0, rng=rng, start=start, trace=trace)
     return trace
-
-
-def utility(phis: np.ndarray, config: PlanningConfig) -> float:
-    """Discounted reference utility sum_t gamma^t (w_ref . Phi_t) of an episode's (T, 5) terms."""
-    phis = np.asarray(phis, dtype=np.float64).reshape(-1, 5)
-    ref = np.asarray(config.fixed_weights, dtype=np.float64)
-    return float((config.gamma ** np.arange(len(phis)) * (phis @ ref)).sum())
 
 
 def episode(env: UavCoverageEnv, agent: Any, weights: Any, *, env_seed: int,
@@ -218,7 +211,8 @@ def episode(env: UavCoverageEnv, agent: Any, weights: Any, *, env_seed: int,
         "detoured": sums["detoured"] / steps,
         "saturated": sums["saturated"] / steps,
         "edge": sums["edge"] / steps,
-        "utility": weights.utility(phis_arr, env.config.gamma) if weights is not None else utility(phis_arr, env.config),
+        "utility": weights.utility(phis_arr, env.config.gamma) if weights is not None
+        else utility(phis_arr, env.config.fixed_weights, env.config.gamma),
         "phi": phis_arr.mean(0).round(6).tolist(),
         "omega": np.round(omega, 6).tolist(),
         "steps": steps,
@@ -226,4 +220,4 @@ def episode(env: UavCoverageEnv, agent: Any, weights: Any, *, env_seed: int,
     return record, phis_arr
 
 
-__all__ = ["StepTrace", "Trace", "episode", "rollout", "utility"]
+__all__ = ["StepTrace", "Trace", "episode", "rollout"]

@@ -67,22 +67,24 @@ def episode_rngs(seed: int, episode: int) -> tuple[int, np.random.Generator, np.
     return int(ss.generate_state(1)[0]), np.random.default_rng(a), np.random.default_rng(b)
 
 
-def make_teacher(scenario: Any, env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
+def fit_planner(agent: Any, env: UavCoverageEnv, weights: AdaptiveWeights, seed: int) -> Any:
+    """``agent.fit`` (k-means: the altitude sweep) on ``env``'s training windows, each fitting episode
+    seeded apart from the run's own (``FIT_SEED_OFFSET``); returns what ``fit`` returns."""
+    def play(a: Any, k: int) -> dict[str, Any]:
+        env_seed, rng, _ = episode_rngs(seed + FIT_SEED_OFFSET, k)
+        return play_episode(env, a, weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)[0]
+
+    return agent.fit(play, seed)
+
+
+def make_teacher(env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
     """The planner that ``planning.teacher`` names, on the learner's own env (None without one). The
-    predictive teachers need the scenario's trained LSTM-MDN (a teacher is worth distilling only at
-    its best)."""
+    predictive teachers plan with the scenario's LSTM-MDN or not at all (``pis_estimator = "mdn"``:
+    one line naming ``twin train-predictor`` where it does not load); a teacher is worth
+    distilling only at its best."""
     if config.teacher == "none":
         return None
-    if config.teacher.startswith("predictive"):
-        from twin.coverage.predictor import auto_predictor, checkpoint_file
-
-        name = scenario.config.name
-        pred, notice = auto_predictor(checkpoint_file(scenario), scenario, name)
-        if pred is None:
-            raise TwinError(f"planning.teacher = {config.teacher} plans with the scenario's LSTM-MDN, which does not "
-                            f"load ({notice.split(';')[0][:120]}); run 'twin train-predictor {name}' first or use "
-                            "teacher = oracle")
-    return make_agent(config.teacher, env, replace_config(config, teacher="none"), seed)
+    return make_agent(config.teacher, env, replace_config(config, teacher="none", pis_estimator="mdn"), seed)
 
 
 def planned_updates(episodes: int, config: PlanningConfig) -> int:
@@ -231,7 +233,7 @@ class Trainer:
         m = len(self.env.possible_agents)
         buffer = ReplayBuffer(self.config.buffer_size, m, self.env.obs_dim, self.env.state_dim) if learner else None
         self.learner = Learner(self.agent, buffer, self.config)
-        self.teacher = make_teacher(self.scenario, self.env, self.config, self.seed) if learner else None
+        self.teacher = make_teacher(self.env, self.config, self.seed) if learner else None
         self.done = 0
         self._fitted = False
         self.last_ckpt: Path | None = None
@@ -334,11 +336,7 @@ class Trainer:
     def _fit(self) -> None:
         """A planner's own search before its first episode (k-means: the altitude sweep), on training
         windows with seeds of their own; written to ``fit.json``."""
-        def play(agent: Any, k: int) -> dict[str, Any]:
-            env_seed, rng, _ = episode_rngs(self.seed + FIT_SEED_OFFSET, k)
-            return play_episode(self.env, agent, self.weights, env_seed=env_seed, explore=True, noise=0.0, rng=rng)[0]
-
-        result = self.agent.fit(play, self.seed)
+        result = fit_planner(self.agent, self.env, self.weights, self.seed)
         self._fitted = True
         self.dir.write_json(self.dir.root / "fit.json", {"algo": self.algo, "result": result,
                                                          "state": self.agent.state_dict()})

@@ -102,6 +102,14 @@ class Channel:
         d = max(float(h_min_m) - float(self.radio.user_height_m), MIN_DISTANCE_M)
         return float(self.eirp_dbm - self.path_loss_db(d, True) - self.noise_dbm)
 
+    def los_range_m(self, snr_min_db: float) -> float:
+        """The largest distance [m] at which the mean LoS channel still meets ``snr_min_db``, capped at
+        ``range_m`` (SNR(d) = EIRP - noise - PL_LoS(d) falls with d)."""
+        r = self.radio
+        budget = self.eirp_dbm - self.noise_dbm - float(snr_min_db)
+        d = 10.0 ** ((budget - r.los_alpha_db) / (10.0 * r.los_beta))
+        return float(min(r.range_m, max(d, 0.0)))
+
     def associate(self, snr_db: np.ndarray, in_range: np.ndarray) -> Any:
         """:func:`twin.radio.association.associate` with this channel's bandwidth."""
         from twin.radio.association import associate
