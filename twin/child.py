@@ -22,6 +22,7 @@ import ctypes
 import os
 import resource
 import signal
+import subprocess
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -80,6 +81,15 @@ def die_with_parent(memory_bytes: int | None = None) -> Callable[[], None]:
             resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
 
     return setup
+
+
+def reap(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Wait up to ``timeout_s`` for a child asked to stop, then kill it and wait."""
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 TOOL_RUNNER = """\

@@ -302,13 +302,11 @@ class UpdateProcess:
         return to_tensors(self._call(("state",)))
 
     def close(self) -> None:
+        from twin import child
+
         with contextlib.suppress(OSError):
             self._conn.close()
-        try:
-            self._proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
+        child.reap(self._proc)
 
 
 def _serve(conn: Connection) -> None:

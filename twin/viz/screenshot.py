@@ -107,11 +107,7 @@ class Chromium:
         if ws is not None:
             ws.close()
         self.proc.terminate()
-        try:
-            self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        child.reap(self.proc)
 
 
 def _pixels(png: bytes) -> np.ndarray:
