@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -88,3 +89,19 @@ def copy_bundle(src_folder: Path, cache: Path) -> Path:
     dst = cache / src_folder.name
     shutil.copytree(src_folder, dst)
     return dst
+
+
+def tiny_world(tiny_scenario: Any, tmp_path_factory: pytest.TempPathFactory, name: str,
+               episodes: int | None = None) -> dict[str, Path]:
+    """A private world in a fresh folder ``name``: the tiny scenario's file (``toml``), a cache holding
+    its bundle (``cache``, ``bundle``) and, with ``episodes``, a finished maddpg run of that many
+    episodes trained through the CLI (``run``)."""
+    root = tmp_path_factory.mktemp(name)
+    toml = write_toml(root / "tinytest.toml")
+    cache = root / "cache"
+    world = {"root": root, "toml": toml, "cache": cache, "bundle": copy_bundle(tiny_scenario.folder, cache)}
+    if episodes is not None:
+        world["run"] = root / "run"
+        assert main(["train", str(toml), "--algo", "maddpg", "--episodes", str(episodes), "--seed", "0", "--out",
+                     str(world["run"]), "--cache-dir", str(cache), *SMALL]) == 0
+    return world

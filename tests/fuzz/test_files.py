@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.fuzz.helpers import SMALL, cli, copy_bundle, refused, snapshot, write_toml
+from tests.fuzz.helpers import SMALL, cli, copy_bundle, refused, snapshot, tiny_world, write_toml
 from twin.cli import main
 from twin.planning.rundir import RunDir
 from twin.scenario import Scenario
@@ -24,15 +24,7 @@ torch.set_num_threads(1)
 @pytest.fixture(scope="module")
 def world(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A scenario file, a cache holding its bundle, and a finished 4-episode maddpg run."""
-    root = tmp_path_factory.mktemp("fuzz-world")
-    toml = write_toml(root / "tinytest.toml")
-    cache = root / "cache"
-    bundle = copy_bundle(tiny_scenario.folder, cache)
-    run = root / "run"
-    rc = main(["train", str(toml), "--algo", "maddpg", "--episodes", "4", "--seed", "0", "--out", str(run),
-               "--cache-dir", str(cache), *SMALL])
-    assert rc == 0
-    return {"root": root, "toml": toml, "cache": cache, "bundle": bundle, "run": run}
+    return tiny_world(tiny_scenario, tmp_path_factory, "fuzz-world", episodes=4)
 
 
 def _private_run(world: dict[str, Path], tmp_path: Path) -> Path:

@@ -14,9 +14,8 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.fuzz.helpers import SMALL, cli, copy_bundle, refused, snapshot, write_toml
+from tests.fuzz.helpers import cli, refused, snapshot, tiny_world
 from twin.atomic import write_bytes
-from twin.cli import main
 from twin.errors import TwinError
 from twin.planning.rundir import RunDir
 from twin.scenario import Scenario
@@ -89,14 +88,7 @@ def test_an_atomic_write_is_whole_or_absent(disk: Disk, size: int, free: int) ->
 
 @pytest.fixture(scope="module")
 def world(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("fuzz-disk")
-    toml = write_toml(root / "tinytest.toml")
-    cache = root / "cache"
-    copy_bundle(tiny_scenario.folder, cache)
-    run = root / "run"
-    assert main(["train", str(toml), "--algo", "maddpg", "--episodes", "4", "--seed", "0", "--out", str(run),
-                 "--cache-dir", str(cache), *SMALL]) == 0
-    return {"toml": toml, "cache": cache, "run": run}
+    return tiny_world(tiny_scenario, tmp_path_factory, "fuzz-disk", episodes=4)
 
 
 @pytest.mark.parametrize("free", [0, 8 * 1024, 14 * 1024, 20 * 1024, 40 * 1024, 160 * 1024])

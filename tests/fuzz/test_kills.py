@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from tests.city.test_osm import small_city
-from tests.fuzz.helpers import SMALL, copy_bundle, write_toml
+from tests.fuzz.helpers import SMALL, tiny_world, write_toml
 from twin.cli import main
 from twin.planning.rundir import RunDir
 from twin.scenario import Scenario
@@ -200,11 +200,7 @@ def test_a_live_build_folder_is_not_removed(tmp_path: Path, tiny_scenario: Scena
 # ---------------------------------------------------------------------- a training run
 @pytest.fixture(scope="module")
 def world(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("fuzz-kill")
-    toml = write_toml(root / "tinytest.toml")
-    cache = root / "cache"
-    copy_bundle(tiny_scenario.folder, cache)
-    return {"toml": toml, "cache": cache}
+    return tiny_world(tiny_scenario, tmp_path_factory, "fuzz-kill")
 
 
 def _episodes(run: Path) -> list[int]:

@@ -14,8 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.fuzz.helpers import SMALL, cli, copy_bundle, refused, snapshot, twin_process, write_toml
-from twin.cli import main
+from tests.fuzz.helpers import SMALL, cli, refused, snapshot, tiny_world, twin_process, write_toml
 from twin.planning.rundir import RunDir
 from twin.scenario import Scenario
 
@@ -24,14 +23,7 @@ torch.set_num_threads(1)
 
 @pytest.fixture(scope="module")
 def world(tiny_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("fuzz-proc")
-    toml = write_toml(root / "tinytest.toml")
-    cache = root / "cache"
-    copy_bundle(tiny_scenario.folder, cache)
-    run = root / "run"
-    assert main(["train", str(toml), "--algo", "maddpg", "--episodes", "2", "--seed", "0", "--out", str(run),
-                 "--cache-dir", str(cache), *SMALL]) == 0
-    return {"toml": toml, "cache": cache, "run": run}
+    return tiny_world(tiny_scenario, tmp_path_factory, "fuzz-proc", episodes=2)
 
 
 def _episodes(run: Path) -> list[int]:
