@@ -212,6 +212,9 @@ class PlanningConfig:
     observe_walls: bool = _f(False, "observation: the distance from the UAV to each of the flight box's four side "
                              "walls over one step's reach (v_max dt), clipped to 1: egocentric, so a policy can "
                              "tell a wall it would push into from open air without seeing its absolute x, y")
+    observe_ahead: bool = _f(False, "observation: the look-ahead sensor: on each of the UAV's candidate poses (the "
+                             "oracle's grid of targets one step reaches), the share of the URLLC users no other UAV "
+                             "covers whose predicted position at the next decision (q_pred's mean) it reaches with LoS")
     probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0, hi=100_000.0)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)
@@ -271,6 +274,9 @@ class PlanningConfig:
     policy_base: str = _f("none", "MADDPG's actor: none (the action itself) | probe (a residual added to the "
                           "probe-greedy planner's action, computed from the observed LoS probes; needs observe_probes "
                           "and the delta or ball action)", choices=("none", "probe"))
+    actor: str = _f("mlp", "MADDPG's actor: mlp (two ReLU layers, tanh) | scores (one score per candidate pose of "
+                    "the look-ahead sensor, the best candidate's action taken, twin.planning.scoring; needs "
+                    "observe_ahead)", choices=("mlp", "scores"))
     twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")
     policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
     critic_init: str = _f("default", "MADDPG: where the critics' values start: default (PyTorch's initialisation, "
@@ -290,7 +296,7 @@ class PlanningConfig:
                       "labelled with the teacher's action at its state, the behaviour the teacher's action with a "
                       "probability falling from 1 to 0 over the phase, else the student's; then RL fine-tuning with "
                       "the labelled transitions kept in the replay and the TD3+BC actor loss)",
-                      choices=("none", "predictive", "predictive-snapshot", "oracle", "probe"))
+                      choices=("none", "predictive", "predictive-snapshot", "oracle", "probe", "ahead"))
     teacher_episodes: int = _f(200, "MADDPG: DAgger episodes with a teacher (labels and mixed behaviour)", lo=1,
                                 hi=10_000_000)
     teacher_bc: float = _f(1.0, "MADDPG with a teacher: weight of the behaviour-cloning term mean |mu(o_i) - "

@@ -13,12 +13,14 @@ of :data:`twin.planning.evaluate.EVAL_SEED`, fixed reward weights), and a row re
   lookup included), and ``latency_per_ray_call``: the same over one raw 100-ray Embree call
   timed in the same run (``ray_call_us``): state speeds as that ratio, beside ``load_average``
   (torch runs on one thread meanwhile: two threads on a loaded 2-core machine made a 0.14 ms
-  actor pass take 4.6 ms);
+  actor pass take 4.6 ms); ``sensor_ms_per_decision``, where the row's env reads the look-ahead
+  sensor (``observe_ahead``, or the ``ahead`` rule), the median time of one reading: a policy that
+  acts on it pays both figures per decision (the rule's ``act`` includes its reading);
 - ``vs_probe``: the row's URLLC CR minus the probe rule's on the same windows, [mean, 95 %
   Student-t half-width] (apart from zero when |mean| > half-width).
 
 The planners: hover, k-means (its altitude swept on training windows first, as ``twin train``
-does), the probe rule, the predictive planner and its two score ablations, the greedy LoS
+does), the probe rule, the look-ahead rule, the predictive planner and its two score ablations, the greedy LoS
 oracle, and any trained run given with ``--runs`` (its latest checkpoint, as ``twin evaluate``).
 ``--interval S`` replans every S seconds instead of the scenario's Delta t (a whole number of the
 store's steps; an episode keeps its length in seconds, so the same traffic is scored). The
@@ -42,7 +44,7 @@ from twin.errors import TwinError
 from twin.experiments.writeup import mean_ci
 
 DEFAULT_SCENARIO = "manhattan"
-PLANNERS = ("hover", "kmeans", "probe", "predictive", "predictive-snapshot", "predictive-uniform", "oracle")
+PLANNERS = ("hover", "kmeans", "probe", "ahead", "predictive", "predictive-snapshot", "predictive-uniform", "oracle")
 EPISODES = 10
 PAIRED_WITH = "probe"
 """Each row's URLLC CR minus this planner's, window by window: ``vs_probe`` = [mean, 95 % half-width]."""
@@ -122,6 +124,9 @@ def _row(name: str, env: Any, agent: Any, weights: Any, episodes: int, bound: bo
                     "share_of_bound": round(m["share_of_bound"], 4), "bound_violations": m["bound_violations"],
                     "bound_inexact_steps": m["bound_inexact_steps"]})
     row["latency_ms_per_decision"] = round(1000.0 * float(np.median(timed.seconds[1:] or timed.seconds)), 3)
+    sensor = getattr(env, "_ahead", None)
+    if sensor is not None and sensor.seconds:  # the look-ahead sensor the policy (or the rule) reads
+        row["sensor_ms_per_decision"] = round(1000.0 * float(np.median(sensor.seconds[1:] or sensor.seconds)), 3)
     row["wall_s"] = round(time.perf_counter() - t, 1)
     return row
 

@@ -19,7 +19,7 @@ def _maddpg(env: Any, config: Any, generator: Any) -> Any:
     from twin.planning.maddpg import Maddpg
 
     return Maddpg(len(env.possible_agents), env.obs_dim, env.state_dim, config, generator,
-                  probe_layout=env.probe_layout)
+                  probe_layout=env.probe_layout, ahead_layout=env.ahead_layout)
 
 
 def _sac(env: Any, config: Any, generator: Any) -> Any:
@@ -75,6 +75,7 @@ _ENTRIES = (
     Algo("hover", _baseline("HoverPlanner"), grid=True),
     Algo("random", _baseline("RandomPlanner"), grid=True),
     Algo("probe", _baseline("ProbePlanner")),
+    Algo("ahead", _baseline("AheadPlanner")),
     Algo("oracle", _baseline("OraclePlanner"), privileged=True, grid=True),
     Algo("predictive", _predictive("pis")),
     Algo("predictive-snapshot", _predictive("snapshot")),

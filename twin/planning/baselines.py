@@ -19,6 +19,10 @@ references, not deployable policies.
   covers, at its pose and at ``probe_m`` on 8 bearings) and flies to the bearing probe that sees
   the most, at h_max, or stays (climbing to h_max) when none sees more than its own pose. It reads
   nothing a policy does not observe: a learner below it has not learnt to use its observation.
+- ``ahead``: the look-ahead rule, the learners' look-ahead sensor (``observe_ahead``,
+  :func:`twin.planning.observations.ahead`) used by a rule: each UAV flies to the candidate pose
+  whose sensor reading is the largest (the predicted URLLC users no other UAV covers that it
+  reaches with LoS), ties to the shorter leg. Decentralised: each UAV reads only its own sensor.
 - ``oracle``: greedy LoS placement with privileged positions. Each step it places the UAVs one
   by one: for UAV i it simulates the flight rule (``fly``) to every candidate target of a grid
   within reach (``ORACLE_RINGS`` rings x ``ORACLE_ALTITUDES`` altitudes), traces real rays from
@@ -152,6 +156,33 @@ class ProbePlanner(Planner):
         target[move, :2] += offsets[best[move]]
         target[:, 2] = w.h_max
         return self._toward(np.clip(target, w._lo, w._hi))
+
+
+class AheadPlanner(Planner):
+    """The look-ahead rule (module doc): argmax of the look-ahead sensor, ties to the shorter leg."""
+
+    name = "ahead"
+
+    def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        from twin.planning import observations as blocks
+
+        env = self.env
+        if env.ahead_layout is not None:  # the learners' own observation
+            layout = env.ahead_layout
+            o = np.asarray(obs, dtype=np.float64)
+            reading, z = o[:, layout.start:layout.start + len(layout)], o[:, 2]
+        else:  # the same sensor, read by the rule alone
+            if env._ahead is None:
+                env._ahead = blocks.AheadSensor(env)
+            s = env._ahead
+            layout = blocks.AheadLayout(0, s.offsets, s.altitudes, s.climb)
+            reading = blocks.ahead(env).astype(np.float32).astype(np.float64)  # as observed
+            z = np.clip(blocks.pose_features(env, env.world.pos)[:, 2], -1.0, 1.0).astype(np.float32)
+        acts = layout.actions(z)  # (m, n, 3)
+        leg = np.minimum(np.linalg.norm(acts, axis=-1), 1.0)
+        best = [int(np.lexsort((leg[i], -reading[i]))[0]) for i in range(len(acts))]
+        return acts[np.arange(len(acts)), best]
 
 
 class OraclePlanner(Planner):

@@ -119,7 +119,9 @@ class UavCoverageEnv(ParallelEnv):
         self.agents: list[str] = []
         S = self.config.state_cells
         self.obs_dim = obs_blocks.obs_dim(self.config, m)
+        self._ahead = obs_blocks.AheadSensor(self) if self.config.observe_ahead else None
         self.probe_layout = obs_blocks.probe_layout(self)
+        self.ahead_layout = obs_blocks.ahead_layout(self)
         self.actions = action_type(self)
         """What an action means (:func:`twin.planning.actions.action_type` of ``config.action``)."""
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5

@@ -217,16 +217,27 @@ class Maddpg:
     learns = True
 
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: PlanningConfig,
-                 generator: torch.Generator, act_dim: int = 3, probe_layout: Any = None) -> None:
+                 generator: torch.Generator, act_dim: int = 3, probe_layout: Any = None,
+                 ahead_layout: Any = None) -> None:
         self.n, self.act_dim, self.config = n_agents, act_dim, config
-        self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "probe_layout": probe_layout})
+        self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "probe_layout": probe_layout,
+                                                       "ahead_layout": ahead_layout})
         self.shared = bool(config.share_parameters)
         self.generator = generator
         h = config.hidden
         n_sets = 1 if self.shared else n_agents
         in_dim = obs_dim + (n_agents if self.shared else 0)
         n_q = 2 if config.twin_critics else 1
-        self.actors = nn.ModuleList(Actor(in_dim, act_dim, h) for _ in range(n_sets))
+        self.scoring = config.actor == "scores"
+        if self.scoring:
+            if ahead_layout is None or act_dim != 3 or not self.shared:
+                raise TwinError("actor = scores picks one of the look-ahead sensor's candidates with one shared "
+                                "actor; set observe_ahead = true and share_parameters = true, or actor = mlp")
+            from twin.planning.scoring import ScoringActor
+
+            self.actors = nn.ModuleList(ScoringActor(ahead_layout, in_dim, h) for _ in range(n_sets))
+        else:
+            self.actors = nn.ModuleList(Actor(in_dim, act_dim, h) for _ in range(n_sets))
         make = CRITICS[config.critic]
         self.base = None
         if config.policy_base == "probe":
@@ -254,12 +265,16 @@ class Maddpg:
         only to test that it changes nothing."""
 
     # ------------------------------------------------------------------ policy
+    def _actor_input(self, obs: torch.Tensor) -> torch.Tensor:
+        """The shared actor's input: observations (..., m, obs_dim) and the agents' one-hot ids."""
+        return torch.cat([obs, self._ids.expand(*obs.shape[:-1], self.n)], dim=-1)
+
     def _policy(self, actors: nn.ModuleList, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(actions, pre-activations) (..., m, 3) for observations (..., m, obs_dim); with a base
-        policy the actors' outputs are residuals added to it (clipped to the action box)."""
+        policy the actors' outputs are residuals added to it (clipped to the action box). A
+        scoring actor's pre-activations are its scores (..., m, n)."""
         if self.shared:
-            ids = self._ids.expand(*obs.shape[:-1], self.n)
-            a, pre = actors[0](torch.cat([obs, ids], dim=-1))
+            a, pre = actors[0](self._actor_input(obs))
         else:
             outs = [actors[i](obs[..., i, :]) for i in range(self.n)]
             a, pre = torch.stack([o[0] for o in outs], dim=-2), torch.stack([o[1] for o in outs], dim=-2)
@@ -290,24 +305,41 @@ class Maddpg:
             v = torch.stack([(q(ns, no, a2) * w).sum(-1) for q in self.target_critics[0]]).min(0).values
         return np.asarray(phi, dtype=np.float64) @ np.asarray(omega, dtype=np.float64) + discount * v.numpy()
 
-    def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor], agents: slice = slice(None)
-                   ) -> torch.Tensor:
+    def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor], agents: slice = slice(None),
+                   pre: torch.Tensor | None = None) -> torch.Tensor:
         """``lookahead_bc`` times the mean squared distance (over the labelled transitions, summed
         over the action's components, averaged over the UAVs ``agents`` of ``a_new``'s columns)
-        from the policy's actions to the lookahead's best; 0 without labels."""
+        from the policy's actions to the lookahead's best; 0 without labels. A scoring actor's
+        distance is the cross-entropy of its scores ``pre`` on the label's nearest candidate."""
         c = self.config
         weight = c.lookahead_bc if c.lookahead_bc > 0 else (c.teacher_bc if c.teacher != "none" else 0.0)
         if weight <= 0 or "has_best" not in batch:
             return torch.zeros(())
         has = batch["has_best"]
-        d = ((a_new - batch["best_action"][:, agents]) ** 2).sum(-1).mean(-1)  # (B,)
+        label = batch["best_action"][:, agents]
+        if self.scoring and pre is not None:
+            x = self._actor_input(batch["obs"])[:, agents]
+            d = self.actors[0].imitation(x, pre, label).mean(-1)
+        else:
+            d = ((a_new - label) ** 2).sum(-1).mean(-1)  # (B,)
         return weight * (d * has).sum() / has.sum().clamp(min=1.0)
 
+    def dagger_updates(self) -> int:
+        """The updates that fall in the DAgger episodes (``teacher_episodes`` x ``episode_steps``
+        transitions at the learner's cadence): the actor imitates alone meanwhile."""
+        c = self.config
+        if c.teacher == "none":
+            return 0
+        return c.teacher_episodes * c.episode_steps * c.updates_per_round // c.update_every
+
     def _q_term(self, q: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
-        """The actor loss's -omega . Q, scaled by TD3+BC's alpha / mean |omega . Q| with a teacher."""
+        """The actor loss's -omega . Q, scaled by TD3+BC's alpha / mean |omega . Q| with a teacher
+        (0 in the DAgger episodes: behaviour cloning alone, then RL fine-tuning)."""
         v = (q * omega).sum(-1)
         if self.config.teacher == "none":
             return -v.mean()
+        if self.updates <= self.dagger_updates():
+            return torch.zeros(())
         return -self.config.teacher_alpha * v.mean() / v.abs().mean().detach().clamp(min=1e-6)
 
     # ------------------------------------------------------------------ learning
@@ -350,7 +382,7 @@ class Maddpg:
                 if c.teacher != "none" and self.shared and self.updates % c.policy_delay == 0:
                     # a teacher's labels train the actor meanwhile (behaviour cloning alone)
                     a_new, pre = self._policy(self.actors, obs)
-                    loss = c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
+                    loss = c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre=pre)
                     optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
                     soft_update(*self._actor_targets, c.tau)
                     out["actor_loss"] = float(loss.item())
@@ -361,7 +393,7 @@ class Maddpg:
             a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
             with frozen(self._critic_params[0], self.freeze_critics):
                 q = self.critics[0][0](state, obs, a_new)
-                loss = self._q_term(q, omega) + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch)
+                loss = self._q_term(q, omega) + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre=pre)
                 optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
             actor_losses = [float(loss.item())]
         else:

@@ -15,6 +15,7 @@ Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
 - ``observe_cluster``: the offset to its own demand cluster's centre and the cluster's share (3)
 - ``observe_probes``: LoS probes around and above it (:func:`probes`)  (10)
 - ``observe_walls``: its distance to the flight box's four side walls over one step's reach (4)
+- ``observe_ahead``: the look-ahead sensor on the candidate grid (:func:`ahead`)  (``AHEAD``)
 
 ``state()`` (critics): all poses (3 m), global S x S grids of URLLC, eMBB and uncovered URLLC
 users (3 S^2), every UAV's load share (m), the episode's elapsed fraction (1) and omega (5).
@@ -28,6 +29,7 @@ observation is their concatenation in the order above (:func:`observations`), cl
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +37,7 @@ import numpy as np
 
 from twin.geometry import URLLC_WEIGHT, kmeans, nearest_k
 from twin.planning.kernels import ego_counts
-from twin.planning.placement import segments_clear
+from twin.planning.placement import ALTITUDES, BEARINGS, RINGS, CandidateGrid, cover, segments_clear
 
 OBS_GLOBAL_CELLS = 4
 """Cells per side of the coarse global grid in every agent's observation."""
@@ -44,6 +46,8 @@ PROBES = 8
 PROBE_BEARINGS = np.column_stack([np.cos(2.0 * np.pi * np.arange(PROBES) / PROBES),
                                   np.sin(2.0 * np.pi * np.arange(PROBES) / PROBES)])
 """(PROBES, 2) unit vectors of the probe bearings, in observation order."""
+AHEAD = len(RINGS[1:]) * BEARINGS * len(ALTITUDES) + len(ALTITUDES)
+"""Candidates of the look-ahead sensor (``observe_ahead``): the default candidate grid."""
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
 
@@ -58,6 +62,86 @@ class ProbeLayout:
     climb: float  # (h_max - h_min) over the reach: the altitude feature's span
     walls: int | None  # index of the four wall distances (west, east, south, north), or None
     action: str  # the env's action map ("delta" or "ball" for a base policy)
+
+
+@dataclass(frozen=True)
+class AheadLayout:
+    """Where an observation holds the look-ahead sensor (``observe_ahead``) and what each of its
+    candidates is, read by an actor that scores them (``actor = "scores"``). Candidate k's env
+    action is ``clip((offsets[k], (altitudes[k] - z) * climb), -1, 1)``, z the observed altitude
+    feature (index 2): the action :meth:`twin.planning.placement.CandidateGrid.poses` flies."""
+
+    start: int  # index of candidate 0's feature
+    offsets: np.ndarray  # (n, 2): horizontal offsets over one step's reach (v_max dt)
+    altitudes: np.ndarray  # (n,): target altitudes as fractions of [h_min, h_max]
+    climb: float  # (h_max - h_min) over the reach
+
+    def __len__(self) -> int:
+        return len(self.altitudes)
+
+    def actions(self, z: np.ndarray) -> np.ndarray:
+        """(..., n, 3) candidate actions for altitude features ``z`` (...,)."""
+        z = np.asarray(z, dtype=np.float64)
+        dz = (self.altitudes - z[..., None]) * self.climb
+        off = np.broadcast_to(self.offsets, (*dz.shape, 2))
+        return np.clip(np.concatenate([off, dz[..., None]], -1), -1.0, 1.0)
+
+
+class AheadSensor:
+    """The look-ahead sensor's parts, made once per env: the candidate grid (the oracle's and the
+    predictive planner's :class:`twin.planning.placement.CandidateGrid`), the q_pred source
+    (``planning.pis_estimator``: the LSTM-MDN's table where one is trained, constant velocity
+    otherwise) and the reach (radio range and the SNR threshold's distance)."""
+
+    def __init__(self, env: Any) -> None:
+        from twin.coverage.check import q_pred_source
+
+        w, cfg = env.world, env.config
+        self.grid = CandidateGrid(w)
+        choice = cfg.pis_estimator if cfg.pis_estimator in ("auto", "mdn") else "builtin"
+        self.engine, self.q_pred = q_pred_source(env.scenario, choice, w.stride)
+        self.reach_m = env.channel.los_range_m(cfg.snr_min_db)
+        reach = w.v_max * w.dt_s
+        n_alt = len(self.grid.altitudes)
+        self.offsets = np.repeat(self.grid.offsets / reach, n_alt, axis=0)
+        self.altitudes = np.tile((self.grid.altitudes - w.h_min) / max(w.h_max - w.h_min, 1e-9), len(self.grid.offsets))
+        self.climb = (w.h_max - w.h_min) / reach
+        self.seconds: list[float] = []
+        """Wall time of each reading (all UAVs): the sensor's share of a decision's latency."""
+
+
+def ahead(env: Any) -> np.ndarray:
+    """(m, AHEAD): the twin's look-ahead as a sensor. For each UAV and each pose of its candidate
+    grid (the targets one step can reach, flown by the flight rule): the URLLC users that no other
+    UAV covers now whose predicted position at the next decision instant (q_pred's mean) is
+    within reach of that pose with LoS (a real ray), as a share of the URLLC users. Reads nothing
+    after t_k; the argmax over it is the ``ahead`` rule."""
+    t0 = time.perf_counter()
+    s, w, svc = env._ahead, env.world, env._service
+    m = w.n_uavs
+    out = np.zeros((m, len(s.grid)))
+    u = svc.users
+    sel = np.flatnonzero(u.urllc)
+    if len(sel) == 0:
+        s.seconds.append(time.perf_counter() - t0)
+        return out
+    mix = s.q_pred.advance(w.sample, u.index[sel]).mixture
+    xy = (mix.weights[:, :, None] * mix.means).sum(1)
+    points = np.column_stack([xy, np.full(len(xy), w.user_height)])
+    owner = np.where(svc.q_u, svc.uav[sel], -1)
+    for i in range(m):
+        c = cover(w.los, points, s.grid.poses(w.pos[i]), s.reach_m)
+        out[i] = c.gains(((owner < 0) | (owner == i)).astype(np.float64))
+    s.seconds.append(time.perf_counter() - t0)
+    return out / len(sel)
+
+
+def ahead_layout(env: Any) -> AheadLayout | None:
+    """Where an observation holds the look-ahead sensor (``observe_ahead``, else None): its last block."""
+    if not env.config.observe_ahead:
+        return None
+    s = env._ahead
+    return AheadLayout(env.obs_dim - len(s.grid), s.offsets, s.altitudes, s.climb)
 
 
 def nearest_urllc(env: Any) -> np.ndarray:
@@ -138,8 +222,9 @@ def probe_layout(env: Any) -> ProbeLayout | None:
     """Where an observation holds the probes and the walls (``observe_probes``, else None)."""
     if not env.config.observe_probes:
         return None
-    walls = env.obs_dim - 4 if env.config.observe_walls else None
-    start = (env.obs_dim if walls is None else walls) - (PROBES + 2)
+    end = env.obs_dim - (AHEAD if env.config.observe_ahead else 0)
+    walls = end - 4 if env.config.observe_walls else None
+    start = (end if walls is None else walls) - (PROBES + 2)
     w = env.world
     reach = w.v_max * w.dt_s
     off = env.config.probe_m / reach * PROBE_BEARINGS
@@ -206,6 +291,8 @@ def observations(env: Any) -> dict[str, np.ndarray]:
         extra.append(probes(env))
     if c.observe_walls:
         extra.append(walls(env))
+    if c.observe_ahead:
+        extra.append(ahead(env))
     dens = density_features(env) if c.observe_density else []
     out = np.concatenate([pose, rel.reshape(m, -1), *dens, load[:, None], nearest_urllc(env),
                           np.broadcast_to(env.omega, (m, 5)), *extra], axis=1)
@@ -250,7 +337,7 @@ def obs_dim(config: Any, n_uavs: int) -> int:
     d = 3 + 3 * (m - 1) + 1 + 4 * config.near_users + 5
     d += 3 * config.grid_cells**2 + 2 * OBS_GLOBAL_CELLS**2 if config.observe_density else 0
     d += (3 if config.observe_cluster else 0) + (PROBES + 2 if config.observe_probes else 0)
-    return d + (4 if config.observe_walls else 0)
+    return d + (4 if config.observe_walls else 0) + (AHEAD if config.observe_ahead else 0)
 
 
-__all__ = ["OBS_GLOBAL_CELLS", "PROBES", "PROBE_BEARINGS", "PROBE_SCALE", "ProbeLayout", "nearest_urllc", "cluster", "probes", "probe_layout", "walls", "pose_features", "global_cells", "density", "uncovered_mask", "observations", "density_features", "global_state", "obs_dim"]
+__all__ = ["AHEAD", "AheadLayout", "AheadSensor", "ahead", "ahead_layout", "OBS_GLOBAL_CELLS", "PROBES", "PROBE_BEARINGS", "PROBE_SCALE", "ProbeLayout", "nearest_urllc", "cluster", "probes", "probe_layout", "walls", "pose_features", "global_cells", "density", "uncovered_mask", "observations", "density_features", "global_state", "obs_dim"]

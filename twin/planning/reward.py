@@ -209,4 +209,5 @@ def init_uniform(module: nn.Module, generator: torch.Generator) -> None:
             bound = 1.0 / math.sqrt(layer.in_features)
             with torch.no_grad():
                 layer.weight.uniform_(-bound, bound, generator=generator)
-                layer.bias.uniform_(-bound, bound, generator=generator)
+                if layer.bias is not None:
+                    layer.bias.uniform_(-bound, bound, generator=generator)

@@ -1,0 +1,134 @@
+"""The look-ahead sensor (observe_ahead), the look-ahead rule and the scoring actor (actor = scores)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import tiny_config
+from tests.planning.test_predictive import changed_after, with_store
+from twin.errors import TwinError
+from twin.planning import planning_config, replace_config
+from twin.planning.train import Trainer, make_agent, make_env
+from twin.scenario import Scenario
+
+torch.set_num_threads(1)
+CFG = planning_config(episode_steps=4, weights="fixed", train_fraction=0.5, observe_ahead=True, actor="scores",
+                      hidden=16, batch_size=8, warmup_steps=4, buffer_size=1000, checkpoint_every=2,
+                      noise_decay_episodes=4, critic_warmup_updates=2)
+
+
+@pytest.fixture(scope="module")
+def scn(tiny_scenario: Scenario) -> Scenario:
+    return Scenario(tiny_config(uavs={"count": 2, "decision_interval_s": 2.0}), tiny_scenario.folder)
+
+
+def started(scn: Scenario, cfg=CFG, algo: str = "maddpg"):
+    env = make_env(scn, algo, cfg, split="eval")
+    obs, _ = env.reset(seed=5, options={"start": int(env.world.eval_starts(1)[0])})
+    return env, np.stack([obs[a] for a in env.possible_agents])
+
+
+def test_the_sensor_counts_what_rays_say(scn: Scenario) -> None:
+    env, obs = started(scn)
+    w, svc, s = env.world, env._service, env._ahead
+    reading = obs[:, env.ahead_layout.start:]
+    sel = np.flatnonzero(svc.users.urllc)
+    assert len(sel) > 0
+    mix = s.q_pred.advance(w.sample, svc.users.index[sel]).mixture
+    xy = (mix.weights[:, :, None] * mix.means).sum(1)
+    pts = np.column_stack([xy, np.full(len(xy), w.user_height)])
+    owner = np.where(svc.q_u, svc.uav[sel], -1)
+    for i in range(w.n_uavs):
+        poses = s.grid.poses(w.pos[i])
+        for k in range(0, len(poses), 7):
+            n = 0
+            for j, p in enumerate(pts):
+                if 0 <= owner[j] != i or np.linalg.norm(p - poses[k]) > s.reach_m:
+                    continue
+                n += bool(w.los.visible(p[None, :], poses[k])[0])
+            assert reading[i, k] == pytest.approx(n / len(sel), abs=1e-6)
+    assert reading.max() > 0  # the check can fail
+
+
+def test_a_candidate_action_flies_to_its_pose(scn: Scenario) -> None:
+    env, obs = started(scn)
+    acts = env.ahead_layout.actions(obs[:, 2])
+    poses = [env._ahead.grid.poses(env.world.pos[i]) for i in range(env.world.n_uavs)]
+    k = np.array([5, len(poses[0]) - 1])
+    env.step({a: acts[i, k[i]].astype(np.float32) for i, a in enumerate(env.possible_agents)})
+    np.testing.assert_allclose(env.world.pos, np.stack([poses[i][k[i]] for i in range(len(k))]), atol=1e-3)
+
+
+def test_the_rule_reads_the_sensor_whether_observed_or_not(scn: Scenario) -> None:
+    env, obs = started(scn)
+    bare, _ = started(scn, replace_config(CFG, observe_ahead=False, actor="mlp"), "ahead")
+    a = make_agent("ahead", env, CFG, 0).act(obs, None)
+    b = make_agent("ahead", bare, CFG, 0).act(None, None)
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    reading = obs[:, env.ahead_layout.start:]
+    acts = env.ahead_layout.actions(obs[:, 2])
+    for i in range(len(a)):  # the rule's candidate reads the most
+        k = int(np.argmin(np.abs(acts[i] - a[i]).sum(-1)))
+        assert reading[i, k] == reading[i].max()
+
+
+def test_the_scoring_actor_takes_a_candidate_and_lists_the_rule_first(scn: Scenario) -> None:
+    env, obs = started(scn)
+    agent = make_agent("maddpg", env, CFG, 0)
+    a = agent.act(obs, None)
+    acts = env.ahead_layout.actions(obs[:, 2])
+    assert np.abs(acts - a[:, None, :]).sum(-1).min(1).max() < 1e-5
+    x = agent._actor_input(torch.as_tensor(obs))
+    actor = agent.actors[0]
+    first = actor.candidate_actions(x, actor.shortlist(x))[:, 0].numpy()
+    np.testing.assert_allclose(first, make_agent("ahead", env, CFG, 0).act(obs, None), atol=1e-6)
+    # the critic's gradient reaches the scores through the straight-through action
+    act, s = actor(x)
+    act.sum().backward()
+    assert actor.out.weight.grad is not None and actor.out.weight.grad.abs().sum() > 0
+
+
+def test_distilling_the_rule_makes_the_student_agree_with_it(scn: Scenario, tmp_path: Path) -> None:
+    cfg = replace_config(CFG, teacher="ahead", teacher_episodes=6, teacher_alpha=0.0, actor_lr=3e-3,
+                         updates_per_round=8, episode_steps=4)
+    tr = Trainer(scn, "maddpg", episodes=6, seed=3, out=tmp_path / "run", config=cfg)
+    buf = tr.learner.buffer
+    tr.run()
+    n = len(buf)
+    obs, label = buf.data["obs"][:n], buf.data["best_action"][:n]
+    fresh = make_agent("maddpg", tr.env, cfg, 3)
+
+    def agree(agent) -> float:
+        return float(np.mean([np.abs(agent.act(o, None) - a).sum(-1).max() < 1e-4 for o, a in zip(obs, label)]))
+
+    assert agree(tr.agent) > agree(fresh) + 0.2
+
+
+def test_the_sensor_reads_nothing_after_the_decision_instant(scn: Scenario) -> None:
+    env, _ = started(scn)
+    cut = int(env.world.eval_starts(1)[0]) + 2 * env.world.stride
+    agent = make_agent("maddpg", env, CFG, 0)
+    runs = []
+    for s in (scn, with_store(scn, changed_after(scn.traffic, cut))):
+        env, obs = started(s)
+        acts = []
+        for _ in range(3):  # decisions at start, start + stride, start + 2 stride = cut
+            a = agent.act(obs, None)
+            acts.append((a, obs))
+            nxt, *_ = env.step({ag: a[i].astype(np.float32) for i, ag in enumerate(env.possible_agents)})
+            obs = np.stack([nxt[ag] for ag in env.possible_agents])
+        runs.append(acts)
+    for (a, o), (b, p) in zip(*runs):
+        np.testing.assert_array_equal(o, p)
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_scoring_actor_needs_the_sensor(scn: Scenario) -> None:
+    cfg = replace_config(CFG, observe_ahead=False)
+    env = make_env(scn, "maddpg", cfg, split="eval")
+    with pytest.raises(TwinError, match="observe_ahead = true"):
+        make_agent("maddpg", env, cfg, 0)

@@ -1,0 +1,106 @@
+"""The scoring actor: a deterministic policy that picks one of its UAV's candidate poses.
+
+With the look-ahead sensor in the observation (``observe_ahead``: a reading per candidate pose of
+the UAV's grid, :func:`twin.planning.observations.ahead`), MADDPG's actor (``actor = "scores"``)
+scores every candidate from its reading, its geometry and the rest of the observation,
+
+    h_k  = relu(C(context) + G geo_k + u_1 r_k + u_2 (r_k - max_j r_j) + u_3 rank_k)   (SCORE_HIDDEN,)
+    s_k  = v . h_k + b                          one score per candidate of the shortlist
+    p    = softmax(s)
+    a    = a_{argmax s} + (sum_k p_k a_k - sg(sum_k p_k a_k))                  straight-through
+
+over a shortlist of the candidates in the look-ahead rule's order (the largest readings, ties to
+the shorter leg; rank_k the place on it over its length, so the rule is one weight away), with
+r_k the reading (x ``READING_SCALE``), geo_k the candidate's offset and altitude, context
+the observation without the sensor (plus the agent id) through two ReLU layers, and a_k the env
+action that flies to candidate k (:meth:`twin.planning.observations.AheadLayout.actions`). The
+action taken is a candidate's exactly (so the policy can express the look-ahead rule, the
+argmax of the reading); the gradient of the critic reaches the scores through the softmax's
+mean action (the straight-through estimator of Bengio et al. 2013, as MADDPG's discrete actions
+use Gumbel-softmax). One hidden layer over (candidate, context) pairs: the first layer is a sum
+of per-context and per-candidate terms, so the cost is that of one elementwise pass over
+B x m x n x hidden, not an MLP per candidate.
+
+A teacher's label a* trains the scores by cross-entropy on the candidate whose action is
+nearest a* (:meth:`ScoringActor.imitation`), the classification form of behaviour cloning.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+SHORTLIST = 32
+"""Candidates scored per UAV: those with the largest readings, ties to the shorter leg (the look-ahead
+rule's order); the rest are never picked. The rule's choice is always on the list, first."""
+SCORE_HIDDEN = 32
+"""Hidden units of the per-candidate layer (the context layers have ``planning.hidden``): the
+B x m x n x SCORE_HIDDEN pass is the actor's whole cost."""
+READING_SCALE = 10.0
+"""The sensor's share of the URLLC users enters the scores times this (one user of 30 -> 0.33)."""
+
+
+class ScoringActor(nn.Module):
+    """mu: actor input (in_dim,) -> (action (3,), scores (n,)) over the candidates of ``layout``
+    (:class:`twin.planning.observations.AheadLayout`; its indices are into the actor's input)."""
+
+    def __init__(self, layout: Any, in_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.start, self.n = int(layout.start), len(layout)
+        self.climb = float(layout.climb)
+        geo = np.column_stack([layout.offsets, layout.altitudes])
+        self.register_buffer("geo", torch.as_tensor(geo, dtype=torch.float32), persistent=False)
+        self.register_buffer("offsets", torch.as_tensor(np.asarray(layout.offsets), dtype=torch.float32),
+                             persistent=False)
+        self.register_buffer("altitudes", torch.as_tensor(np.asarray(layout.altitudes), dtype=torch.float32),
+                             persistent=False)
+        self.context = nn.Sequential(nn.Linear(in_dim - self.n, hidden), nn.ReLU(), nn.Linear(hidden, SCORE_HIDDEN))
+        self.candidate = nn.Linear(3, SCORE_HIDDEN, bias=False)
+        self.reading = nn.Linear(3, SCORE_HIDDEN, bias=False)
+        k = min(SHORTLIST, self.n)
+        self.register_buffer("rank", torch.arange(k, dtype=torch.float32) / max(k - 1, 1), persistent=False)
+        self.out = nn.Linear(SCORE_HIDDEN, 1)
+
+    def shortlist(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., k) indices of the candidates scored: the ``SHORTLIST`` largest readings."""
+        all_ = torch.arange(self.n).expand(*x.shape[:-1], self.n)
+        leg = self.candidate_actions(x, all_).norm(dim=-1).clamp(max=1.0)
+        key = x[..., self.start:self.start + self.n] - 1e-4 * leg  # a reading is a multiple of 1 / n_urllc
+        return torch.topk(key, min(SHORTLIST, self.n), dim=-1, sorted=True).indices
+
+    def candidate_actions(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """(..., k, 3) the env action of candidates ``idx`` (..., k) for inputs ``x`` (..., in_dim)."""
+        dz = (self.altitudes[idx] - x[..., 2:3]) * self.climb
+        return torch.cat([self.offsets[idx], dz[..., None]], -1).clamp(-1.0, 1.0)
+
+    def scores(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """(..., k) the scores of candidates ``idx`` (..., k)."""
+        r = x[..., self.start:self.start + self.n].gather(-1, idx) * READING_SCALE
+        ctx = self.context(torch.cat([x[..., :self.start], x[..., self.start + self.n:]], -1))
+        rank = self.rank.expand(r.shape)  # the rule's order: 0 its choice, 1 the last listed
+        rd = torch.stack([r, r - r[..., :1], rank], -1)  # (..., k, 3); the list is sorted, r[0] the largest
+        h = torch.relu(ctx[..., None, :] + self.candidate(self.geo)[idx] + self.reading(rd))
+        return self.out(h)[..., 0]
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        idx = self.shortlist(x)
+        s = self.scores(x, idx)
+        acts = self.candidate_actions(x, idx)
+        soft = (torch.softmax(s, -1)[..., None] * acts).sum(-2)
+        hard = acts.gather(-2, s.argmax(-1)[..., None, None].expand(*s.shape[:-1], 1, 3))[..., 0, :]
+        return hard + soft - soft.detach(), s
+
+    def imitation(self, x: torch.Tensor, scores: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+        """(...,) cross-entropy of ``scores`` (over the shortlist) on the listed candidate nearest
+        each label action (..., 3)."""
+        with torch.no_grad():
+            acts = self.candidate_actions(x, self.shortlist(x))
+            target = ((acts - label[..., None, :]) ** 2).sum(-1).argmin(-1)
+        return nn.functional.cross_entropy(scores.reshape(-1, scores.shape[-1]), target.reshape(-1),
+                                           reduction="none").reshape(target.shape)
+
+
+__all__ = ["SHORTLIST", "SCORE_HIDDEN", "READING_SCALE", "ScoringActor"]
