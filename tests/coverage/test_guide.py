@@ -158,8 +158,9 @@ def test_cross_entropy_is_unbiased(city: dict, kind: str) -> None:
 def test_planning_coverage_check_fa_mode(city: dict) -> None:
     from types import SimpleNamespace
 
-    from twin.coverage.check import CoverageCheck, Prediction
+    from twin.coverage.check import CoverageCheck
     from twin.coverage.proposals import constant_velocity
+    from twin.coverage.qpred import Prediction
 
     cfg = SimpleNamespace(alpha=0.6, samples=100, epsilon=0.01, min_radius_m=0.5)
     check = CoverageCheck(city["emb"], cfg, H, "fa", q_pred=object(), coarse=city["coarse"])

@@ -1,4 +1,4 @@
-"""MADDPG-PIS with the LSTM-MDN q_pred: planning.pis_estimator = mdn | auto (twin.coverage.check)."""
+"""MADDPG-PIS with the LSTM-MDN q_pred: planning.pis_estimator = mdn | auto (twin.coverage.qpred)."""
 
 from __future__ import annotations
 
@@ -121,14 +121,14 @@ def test_auto_refuses_a_mismatched_checkpoint_quietly_but_mdn_loudly(trained: Sc
 def test_streaming_tracker_equals_a_full_replay(trained: Scenario) -> None:
     """Advancing once per decision step (users entering and leaving) gives the mixtures a fresh
     StreamingPredictor.warm replay gives at every step."""
-    from twin.coverage import check
+    from twin.coverage import qpred
     from twin.coverage.predictor import StreamingPredictor, checkpoint_file, load_predictor
 
     pred = load_predictor(checkpoint_file(trained), scenario=trained)
     env = UavCoverageEnv(trained, CFG, coverage="pis")
     tr, s = trained.traffic, env.world.stride
     dt, r_min = trained.config.uavs.decision_interval_s, trained.config.coverage.min_radius_m
-    tracker = check.MdnTracker(pred, tr, s, dt, r_min)
+    tracker = qpred.MdnTracker(pred, tr, s, dt, r_min)
     start = env.world.window_lo + 3 * s
     changed = 0
     prev: set = set()
@@ -153,8 +153,8 @@ def test_the_table_is_the_uncapped_live_tracker_from_any_window_start(trained: S
     """MdnTable's lookups equal what a live MdnTracker computes from a
     reset at any window start (users entering, leaving and coming back along the way), for all
     users or a subset; a user absent at a step is refused with one line."""
-    from twin.coverage.check import MdnTable, MdnTracker
     from twin.coverage.predictor import checkpoint_file, load_predictor
+    from twin.coverage.qpred import MdnTable, MdnTracker
 
     pred = load_predictor(checkpoint_file(trained), scenario=trained)
     env = UavCoverageEnv(trained, CFG, coverage="pis")
@@ -187,8 +187,8 @@ def test_the_table_is_the_uncapped_live_tracker_from_any_window_start(trained: S
 
 
 def test_a_table_past_its_memory_bound_drops_and_recomputes_phases(trained: Scenario) -> None:
-    from twin.coverage.check import MdnTable
     from twin.coverage.predictor import checkpoint_file, load_predictor
+    from twin.coverage.qpred import MdnTable
 
     pred = load_predictor(checkpoint_file(trained), scenario=trained)
     tr, s = trained.traffic, 2
@@ -202,8 +202,8 @@ def test_a_table_past_its_memory_bound_drops_and_recomputes_phases(trained: Scen
 
 def test_the_table_is_cached_beside_the_predictor_and_recomputed_when_damaged(
         trained: Scenario, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    from twin.coverage.check import MdnTable, table_file
     from twin.coverage.predictor import checkpoint_file, load_predictor
+    from twin.coverage.qpred import MdnTable, table_file
 
     ckpt = checkpoint_file(trained)
     pred = load_predictor(ckpt, scenario=trained)
@@ -226,7 +226,7 @@ def test_the_table_is_cached_beside_the_predictor_and_recomputed_when_damaged(
         a.mixture.means[...] = 0.0  # the table cannot be written through a lookup
     cache.write_bytes(cache.read_bytes()[:200])
     third = MdnTable(pred, tr, 2, 2.0, 0.5, cache=cache)
-    with caplog.at_level("WARNING", logger="twin.coverage.check"):
+    with caplog.at_level("WARNING", logger="twin.coverage.qpred"):
         third.build()
     assert "damaged q_pred table" in caplog.text and third.built == 2 and cache.is_file()
     np.testing.assert_array_equal(third.advance(10, third.urllc_at(10)).mixture.means,
@@ -234,8 +234,8 @@ def test_the_table_is_cached_beside_the_predictor_and_recomputed_when_damaged(
 
 
 def test_tracker_with_no_urllc_user_present(trained: Scenario) -> None:
-    from twin.coverage.check import MdnTracker
     from twin.coverage.predictor import checkpoint_file, load_predictor
+    from twin.coverage.qpred import MdnTracker
 
     pred = load_predictor(checkpoint_file(trained), scenario=trained)
     tracker = MdnTracker(pred, trained.traffic, 2, 10.0, 0.5)

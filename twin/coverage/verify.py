@@ -11,11 +11,12 @@ import numpy as np
 
 from twin.coverage.adaptive import cross_entropy
 from twin.coverage.cases import Cases, decision_steps, step_cases, store_step, stride
-from twin.coverage.check import ConstantVelocity, CoverageCheck
+from twin.coverage.check import CoverageCheck
 from twin.coverage.estimators import check_samples, exact, exact_path, importance_sampling
 from twin.coverage.guide import CoarseCity
 from twin.coverage.predictor import Predictor, StreamingPredictor, auto_predictor, checkpoint_file, load_predictor
 from twin.coverage.proposals import check_alpha, coarse_city, failure_aware, guide_regions
+from twin.coverage.qpred import ConstantVelocity
 from twin.coverage.region import Discs, Region, street_regions
 from twin.errors import TwinError
 

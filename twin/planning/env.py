@@ -20,7 +20,8 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from twin.coverage.check import Check, CoverageCheck, q_pred_source
+from twin.coverage.check import Check, CoverageCheck
+from twin.coverage.qpred import q_pred_source
 from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import observations as obs_blocks

@@ -61,7 +61,7 @@ class PredictivePlanner(Planner):
     name = "predictive"
 
     def __init__(self, env: Any, score: str = "pis", estimator: str | None = None) -> None:
-        from twin.coverage.check import q_pred_source
+        from twin.coverage.qpred import q_pred_source
 
         super().__init__(env)
         if score not in SCORES:
