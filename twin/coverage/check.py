@@ -19,7 +19,7 @@ The estimators' compiled paths run unchanged behind it (``tests/coverage``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -31,35 +31,6 @@ from twin.coverage.region import Discs
 from twin.errors import TwinError
 
 METHODS = ("pis", "fa", "uniform", "snapshot")
-
-
-@dataclass(frozen=True)
-class Check:
-    """The coverage check of k users (rows in the order given).
-
-    p_fail (k,): the P_f estimate; std_err (k,); q_u (k,) bool: P_f estimate < epsilon (snapshot:
-    LoS at the instant); rays (k,) int; p_pred (k,): the predictive P_f (NaN where not estimated);
-    radius (k,) [m]: C's radius; samples (k, N, 2) [m], inside (k, N), nlos (k, N): the draws, the
-    ones in C (each cast a ray) and the blocked ones (None in snapshot mode).
-    """
-
-    method: str
-    p_fail: np.ndarray
-    std_err: np.ndarray
-    q_u: np.ndarray
-    rays: np.ndarray
-    p_pred: np.ndarray
-    radius: np.ndarray
-    samples: np.ndarray | None = None
-    inside: np.ndarray | None = None
-    nlos: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return len(self.p_fail)
-
-    @property
-    def total_rays(self) -> int:
-        return int(self.rays.sum())
 
 
 class _OnStreet:
@@ -127,23 +98,23 @@ class CoverageCheck:
         return self.q_pred.advance(step, users)
 
     def __call__(self, xy: np.ndarray, uavs: np.ndarray, rng: np.random.Generator, *,
-                 prediction: Prediction | None = None, los_now: np.ndarray | None = None) -> Check:
+                 prediction: Prediction | None = None, los_now: np.ndarray | None = None) -> Estimate:
         """The check of k users at ``xy`` (k, 2) [m] against ``uavs`` (k, 3) [m] (each its serving
         UAV's waypoint), with their ``prediction`` (k rows; not in snapshot mode) and the LoS at the
-        instant ``los_now`` (k,) bool (snapshot mode)."""
+        instant ``los_now`` (k,) bool (snapshot mode): an :class:`twin.coverage.estimators.Estimate`
+        with C's ``radius`` (snapshot mode: Q_u = LoS at the instant, P_f = 1 - LoS, no draws)."""
         k = len(xy)
         if self.method == "snapshot" or k == 0:
             now = np.zeros(k, dtype=bool) if los_now is None else np.asarray(los_now, dtype=bool)
             r = prediction.radius if prediction is not None else np.zeros(k)
-            return Check("snapshot" if self.method == "snapshot" else self.method, (~now).astype(np.float64),
-                         np.zeros(k), now.copy(), np.zeros(k, np.int64), np.full(k, np.nan), r)
+            return Estimate((~now).astype(np.float64), np.zeros(k), np.zeros(k, np.int64), now.copy(),
+                            np.full(k, np.nan), radius=r)
         if prediction is None or len(prediction) != k:
             raise TwinError(f"coverage {self.method!r} needs a prediction for each of the {k} users; pass one per user")
         r = prediction.radius
         if self.street is None:
             est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng)
-            return Check(self.method, est.p_fail, est.std_err, np.asarray(est.q_u, dtype=bool), est.rays,
-                         est.p_pred, r, est.samples, est.inside, est.nlos)
+            return dataclasses.replace(est, radius=r)
         los, self.los = self.los, _OnStreet(self.los, self.street)
         try:
             est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng)
@@ -157,8 +128,8 @@ class CoverageCheck:
         if est.inside is not None and len(on):
             flat = np.flatnonzero(est.inside)
             np.add.at(rays, flat[on] // est.inside.shape[1], 1)
-        return Check(self.method, p, est.std_err * scale, p < self.epsilon, rays, est.p_pred, r, est.samples,
-                     est.inside, est.nlos)
+        return Estimate(p, est.std_err * scale, rays, p < self.epsilon, est.p_pred, est.samples, est.inside, est.nlos,
+                        radius=r)
 
     def estimate(self, region: Any, mixture: GaussianMixture | None, uavs: np.ndarray, rng: np.random.Generator,
                  *, truncation: str = "zero", path_points: int = 0) -> Estimate:
@@ -177,4 +148,4 @@ class CoverageCheck:
         raise TwinError("the snapshot check has no estimator; use pis, fa or uniform")
 
 
-__all__ = ["METHODS", "Check", "CoverageCheck"]
+__all__ = ["METHODS", "CoverageCheck"]

@@ -42,15 +42,18 @@ ALLOCATIONS = ("random", "fixed")
 
 @dataclass(frozen=True)
 class Estimate:
-    """Per-user results, all (m,).
+    """Per-user results, all (m,), rows in the order given: what every estimator returns and what
+    the coverage check (:class:`twin.coverage.check.CoverageCheck`) reports.
 
     p_fail: P_f estimate; std_err: its standard error (sample std of the N terms / sqrt(N));
-    rays: LoS rays cast; q_u: 1[p_fail < epsilon]; p_pred: the predictive P_f (P_f under the
-    predicted mobility density within C, self-normalised from the same rays), NaN if not asked.
+    rays: LoS rays cast; q_u: 1[p_fail < epsilon] (the coverage check's snapshot mode: LoS at the
+    instant); p_pred: the predictive P_f (P_f under the predicted mobility density within C,
+    self-normalised from the same rays), NaN if not asked.
 
     The sampling estimators also keep their draws: ``samples`` (m, N, 2) [m], ``inside`` (m, N)
     (the draw lies in C and cast a ray) and ``nlos`` (m, N) (that ray was blocked; with path
-    points, the path was); None for the exact forms.
+    points, the path was); None for the exact forms and the snapshot check. ``radius`` (m,) [m]:
+    C's radius, set by the coverage check (None from the estimators).
     """
 
     p_fail: np.ndarray
@@ -61,9 +64,14 @@ class Estimate:
     samples: np.ndarray | None = None
     inside: np.ndarray | None = None
     nlos: np.ndarray | None = None
+    radius: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.p_fail)
+
+    @property
+    def total_rays(self) -> int:
+        return int(self.rays.sum())
 
 
 def check_samples(n: Any) -> int:

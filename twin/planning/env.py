@@ -20,7 +20,8 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from twin.coverage.check import Check, CoverageCheck
+from twin.coverage.check import CoverageCheck
+from twin.coverage.estimators import Estimate
 from twin.coverage.qpred import q_pred_source
 from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig
@@ -66,7 +67,7 @@ class Service:
     load: np.ndarray  # (m,) int
     rays: int  # LoS rays spent on coverage verification
     checked: np.ndarray  # (c,) int: the served URLLC users (rows of ``users``) in the check's order
-    check: Check  # their coverage check (c rows): P_f, std. error, Q_u, the draws and their LoS
+    check: Estimate  # their coverage check (c rows): P_f, std. error, Q_u, the draws and their LoS
 
 
 class UavCoverageEnv(ParallelEnv):

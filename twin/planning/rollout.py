@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.coverage.check import Check
+from twin.coverage.estimators import Estimate
 from twin.planning.env import UavCoverageEnv
 from twin.planning.reward import utility
 
@@ -53,7 +53,7 @@ class StepTrace:
     los: np.ndarray
     covered: np.ndarray
     checked: np.ndarray
-    check: Check
+    check: Estimate
     phi: np.ndarray
     reward: float
     metrics: dict[str, float]
