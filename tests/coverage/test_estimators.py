@@ -225,41 +225,8 @@ def test_fast_pis_draws_and_density_are_the_mixtures(seed: int, alpha: float, k:
     assert np.array_equal(g.pdf(z), _pdf_reference(g, z))
 
 
-class _RowsLos:
-    """An engine offering ``segments_blocked`` (one call, a UAV per ray), as the env's adapter."""
-
-    def __init__(self, los: EmbreeLos) -> None:
-        self.los, self.calls = los, 0
-
-    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
-        raise AssertionError("segments_blocked should have been used")
-
-    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
-        self.calls += 1
-        return ~self.los.visible_segments(points, uavs)
-
-
-def test_segments_blocked_engine_gives_the_same_estimate(scene: tuple) -> None:
-    emb, _ = scene
-    d = Discs(CENTERS, RADII)
-    uavs = np.array([UAV, UAV + [5.0, 0.0, 0.0], UAV, [60.0, 10.0, 50.0], UAV + [0.0, 3.0, 0.0]])
-    rows = _RowsLos(emb)
-    for path_points in (0, 4):
-        a = pis(emb, d, _mixture(d), 0.6, 80, np.random.default_rng(3), uavs, H, path_points=path_points)
-        b = pis(rows, d, _mixture(d), 0.6, 80, np.random.default_rng(3), uavs, H, path_points=path_points)
-        for f in ("p_fail", "std_err", "rays", "q_u", "p_pred"):
-            assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
-    assert rows.calls == 2
-
-
-class _VisibleOnlyLos:
-    """An engine with ``visible`` alone: pis takes its numpy path (rays grouped by UAV)."""
-
-    def __init__(self, los: EmbreeLos) -> None:
-        self.los = los
-
-    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
-        return self.los.visible(points, uav)
+class _PlainDiscs(Discs):
+    """Discs that ``pis`` does not recognise as its own type: it takes its numpy path."""
 
 
 def test_compiled_pis_equals_the_numpy_path(scene: tuple) -> None:
@@ -268,10 +235,11 @@ def test_compiled_pis_equals_the_numpy_path(scene: tuple) -> None:
     emb, _ = scene
     d = Discs(CENTERS, RADII)
     uavs = np.array([UAV, UAV + [5.0, 0.0, 0.0], UAV, [60.0, 10.0, 50.0], UAV + [0.0, 3.0, 0.0]])
+    plain = _PlainDiscs(CENTERS, RADII)
     for alpha in (0.0, 0.3, 0.9):
         a, b = np.random.default_rng(11), np.random.default_rng(11)
         fast = pis(emb, d, _mixture(d), alpha, 120, a, uavs, H)
-        slow = pis(_VisibleOnlyLos(emb), d, _mixture(d), alpha, 120, b, uavs, H)
+        slow = pis(emb, plain, _mixture(plain), alpha, 120, b, uavs, H)
         assert a.random() == b.random()  # the same random numbers were drawn
         assert np.array_equal(fast.rays, slow.rays) and np.array_equal(fast.q_u, slow.q_u)
         assert np.allclose(fast.p_fail, slow.p_fail, rtol=1e-12, atol=0)

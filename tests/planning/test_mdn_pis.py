@@ -241,17 +241,3 @@ def test_tracker_with_no_urllc_user_present(trained: Scenario) -> None:
     tracker = MdnTracker(pred, trained.traffic, 2, 10.0, 0.5)
     got = tracker.advance(10, np.zeros(0, np.int64))
     assert got.mixture.means.shape == (0, pred.components, 2) and got.radius.shape == (0,)
-
-
-def test_pis_rays_in_one_call_equal_one_visible_call_per_uav(trained: Scenario) -> None:
-    """The env hands estimators.pis an engine whose segments_blocked traces every ray of the
-    check in one call; the rollout is the one the engine's per-UAV ``visible`` calls give."""
-    cfg = planning_config(episode_steps=5, pis_estimator="mdn")
-    a = rollout(UavCoverageEnv(trained, cfg, coverage="pis"), 11)
-    env = UavCoverageEnv(trained, cfg, coverage="pis")
-    assert hasattr(env.coverage.los, "segments_blocked")
-    env.coverage.los = env.world.los  # the plain engine: one visible call per UAV
-    b = rollout(env, 11)
-    assert len(a) == len(b)
-    for x, y in zip(a, b):
-        np.testing.assert_array_equal(x, y)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.coverage.estimators import Estimate, _segments_blocked, check_samples, failure_aware_is, pis, uniform_mc
+from twin.coverage.estimators import Estimate, check_samples, failure_aware_is, pis, uniform_mc
 from twin.coverage.proposals import GaussianMixture, check_alpha
 from twin.coverage.qpred import Prediction
 from twin.coverage.region import Discs
@@ -33,29 +33,12 @@ from twin.errors import TwinError
 METHODS = ("pis", "fa", "uniform", "snapshot")
 
 
-class _OnStreet:
-    """A LoS engine for C = disc ∩ street: a point off the street raster is no failure and casts
-    no ray; ``on`` keeps which of the last call's points were on the street."""
-
-    def __init__(self, los: Any, street: Any) -> None:
-        self.los, self.street = los, street
-        self.on = np.zeros(0, dtype=bool)
-
-    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
-        on = self.street.contains(points[:, :2])
-        out = np.zeros(len(points), dtype=bool)
-        idx = np.flatnonzero(on)
-        if len(idx):
-            out[idx] = _segments_blocked(self.los, points[idx], uavs[idx])
-        self.on = on
-        return out
-
-
 class CoverageCheck:
     """P_f, std. error and Q_u of URLLC users against their serving UAVs (module doc).
 
     Args:
-        los: the LoS engine (rays of a call go to it together, a UAV per ray where it can).
+        los: the LoS engine (:class:`twin.radio.los.LosEngine`; the rays of a call go to its
+            ``visible_segments`` together, a UAV per ray).
         coverage_cfg: the scenario's ``[coverage]`` (samples N, alpha, epsilon).
         user_height: user antenna height [m].
         method: pis | fa | uniform | snapshot.
@@ -115,36 +98,30 @@ class CoverageCheck:
         if self.street is None:
             est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng)
             return dataclasses.replace(est, radius=r)
-        los, self.los = self.los, _OnStreet(self.los, self.street)
-        try:
-            est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng)
-            on = self.los.on
-        finally:
-            self.los = los
+        est = self.estimate(Discs(xy, r), prediction.mixture, uavs, rng, street=self.street)
         share = self.street.share(xy, r)
         scale = np.where(share > 0.0, 1.0 / np.where(share > 0.0, share, 1.0), 1.0)
         p = np.where(share > 0.0, est.p_fail / np.where(share > 0.0, share, 1.0), est.p_fail)
-        rays = np.zeros(k, np.int64)
-        if est.inside is not None and len(on):
-            flat = np.flatnonzero(est.inside)
-            np.add.at(rays, flat[on] // est.inside.shape[1], 1)
+        rays = (est.inside & self.street.contains(est.samples)).sum(1, dtype=np.int64)  # the draws that cast a ray
         return Estimate(p, est.std_err * scale, rays, p < self.epsilon, est.p_pred, est.samples, est.inside, est.nlos,
                         radius=r)
 
     def estimate(self, region: Any, mixture: GaussianMixture | None, uavs: np.ndarray, rng: np.random.Generator,
-                 *, truncation: str = "zero", path_points: int = 0) -> Estimate:
+                 *, truncation: str = "zero", path_points: int = 0, street: Any = None) -> Estimate:
         """The estimator of ``method`` over ``region`` (m rows) with q_pred ``mixture`` (pis):
         what :meth:`__call__` runs, open to other regions, truncations and path checks (``twin
-        verify``)."""
+        verify``); ``street``: draws off it are no failure and cast no ray
+        (:mod:`twin.coverage.estimators`)."""
         h = self.user_height
         if self.method == "pis":
             return pis(self.los, region, mixture, self.alpha, self.n, rng, uavs, h, epsilon=self.epsilon,
-                       truncation=truncation, path_points=path_points, allocation=self.allocation)
+                       truncation=truncation, path_points=path_points, allocation=self.allocation, street=street)
         if self.method == "fa":
             return failure_aware_is(self.los, region, self.coarse, self.n, rng, uavs, h, epsilon=self.epsilon,
-                                    path_points=path_points)
+                                    path_points=path_points, street=street)
         if self.method == "uniform":
-            return uniform_mc(self.los, region, self.n, rng, uavs, h, epsilon=self.epsilon, path_points=path_points)
+            return uniform_mc(self.los, region, self.n, rng, uavs, h, epsilon=self.epsilon, path_points=path_points,
+                              street=street)
         raise TwinError("the snapshot check has no estimator; use pis, fa or uniform")
 
 

@@ -4,10 +4,10 @@ P_f = E_p[I_F(Z)], Z ~ p = U(C): the NLoS share of the mobility region C of a us
 checked. Every estimator is a pure function of (LoS engine, region, [proposal], N, Generator,
 UAV positions, user height) and returns an :class:`Estimate` of (m,) arrays.
 
-All LoS rays of one call go to the engine together, one ``visible`` call per distinct UAV
-position (typically the 5 UAVs of a decision step); an engine object that also offers
-``segments_blocked(points (k, 3), uavs (k, 3)) -> (k,) bool`` gets every ray in one call instead,
-each with its own UAV (the planning env passes such an adapter: twin.planning.env._StepRays).
+All LoS rays of one call go to the engine together: one ``visible_segments(points (k, 3), uavs
+(k, 3))`` call, each ray with its own UAV (the :class:`twin.radio.los.LosEngine` contract). With
+``street`` (:class:`twin.coverage.street.StreetMask`, the coverage check's C = disc ∩ street), a
+point off the street raster is no failure and casts no ray.
 
 ``pis`` with ``truncation="zero"`` draws from q_pis without building the mixture objects
 (``_defensive_draw``): the same random numbers in the same order and the same points as
@@ -92,7 +92,7 @@ def _uav_rows(uavs: Any, m: int) -> np.ndarray:
 
 def blocked(los: Any, xy: np.ndarray, user_height: float, uavs: np.ndarray) -> np.ndarray:
     """(k,) bool NLoS flags for points xy (k, 2) at height ``user_height`` [m] seen from the UAVs
-    uavs (k, 3) or (3,) [m]: one ``los.visible`` call per distinct UAV position."""
+    uavs (k, 3) or (3,) [m]: one ``los.visible_segments`` call."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     u = np.asarray(uavs, dtype=np.float64)
     if u.ndim == 1:
@@ -101,74 +101,44 @@ def blocked(los: Any, xy: np.ndarray, user_height: float, uavs: np.ndarray) -> n
     return _blocked_grid(los, xy[:, None, :], mask, u, user_height)[:, 0]
 
 
-def _one_call(los: Any) -> bool:
-    """Whether the engine takes segments with a UAV per row in one call."""
-    return hasattr(los, "segments_blocked") or hasattr(los, "visible_segments")
+def _nlos(los: Any, pts: np.ndarray, uavs: np.ndarray, street: Any = None) -> np.ndarray:
+    """(k,) bool NLoS of the segments pts[i] -> uavs[i] ((k, 3) [m]), in one ``visible_segments``
+    call; with ``street``, a point off it is no failure and casts no ray."""
+    if street is None:
+        return ~np.asarray(los.visible_segments(pts, uavs), dtype=bool)
+    out = np.zeros(len(pts), dtype=bool)
+    idx = np.flatnonzero(street.contains(pts[:, :2]))
+    if len(idx):
+        out[idx] = ~np.asarray(los.visible_segments(pts[idx], uavs[idx]), dtype=bool)
+    return out
 
 
-def _segments_blocked(los: Any, pts: np.ndarray, uavs: np.ndarray) -> np.ndarray:
-    """(k,) bool NLoS of segments pts[i] -> uavs[i] ((k, 3) [m]) on an engine with ``_one_call``."""
-    fn = getattr(los, "segments_blocked", None)
-    if fn is not None:
-        return np.asarray(fn(pts, uavs), dtype=bool)
-    return ~np.asarray(los.visible_segments(pts, uavs), dtype=bool)
-
-
-def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, user_height: float) -> np.ndarray:
+def _blocked_grid(los: Any, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray, user_height: float,
+                  street: Any = None) -> np.ndarray:
     """(m, n) bool NLoS flags at z (m, n, 2) where ``mask`` (m, n), user i seen from uavs[i]: one
-    ``segments_blocked`` or ``visible_segments`` call for all draws when the engine has one, else
-    users grouped by UAV (a few distinct positions per step), one ``visible`` call each."""
+    ``visible_segments`` call for all draws, each with its own UAV."""
     out = np.zeros(mask.shape, dtype=bool)
     if not mask.any():
         return out
-    if _one_call(los):  # every ray in one call, each with its own UAV
-        flat = np.flatnonzero(mask)
-        pts = np.empty((len(flat), 3))
-        pts[:, :2] = z.reshape(-1, 2).take(flat, axis=0)
-        pts[:, 2] = user_height
-        out.reshape(-1)[flat] = _segments_blocked(los, pts, uavs.take(flat // mask.shape[1], axis=0))
-        return out
-    m, n = mask.shape
-    if (uavs == uavs[0]).all():
-        perm, first = None, np.zeros(1, np.int64)
-    else:
-        perm = np.lexsort(uavs.T[::-1])  # users sorted by UAV position (over users, not samples)
-        srt = uavs[perm]
-        new = np.empty(m, dtype=bool)
-        new[0] = True
-        np.any(srt[1:] != srt[:-1], axis=1, out=new[1:])
-        first = np.flatnonzero(new)  # each UAV's first user in the sorted order
-    # every masked draw, users grouped by UAV: flat indices into z (m * n) in that order
-    flat = np.flatnonzero(mask if perm is None else mask[perm])
-    srow = flat // n  # row in the sorted order
-    if perm is not None:
-        flat = perm[srow] * n + (flat - srow * n)
+    flat = np.flatnonzero(mask)
     pts = np.empty((len(flat), 3))
     pts[:, :2] = z.reshape(-1, 2).take(flat, axis=0)
     pts[:, 2] = user_height
-    ends = np.append(np.searchsorted(srow, first[1:]), len(flat))
-    hit = np.empty(len(flat), dtype=bool)
-    start = 0
-    for j, end in enumerate(ends):
-        if end > start:
-            key = uavs[0] if perm is None else uavs[perm[first[j]]]
-            hit[start:end] = ~np.asarray(los.visible(pts[start:end], np.ascontiguousarray(key)), dtype=bool)
-        start = end
-    out.reshape(-1)[flat] = hit
+    out.reshape(-1)[flat] = _nlos(los, pts, uavs.take(flat // mask.shape[1], axis=0), street)
     return out
 
 
 def _failures(los: Any, region: Region, z: np.ndarray, mask: np.ndarray, uavs: np.ndarray,
-              user_height: float, path_points: int) -> np.ndarray:
+              user_height: float, path_points: int, street: Any = None) -> np.ndarray:
     """(m, n) bool: I_F at z where ``mask``; with ``path_points`` = L > 0, I_F anywhere on the
     straight path from the user's position to z, checked at L evenly spaced points (end included)."""
     if path_points <= 0:
-        return _blocked_grid(los, z, mask, uavs, user_height)
+        return _blocked_grid(los, z, mask, uavs, user_height, street)
     c = region.centers[:, None, None, :]
     s = (np.arange(1, path_points + 1) / path_points)[None, None, :, None]
     m, n = mask.shape
     xy = (c + s * (z[:, :, None, :] - c)).reshape(m, n * path_points, 2)
-    hit = _blocked_grid(los, xy, np.repeat(mask, path_points, axis=1), uavs, user_height)
+    hit = _blocked_grid(los, xy, np.repeat(mask, path_points, axis=1), uavs, user_height, street)
     return hit.reshape(m, n, path_points).any(2)
 
 
@@ -187,12 +157,12 @@ def _result(y: np.ndarray, rays: np.ndarray, epsilon: float, p_pred: np.ndarray 
 
 
 def uniform_mc(los: Any, region: Region, n: int, rng: np.random.Generator, uavs: Any, user_height: float,
-               *, epsilon: float = 0.01, path_points: int = 0) -> Estimate:
-    """Standard Monte Carlo: mean of I_F over N uniform draws in each region."""
+               *, epsilon: float = 0.01, path_points: int = 0, street: Any = None) -> Estimate:
+    """Standard Monte Carlo: mean of I_F over N uniform draws in each region (``street``: module doc)."""
     n = check_samples(n)
     u = _uav_rows(uavs, len(region))
     z = region.sample_uniform(n, rng)
-    f = _failures(los, region, z, np.ones(z.shape[:2], dtype=bool), u, user_height, path_points)
+    f = _failures(los, region, z, np.ones(z.shape[:2], dtype=bool), u, user_height, path_points, street)
     p = f.mean(1)
     se = np.sqrt(p * (1.0 - p) / (n - 1)) if n > 1 else np.full(len(p), np.inf)  # the sample std of 0/1 terms
     rays = np.full(len(region), n * max(1, path_points), np.int64)
@@ -254,7 +224,7 @@ def importance_sampling(los: Any, region: Region, proposal: Any, n: int, rng: np
 
 def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, rng: np.random.Generator,
         uavs: Any, user_height: float, *, epsilon: float = 0.01, truncation: str = "zero",
-        path_points: int = 0, allocation: str = "random") -> Estimate:
+        path_points: int = 0, allocation: str = "random", street: Any = None) -> Estimate:
     """Algorithm 1: IS with q_pis = alpha q_pred + (1 - alpha) U(C); also the predictive P_f.
 
     ``allocation="random"``: each draw picks its component (q_pred with probability alpha): the
@@ -262,6 +232,7 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
     target=pred)``, with q_pred evaluated once per draw. ``"fixed"`` (disc regions, truncation
     "zero"): round(alpha N) draws from q_pred, the other N - round(alpha N) from U(C), every one
     weighted by p / q_pis (the deterministic mixture: unbiased, never worse than the random pick).
+    ``street``: module doc.
     """
     a = check_alpha(alpha)
     n = check_samples(n)
@@ -271,8 +242,8 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
         raise TwinError(f"allocation {allocation!r} is not known; use one of {', '.join(ALLOCATIONS)}")
     u = _uav_rows(uavs, len(region))
     if allocation == "random" and truncation == "zero" and path_points == 0 and type(region) is Discs \
-            and type(pred) is GaussianMixture and _one_call(los):
-        return _pis_discs(los, region, pred, a, n, rng, u, user_height, epsilon)
+            and type(pred) is GaussianMixture:
+        return _pis_discs(los, region, pred, a, n, rng, u, user_height, epsilon, street)
     if allocation == "fixed":
         if not isinstance(region, Discs) or truncation != "zero":
             raise TwinError("allocation 'fixed' needs disc regions and truncation 'zero'; use those or another allocation")
@@ -290,7 +261,7 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
     g = pred.pdf(z)
     inv_area = 1.0 / region.area[:, None]
     q = a * g + (1.0 - a) * inside / region.area[:, None]
-    f = _failures(los, region, z, inside, u, user_height, path_points)
+    f = _failures(los, region, z, inside, u, user_height, path_points, street)
     inv_q = np.divide(1.0, q, out=np.zeros_like(q), where=inside)
     if truncation == "zero":
         y = np.multiply(inv_area, inv_q, out=np.zeros_like(q), where=f)
@@ -304,7 +275,7 @@ def pis(los: Any, region: Region, pred: GaussianMixture, alpha: float, n: int, r
 
 
 def _pis_discs(los: Any, region: Discs, pred: GaussianMixture, a: float, n: int, rng: np.random.Generator,
-               u: np.ndarray, user_height: float, epsilon: float) -> Estimate:
+               u: np.ndarray, user_height: float, epsilon: float, street: Any = None) -> Estimate:
     """``pis`` on discs, truncation "zero", end positions only: the compiled path
     (:mod:`twin.coverage.kernels`), the same draws and formulas."""
     z = _defensive_draw(pred, region, a, n, rng)
@@ -312,7 +283,7 @@ def _pis_discs(los: Any, region: Discs, pred: GaussianMixture, a: float, n: int,
                                               pred._lognorm, float(user_height))
     fail = np.zeros(inside.shape, dtype=bool)
     if len(flat):
-        fail.reshape(-1)[flat] = _segments_blocked(los, pts, u.take(flat // n, axis=0))
+        fail.reshape(-1)[flat] = _nlos(los, pts, u.take(flat // n, axis=0), street)
     p, se, rays, pp = kernels.pis_reduce(inside, g, fail, a, region.area)
     return Estimate(p, se, rays, p < epsilon, pp, z, inside, fail)
 
@@ -366,12 +337,13 @@ def _defensive_draw(pred: Any, region: Region, alpha: float, n: int, rng: np.ran
 
 def failure_aware_is(los: Any, region: Discs, coarse: Any, n: int, rng: np.random.Generator, uavs: Any,
                      user_height: float, *, beta: float = 0.9, epsilon: float = 0.01,
-                     path_points: int = 0) -> Estimate:
+                     path_points: int = 0, street: Any = None) -> Estimate:
     """IS with the failure-aware proposal q_fa = beta q_G + (1 - beta) U(C), the guide q_G built
     per row from the coarse city's shadows (:mod:`twin.coverage.guide`; no rays spent on it).
 
     ``coarse``: a :class:`twin.coverage.guide.CoarseCity`. Draws outside C (a piece reaches a
-    little past the disc) cost no ray and count as zero; w = p / q_fa <= 1 / (1 - beta).
+    little past the disc) cost no ray and count as zero; w = p / q_fa <= 1 / (1 - beta). ``street``:
+    module doc.
     """
     from twin.coverage.guide import Guide
 
@@ -383,12 +355,12 @@ def failure_aware_is(los: Any, region: Discs, coarse: Any, n: int, rng: np.rando
     guide = Guide(region, coarse, u, user_height, b)
     z = guide.sample(n, rng)
     inside, q, pts, flat = guide.terms(z, user_height)
-    if path_points == 0 and _one_call(los):
+    if path_points == 0:
         f = np.zeros(inside.shape, dtype=bool)
         if len(flat):
-            f.reshape(-1)[flat] = _segments_blocked(los, pts, u.take(flat // n, axis=0))
+            f.reshape(-1)[flat] = _nlos(los, pts, u.take(flat // n, axis=0), street)
     else:
-        f = _failures(los, region, z, inside, u, user_height, path_points)
+        f = _failures(los, region, z, inside, u, user_height, path_points, street)
     y = np.zeros(inside.shape)
     np.divide(1.0 / region.area[:, None], q, out=y, where=f)
     return _result(y, inside.sum(1) * max(1, path_points), epsilon, draws=(z, inside, f))

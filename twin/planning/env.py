@@ -38,21 +38,6 @@ _NEW = object()
 """``_serve``'s default: advance the q_pred source to the current sample."""
 
 
-class _StepRays:
-    """The world's LoS engine as the coverage check sees it in the env: ``segments_blocked``
-    traces all rays of a check in one ``segments_clear`` call (each sample to its own serving
-    UAV), instead of one ``visible`` call per UAV; the same rays, so the same flags."""
-
-    def __init__(self, los: Any) -> None:
-        self.los = los
-
-    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
-        return self.los.visible(points, uav)
-
-    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
-        return ~segments_clear(self.los, points, uavs)
-
-
 @dataclass(frozen=True)
 class Service:
     """The network at one decision instant (n served users, m UAVs)."""
@@ -112,7 +97,7 @@ class UavCoverageEnv(ParallelEnv):
             from twin.coverage.street import StreetMask
 
             street = StreetMask.of(scenario)
-        self.coverage = CoverageCheck(_StepRays(self.world.los), scenario.config.coverage, self.world.user_height,
+        self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.user_height,
                                       mode, q_pred=q_pred, coarse=coarse, street=street,
                                       allocation="fixed" if self.pis_estimator == "builtin" else "random")
         """The coverage check of every step (:class:`twin.coverage.check.CoverageCheck`)."""
