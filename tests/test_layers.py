@@ -25,10 +25,10 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     # bounded TOML reading, atomic writes
     ("twin.sumo_tools",),  # finding and running SUMO's binaries and tools
     ("twin.config",),  # scenario files: typed, validated sections
-    ("twin.city",),  # network geometry, buildings, mesh, OSM
+    ("twin.city", "twin.osm"),  # network geometry, buildings, mesh; OSM extracts, their networks and buildings
     ("twin.traffic",),  # demand, the libsumo adapter, the TrajectoryStore
     ("twin.radio",),  # LoS engines, channel, association
-    ("twin.scenario", "twin.osm_import"),  # bundles: city + traffic + LoS; importing OSM as one
+    ("twin.scenario", "twin.osm.importer"),  # bundles: city + traffic + LoS; importing an OSM extract as one
     ("twin.coverage",),  # coverage verification: regions, proposals, estimators, the predictor
     ("twin.planning",),  # the env, rewards, learners, baselines, training
     ("twin.experiments",),  # experiment grids of planning runs

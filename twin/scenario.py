@@ -23,9 +23,9 @@ from twin.city.buildings import make_buildings
 from twin.city.model import City
 from twin.city.netgen import generate_network
 from twin.city.network import parse_network
-from twin.city.osm import osm_buildings
 from twin.config import NAME_RULE, ScenarioConfig, check_name, load_config, resolve_path, to_dict
 from twin.errors import TwinError, shown
+from twin.osm.buildings import osm_buildings
 from twin.radio.embree import EmbreeLos
 from twin.radio.engines import make_los
 from twin.radio.los import LosEngine

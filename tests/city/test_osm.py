@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 import shapely
 
-from twin.city import osm_extract
 from twin.city.network import parse_network
-from twin.city.osm import EXTRACT_NAME, osm_buildings, osm_network, walkable_lanes
-from twin.city.osm_buildings import parse_height, parse_levels
-from twin.city.osm_extract import check_input, write_extract
 from twin.cli.osm import parse_bbox, register
 from twin.config import BuildingsConfig, NetworkConfig
 from twin.errors import TwinError
-from twin.osm_import import import_osm, scale_to_extent
+from twin.osm import extract as osm_extract
+from twin.osm.buildings import osm_buildings, parse_height, parse_levels
+from twin.osm.extract import EXTRACT_NAME, check_input, write_extract
+from twin.osm.importer import import_osm, scale_to_extent
+from twin.osm.network import osm_network, walkable_lanes
 from twin.scenario import list_scenarios, load_scenario, summary, user_scenario_dir
 
 LAT0, LON0 = 52.5200, 13.4000
@@ -168,7 +168,7 @@ def test_buildings_heights_holes_and_cleaning(small_net: tuple[Path, Path]) -> N
     assert union.area == pytest.approx(sum(p.area for p in fps), abs=1e-6)  # disjoint
     streets = geom.streets
     assert min(p.distance(streets) for p in fps) >= 0.49  # none over a lane or junction
-    from twin.city.osm_buildings import _projector
+    from twin.osm.buildings import _projector
 
     project = _projector(net)
 
@@ -427,7 +427,7 @@ def test_synthetic_extract_reads_back(tmp_path):
     """The generator behind docs/OSM.md's import figures writes what it says: deterministic XML
     whose buildings osmium reads back, the unclosed multipolygon counted as broken."""
     from tests.city.osm_synth import write_synthetic_osm
-    from twin.city.osm_buildings import read_buildings
+    from twin.osm.buildings import read_buildings
 
     a, b = tmp_path / "a.osm", tmp_path / "b.osm"
     counts = write_synthetic_osm(a, blocks_x=3, blocks_y=3, courtyard_every=4)

@@ -1,5 +1,5 @@
 """Making a scenario's road network: netgenerate (grid, spider, random), a copied .net.xml, or an
-OpenStreetMap extract through netconvert (:func:`twin.city.osm.osm_network`)."""
+OpenStreetMap extract through netconvert (:func:`twin.osm.network.osm_network`)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import gzip
 import shutil
 from pathlib import Path
 
-from twin.city.osm import osm_network
 from twin.config import NetworkConfig, resolve_path
 from twin.errors import TwinError
+from twin.osm.network import osm_network
 from twin.sumo_tools import run_tool
 
 MAX_NET_BYTES = 2 * 1024**3  # a .net.xml (decompressed); a country's network, not a city's

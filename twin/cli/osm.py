@@ -43,7 +43,7 @@ def parse_bbox(text: str | None) -> list[float] | None:
 
 
 def cmd_import_osm(args: argparse.Namespace) -> int:
-    from twin.osm_import import import_osm
+    from twin.osm.importer import import_osm
 
     bbox = parse_bbox(args.bbox)
     overrides = {"demand": {"duration_s": args.duration_s}} if args.duration_s is not None else None

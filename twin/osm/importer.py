@@ -1,7 +1,8 @@
 """Importing an OpenStreetMap extract as a user scenario: what ``twin import-osm`` runs.
 
 ``import_osm`` checks the file, copies it into the user scenario folder, builds the bundle (the
-network and buildings through :mod:`twin.city.osm`), and only then writes the scenario file.
+network and buildings through :mod:`twin.osm.network` and :mod:`twin.osm.buildings`), and only
+then writes the scenario file.
 Demand and user counts scale with the extract's size (:func:`scale_to_extent`).
 """
 
@@ -15,10 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from twin.atomic import copy_atomic, remove_stale_temporaries, temp_dir, write_bytes
-from twin.city.osm import EXTRACT_NAME
-from twin.city.osm_extract import OsmInput, check_input, write_extract
 from twin.config import NAME_RE, NAME_RULE, DemandConfig, ScenarioConfig, _sha256_file, from_dict
 from twin.errors import TwinError
+from twin.osm.extract import EXTRACT_NAME, OsmInput, check_input, write_extract
 from twin.scenario import Progress, build_bundle, bundled_scenario_dir, read_manifest, user_scenario_dir
 from twin.tomlfile import read_toml
 

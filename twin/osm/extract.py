@@ -37,6 +37,7 @@ from twin.errors import TwinError
 
 log = logging.getLogger(__name__)
 
+EXTRACT_NAME = "osm.extract.osm"  # the sanitised extract's name, beside the network in a bundle
 MAX_PBF_BYTES = 256 * 1024**2  # a large city region as .osm.pbf (~30 M nodes); crop bigger ones first
 MAX_XML_BYTES = 2 * 1024**3  # OSM XML (decompressed), about the same number of nodes
 MAX_WAY_NODES = 100_000  # OSM's own API caps a way at 2000 nodes

@@ -1,11 +1,9 @@
-"""Real cities from OpenStreetMap: the network (netconvert) and the buildings.
+"""The SUMO network of an OpenStreetMap extract (netconvert).
 
-``twin.city.netgen.generate_network`` calls ``osm_network`` and ``twin.scenario.build_bundle``
-calls ``osm_buildings`` when a scenario says ``network.source = "osm"`` / ``buildings.source =
-"osm"``. Both go through the sanitised extract of ``twin.city.osm_extract``, written once beside
-the network in the bundle (``osm.extract.osm``) and read again for the buildings.
-
-Importing an extract as a user scenario (``twin import-osm``) is :mod:`twin.osm_import`.
+``twin.city.netgen.generate_network`` calls ``osm_network`` when a scenario says
+``network.source = "osm"``. It goes through the sanitised extract of :mod:`twin.osm.extract`,
+written once beside the network in the bundle (``osm.extract.osm``) and read again for the
+buildings (:func:`twin.osm.buildings.osm_buildings`).
 """
 
 from __future__ import annotations
@@ -14,23 +12,13 @@ import logging
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import numpy as np
-from shapely.geometry import Polygon
-
-from twin.atomic import temp_dir
-from twin.city.network import NetworkGeometry
-from twin.city.osm_buildings import buildings_from_extract
-from twin.city.osm_extract import check_input, write_extract
-from twin.config import (
-    BuildingsConfig,
-    NetworkConfig,
-)
+from twin.config import NetworkConfig
 from twin.errors import TwinError
+from twin.osm.extract import EXTRACT_NAME, check_input, write_extract
 from twin.sumo_tools import run_tool, sumo_home
 
 log = logging.getLogger(__name__)
 
-EXTRACT_NAME = "osm.extract.osm"
 
 # netconvert: OSM's road types with their pedestrian variants, pedestrian infrastructure (the
 # extract's own sidewalk/crossing tags, then guessed ones), only edges cars or pedestrians may
@@ -93,20 +81,3 @@ def walkable_lanes(net_file: Path) -> int:
         elif event == "end" and el.tag in ("edge", "junction", "connection"):
             el.clear()
     return n
-
-
-# ---------------------------------------------------------------------- buildings
-def osm_buildings(src_path: Path, net_file: Path, geom: NetworkGeometry, cfg: BuildingsConfig,
-                  rng: np.random.Generator) -> tuple[list[Polygon], np.ndarray, dict[str, int]]:
-    """Footprints, heights [m] and height-source counts from the extract that made ``net_file``.
-
-    Uses the sanitised extract ``osm_network`` left beside ``net_file``; without one (a network
-    made elsewhere) the whole input is sanitised again and its buildings clipped to the network.
-    """
-    extract = Path(net_file).parent / EXTRACT_NAME
-    if extract.is_file():
-        return buildings_from_extract(extract, Path(net_file), geom, cfg, rng)
-    with temp_dir("twin-osm") as tmp:
-        path = Path(tmp) / EXTRACT_NAME
-        write_extract(check_input(src_path), path, None)
-        return buildings_from_extract(path, Path(net_file), geom, cfg, rng)

@@ -16,6 +16,9 @@ boundary; subtract every lane, walking area and junction grown by ``STREET_CLEAR
 rule of the blocks code, so no footprint touches a street); an opening by ``SLIVER_M`` removes
 slivers and spikes thinner than ``2 * SLIVER_M``; overlapping buildings are made disjoint
 (larger first keeps the shared area); parts under ``min_area_m2`` are dropped.
+
+``twin.scenario.build_bundle`` calls :func:`osm_buildings` when a scenario says
+``buildings.source = "osm"``.
 """
 
 from __future__ import annotations
@@ -30,10 +33,12 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon, box
 
+from twin.atomic import temp_dir
 from twin.city.buildings import STREET_CLEARANCE_M, draw_heights
 from twin.city.network import NetworkGeometry
 from twin.config import BuildingsConfig
 from twin.errors import TwinError
+from twin.osm.extract import EXTRACT_NAME, check_input, write_extract
 
 log = logging.getLogger(__name__)
 
@@ -261,3 +266,19 @@ def buildings_from_extract(extract: Path, net_file: Path, geom: NetworkGeometry,
     log.debug("OSM buildings: %d footprints from %d areas; heights %s", len(footprints), len(shapes), counts)
     return footprints, heights, counts
 
+
+# ---------------------------------------------------------------------- the bundle's hook
+def osm_buildings(src_path: Path, net_file: Path, geom: NetworkGeometry, cfg: BuildingsConfig,
+                  rng: np.random.Generator) -> tuple[list[Polygon], np.ndarray, dict[str, int]]:
+    """Footprints, heights [m] and height-source counts from the extract that made ``net_file``.
+
+    Uses the sanitised extract :func:`twin.osm.network.osm_network` left beside ``net_file``; without one (a network
+    made elsewhere) the whole input is sanitised again and its buildings clipped to the network.
+    """
+    extract = Path(net_file).parent / EXTRACT_NAME
+    if extract.is_file():
+        return buildings_from_extract(extract, Path(net_file), geom, cfg, rng)
+    with temp_dir("twin-osm") as tmp:
+        path = Path(tmp) / EXTRACT_NAME
+        write_extract(check_input(src_path), path, None)
+        return buildings_from_extract(path, Path(net_file), geom, cfg, rng)
