@@ -7,7 +7,8 @@ UAV positions, user height) and returns an :class:`Estimate` of (m,) arrays.
 All LoS rays of one call go to the engine together: one ``visible_segments(points (k, 3), uavs
 (k, 3))`` call, each ray with its own UAV (the :class:`twin.radio.los.LosEngine` contract). With
 ``street`` (:class:`twin.coverage.street.StreetMask`, the coverage check's C = disc ∩ street), a
-point off the street raster is no failure and casts no ray.
+point off the street raster is no failure and casts no ray (``rays`` still counts every draw in
+C; the coverage check counts the ones on the street).
 
 ``pis`` with ``truncation="zero"`` draws from q_pis without building the mixture objects
 (``_defensive_draw``): the same random numbers in the same order and the same points as
