@@ -20,7 +20,9 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from twin.coverage.check import Check, CoverageCheck, q_pred_source
+from twin.coverage.check import CoverageCheck
+from twin.coverage.estimators import Estimate
+from twin.coverage.qpred import q_pred_source
 from twin.errors import TwinError
 from twin.planning import TERMS, PlanningConfig
 from twin.planning import observations as obs_blocks
@@ -34,21 +36,6 @@ from twin.radio.channel import Channel
 
 _NEW = object()
 """``_serve``'s default: advance the q_pred source to the current sample."""
-
-
-class _StepRays:
-    """The world's LoS engine as the coverage check sees it in the env: ``segments_blocked``
-    traces all rays of a check in one ``segments_clear`` call (each sample to its own serving
-    UAV), instead of one ``visible`` call per UAV; the same rays, so the same flags."""
-
-    def __init__(self, los: Any) -> None:
-        self.los = los
-
-    def visible(self, points: np.ndarray, uav: np.ndarray) -> np.ndarray:
-        return self.los.visible(points, uav)
-
-    def segments_blocked(self, points: np.ndarray, uavs: np.ndarray) -> np.ndarray:
-        return ~segments_clear(self.los, points, uavs)
 
 
 @dataclass(frozen=True)
@@ -65,7 +52,7 @@ class Service:
     load: np.ndarray  # (m,) int
     rays: int  # LoS rays spent on coverage verification
     checked: np.ndarray  # (c,) int: the served URLLC users (rows of ``users``) in the check's order
-    check: Check  # their coverage check (c rows): P_f, std. error, Q_u, the draws and their LoS
+    check: Estimate  # their coverage check (c rows): P_f, std. error, Q_u, the draws and their LoS
 
 
 class UavCoverageEnv(ParallelEnv):
@@ -110,7 +97,7 @@ class UavCoverageEnv(ParallelEnv):
             from twin.coverage.street import StreetMask
 
             street = StreetMask.of(scenario)
-        self.coverage = CoverageCheck(_StepRays(self.world.los), scenario.config.coverage, self.world.user_height,
+        self.coverage = CoverageCheck(self.world.los, scenario.config.coverage, self.world.user_height,
                                       mode, q_pred=q_pred, coarse=coarse, street=street,
                                       allocation="fixed" if self.pis_estimator == "builtin" else "random")
         """The coverage check of every step (:class:`twin.coverage.check.CoverageCheck`)."""
