@@ -94,7 +94,7 @@ class AheadSensor:
     otherwise) and the reach (radio range and the SNR threshold's distance)."""
 
     def __init__(self, env: Any) -> None:
-        from twin.coverage.check import q_pred_source
+        from twin.coverage.qpred import q_pred_source
 
         w, cfg = env.world, env.config
         self.grid = CandidateGrid(w)
