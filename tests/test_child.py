@@ -35,7 +35,7 @@ def test_child_imports_this_twin_from_any_directory(decoy: Path) -> None:
 
 
 def test_ladder_children_run_this_twin(decoy: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from twin.bench.learn import Ladder
+    from twin.experiments.ladder import Ladder
 
     monkeypatch.chdir(decoy)
     p = Ladder(decoy / "ladder")._cli("scenarios", "--json")

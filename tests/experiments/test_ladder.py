@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from tests.conftest import TINY
-from twin.bench.learn import Ladder, _toml
 from twin.config import from_dict, to_dict
 from twin.coverage.predictor import auto_predictor
+from twin.experiments.ladder import Ladder, _toml
 from twin.scenario import load_scenario
 
 

@@ -17,7 +17,7 @@ def scn(tiny_scenario: Scenario) -> Scenario:
 
 
 def test_quick_reference_trains_and_evaluates(scn: Scenario, capsys: pytest.CaptureFixture) -> None:
-    from twin.bench.reference import METRICS, run
+    from twin.experiments.reference import METRICS, run
 
     r = run(scn, quick=True)
     assert capsys.readouterr().out == ""  # stdout stays free for --json

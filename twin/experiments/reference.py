@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from twin.bench.learn import EVAL_EPISODES  # the ladder's held-out windows: rung 3's yardstick
 from twin.errors import TwinError
+from twin.experiments.ladder import EVAL_EPISODES  # the ladder's held-out windows: rung 3's yardstick
 
 SEEDS = (0, 1, 2)
 EPISODES = 250
