@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -34,10 +33,12 @@ def test_child_imports_this_twin_from_any_directory(decoy: Path) -> None:
     assert Path(p.stdout.strip()) == Path(twin.__file__).resolve()
 
 
-def test_ladder_children_run_this_twin(decoy: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from twin.experiments.ladder import Ladder
+def test_experiment_jobs_run_this_twin(decoy: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The runner's job processes (the paper grid's and the ladder's) import this twin: the job
+    gets as far as this twin's one-line refusal of an unknown scenario."""
+    from twin.experiments.grid import Job
+    from twin.experiments.runner import run_local
 
     monkeypatch.chdir(decoy)
-    p = Ladder(decoy / "ladder")._cli("scenarios", "--json")
-    assert p.returncode == 0, p.stderr
-    assert "manhattan" in json.dumps(json.loads(p.stdout))
+    [o] = run_local([Job("rung1", "atlantis", "kmeans", 0, 1, 1)], decoy / "exp", workers=1)
+    assert o.status == "failed" and o.attempts == 1 and "unknown scenario 'atlantis'" in o.error, o.error

@@ -54,7 +54,7 @@ BUDGETS = {
 class Job:
     """One run: train ``algo`` on ``scenario`` with ``seed`` and evaluate it."""
 
-    group: str  # "comparison" | "ablation"
+    group: str  # "comparison" | "ablation" | "rung<K>" (the learnability ladder's)
     scenario: str
     algo: str
     seed: int
@@ -63,17 +63,24 @@ class Job:
     label: str = ""
     coverage: dict[str, Any] = field(default_factory=dict)  # [coverage] overrides (alpha, samples)
     planning: dict[str, Any] = field(default_factory=dict)  # [planning] overrides
+    eval_coverage: str | None = None
+    """Score the run under this coverage check (``twin evaluate --coverage``); None: its own."""
 
     @property
     def id(self) -> str:
         """A stable, file-name-safe id: group, scenario, label/algo, seed and a short hash."""
-        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
         tag = (self.label or self.algo).lower().replace(" ", "").replace(",", "_").replace("=", "")
         scn = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
         return f"{self.group}-{scn}-{tag}-s{self.seed}-{hashlib.sha256(blob).hexdigest()[:8]}"
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields, ``eval_coverage`` only when set: a job that scores by its own check has the
+        id and digest of the fields it sets."""
+        d = asdict(self)
+        if d["eval_coverage"] is None:
+            del d["eval_coverage"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Job:

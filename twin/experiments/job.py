@@ -32,11 +32,12 @@ def run_job(job: Job, run_dir: Path, cache: str | None = None) -> dict[str, Any]
         cov = dataclasses.replace(scn.config.coverage, **job.coverage)
         scn.config = dataclasses.replace(scn.config, coverage=cov)
     config = planning_config({**dataclasses.asdict(scn.config.planning), **job.planning}, origin=job.id)
+    ref = str(Path(job.scenario).resolve()) if Path(job.scenario).is_file() else job.scenario  # as twin train's
     t0 = time.perf_counter()
     train(scn, job.algo, episodes=job.episodes, seed=job.seed, out=run_dir / "train",
-          resume=(run_dir / "train" / "run.json").is_file(), config=config)
+          resume=(run_dir / "train" / "run.json").is_file(), config=config, scenario_ref=ref)
     train_s = time.perf_counter() - t0
-    metrics = evaluate(run_dir / "train", scn, episodes=job.eval_episodes)
+    metrics = evaluate(run_dir / "train", scn, episodes=job.eval_episodes, coverage=job.eval_coverage)
     result = {"job": job.to_dict(), "id": job.id, "metrics": metrics, "train_s": train_s,
               "eval_s": time.perf_counter() - t0 - train_s}
     write_bytes(run_dir / "result.json", json.dumps(result, indent=2).encode())

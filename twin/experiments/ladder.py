@@ -1,11 +1,16 @@
-"""`twin bench learn [--rung K] [--json]`: the learnability ladder, from reward sanity to the paper's claim.
+"""`twin experiment ladder [--rung K] [--json]`: the learnability ladder, from reward sanity to the paper's claim.
 
 Each rung is a pass/fail check on a figure against a threshold; learning rungs run 3 seeds and
-judge the lower (or upper) 95 % Student-t bound over the seeds, each seed's value being the
-mean over the held-out evaluation windows of its deterministic policy (``twin evaluate``). Runs
-are ordinary ``twin train`` folders under ``--out`` (default ``runs/learn``), trained and
-evaluated in ``--jobs`` parallel processes; a rung run again reuses every run whose
-``evaluation.json`` exists, so an interrupted ladder resumes where it stopped.
+judge the lower (or upper) 95 % Student-t bound over the seeds (:func:`twin.experiments.writeup.mean_ci`),
+each seed's value being the mean over the held-out evaluation windows of its deterministic policy
+(``twin evaluate``). A rung's runs are jobs of the experiment runner
+(:func:`twin.experiments.runner.run_local`, ``--jobs`` processes at a time): each trains a ``twin
+train`` folder ``OUT/rung<K>/runs/<job id>/train`` (``--out`` OUT, default ``runs/learn``),
+evaluates it and writes ``result.json`` beside it; a rung run again skips every job whose
+``result.json`` exists, so an interrupted ladder resumes where it stopped.
+
+The rungs are the table ``RUNGS``, one :class:`Rung` (name, check) per rung number; a check takes
+the :class:`Ladder` and ``quick`` and returns the rung's record (:func:`_row`):
 
 1. reward sanity (no training): on manhattan's training windows, paired episodes (same windows,
    same seeds), utility(oracle) > utility(k-means) > utility(hover) > utility(random), each
@@ -24,8 +29,7 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +38,8 @@ import numpy as np
 
 from twin.atomic import write_bytes
 from twin.errors import TwinError
+from twin.experiments.grid import Job
+from twin.experiments.runner import run_dir, run_local
 
 NEEDS_SCENARIO = False
 SEEDS = (0, 1, 2)
@@ -42,8 +48,6 @@ EVAL_EPISODES = 10
 250 s start 131 s apart (about six independent episodes); the earlier 5 windows over 7.5 min
 were about two, and one episode's URLLC CR has an sd of 3-5 points, so a seed's score carried
 ~3 points of window noise and the 3-seed bounds judged the windows more than the learners."""
-RUNG_NAMES = {1: "reward sanity", 2: "tiny, 1 UAV, 150 episodes", 3: "manhattan MADDPG, 250 episodes",
-              4: "manhattan, 2000 episodes", 5: "WeightNet MADDPG-PIS vs k-means and MADDPG"}
 TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"episode_steps": 10, "train_fraction": 0.9},
              "demand": {"duration_s": 7200.0}}
 """Rung 2's world: tiny with one UAV, 5 s decisions and 10-step episodes, over 2 h of traffic
@@ -98,10 +102,6 @@ class Run:
     label: str = ""
     coverage: str | None = None  # score under this coverage check (twin evaluate --coverage)
 
-    @property
-    def name(self) -> str:
-        return f"{self.label or self.algo}-s{self.seed}"
-
 
 @dataclass
 class Ladder:
@@ -109,39 +109,17 @@ class Ladder:
     jobs: int = 2
     cache: str | None = None
     sets: tuple[str, ...] = ()
-    """``--set KEY=VALUE`` planning overrides for every rung (rung 1's config, every run's
-    ``twin train``): the ladder under another reward or learner setting, in a folder of its own."""
+    """``--set KEY=VALUE`` planning overrides for every rung (rung 1's config, every run's job, after
+    the run's own): the ladder under another reward or learner setting."""
     log: list[str] = field(default_factory=list)
 
     # ------------------------------------------------------------------ runs
-    def _cli(self, *args: str) -> subprocess.CompletedProcess:
-        from twin import child
+    def job(self, rung: int, run: Run) -> Job:
+        """``run`` as a job of the experiment runner: its ``--set`` items, then the ladder's."""
+        from twin.planning import parse_overrides
 
-        cmd = child.python("-c", "from twin.cli.main import entry; entry()", *args)
-        if self.cache:
-            cmd += ["--cache-dir", self.cache]
-        return subprocess.run(cmd, capture_output=True, text=True, env=child.env(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"),
-                              preexec_fn=child.die_with_parent())
-
-    def _one(self, rung: int, run: Run) -> dict[str, Any]:
-        from twin.planning.evaluate import evaluation_file
-
-        folder = self.out / f"rung{rung}" / run.name
-        done = folder / evaluation_file(run.coverage)
-        if done.is_file():
-            return json.loads(done.read_text())
-        resume = ["--resume"] if (folder / "run.json").is_file() else []
-        sets = [] if resume else [a for s in (*run.sets, *self.sets) for a in ("--set", s)]
-        p = self._cli("train", run.scenario, "--algo", run.algo, "--episodes", str(run.episodes), "--seed",
-                      str(run.seed), "--out", str(folder), *resume, *sets)
-        if p.returncode != 0:
-            raise TwinError(f"ladder run {folder} failed to train: {p.stderr.strip().splitlines()[-1:]}; see "
-                            f"'twin train' on it")
-        cov = ["--coverage", run.coverage] if run.coverage else []
-        p = self._cli("evaluate", str(folder), "--episodes", str(EVAL_EPISODES), "--json", *cov)
-        if p.returncode != 0:
-            raise TwinError(f"ladder run {folder} failed to evaluate: {p.stderr.strip().splitlines()[-1:]}; see its log and run it again")
-        return json.loads(done.read_text())
+        return Job(f"rung{rung}", run.scenario, run.algo, run.seed, run.episodes, EVAL_EPISODES, label=run.label,
+                   planning=parse_overrides((*run.sets, *self.sets)), eval_coverage=run.coverage)
 
     def predictor(self, scenario: str) -> str:
         """Train ``scenario``'s LSTM-MDN unless its bundle has one, so that the PIS runs use the
@@ -152,12 +130,19 @@ class Ladder:
                                     OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
 
     def runs(self, rung: int, runs: list[Run]) -> dict[str, list[dict[str, Any]]]:
-        """{label: [evaluation per seed]} for ``runs``, trained in ``jobs`` processes."""
-        with ThreadPoolExecutor(max_workers=max(1, self.jobs)) as pool:
-            results = list(pool.map(lambda r: self._one(rung, r), runs))
+        """{label: [evaluation per seed]} for ``runs``, trained and evaluated by
+        :func:`twin.experiments.runner.run_local` in ``jobs`` processes under ``OUT/rung<K>``."""
+        folder = self.out / f"rung{rung}"
+        jobs = [self.job(rung, r) for r in runs]
+        failed = [o for o in run_local(jobs, folder, workers=self.jobs, cache=self.cache) if o.status == "failed"]
+        if failed:
+            o = failed[0]
+            raise TwinError(f"ladder run {run_dir(folder, o.job)} failed ({o.error}); see its log-{o.attempts}.txt "
+                            "there, then run the rung again (finished runs are kept)")
         out: dict[str, list[dict[str, Any]]] = {}
-        for r, res in zip(runs, results):
-            out.setdefault(r.label or r.algo, []).append(res)
+        for r, j in zip(runs, jobs):
+            result = json.loads((run_dir(folder, j) / "result.json").read_text())
+            out.setdefault(r.label or r.algo, []).append(result["metrics"])
         return out
 
     def scenario_file(self, base: str, name: str, overrides: dict[str, dict[str, Any]]) -> str:
@@ -202,13 +187,14 @@ def _mean(rows: list[dict[str, Any]], key: str) -> list[float]:
 
 
 def _row(rung: int, figure: float, threshold: float, ok: bool, **detail: Any) -> dict[str, Any]:
-    return {"rung": rung, "name": RUNG_NAMES[rung], "figure": round(float(figure), 4),
+    return {"rung": rung, "name": RUNGS[rung].name, "figure": round(float(figure), 4),
             "threshold": round(float(threshold), 4), "pass": bool(ok), **detail}
 
 
 # ---------------------------------------------------------------------- rung 1
-def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
-    """Reward sanity: paired utilities of oracle > k-means > hover > random, > 2 SE each."""
+def rung1(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
+    """Reward sanity: paired utilities of oracle > k-means > hover > random, > 2 SE each, over 12
+    episodes (4 when ``quick``)."""
     import torch
 
     from twin.planning import parse_overrides, planning_config
@@ -218,6 +204,7 @@ def rung1(ladder: Ladder, *, episodes: int = 12) -> dict[str, Any]:
     from twin.planning.train import episode_rngs, play_episode
     from twin.scenario import load_scenario
 
+    episodes = 4 if quick else 12
     torch.set_num_threads(1)
     predictor = ladder.predictor("manhattan")
     scn = load_scenario("manhattan", cache=ladder.cache)
@@ -265,8 +252,8 @@ def _plain(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(config_dict(cfg)))
 
 
-# ---------------------------------------------------------------------- rungs 2-5
-def rung2(ladder: Ladder) -> dict[str, Any]:
+# ---------------------------------------------------------------------- rungs 2-5 (``quick`` changes nothing)
+def rung2(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
     scn = ladder.scenario_file("tiny", "tiny-1uav", TINY_1UAV)
     fixed = ("weights=fixed",)
     res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *TINY_WARMUP, *TINY_LEARNER)) for s in SEEDS]
@@ -282,7 +269,7 @@ def rung2(ladder: Ladder) -> dict[str, Any]:
                 probe_utility=round(res["probe"][0]["utility"], 4))
 
 
-def rung3(ladder: Ladder) -> dict[str, Any]:
+def rung3(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
     fixed = ("weights=fixed",)
     res = ladder.runs(3, [Run("manhattan", "maddpg", s, 250, fixed) for s in SEEDS]
                       + [Run("manhattan", "climb", 0, 1, fixed)])
@@ -293,7 +280,7 @@ def rung3(ladder: Ladder) -> dict[str, Any]:
                 blocked_max=round(blocked, 4), maddpg_urllc_cr=[round(x, 3) for x in _mean(res["maddpg"], "urllc_cr")])
 
 
-def rung4(ladder: Ladder) -> dict[str, Any]:
+def rung4(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
     fixed = ("weights=fixed",)
     predictor = ladder.predictor("manhattan")
     res = ladder.runs(4, [Run("manhattan", a, s, 2000, fixed) for a in ("maddpg", "maddpg-pis") for s in SEEDS]
@@ -317,7 +304,7 @@ def rung4(ladder: Ladder) -> dict[str, Any]:
                 kmeans_pis_utility=round(kms["maddpg-pis"]["utility"], 4), predictor=predictor)
 
 
-def rung5(ladder: Ladder) -> dict[str, Any]:
+def rung5(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
     detail, ok, worst = {}, True, math.inf
     for scn in ("manhattan", "manhattan-sparse"):
         ladder.predictor(scn)
@@ -339,7 +326,21 @@ def rung5(ladder: Ladder) -> dict[str, Any]:
                 scenarios=detail)
 
 
-RUNGS = {1: rung1, 2: rung2, 3: rung3, 4: rung4, 5: rung5}
+@dataclass(frozen=True)
+class Rung:
+    """One rung of the ladder: its name and its check, ``check(ladder, quick) -> record``."""
+
+    name: str
+    check: Callable[[Ladder, bool], dict[str, Any]]
+
+
+RUNGS = {  # one entry per rung, in the order they run
+    1: Rung("reward sanity", rung1),
+    2: Rung("tiny, 1 UAV, 150 episodes", rung2),
+    3: Rung("manhattan MADDPG, 250 episodes", rung3),
+    4: Rung("manhattan, 2000 episodes", rung4),
+    5: Rung("WeightNet MADDPG-PIS vs k-means and MADDPG", rung5),
+}
 
 
 def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None, jobs: int = 2,
@@ -355,9 +356,7 @@ def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None
     sets = tuple(sets)
     planning_config(parse_overrides(sets), origin="--set")  # a bad item, key or value: one line, now
     ladder = Ladder(Path(out or "runs/learn"), jobs=jobs, cache=cache, sets=sets)
-    rows = []
-    for k in ([rung] if rung is not None else sorted(RUNGS)):
-        rows.append(rung1(ladder, episodes=4) if (k == 1 and quick) else RUNGS[k](ladder))
+    rows = [RUNGS[k].check(ladder, quick) for k in ([rung] if rung is not None else sorted(RUNGS))]
     summary = {f"rung{r['rung']}": f"{'pass' if r['pass'] else 'FAIL'}: {r['figure']} vs {r['threshold']}"
                for r in rows}
     return {**summary, "rungs": rows, "out": str(ladder.out)}
