@@ -63,8 +63,12 @@ def test_scenarios_lists_bundled() -> None:
     (["frobnicate"], "unknown command 'frobnicate'; use one of"),
     (["bench", "warp"], "unknown benchmark 'warp'; use one of"),
     (["bench", "step", "tiny", "--set", "hidden=8"], "unrecognized arguments: '--set hidden=8'; remove them (see 'twin bench step --help')"),
-    (["bench", "learn", "--rung", "1", "--set", "nokey=1"], "unknown key 'nokey'"),
-    (["bench", "learn", "--rung", "1", "--set", "energy_term"], "expected KEY=VALUE"),
+    (["bench", "learn", "--rung", "1"], "unknown benchmark 'learn'; use twin experiment ladder"),
+    (["bench", "reference"], "unknown benchmark 'reference'; use twin experiment reference"),
+    (["experiment", "ladder", "--rung", "1", "--set", "nokey=1"], "unknown key 'nokey'"),
+    (["experiment", "ladder", "--rung", "1", "--set", "energy_term"], "expected KEY=VALUE"),
+    (["experiment", "ladder", "--rung", "9"], "unknown rung 9; choose one of 1, 2"),
+    (["experiment", "ladder", "--seeds", "3"], "unrecognized arguments: '--seeds 3'; remove them (see 'twin experiment ladder --help')"),
 ])
 def test_bad_input_one_line_exit_2(args: list[str], fragment: str) -> None:
     r = twin(*args)

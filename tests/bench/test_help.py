@@ -7,7 +7,7 @@ import pytest
 from twin.cli.bench import BENCHES
 from twin.cli.main import main
 
-OWN = {"learn": ("--rung", "--jobs", "--set", "--out"), "plan": ("--runs", "--planners", "--interval", "--episodes")}
+OWN = {"plan": ("--runs", "--planners", "--interval", "--episodes")}
 
 
 def _help(capsys: pytest.CaptureFixture, *argv: str) -> str:
@@ -24,11 +24,11 @@ def test_each_benchmark_lists_its_own_flags(capsys: pytest.CaptureFixture, name:
     for owner, flags in OWN.items():
         for flag in flags:
             assert (flag in text) == (name == owner), f"{flag} in 'twin bench {name} --help'"
-    assert ("SCENARIO" in text) == (name not in ("learn", "scale"))
+    assert ("SCENARIO" in text) == (name != "scale")
     assert ("SIZES" in text) == (name == "scale")
 
 
 def test_bench_help_lists_the_benchmarks(capsys: pytest.CaptureFixture) -> None:
     text = _help(capsys, "bench")
     assert all(name in text for name in BENCHES)
-    assert "--rung" not in text and "--set" not in text
+    assert "--runs" not in text and "--set" not in text

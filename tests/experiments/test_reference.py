@@ -1,4 +1,4 @@
-"""twin bench reference: TorchRL's MADDPG trains and evaluates on the tiny scenario (the --quick path)."""
+"""twin experiment reference: TorchRL's MADDPG trains and evaluates on the tiny scenario (the --quick path)."""
 
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ import importlib
 from collections.abc import Callable
 
 from twin.cli.args import POSITIVE, SEED
-from twin.cli.common import add_cache_arg, emit_result, open_scenario
+from twin.cli.common import add_cache_arg, emit_result, open_scenario, strict_parser
 
 # name -> module with run(scenario, **options) -> dict
 BENCHES = {
@@ -20,8 +20,6 @@ BENCHES = {
     "los": "twin.bench.los",
     "verify": "twin.bench.verify",
     "step": "twin.bench.step",
-    "reference": "twin.experiments.reference",
-    "learn": "twin.experiments.ladder",
     "scale": "twin.bench.scale",
     "train": "twin.bench.train",
     "plan": "twin.bench.plan",
@@ -33,22 +31,10 @@ ABOUT = {
     "los": "LoS throughput and Embree / exact agreement on the city's real segments",
     "verify": "coverage-verification estimators against the exact P_f: bias, RMSE, latency",
     "step": "planning env steps per second without learning, and with the scenario's own learner",
-    "reference": "TorchRL's MADDPG on the coverage game, beside the in-house learner",
-    "learn": "the learnability ladder: reward sanity, then learners against climb-and-hover and k-means",
     "scale": "generated cities from 230 to 10 000 served users: build, store, env step",
     "train": "env steps per second alone and with learning, and where the time goes",
     "plan": "every planner on held-out traffic, beside the ceiling",
 }
-
-
-def _learn_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rung", type=int, default=None, help="run this rung of the ladder only (1-5)")
-    p.add_argument("--out", default=None, help="folder of the ladder's runs (default runs/learn); a rung run "
-                   "again reuses every finished run")
-    p.add_argument("--jobs", type=POSITIVE, default=2, help="runs trained in parallel (default 2)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
-                   help="planning config override for every rung, e.g. --set energy_term=propulsion "
-                        "(repeatable; give the ladder its own --out)")
 
 
 def _plan_args(p: argparse.ArgumentParser) -> None:
@@ -62,35 +48,19 @@ def _plan_args(p: argparse.ArgumentParser) -> None:
 # what a benchmark takes beyond --json, --quick and --cache-dir
 SCENARIO_HELP = {"build": "the scenario to build (default manhattan)",
                  "scale": "sizes: small,medium,large or served-user counts, e.g. 230,1000 (default: all three)"}
-NO_SCENARIO = {"learn"}  # the ladder fixes its own worlds
-NO_SEED = {"build", "learn"}
-EXTRA: dict[str, Callable[[argparse.ArgumentParser], None]] = {"learn": _learn_args, "plan": _plan_args}
-
-
-def _strict(parser_class: type[argparse.ArgumentParser]) -> type[argparse.ArgumentParser]:
-    """A parser class that refuses flags it does not know itself, naming its own --help (argparse
-    otherwise passes them up to 'twin', whose error points at 'twin --help')."""
-
-    class Strict(parser_class):  # type: ignore[misc, valid-type]
-        def parse_known_args(self, args=None, namespace=None):  # noqa: ANN001, ANN202
-            ns, extra = super().parse_known_args(args, namespace)
-            if extra:
-                self.error(f"unrecognized arguments: {' '.join(extra)}")
-            return ns, extra
-
-    return Strict
+NO_SEED = {"build"}
+EXTRA: dict[str, Callable[[argparse.ArgumentParser], None]] = {"plan": _plan_args}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="run a benchmark: " + ", ".join(BENCHES),
                        description="The benchmarks behind the figures in the docs; 'twin bench NAME --help' "
                                    "lists one benchmark's flags.")
-    names = p.add_subparsers(dest="bench", metavar="NAME", required=True, parser_class=_strict(type(p)))
+    names = p.add_subparsers(dest="bench", metavar="NAME", required=True, parser_class=strict_parser(type(p)))
     for name in BENCHES:
         b = names.add_parser(name, help=ABOUT[name], description=f"twin bench {name}: {ABOUT[name]}.")
-        if name not in NO_SCENARIO:
-            b.add_argument("scenario", nargs="?", default=None, metavar="SIZES" if name == "scale" else "SCENARIO",
-                           help=SCENARIO_HELP.get(name, "the scenario (default manhattan)"))
+        b.add_argument("scenario", nargs="?", default=None, metavar="SIZES" if name == "scale" else "SCENARIO",
+                       help=SCENARIO_HELP.get(name, "the scenario (default manhattan)"))
         b.add_argument("--json", action="store_true", help="print the result as JSON")
         b.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
         if name not in NO_SEED:
@@ -102,13 +72,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     mod = importlib.import_module(BENCHES[args.name])
-    options = {k: v for k, v in vars(args).items() if k in ("rung", "out", "jobs", "seed")}
-    if args.name == "learn":
-        options["sets"] = tuple(args.sets)
+    options = {k: v for k, v in vars(args).items() if k == "seed"}
     if args.name == "plan":
         options.update(runs=tuple(args.runs), interval_s=args.interval, episodes=args.episodes,
                        planners=tuple(x.strip() for x in args.planners.split(",")) if args.planners else None)
-    name = getattr(args, "scenario", None)
+    name = args.scenario
     if name is None:
         name = getattr(mod, "DEFAULT_SCENARIO", "manhattan")
     if getattr(mod, "NEEDS_SCENARIO", True):

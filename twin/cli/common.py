@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import sys
@@ -10,6 +11,21 @@ from typing import Any
 
 from twin.config import load_config
 from twin.scenario import Scenario, build_bundle, resolve
+
+
+def strict_parser(parser_class: type[argparse.ArgumentParser]) -> type[argparse.ArgumentParser]:
+    """A parser class for a command's subcommands (``twin bench NAME``, ``twin experiment NAME``)
+    that refuses flags it does not know itself, naming its own --help (argparse otherwise passes
+    them up to 'twin', whose error points at 'twin --help')."""
+
+    class Strict(parser_class):  # type: ignore[misc, valid-type]
+        def parse_known_args(self, args=None, namespace=None):  # noqa: ANN001, ANN202
+            ns, extra = super().parse_known_args(args, namespace)
+            if extra:
+                self.error(f"unrecognized arguments: {' '.join(extra)}")
+            return ns, extra
+
+    return Strict
 
 
 def add_cache_arg(p: Any) -> None:

@@ -1,4 +1,11 @@
-"""twin experiment paper: the paper's comparison and ablation as one parallel grid, written up."""
+"""twin experiment NAME: experiments that measure learning results, each its own subcommand.
+
+- ``paper``: the paper's comparison and ablation as one parallel grid, written up;
+- ``ladder``: the learnability ladder (:mod:`twin.experiments.ladder`);
+- ``reference``: TorchRL's MADDPG beside the in-house learner (:mod:`twin.experiments.reference`).
+
+``twin experiment NAME --help`` lists only what that experiment takes.
+"""
 
 from __future__ import annotations
 
@@ -11,14 +18,31 @@ from pathlib import Path
 from typing import Any
 
 from twin.atomic import write_bytes
-from twin.cli.args import check_out_dir, int_range
-from twin.cli.common import add_cache_arg, open_scenario
+from twin.cli.args import POSITIVE, SEED, check_out_dir, int_range
+from twin.cli.common import add_cache_arg, emit_result, open_scenario, strict_parser
 from twin.errors import TwinError
+
+ABOUT = {
+    "paper": "the paper's comparison and ablation as one parallel grid, written up as EXPERIMENTS.md",
+    "ladder": "the learnability ladder: reward sanity, then learners against climb-and-hover and k-means",
+    "reference": "TorchRL's MADDPG on the coverage game, beside the in-house learner",
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("experiment", help="run an experiment grid (the paper's comparison and ablation)")
-    p.add_argument("name", help="which experiment: paper")
+    p = sub.add_parser("experiment", help="run an experiment: " + ", ".join(ABOUT),
+                       description="Experiments that measure learning results; 'twin experiment NAME --help' "
+                                   "lists one experiment's flags.")
+    names = p.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True,
+                             parser_class=strict_parser(type(p)))
+    for name, add in (("paper", _paper_args), ("ladder", _ladder_args), ("reference", _reference_args)):
+        e = names.add_parser(name, help=ABOUT[name], description=f"twin experiment {name}: {ABOUT[name]}.")
+        func = add(e)
+        add_cache_arg(e)
+        e.set_defaults(func=func)
+
+
+def _paper_args(p: argparse.ArgumentParser) -> Any:
     p.add_argument("--scenario", default="manhattan", help="main scenario (comparison + ablation)")
     p.add_argument("--second", default="braunschweig",
                    help="more scenarios for the comparison, comma-separated (default: braunschweig, real street "
@@ -30,17 +54,53 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int_range(1, 1024, "a number of workers"), default=None, help="parallel runs (default: one per core)")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="run as tasks on a Ray cluster ('local' starts one)")
     p.add_argument("--no-estimator-bench", action="store_true", help="skip the Var(P_f)/latency measurement")
-    add_cache_arg(p)
-    p.set_defaults(func=cmd_experiment)
+    return cmd_paper
 
 
-def cmd_experiment(args: argparse.Namespace) -> int:
+def _ladder_args(p: argparse.ArgumentParser) -> Any:
+    p.add_argument("--rung", type=int, default=None, help="run this rung of the ladder only (default: every rung)")
+    p.add_argument("--out", default=None, help="folder of the ladder's runs (default runs/learn); a rung run "
+                   "again reuses every finished run")
+    p.add_argument("--jobs", type=POSITIVE, default=2, help="runs trained in parallel (default 2)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                   help="planning config override for every rung, e.g. --set energy_term=propulsion "
+                        "(repeatable; give the ladder its own --out)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--quick", action="store_true", help="rung 1 over 4 episodes instead of 12 (for smoke tests)")
+    return cmd_ladder
+
+
+def _reference_args(p: argparse.ArgumentParser) -> Any:
+    p.add_argument("scenario", nargs="?", default="manhattan", metavar="SCENARIO",
+                   help="the scenario (default manhattan)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--quick", action="store_true", help="2 training episodes per seed (for smoke tests)")
+    p.add_argument("--seed", type=SEED, default=0, help="the first of the three seeds (default 0)")
+    return cmd_reference
+
+
+def cmd_ladder(args: argparse.Namespace) -> int:
+    from twin.experiments.ladder import run
+
+    result = run(rung=args.rung, out=args.out, jobs=args.jobs, cache=args.cache_dir, quick=args.quick,
+                 sets=tuple(args.sets))
+    emit_result(result, args.json)
+    return 0
+
+
+def cmd_reference(args: argparse.Namespace) -> int:
+    from twin.experiments.reference import run
+
+    scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
+    emit_result(run(scn, quick=args.quick, seed=args.seed), args.json)
+    return 0
+
+
+def cmd_paper(args: argparse.Namespace) -> int:
     from twin.experiments.grid import paper_grid
     from twin.experiments.runner import prepare_out, run_local, run_ray
     from twin.scenario import resolve
 
-    if args.name != "paper":
-        raise TwinError(f"unknown experiment {args.name!r}; the one defined is 'paper'")
     if args.workers is not None and args.workers < 1:
         raise TwinError(f"--workers {args.workers} is not allowed; give at least 1")
     for name in _scenarios(args):

@@ -31,6 +31,10 @@ COMMAND_MODULES = (
 )
 
 
+ELSEWHERE = {"twin bench learn": "twin experiment ladder", "twin bench reference": "twin experiment reference"}
+"""Subcommand names a command does not have that another command runs: the unknown-name error names it."""
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, no usage dump
         raise TwinError(parser_message(message, self.prog))
@@ -46,6 +50,9 @@ def parser_message(message: str, prog: str) -> str:
         choices = ", ".join(c.strip("'\"") for c in m[3].split(", "))
         if not m[1].startswith("-"):  # a subcommand: twin COMMAND, twin bench NAME
             what = "command" if m[1] == "COMMAND" else "benchmark" if prog.endswith(" bench") else m[1].lower()
+            there = ELSEWHERE.get(f"{prog} {value}")
+            if there:
+                return f"unknown {what} {shown(value)}; use {there} (see '{there} --help')"
             return f"unknown {what} {shown(value)}; use one of {choices} ({see})"
         return f"{m[1]} {shown(value)} is not a choice; use one of {choices}"
     m = re.match(r"argument (-[^:/ ]+)(?:/-[^: ]+)?: (.*)", message, re.S)

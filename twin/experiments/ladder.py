@@ -41,7 +41,6 @@ from twin.errors import TwinError
 from twin.experiments.grid import Job
 from twin.experiments.runner import run_dir, run_local
 
-NEEDS_SCENARIO = False
 SEEDS = (0, 1, 2)
 EVAL_EPISODES = 10
 """Held-out windows per learning run. manhattan holds out its last 24 min, where 10 windows of
@@ -343,8 +342,8 @@ RUNGS = {  # one entry per rung, in the order they run
 }
 
 
-def run(scenario: Any = None, *, rung: int | None = None, out: str | None = None, jobs: int = 2,
-        cache: str | None = None, quick: bool = False, sets: tuple[str, ...] = (), **_: Any) -> dict[str, Any]:
+def run(*, rung: int | None = None, out: str | None = None, jobs: int = 2, cache: str | None = None,
+        quick: bool = False, sets: tuple[str, ...] = ()) -> dict[str, Any]:
     """The ladder's rungs (all, or ``rung``) as ``{"rungs": [{"rung", "name", "figure", "threshold",
     "pass", ...}, ...]}``; ``sets`` are planning overrides (``KEY=VALUE``) for every rung."""
     from twin.planning import parse_overrides, planning_config

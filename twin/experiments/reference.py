@@ -1,7 +1,7 @@
-"""`twin bench reference [NAME] [--json]`: TorchRL's MADDPG on the coverage game, beside the in-house learner.
+"""`twin experiment reference [SCENARIO] [--json]`: TorchRL's MADDPG on the coverage game, beside the in-house learner.
 
 A maintained library's MADDPG, set up as TorchRL's multi-agent DDPG tutorial sets it up, trained
-with the budget and hyperparameters of the learnability ladder's rung 3 (``twin bench learn``)
+with the budget and hyperparameters of the learnability ladder's rung 3 (``twin experiment ladder``)
 and scored like ``twin evaluate``. The hyperparameters are read from the scenario's
 :class:`~twin.config.PlanningConfig` (with ``weights = "fixed"``) at run time:
 
@@ -26,8 +26,9 @@ training env therefore returns empty infos (nothing of them is learned from).
 
 Each trained policy then plays the ladder's held-out evaluation windows (``EVAL_EPISODES``) with its
 channel seeds (``EVAL_SEED``), deterministically, through ``play_episode``. Reported per seed
-and as mean and 95 % Student-t interval over the seeds: ``urllc_cr``, ``utility``, ``reward``,
-``saturated``, ``edge``, ``blocked`` (and the other ``twin evaluate`` metrics of a record), plus
+and as mean and 95 % Student-t interval over the seeds (:func:`twin.experiments.writeup.mean_ci`):
+``urllc_cr``, ``utility``, ``reward``, ``saturated``, ``edge``, ``blocked`` (and the other ``twin
+evaluate`` metrics of a record), plus
 ``action_std`` (std of every action component over the evaluation states, averaged: 0 for a
 policy that collapsed to a constant action) and ``distinct_actions`` (share of distinct joint
 actions over the evaluation states). ``--quick`` trains 2 episodes per seed with a warm-up of
@@ -60,7 +61,7 @@ def _require() -> None:
         import tensordict  # noqa: F401
         import torchrl  # noqa: F401
     except ModuleNotFoundError:
-        raise TwinError("twin bench reference needs TorchRL; pip install 'twin[reference]'") from None
+        raise TwinError("twin experiment reference needs TorchRL; pip install 'twin[reference]'") from None
 
 
 def _interval(values: list[float]) -> dict[str, Any]:
@@ -238,7 +239,7 @@ def _log(msg: str) -> None:
     print(f"[reference] {msg}", file=sys.stderr, flush=True)
 
 
-def run(scenario: Any, *, quick: bool = False, seed: int = 0, **_: Any) -> dict[str, Any]:
+def run(scenario: Any, *, quick: bool = False, seed: int = 0) -> dict[str, Any]:
     """Train and evaluate TorchRL's MADDPG for seeds 0, 1, 2 (``seed`` offsets them) on ``scenario``."""
     _require()
     import tensordict
