@@ -31,7 +31,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("twin.scenario", "twin.osm_import"),  # bundles: city + traffic + LoS; importing OSM as one
     ("twin.coverage",),  # coverage verification: regions, proposals, estimators, the predictor
     ("twin.planning",),  # the env, rewards, learners, baselines, training
-    ("twin.experiments",),  # experiment grids of planning runs
+    ("twin.experiments",),  # experiments of planning runs: the paper's grid, the ladder, the TorchRL reference
     ("twin.viz",),  # sinks: the recorder and the viewer
     ("twin.bench",),  # the benchmarks behind the docs' figures
     ("twin.cli",),  # the command line
