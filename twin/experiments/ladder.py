@@ -40,6 +40,7 @@ from twin.atomic import write_bytes
 from twin.errors import TwinError
 from twin.experiments.grid import Job
 from twin.experiments.runner import run_dir, run_local
+from twin.experiments.writeup import mean_ci
 
 SEEDS = (0, 1, 2)
 EVAL_EPISODES = 10
@@ -81,8 +82,6 @@ shares with every learner include no density grids and one-step TD, which were c
 
 def t_bound(values: list[float], lower: bool = True) -> float:
     """The lower (or upper) 95 % Student-t bound of the mean of ``values`` (the mean for one value)."""
-    from twin.experiments.writeup import mean_ci
-
     mean, half = mean_ci(values)
     if not np.isfinite(half):
         return float(mean)
