@@ -11,6 +11,7 @@ from twin.cli.args import SEED, THREADS, check_out_dir, int_range
 from twin.cli.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 from twin.planning import parse_overrides
+from twin.planning.preset import names as preset_names
 from twin.planning.algos import NAMES as ALGOS
 
 
@@ -24,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="planning config override, e.g. --set episode_steps=20 (repeatable; new runs only)")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="a named set of planning keys, applied under --set (new runs only): "
+                        + ", ".join(preset_names()) + " (twin/planning/presets/NAME.toml)")
     p.add_argument("--threads", type=THREADS, default=1, help="torch threads (default 1)")
     add_cache_arg(p)
     p.set_defaults(func=cmd_train)
@@ -60,9 +64,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise TwinError(f"--episodes {args.episodes} must be a positive integer; ask for at least 1 episode")
     if args.threads <= 0:
         raise TwinError(f"--threads {args.threads} must be at least 1; give a positive number of threads")
-    if args.set and args.resume:
-        raise TwinError("--set applies to new runs only; a resumed run keeps its run.json config")
+    if (args.set or args.preset) and args.resume:
+        raise TwinError("--set and --preset apply to new runs only; a resumed run keeps its run.json config")
     overrides = parse_overrides(args.set)
+    if args.preset is not None:
+        from twin.planning import preset
+
+        overrides = {**preset.load(args.preset), **overrides}
     check_out_dir(args.out)
     from twin.config import load_config
     from twin.scenario import resolve

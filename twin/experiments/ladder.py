@@ -22,7 +22,12 @@ the :class:`Ladder` and ``quick`` and returns the rung's record (:func:`_row`):
 4. manhattan, 2000 episodes: MADDPG and MADDPG-PIS at or above k-means on URLLC CR and utility
    (lower bounds);
 5. manhattan and manhattan-sparse, MADDPG-PIS with the WeightNet, 2000 episodes: above k-means on
-   URLLC CR and Jain's index with the intervals apart, and above MADDPG at equal budget.
+   URLLC CR and Jain's index with the intervals apart, and above MADDPG at equal budget;
+6. manhattan, MADDPG-PIS as the student (``STUDENT``), fixed weights, ``STUDENT_EPISODES``
+   episodes: URLLC CR above the probe rule's (lower bound);
+7. the same runs: URLLC CR at or above the predictive planner's (upper bound), with the shares of
+   the oracle's figure and of the ceiling (``urllc_bound``) they reach, and the look-ahead rule's
+   figure beside them.
 """
 
 from __future__ import annotations
@@ -324,6 +329,51 @@ def rung5(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
                 scenarios=detail)
 
 
+STUDENT = "student"
+"""Rungs 6 and 7's learner: the preset (twin/planning/presets/student.toml): the look-ahead sensor
+in the observation, the scoring actor, DAgger from the look-ahead rule for 200 episodes
+(imitation alone), then TD3+BC fine-tuning."""
+STUDENT_EPISODES = 500
+"""200 DAgger episodes and 300 of fine-tuning (12 500 env steps of them)."""
+
+
+def _student(ladder: Ladder) -> dict[str, list[dict[str, Any]]]:
+    """Rungs 6 and 7's runs (trained once, under ``OUT/rung6``): the student on seeds 0-2, and the
+    rules and planners it is judged against, each on the same held-out windows."""
+    from twin.planning.preset import as_sets
+
+    fixed = ("weights=fixed",)
+    ladder.predictor("manhattan")
+    student = (*fixed, *as_sets(STUDENT))
+    return ladder.runs(6, [Run("manhattan", "maddpg-pis", s, STUDENT_EPISODES, student, label="student")
+                           for s in SEEDS]
+                       + [Run("manhattan", a, 0, 1, fixed) for a in ("probe", "ahead", "predictive", "oracle")])
+
+
+def rung6(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
+    res = _student(ladder)
+    lo = t_bound(_mean(res["student"], "urllc_cr"))
+    probe = res["probe"][0]["urllc_cr"]
+    return _row(6, lo, probe, lo > probe, unit="URLLC CR %, lower 95% bound (threshold: the probe rule)",
+                student_urllc_cr=[round(x, 3) for x in _mean(res["student"], "urllc_cr")],
+                ahead_rule=round(res["ahead"][0]["urllc_cr"], 3))
+
+
+def rung7(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
+    res = _student(ladder)
+    cr = _mean(res["student"], "urllc_cr")
+    hi = t_bound(cr, lower=False)
+    pred, oracle = res["predictive"][0]["urllc_cr"], res["oracle"][0]["urllc_cr"]
+    mean = float(np.mean(cr))
+    bound = float(np.mean(_mean(res["student"], "urllc_bound")))
+    return _row(7, hi, pred, hi >= pred, unit="URLLC CR %, upper 95% bound (threshold: the predictive planner)",
+                student_mean=round(mean, 3), share_of_oracle=round(mean / oracle, 4),
+                share_of_ceiling=round(mean / bound, 4), oracle=round(oracle, 3),
+                ahead_rule=round(res["ahead"][0]["urllc_cr"], 3),
+                continuous=[round(x, 3) for x in _mean(res["student"], "urllc_cr_continuous")],
+                predictive_continuous=round(res["predictive"][0]["urllc_cr_continuous"], 3))
+
+
 @dataclass(frozen=True)
 class Rung:
     """One rung of the ladder: its name and its check, ``check(ladder, quick) -> record``."""
@@ -338,6 +388,8 @@ RUNGS = {  # one entry per rung, in the order they run
     3: Rung("manhattan MADDPG, 250 episodes", rung3),
     4: Rung("manhattan, 2000 episodes", rung4),
     5: Rung("WeightNet MADDPG-PIS vs k-means and MADDPG", rung5),
+    6: Rung("manhattan, the student above the probe rule", rung6),
+    7: Rung("manhattan, the student at the predictive planner", rung7),
 }
 
 
