@@ -89,23 +89,33 @@ def test_the_scoring_actor_takes_a_candidate_and_lists_the_rule_first(scn: Scena
     # the critic's gradient reaches the scores through the straight-through action
     act, s = actor(x)
     act.sum().backward()
-    assert actor.out.weight.grad is not None and actor.out.weight.grad.abs().sum() > 0
+    assert actor.gain.grad is not None and actor.gain.grad.abs() > 0  # (the network's weights follow the gain)
+    assert actor.prior.grad is not None and actor.prior.grad.abs() > 0
 
 
-def test_distilling_the_rule_makes_the_student_agree_with_it(scn: Scenario, tmp_path: Path) -> None:
-    cfg = replace_config(CFG, teacher="ahead", teacher_episodes=6, teacher_alpha=0.0, actor_lr=3e-3,
-                         updates_per_round=8, episode_steps=4)
+def test_the_untrained_actor_plays_the_rule_and_distilling_the_oracle_moves_it_there(scn: Scenario,
+                                                                                     tmp_path: Path) -> None:
+    cfg = replace_config(CFG, teacher="oracle", teacher_episodes=6, teacher_alpha=0.0, actor_lr=1e-2,
+                         updates_per_round=96, episode_steps=4, policy_delay=1)
     tr = Trainer(scn, "maddpg", episodes=6, seed=3, out=tmp_path / "run", config=cfg)
     buf = tr.learner.buffer
     tr.run()
     n = len(buf)
     obs, label = buf.data["obs"][:n], buf.data["best_action"][:n]
     fresh = make_agent("maddpg", tr.env, cfg, 3)
+    rule = make_agent("ahead", tr.env, replace_config(cfg, teacher="none"), 0)
+    layout = tr.env.ahead_layout
 
-    def agree(agent) -> float:
-        return float(np.mean([np.abs(agent.act(o, None) - a).sum(-1).max() < 1e-4 for o, a in zip(obs, label)]))
+    def pick(o: np.ndarray, a: np.ndarray) -> np.ndarray:  # the candidate nearest each UAV's action
+        return np.abs(layout.actions(o[:, 2]) - a[:, None, :]).sum(-1).argmin(1)
 
-    assert agree(tr.agent) > agree(fresh) + 0.2
+    def agree(act, target) -> float:
+        return float(np.mean([pick(o, act(o, None)) == pick(o, target(o, a)) for o, a in zip(obs, label)]))
+
+    assert agree(fresh.act, lambda o, a: rule.act(o, None)) > 0.9  # the rule prior
+    before = agree(fresh.act, lambda o, a: a)
+    assert before < 0.9  # the oracle often picks otherwise (the check can fail)
+    assert agree(tr.agent.act, lambda o, a: a) > before + 0.1
 
 
 def test_the_sensor_reads_nothing_after_the_decision_instant(scn: Scenario) -> None:

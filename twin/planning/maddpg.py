@@ -332,6 +332,13 @@ class Maddpg:
             return 0
         return c.teacher_episodes * c.episode_steps * c.updates_per_round // c.update_every
 
+    def _penalty(self, pre: torch.Tensor) -> torch.Tensor:
+        """``preact_penalty`` x mean(pre-tanh^2): keeps the tanh out of saturation (a scoring actor has
+        no tanh, and its scores' scale is its sharpness: none)."""
+        if self.scoring:
+            return torch.zeros(())
+        return self.config.preact_penalty * (pre**2).mean()
+
     def _q_term(self, q: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
         """The actor loss's -omega . Q, scaled by TD3+BC's alpha / mean |omega . Q| with a teacher
         (0 in the DAgger episodes: behaviour cloning alone, then RL fine-tuning)."""
@@ -382,7 +389,7 @@ class Maddpg:
                 if c.teacher != "none" and self.shared and self.updates % c.policy_delay == 0:
                     # a teacher's labels train the actor meanwhile (behaviour cloning alone)
                     a_new, pre = self._policy(self.actors, obs)
-                    loss = c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre=pre)
+                    loss = self._penalty(pre) + self._imitation(a_new, batch, pre=pre)
                     optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
                     soft_update(*self._actor_targets, c.tau)
                     out["actor_loss"] = float(loss.item())
@@ -393,7 +400,7 @@ class Maddpg:
             a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
             with frozen(self._critic_params[0], self.freeze_critics):
                 q = self.critics[0][0](state, obs, a_new)
-                loss = self._q_term(q, omega) + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre=pre)
+                loss = self._q_term(q, omega) + self._penalty(pre) + self._imitation(a_new, batch, pre=pre)
                 optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
             actor_losses = [float(loss.item())]
         else:
@@ -414,6 +421,8 @@ class Maddpg:
             pre = torch.stack(pres, 1)
         soft_update(*self._actor_targets, c.tau)
         soft_update(*self._critic_targets, c.tau)
+        if self.scoring:  # scores saturate nothing
+            return {**out, "actor_loss": float(np.mean(actor_losses))}
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
         return {**out, "actor_loss": float(np.mean(actor_losses)), "preact_saturated": sat}
 

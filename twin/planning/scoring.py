@@ -5,12 +5,13 @@ the UAV's grid, :func:`twin.planning.observations.ahead`), MADDPG's actor (``act
 scores every candidate from its reading, its geometry and the rest of the observation,
 
     h_k  = relu(C(context) + G geo_k + u_1 r_k + u_2 (r_k - max_j r_j) + u_3 rank_k)   (SCORE_HIDDEN,)
-    s_k  = v . h_k + b                          one score per candidate of the shortlist
+    s_k  = g (v . h_k + b) - beta k             one score per candidate of the shortlist (k its place)
     p    = softmax(s)
     a    = a_{argmax s} + (sum_k p_k a_k - sg(sum_k p_k a_k))                  straight-through
 
 over a shortlist of the candidates in the look-ahead rule's order (the largest readings, ties to
-the shorter leg; rank_k the place on it over its length, so the rule is one weight away), with
+the shorter leg; rank_k the place on it over its length; beta, learnt, starts at ``RULE_PRIOR``
+and the gain g at 0, so the untrained actor plays the rule), with
 r_k the reading (x ``READING_SCALE``), geo_k the candidate's offset and altitude, context
 the observation without the sensor (plus the agent id) through two ReLU layers, and a_k the env
 action that flies to candidate k (:meth:`twin.planning.observations.AheadLayout.actions`). The
@@ -39,6 +40,10 @@ rule's order); the rest are never picked. The rule's choice is always on the lis
 SCORE_HIDDEN = 32
 """Hidden units of the per-candidate layer (the context layers have ``planning.hidden``): the
 B x m x n x SCORE_HIDDEN pass is the actor's whole cost."""
+RULE_PRIOR = 1.0
+"""The scores start at -RULE_PRIOR x the place on the shortlist (a learnt scale), the network's
+term at zero (a learnt gain that starts at 0, ReZero, Bachlechner et al. 2021): the untrained
+actor plays the look-ahead rule, and imitation and the critic's gradient move it from there."""
 READING_SCALE = 10.0
 """The sensor's share of the URLLC users enters the scores times this (one user of 30 -> 0.33)."""
 
@@ -57,19 +62,26 @@ class ScoringActor(nn.Module):
                              persistent=False)
         self.register_buffer("altitudes", torch.as_tensor(np.asarray(layout.altitudes), dtype=torch.float32),
                              persistent=False)
+        self.register_buffer("offsets2", (self.offsets**2).sum(-1), persistent=False)
         self.context = nn.Sequential(nn.Linear(in_dim - self.n, hidden), nn.ReLU(), nn.Linear(hidden, SCORE_HIDDEN))
         self.candidate = nn.Linear(3, SCORE_HIDDEN, bias=False)
         self.reading = nn.Linear(3, SCORE_HIDDEN, bias=False)
         k = min(SHORTLIST, self.n)
         self.register_buffer("rank", torch.arange(k, dtype=torch.float32) / max(k - 1, 1), persistent=False)
         self.out = nn.Linear(SCORE_HIDDEN, 1)
+        self.prior = nn.Parameter(torch.tensor(RULE_PRIOR))
+        self.gain = nn.Parameter(torch.zeros(()))  # ReZero: the network's term starts at 0
+        self.register_buffer("place", torch.arange(k, dtype=torch.float32), persistent=False)
 
     def shortlist(self, x: torch.Tensor) -> torch.Tensor:
         """(..., k) indices of the candidates scored: the ``SHORTLIST`` largest readings."""
-        all_ = torch.arange(self.n).expand(*x.shape[:-1], self.n)
-        leg = self.candidate_actions(x, all_).norm(dim=-1).clamp(max=1.0)
-        key = x[..., self.start:self.start + self.n] - 1e-4 * leg  # a reading is a multiple of 1 / n_urllc
-        return torch.topk(key, min(SHORTLIST, self.n), dim=-1, sorted=True).indices
+        dz = ((self.altitudes - x[..., 2:3]) * self.climb).clamp(-1.0, 1.0)
+        leg2 = (self.offsets2 + dz * dz).clamp(max=1.0)  # the squared leg over the reach, as the rule's
+        # the rule's order: reading down, then leg up, then grid order (two stable sorts)
+        by_leg = torch.sort(leg2, dim=-1, stable=True).indices
+        r = x[..., self.start:self.start + self.n].gather(-1, by_leg)
+        by_reading = torch.sort(r, dim=-1, descending=True, stable=True).indices
+        return by_leg.gather(-1, by_reading[..., :min(SHORTLIST, self.n)])
 
     def candidate_actions(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """(..., k, 3) the env action of candidates ``idx`` (..., k) for inputs ``x`` (..., in_dim)."""
@@ -83,7 +95,7 @@ class ScoringActor(nn.Module):
         rank = self.rank.expand(r.shape)  # the rule's order: 0 its choice, 1 the last listed
         rd = torch.stack([r, r - r[..., :1], rank], -1)  # (..., k, 3); the list is sorted, r[0] the largest
         h = torch.relu(ctx[..., None, :] + self.candidate(self.geo)[idx] + self.reading(rd))
-        return self.out(h)[..., 0]
+        return self.gain * self.out(h)[..., 0] - self.prior * self.place[:r.shape[-1]]
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         idx = self.shortlist(x)
@@ -103,4 +115,4 @@ class ScoringActor(nn.Module):
                                            reduction="none").reshape(target.shape)
 
 
-__all__ = ["SHORTLIST", "SCORE_HIDDEN", "READING_SCALE", "ScoringActor"]
+__all__ = ["RULE_PRIOR", "SHORTLIST", "SCORE_HIDDEN", "READING_SCALE", "ScoringActor"]
