@@ -11,8 +11,8 @@ from twin.cli.args import SEED, THREADS, check_out_dir, int_range
 from twin.cli.common import add_cache_arg, emit_result, open_scenario
 from twin.errors import TwinError
 from twin.planning import parse_overrides
-from twin.planning.preset import names as preset_names
 from twin.planning.algos import NAMES as ALGOS
+from twin.planning.preset import names as preset_names
 
 
 def register(sub: argparse._SubParsersAction) -> None:
