@@ -66,7 +66,7 @@ def test_scenarios_lists_bundled() -> None:
     (["bench", "learn", "--rung", "1"], "unknown benchmark 'learn'; use twin experiment ladder"),
     (["bench", "reference"], "unknown benchmark 'reference'; use twin experiment reference"),
     (["experiment", "ladder", "--rung", "1", "--set", "nokey=1"], "unknown key 'nokey'"),
-    (["experiment", "ladder", "--rung", "1", "--set", "energy_term"], "expected KEY=VALUE"),
+    (["experiment", "ladder", "--rung", "1", "--set", "action"], "expected KEY=VALUE"),
     (["experiment", "ladder", "--rung", "9"], "unknown rung 9; choose one of 1, 2"),
     (["experiment", "ladder", "--seeds", "3"], "unrecognized arguments: '--seeds 3'; remove them (see 'twin experiment ladder --help')"),
 ])

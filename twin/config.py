@@ -179,9 +179,6 @@ class PlanningConfig:
     episode_steps: int = _f(25, "decision steps per episode (25 x 10 s = 250 s of traffic)", lo=1, hi=100000)
     train_fraction: float = _f(0.75, "first share of the recorded traffic used for training windows; "
                                "evaluation windows lie in the rest [0-1]", lo=0.0, lo_open=True, hi=0.95)
-    coverage: str = _f("pis", "Phi_cov source: pis (Algorithm 1 over the decision interval) | snapshot "
-                       "(LoS at the decision instant only) | fa (failure-aware IS over the interval's disc, "
-                       "guided by the coarse shadows)", choices=("pis", "snapshot", "fa"))
     pis_estimator: str = _f("auto", "PIS q_pred: auto (mdn when <bundle>/predictor.pt loads for the scenario, "
                             "else builtin) | mdn (the trained LSTM-MDN through twin.coverage.estimators.pis) | "
                             "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "
@@ -193,19 +190,7 @@ class PlanningConfig:
     action: str = _f("delta", "what an action in [-1, 1]^3 means: delta (the paper's displacement dp = a v_max "
                      "Delta t, its norm clipped to v_max Delta t) | ball (a displacement too, the cube [-1, 1]^3 "
                      "mapped radially onto the ball: dp = a max_i |a_i| / |a| v_max Delta t, so the speed is "
-                     "max_i |a_i| and no action flies as far as a smaller one) | waypoint (a point of the flight box, "
-                     "flown towards at up to v_max) | cluster "
-                     "(a waypoint whose x, y are an offset of up to v_max Delta t from the UAV's own demand-cluster "
-                     "centre, the k-means planner's target)", choices=("delta", "ball", "waypoint", "cluster"))
-    grid_cells: int = _f(5, "egocentric observation grid: cells per side", lo=1, hi=32)
-    observe_density: bool = _f(False, "observation: the egocentric G x G grids of URLLC, eMBB and uncovered URLLC "
-                               "users around the UAV and the global grids of all and uncovered users (false, the default: "
-                               "without them MADDPG covers more on manhattan and on tiny, docs/PLANNING.md)")
-    observe_xy: bool = _f(False, "observation: the UAV's own absolute x, y (false, the default: zeros there, so "
-                          "that a policy places itself relative to users and UAVs and cannot memorise places)")
-    observe_cluster: bool = _f(True, "observation: the offset to the UAV's own demand cluster (the weighted "
-                               "k-means centroid that Lloyd's iterations from the UAVs' positions give it, URLLC "
-                               "users weighted 2) and the cluster's share of the users")
+                     "max_i |a_i| and no action flies as far as a smaller one)", choices=("delta", "ball"))
     observe_probes: bool = _f(True, "observation: LoS probes, the twin's ray casting as a sensor: at the UAV, at "
                               "probe_m along 8 bearings and above it at h_max, the URLLC users in range with LoS "
                               "there that no other UAV covers")
@@ -218,7 +203,6 @@ class PlanningConfig:
     probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0, hi=100_000.0)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)
-    grid_cell_m: float = _f(120.0, "egocentric observation grid cell size [m]", lo=1.0, hi=100_000.0)
     state_cells: int = _f(6, "global-state density grid: cells per side (over the whole area)", lo=1, hi=64)
     building_clearance_m: float = _f(5.0, "a UAV keeps at least this far above any roof below it [m]", lo=0.0,
                                    hi=1000.0)
@@ -232,10 +216,6 @@ class PlanningConfig:
     w_bal: float = _f(0.1, "fixed weight of Phi_bal", lo=0.0, hi=1e6)
     w_energy: float = _f(0.1, "fixed weight of Phi_energy", lo=0.0, hi=1e6)
     w_coll: float = _f(0.1, "fixed weight of Phi_coll", lo=0.0, hi=1e6)
-    energy_term: str = _f("distance", "Phi_energy: distance (the paper's 1 - sum |dp| / (N v_max dt)) | propulsion "
-                          "(1 - the fleet's propulsion energy between the cheapest cruise and a full climb: the energy "
-                          "metric's own model, where hovering costs more than cruising near 10 m/s)",
-                          choices=("distance", "propulsion"))
     d_shift_m: float = _f(20.0, "Phi_coll: a UAV pair closer than d_shift costs the full penalty [m]", lo=0.0, hi=100_000.0)
     k_scale_m: float = _f(30.0, "Phi_coll: decay length k_scale of the penalty beyond d_shift [m]", lo=0.0,
                           lo_open=True, hi=100_000.0)
@@ -247,8 +227,6 @@ class PlanningConfig:
                              "walks omega to a face of the simplex on long runs)", lo=0.0, hi=1e6)
     # learners
     gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
-    n_step: int = _f(1, "n-step returns: each stored transition sums n steps' discounted terms and bootstraps "
-                     "gamma^n (D4PG's n; 1 = one-step TD, the default: 3 covered less on manhattan and tiny)", lo=1, hi=100)
     tau: float = _f(0.01, "target network soft-update rate", lo=0.0, lo_open=True, hi=1.0)
     actor_lr: float = _f(1e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
     critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
@@ -266,18 +244,9 @@ class PlanningConfig:
                       "when it starts: the policy one episode behind) | process (lagged, in a second process on the "
                       "other core: the same numbers as lagged, in about half the time)",
                       choices=("inline", "lagged", "process"))
-    share_parameters: bool = _f(True, "MADDPG: one actor for every UAV (its input gains the agent's one-hot id) "
-                                "and one centralised critic pair (the reward is common), else one of each per UAV")
-    critic: str = _f("factored", "MADDPG's centralised critic: factored (sum over UAVs of a shared q(o_i, id_i, "
-                     "a_i) plus V(s)) | joint (one MLP over the state, every observation and the joint action)",
-                     choices=("factored", "joint"))
-    policy_base: str = _f("none", "MADDPG's actor: none (the action itself) | probe (a residual added to the "
-                          "probe-greedy planner's action, computed from the observed LoS probes; needs observe_probes "
-                          "and the delta or ball action)", choices=("none", "probe"))
     actor: str = _f("mlp", "MADDPG's actor: mlp (two ReLU layers, tanh) | scores (one score per candidate pose of "
                     "the look-ahead sensor, the best candidate's action taken, twin.planning.scoring; needs "
                     "observe_ahead)", choices=("mlp", "scores"))
-    twin_critics: bool = _f(True, "MADDPG: clipped double-Q (TD3): two critics, the target takes the smaller")
     policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
     critic_init: str = _f("default", "MADDPG: where the critics' values start: default (PyTorch's initialisation, "
                           "near 0) | return (at the first update each critic's output is shifted so that its mean "
@@ -287,10 +256,6 @@ class PlanningConfig:
                               "the twin from the same poses over the same traffic (UavCoverageEnv.what_if): in the "
                               "j-th, UAV j mod m flies a uniform action of [-1, 1]^3 and the others the actions they "
                               "flew; stored as one-step transitions beside the real one", lo=0, hi=64)
-    lookahead_bc: float = _f(0.0, "MADDPG: actor loss + this * mean |mu(o_i) - a*_i|^2, a*_i the best of UAV i's "
-                             "actions at an exploring step (the one it flew and its counterfactuals) by the twin's "
-                             "one-step lookahead omega . Phi + gamma omega . Q'(s', mu'(o')); 0 = off; needs "
-                             "counterfactuals >= 1", lo=0.0, hi=1e6)
     teacher: str = _f("none", "MADDPG: distil a planner into the shared actor: none | predictive | "
                       "predictive-snapshot | oracle | probe (DAgger for teacher_episodes episodes: every transition "
                       "labelled with the teacher's action at its state, the behaviour the teacher's action with a "

@@ -8,7 +8,7 @@ from twin.jit import compiled
 
 URLLC_WEIGHT = 2.0
 """A URLLC user's weight in the demand clusters (an eMBB user's is 1): the k-means planner's and
-the env's ``observe_cluster`` / ``cluster`` action's."""
+the env's cluster block's (:func:`twin.planning.observations.cluster`)."""
 
 
 def kmeans_pp(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:

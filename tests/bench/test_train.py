@@ -14,7 +14,7 @@ def test_bench_train_times_the_env_and_the_learning_loop(tiny_scenario: Scenario
     r = run(scn, quick=True)
     assert r["q_pred"] in ("builtin", "mdn") and r["copies"] == 1
     assert r["update_ratio"] == REFERENCE_RATIO and r["update_ratio_config"] == 0.5
-    # each loop ran the learner at its ratio (n-step transitions lag the env by < n_step steps)
+    # each loop ran the learner at its ratio
     n = r["timed_steps"]
     assert abs(r["updates"] - n * REFERENCE_RATIO) <= 2 and abs(r["updates_config"] - n * 0.5) <= 2
     assert min(r["env_steps_s"], r["train_steps_s"], r["train_steps_s_inline"], r["train_steps_s_config"],

@@ -19,11 +19,10 @@ def scn(tiny_scenario: Scenario) -> Scenario:
     return Scenario(tiny_config(uavs={"count": 2, "decision_interval_s": 2.0}), tiny_scenario.folder)
 
 
-@pytest.mark.parametrize("mode", ["ball", "delta", "waypoint"])
+@pytest.mark.parametrize("mode", ["ball", "delta"])
 def test_each_map_reaches_a_target_within_reach_and_holds(scn: Scenario, mode: str) -> None:
     env = UavCoverageEnv(scn, planning_config(episode_steps=3, action=mode), coverage="snapshot")
     env.reset(seed=4)
-    env.observations()  # the cluster map's centres
     w = env.world
     assert env.actions.name == mode
     reach = w.v_max * w.dt_s
@@ -32,23 +31,6 @@ def test_each_map_reaches_a_target_within_reach_and_holds(scn: Scenario, mode: s
     target = np.clip(target, w._lo + 1.0, w._hi - 1.0)
     dp = env.actions.displacement(env.actions.toward(target)) * reach
     np.testing.assert_allclose(start + dp, target, atol=1e-6)
-    hold = np.stack([env.actions.hold()] * w.n_uavs)
-    np.testing.assert_allclose(env.actions.displacement(hold), 0.0, atol=1e-12)
-
-
-def test_the_cluster_map_is_an_offset_from_the_demand_centre(scn: Scenario) -> None:
-    env = UavCoverageEnv(scn, planning_config(episode_steps=3, action="cluster"), coverage="snapshot")
-    env.reset(seed=4)
-    env.observations()  # sets the centres
-    w = env.world
-    centre = np.column_stack([env._centre, w.pos[:, 2]])
-    a = env.actions.toward(centre)
-    np.testing.assert_allclose(a[:, :2], 0.0, atol=1e-12)  # the zero offset is the k-means target
-    dp = env.actions.displacement(a) * (w.v_max * w.dt_s)
-    reach = w.v_max * w.dt_s
-    want = centre - w.pos
-    want *= np.minimum(1.0, reach / np.maximum(np.linalg.norm(want, axis=1, keepdims=True), 1e-12))
-    np.testing.assert_allclose(dp, want, atol=1e-6)  # flown straight at it, at most the reach
     hold = np.stack([env.actions.hold()] * w.n_uavs)
     np.testing.assert_allclose(env.actions.displacement(hold), 0.0, atol=1e-12)
 

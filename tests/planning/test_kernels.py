@@ -126,22 +126,3 @@ def test_a_detour_is_never_free(tiny_scenario):
             assert move.flown_m[i] > 0
             assert phi_energy(move.flown_m[i:i + 1], w.v_max, w.dt_s) < 1.0
     assert seen > 0
-
-
-def test_ego_counts_match_the_numpy_grids():
-    from twin.planning.kernels import ego_counts
-
-    rng = np.random.default_rng(2)
-    users = np.c_[rng.uniform(0, 1500, (700, 2)), np.full(700, 1.5)]
-    pos = np.c_[rng.uniform(0, 1500, (5, 2)), rng.uniform(22, 150, 5)]
-    urllc, uncovered = rng.random(700) < 0.3, rng.random(700) < 0.2
-    cell, G = 120.0, 5
-    got = ego_counts(users, pos, cell, G, urllc, uncovered)
-    d = (users[None, :, :2] - pos[:, None, :2]) / cell + G / 2.0
-    ij = np.floor(d).astype(np.int64)
-    ok = ((ij >= 0) & (ij < G)).all(-1)
-    flat = np.where(ok, np.arange(5)[:, None] * G * G + ij[..., 0] * G + ij[..., 1], 5 * G * G)
-    for k, sel in enumerate((urllc, ~urllc, uncovered)):
-        want = np.bincount(flat[:, sel].ravel(), minlength=5 * G * G + 1)[:-1].reshape(5, G * G)
-        assert np.array_equal(got[k], want), k
-    assert got.sum() > 0

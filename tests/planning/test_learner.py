@@ -71,9 +71,6 @@ def test_what_a_lagged_learner_refuses(scn: Scenario, tmp_path: Path) -> None:
     with pytest.raises(TwinError, match="learner = process.*sac.*set learner = inline"):
         train(scn, "sac", episodes=2, seed=0, out=tmp_path / "sac", config=replace_config(CFG, learner="process"))
     assert not (tmp_path / "sac").exists()
-    cfg = replace_config(CFG, learner="lagged", counterfactuals=1, lookahead_bc=0.1)
-    with pytest.raises(TwinError, match="lookahead_bc = 0.1.*set lookahead_bc = 0 or learner = inline"):
-        train(scn, "maddpg", episodes=2, seed=0, out=tmp_path / "bc", config=cfg)
 
 
 def test_a_dead_update_process_stops_the_run_with_one_line(scn: Scenario, tmp_path: Path) -> None:

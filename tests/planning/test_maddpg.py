@@ -33,15 +33,14 @@ def mean_values(agent: Maddpg, b: dict[str, torch.Tensor]) -> list[np.ndarray]:
 
 def test_return_init_starts_every_critic_at_the_stationary_return() -> None:
     want = (PHI / (1 - DISCOUNT)).numpy()  # (0.5, 1.5, 5, 2.5, 5)
-    for critic in ("factored", "joint"):
-        cfg = planning_config(hidden=16, critic=critic, critic_init="return", critic_lr=1e-9)
-        agent = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
-        b = batch()
-        before = mean_values(agent, b)
-        assert all(np.abs(v).max() < 1.0 for v in before)  # PyTorch's init: near 0, far from want
-        agent.update(b)
-        for v in mean_values(agent, b):  # online and target critics, both of the twin pair
-            np.testing.assert_allclose(v, want, atol=1e-3)
+    cfg = planning_config(hidden=16, critic_init="return", critic_lr=1e-9)
+    agent = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
+    b = batch()
+    before = mean_values(agent, b)
+    assert all(np.abs(v).max() < 1.0 for v in before)  # PyTorch's init: near 0, far from want
+    agent.update(b)
+    for v in mean_values(agent, b):  # online and target critics, both of the twin pair
+        np.testing.assert_allclose(v, want, atol=1e-3)
 
 
 def test_default_init_leaves_the_values_alone() -> None:
@@ -93,20 +92,19 @@ def test_multi_tensor_kernels_give_the_per_tensor_values_exactly() -> None:
 
 def test_freezing_the_critics_in_the_actor_step_changes_nothing() -> None:
     """The actor's step runs with the critic's parameters frozen (no weight gradients computed and
-    thrown away): 12 updates (6 actor steps) of shared and per-UAV MADDPG leave every parameter
-    and optimiser moment equal to the bit to the same updates without freezing."""
-    for shared in (True, False):
-        cfg = planning_config(hidden=16, share_parameters=shared, critic_warmup_updates=0)
+    thrown away): 12 updates (6 actor steps) leave every parameter and optimiser moment equal to
+    the bit to the same updates without freezing."""
+    cfg = planning_config(hidden=16, critic_warmup_updates=0)
 
-        def run(freeze: bool, cfg: object = cfg) -> list[torch.Tensor]:
-            agent = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
-            agent.freeze_critics = freeze
-            for k in range(12):
-                agent.update(batch(seed=k))
-            opt = [t for o in agent.actor_optimizers + agent.critic_optimizers for s in o.state.values()
-                   for t in s.values()]
-            return [p.detach().clone() for p in (*agent.actors.parameters(), *agent.critics.parameters(),
-                                                 *agent.target_actors.parameters())] + opt
+    def run(freeze: bool) -> list[torch.Tensor]:
+        agent = Maddpg(M, OBS, STATE, cfg, torch.Generator().manual_seed(0))
+        agent.freeze_critics = freeze
+        for k in range(12):
+            agent.update(batch(seed=k))
+        opt = [t for o in agent.actor_optimizers + agent.critic_optimizers for s in o.state.values()
+               for t in s.values()]
+        return [p.detach().clone() for p in (*agent.actors.parameters(), *agent.critics.parameters(),
+                                             *agent.target_actors.parameters())] + opt
 
-        for a, b in zip(run(True), run(False), strict=True):
-            assert torch.equal(a, b)
+    for a, b in zip(run(True), run(False), strict=True):
+        assert torch.equal(a, b)

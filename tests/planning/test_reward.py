@@ -122,26 +122,20 @@ def test_weightnet_prior_bounds_the_drift_on_noise_and_keeps_the_signal() -> Non
     assert np.all(pulled[:, 1] > ref[1]) and (pulled[:, 1] - ref[1]).mean() > 0.03
 
 
-def test_propulsion_energy_term_prefers_cruising_to_hovering_and_charges_climbs() -> None:
-    from twin.planning.energy import hover_power_w, propulsion_power_w, step_energy_bounds_j, step_energy_j
+def test_step_energy_prefers_cruising_to_hovering_and_charges_climbs() -> None:
+    from twin.planning.energy import hover_power_w, propulsion_power_w, step_energy_j
 
-    least, most = step_energy_bounds_j(30.0, 10.0)
     cruise = step_energy_j(np.array([[100.0, 0.0, 0.0]]), 10.0)  # 10 m/s, near V_me
     hover = step_energy_j(np.zeros((1, 3)), 10.0)
     climb = step_energy_j(np.array([[0.0, 0.0, 300.0]]), 10.0)
     assert math.isclose(hover[0], hover_power_w() * 10.0)
-    assert least <= cruise[0] < hover[0] < propulsion_power_w(30.0) * 10.0 < climb[0] <= most
-    phi = [rw.phi_energy_propulsion(e, least, most) for e in (cruise, hover, climb)]
-    assert 1.0 >= phi[0] > phi[1] > phi[2] == 0.0
-    assert rw.phi_energy_propulsion(np.array([least - 5.0]), least, most) == 1.0  # clipped to the unit interval
+    assert cruise[0] < hover[0] < propulsion_power_w(30.0) * 10.0 < climb[0]
 
 
-def test_env_energy_term_option(tiny_scenario) -> None:
+def test_env_energy_term_is_one_when_hovering(tiny_scenario) -> None:
     from twin.planning.env import UavCoverageEnv
 
-    for term in ("distance", "propulsion"):
-        env = UavCoverageEnv(tiny_scenario, planning_config(episode_steps=3, energy_term=term), coverage="snapshot")
-        env.reset(seed=0)
-        _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})  # hover
-        e = infos["uav_0"]["phi"][3]
-        assert (e == 1.0) if term == "distance" else (0.8 < e < 1.0)
+    env = UavCoverageEnv(tiny_scenario, planning_config(episode_steps=3), coverage="snapshot")
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})  # hover
+    assert infos["uav_0"]["phi"][3] == 1.0

@@ -1,4 +1,4 @@
-"""The env's street region for Algorithm 1, its LoS-probe observation and its cluster action."""
+"""The env's street region for Algorithm 1 and its LoS-probe observation."""
 
 from __future__ import annotations
 
@@ -124,23 +124,6 @@ def test_probes_count_uncovered_users_with_los(scn: Scenario) -> None:
             n += bool(w.los.visible(svc.users.xyz[j][None], here)[0])
         assert got[i, 0] == pytest.approx(min(n / PROBE_SCALE, 1.0))
     assert env.observation_space("uav_0").shape == (env.obs_dim,)
-
-
-def test_cluster_action_zero_offset_flies_to_the_kmeans_target(scn: Scenario) -> None:
-    from twin.planning.baselines import KMeansPlanner
-
-    env = UavCoverageEnv(scn, planning_config(episode_steps=5, weights="fixed", action="cluster"),
-                         coverage="snapshot")
-    env.reset(seed=2)
-    km = KMeansPlanner(env, altitude_fraction=1.0)
-    a = km.act(None, None)
-    assert np.allclose(a[:, :2], 0.0)  # the k-means planner's target is the zero offset
-    dp = env.displacement(a) * env.world.v_max * env.world.dt_s
-    target = np.column_stack([env._centre, np.full(len(a), env.world.h_max)])
-    step = target - env.world.pos
-    reach = env.world.v_max * env.world.dt_s
-    want = step * np.minimum(1.0, reach / np.linalg.norm(step, axis=1, keepdims=True))
-    assert np.allclose(dp, want)
 
 
 def test_wall_features_measure_the_flight_box_from_the_uav(scn: Scenario) -> None:

@@ -22,8 +22,7 @@ def stack(env: UavCoverageEnv, obs: dict) -> np.ndarray:
     return np.stack([obs[a] for a in env.possible_agents])
 
 
-@pytest.mark.parametrize("coverage,action", [("snapshot", "ball"), ("pis", "ball"), ("snapshot", "cluster"),
-                                             ("snapshot", "waypoint")])
+@pytest.mark.parametrize("coverage,action", [("snapshot", "ball"), ("pis", "ball"), ("snapshot", "delta")])
 def test_what_if_replays_the_step_and_leaves_the_episode_alone(scn: Scenario, coverage: str, action: str) -> None:
     cfg = planning_config(episode_steps=5, action=action, observe_walls=True)
     env, ref = (UavCoverageEnv(scn, cfg, coverage=coverage) for _ in range(2))
@@ -90,82 +89,6 @@ def test_counterfactuals_add_transitions_not_steps(scn: Scenario, tmp_path) -> N
     strip = [[{k: v for k, v in r.items() if k != "wall_s"} for r in x]
              for x in (runs[3][1], RunDir(tmp_path / "part").read_metrics())]
     assert strip[0] == strip[1]
-
-
-def test_lookahead_needs_counterfactuals(scn: Scenario, tmp_path) -> None:
-    from twin.planning.train import train
-
-    for algo, k in (("maddpg", 0), ("sac", 2)):
-        cfg = planning_config(episode_steps=3, warmup_steps=2, lookahead_bc=1.0, counterfactuals=k)
-        with pytest.raises(TwinError, match="counterfactual"):
-            train(scn, algo, episodes=2, seed=0, out=tmp_path / algo, config=cfg)
-
-
-def test_lookahead_value_is_the_reward_plus_the_pessimistic_target_value() -> None:
-    import torch
-
-    from twin.planning.maddpg import Maddpg
-
-    cfg = planning_config(hidden=8)
-    agent = Maddpg(2, 6, 4, cfg, torch.Generator().manual_seed(0))
-    rng = np.random.default_rng(0)
-    phi, no, ns = rng.random((3, 5)), rng.uniform(-1, 1, (3, 2, 6)), rng.uniform(-1, 1, (3, 4))
-    omega = np.array([0.3, 0.4, 0.1, 0.1, 0.1])
-    got = agent.lookahead(phi, no, ns, omega, 0.9)
-    t = lambda x: torch.as_tensor(x, dtype=torch.float32)  # noqa: E731
-    with torch.no_grad():
-        a2 = agent._policy(agent.target_actors, t(no))[0]
-        v = torch.stack([(q(t(ns), t(no), a2) * t(omega)).sum(-1) for q in agent.target_critics[0]]).min(0).values
-    np.testing.assert_allclose(got, phi @ omega + 0.9 * v.numpy(), rtol=1e-5)
-    np.testing.assert_allclose(agent.lookahead(phi, no, ns, omega, 0.0), phi @ omega)
-
-
-def test_imitation_pulls_the_actor_to_the_lookahead_label() -> None:
-    import torch
-
-    from twin.planning.maddpg import Maddpg
-
-    cfg = planning_config(hidden=16, critic_warmup_updates=0, policy_delay=1, lookahead_bc=10.0, actor_lr=1e-2)
-    agent = Maddpg(1, 4, 3, cfg, torch.Generator().manual_seed(0))
-    rng = np.random.default_rng(1)
-    B = 64
-    target = np.array([0.6, -0.4, 0.2], dtype=np.float32)
-    obs = rng.uniform(-1, 1, (B, 1, 4)).astype(np.float32)
-    batch = {"obs": obs, "state": rng.uniform(-1, 1, (B, 3)), "action": rng.uniform(-1, 1, (B, 1, 3)),
-             "phi": np.zeros((B, 5)), "omega": np.tile([0.3, 0.4, 0.1, 0.1, 0.1], (B, 1)), "next_obs": obs,
-             "next_state": rng.uniform(-1, 1, (B, 3)), "done": np.zeros(B), "discount": np.full(B, 0.9),
-             "best_action": np.tile(target, (B, 1, 1)), "has_best": np.ones(B)}
-    batch = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in batch.items()}
-    before = np.abs(agent.act(obs[:, 0], None) - target).mean()
-    for _ in range(300):
-        agent.update(batch)
-    after = np.abs(agent.act(obs[:, 0], None) - target).mean()
-    assert after < 0.1 < before
-    unlabelled = {**batch, "has_best": torch.zeros(B)}
-    with torch.no_grad():
-        assert float(agent._imitation(agent._policy(agent.actors, batch["obs"])[0], unlabelled)) == 0.0
-
-
-def test_lookahead_labels_every_exploring_transition(scn: Scenario, tmp_path) -> None:
-    from twin.planning.train import train
-
-    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=5, buffer_size=1000,
-                          checkpoint_every=4, noise_decay_episodes=4, critic_warmup_updates=2, action="ball",
-                          counterfactuals=2, lookahead_bc=1.0)
-    train(scn, "maddpg", episodes=4, seed=1, out=tmp_path / "la", config=cfg)
-    last = sorted((tmp_path / "la").rglob("buffer-*.npz"))[-1]
-    with np.load(last, allow_pickle=False) as d:
-        has, best, act, obs = d["has_best"], d["best_action"], d["action"], d["obs"]
-    assert len(has) == 4 * 3 * 3 and (has == 1.0).all()
-    # each UAV's label is one of the actions it flew from that state (the real one or a counterfactual),
-    # and a counterfactual only moves one UAV
-    for i in range(len(obs)):
-        same = (obs == obs[i]).all(axis=(1, 2))
-        assert same.sum() == 3
-        for u in range(2):
-            assert np.isclose(act[same][:, u], best[i][u]).all(-1).any()
-        rows = act[same]  # the real action is the one that every other differs from in one UAV at most
-        assert any((~np.isclose(rows, r).all(-1)).sum(-1).max() <= 1 for r in rows)
 
 
 def test_a_buffer_from_before_the_labels_loads_unlabelled(tmp_path) -> None:

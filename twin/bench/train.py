@@ -6,7 +6,7 @@ has a trained predictor, else constant velocity: ``q_pred`` says which ran). The
 
 - ``env_steps_s``: the env alone (random actions; ``step`` plus ``state``, as training calls them);
 - ``train_steps_s``: env steps per second of the trainer's episode loop (``play_episode`` with a
-  ``Learner``: actor inference, exploration noise, n-step transitions, replay sampling and MADDPG
+  ``Learner``: actor inference, exploration noise, transitions, replay sampling and MADDPG
   updates) at the reference update ratio ``REFERENCE_RATIO`` updates per env step, the updates
   in a second process (``planning.learner = "process"``, twin.planning.learner);
 - ``train_steps_s_inline``: the same with the updates inline (one process, the default loop);

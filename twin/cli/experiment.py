@@ -63,7 +63,7 @@ def _ladder_args(p: argparse.ArgumentParser) -> Any:
                    "again reuses every finished run")
     p.add_argument("--jobs", type=POSITIVE, default=2, help="runs trained in parallel (default 2)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
-                   help="planning config override for every rung, e.g. --set energy_term=propulsion "
+                   help="planning config override for every rung, e.g. --set action=ball "
                         "(repeatable; give the ladder its own --out)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quick", action="store_true", help="rung 1 over 4 episodes instead of 12 (for smoke tests)")

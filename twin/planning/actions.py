@@ -6,11 +6,7 @@ at a target), and says what a UAV missing from ``step``'s dict does (:meth:`Acti
 
 - ``delta``: the paper's displacement, the action itself (the world clips its norm to 1);
 - ``ball``: the cube mapped radially onto the unit ball (:func:`cube_to_ball`), so that no
-  action flies as far as a smaller one;
-- ``waypoint``: a point of the flight box (-1 -> the low bound, +1 -> the high bound, per axis;
-  NaN -> stay), flown towards at up to v_max Delta t;
-- ``cluster``: as waypoint, with x, y an offset of up to v_max Delta t from the UAV's own
-  demand-cluster centre (the env's ``_centre``, the k-means planner's target).
+  action flies as far as a smaller one.
 """
 
 from __future__ import annotations
@@ -82,49 +78,7 @@ class Ball(ActionType):
         return ball_to_cube(self._straight(target))
 
 
-class Waypoint(ActionType):
-    name = "waypoint"
-
-    def _target_xy(self, a: np.ndarray, target: np.ndarray) -> np.ndarray:
-        return target
-
-    def displacement(self, actions: np.ndarray) -> np.ndarray:
-        w = self.env.world
-        a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
-        target = self._target_xy(a, w._lo + (a + 1.0) * 0.5 * (w._hi - w._lo))
-        target = np.where(np.isfinite(target), target, w.pos)
-        dp = target - w.pos
-        reach = w.v_max * w.dt_s
-        norm = np.linalg.norm(dp, axis=1, keepdims=True)
-        return dp / reach * np.minimum(1.0, reach / np.maximum(norm, 1e-12))
-
-    def _action(self, t: np.ndarray) -> np.ndarray:
-        w = self.env.world
-        return 2.0 * (t - w._lo) / (w._hi - w._lo) - 1.0
-
-    def toward(self, target: np.ndarray) -> np.ndarray:
-        return np.clip(self._action(np.asarray(target, dtype=np.float64)), -1.0, 1.0)
-
-    def hold(self) -> np.ndarray:
-        return np.full(3, np.nan)  # NaN: the current pose as waypoint
-
-
-class Cluster(Waypoint):
-    name = "cluster"
-
-    def _target_xy(self, a: np.ndarray, target: np.ndarray) -> np.ndarray:
-        w = self.env.world
-        target[:, :2] = self.env._centre + a[:, :2] * (w.v_max * w.dt_s)
-        return target
-
-    def _action(self, t: np.ndarray) -> np.ndarray:
-        w = self.env.world
-        a = super()._action(t)
-        a[:, :2] = (t[:, :2] - self.env._centre) / (w.v_max * w.dt_s)
-        return a
-
-
-ACTIONS = {t.name: t for t in (Delta, Ball, Waypoint, Cluster)}
+ACTIONS = {t.name: t for t in (Delta, Ball)}
 
 
 def action_type(env: Any) -> ActionType:
@@ -135,5 +89,4 @@ def action_type(env: Any) -> ActionType:
     return ACTIONS[name](env)
 
 
-__all__ = ["ACTIONS", "ActionType", "Ball", "Cluster", "Delta", "Waypoint", "action_type", "ball_to_cube",
-           "cube_to_ball"]
+__all__ = ["ACTIONS", "ActionType", "Ball", "Delta", "action_type", "ball_to_cube", "cube_to_ball"]

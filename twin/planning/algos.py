@@ -19,7 +19,7 @@ def _maddpg(env: Any, config: Any, generator: Any) -> Any:
     from twin.planning.maddpg import Maddpg
 
     return Maddpg(len(env.possible_agents), env.obs_dim, env.state_dim, config, generator,
-                  probe_layout=env.probe_layout, ahead_layout=env.ahead_layout)
+                  ahead_layout=env.ahead_layout)
 
 
 def _sac(env: Any, config: Any, generator: Any) -> Any:
@@ -104,16 +104,9 @@ def make_env(scenario: Any, algo: str, config: Any, split: str = "train") -> Any
 def make_agent(algo: str, env: Any, config: Any, seed: int) -> Any:
     """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
     entry = TABLE[check_algo(algo)]
-    if config.lookahead_bc > 0 and (entry.family != "maddpg" or config.counterfactuals < 1):
-        raise TwinError(f"planning.lookahead_bc = {config.lookahead_bc} ranks an exploring step's counterfactual "
-                        f"actions, which {algo} with counterfactuals = {config.counterfactuals} has none of; set "
-                        "counterfactuals >= 1 (MADDPG) or lookahead_bc = 0")
-    if config.teacher != "none" and (not entry.teachable or config.lookahead_bc > 0):
-        raise TwinError(f"planning.teacher = {config.teacher} distils into MADDPG's shared actor, which {algo}"
-                        f"{' with lookahead_bc' if entry.teachable else ''} does not train that way; use --algo "
-                        f"{' or '.join(TEACHABLE)} (lookahead_bc = 0, share_parameters = true) or teacher = none")
-    if config.teacher != "none" and not config.share_parameters:
-        raise TwinError("planning.teacher distils into the shared actor; set share_parameters = true or teacher = none")
+    if config.teacher != "none" and not entry.teachable:
+        raise TwinError(f"planning.teacher = {config.teacher} distils into MADDPG's shared actor, which {algo} "
+                        f"does not train that way; use --algo {' or '.join(TEACHABLE)} or teacher = none")
     import torch
 
     return entry.make(env, config, torch.Generator().manual_seed(int(seed)))

@@ -18,7 +18,7 @@ from twin.errors import TwinError
 FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done", "discount", "best_action",
           "has_best")
 OPTIONAL = {"best_action", "has_best"}
-"""Fields a transition may leave out (stored as zeros): the lookahead's best action and its flag."""
+"""Fields a transition may leave out (stored as zeros): a teacher's action and its flag."""
 
 
 class ReplayBuffer:
@@ -28,8 +28,8 @@ class ReplayBuffer:
     (m, 3), phi (5,), omega (5,), done () (1.0 only at a true terminal state; time limits
     bootstrap), discount () (the factor of the bootstrapped value: gamma^k for a k-step
     transition, 0 after a terminal state; phi is then the k steps' discounted sum), best_action
-    (m, 3) and has_best () (the one-step lookahead's best action at this state, when
-    ``planning.lookahead_bc`` scored one; 0 otherwise).
+    (m, 3) and has_best () (the teacher's action at this state, when ``planning.teacher``
+    labelled it; 0 otherwise).
     """
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, state_dim: int, act_dim: int = 3) -> None:

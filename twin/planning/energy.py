@@ -72,12 +72,3 @@ def step_energy_j(dp: np.ndarray, dt_s: float) -> np.ndarray:
     dp = np.asarray(dp, dtype=np.float64).reshape(-1, 3)
     v_h = np.hypot(dp[:, 0], dp[:, 1]) / dt_s
     return propulsion_power_w(v_h) * dt_s + WEIGHT_N * np.maximum(dp[:, 2], 0.0)
-
-
-def step_energy_bounds_j(v_max_mps: float, dt_s: float) -> tuple[float, float]:
-    """(least, most) energy [J] of one UAV's step: cruising at the best speed in [0, v_max]
-    (V_me ~ 10 m/s: less than hovering), and climbing v_max dt straight up from a hover."""
-    v = np.linspace(0.0, v_max_mps, 301)
-    least = float(propulsion_power_w(v).min()) * dt_s
-    most = max(float(propulsion_power_w(v_max_mps)) * dt_s, hover_power_w() * dt_s + WEIGHT_N * v_max_mps * dt_s)
-    return least, most

@@ -28,8 +28,8 @@ from twin.planning import TERMS, PlanningConfig
 from twin.planning import observations as obs_blocks
 from twin.planning import reward as rw
 from twin.planning.actions import action_type, ball_to_cube, cube_to_ball  # noqa: F401 (re-exported)
-from twin.planning.energy import propulsion_power_w, step_energy_bounds_j, step_energy_j
-from twin.planning.observations import OBS_GLOBAL_CELLS, PROBE_BEARINGS, PROBE_SCALE, PROBES, ProbeLayout  # noqa: F401
+from twin.planning.energy import step_energy_j
+from twin.planning.observations import PROBE_BEARINGS, PROBE_SCALE, PROBES  # noqa: F401
 from twin.planning.placement import segments_clear
 from twin.planning.world import Move, UavWorld, Users
 from twin.radio.channel import Channel
@@ -62,20 +62,23 @@ class UavCoverageEnv(ParallelEnv):
         scenario: a loaded :class:`twin.scenario.Scenario`.
         config: planning config (default: the defaults).
         split: "train" or "eval" traffic windows.
-        coverage: override ``config.coverage`` ("pis" | "snapshot").
+        coverage: the Phi_cov check: "pis" (Algorithm 1 over the decision interval) | "fa"
+            (failure-aware IS over the interval's disc, guided by the coarse shadows) | "snapshot"
+            (LoS at the decision instant only); a run's algorithm picks it
+            (:func:`twin.planning.algos.make_env`).
     """
 
     metadata = {"name": "uav_coverage_v0", "render_modes": [], "is_parallelizable": True}
 
     def __init__(self, scenario: Any, config: PlanningConfig | None = None, split: str = "train",
-                 coverage: str | None = None, render_mode: str | None = None) -> None:
+                 coverage: str = "pis", render_mode: str | None = None) -> None:
         self.config = config or scenario.config.planning
         self.scenario = scenario
         self.render_mode = render_mode
         self.world = UavWorld(scenario, self.config, split)
         self.channel = Channel(scenario.config.radio)
         self.snr_max_db = self.channel.snr_max_db(self.world.h_min)
-        mode = coverage or self.config.coverage
+        mode = coverage
         if mode == "snapshot":
             self.pis_estimator, q_pred = "none", None
         else:  # fa needs the users' mobility discs only: constant velocity gives them
@@ -107,7 +110,6 @@ class UavCoverageEnv(ParallelEnv):
         S = self.config.state_cells
         self.obs_dim = obs_blocks.obs_dim(self.config, m)
         self._ahead = obs_blocks.AheadSensor(self) if self.config.observe_ahead else None
-        self.probe_layout = obs_blocks.probe_layout(self)
         self.ahead_layout = obs_blocks.ahead_layout(self)
         self.actions = action_type(self)
         """What an action means (:func:`twin.planning.actions.action_type` of ``config.action``)."""
@@ -120,10 +122,8 @@ class UavCoverageEnv(ParallelEnv):
         self._seed_streams(0)  # reset(seed=...) reseeds them
         self._service: Service | None = None
         self._uncovered = np.zeros(0, dtype=bool)
-        self._before: tuple | None = None  # poses, cluster centres and draw streams before the last step (what_if)
+        self._before: tuple | None = None  # poses and draw streams before the last step (what_if)
         self._prediction: Any = None  # the q_pred of the current sample (what_if)
-        self._centre = np.zeros((m, 2))
-        self._energy_bounds = step_energy_bounds_j(self.world.v_max, self.world.dt_s)
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -131,8 +131,8 @@ class UavCoverageEnv(ParallelEnv):
         return self.observation_spaces[agent]
 
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        """Box(-1, 1, (3,)) float32: a waypoint of the flight box (``action = "waypoint"``) or
-        (dx, dy, dz) as a fraction of v_max * Delta t (``"delta"``, ``"ball"``); see :meth:`displacement`."""
+        """Box(-1, 1, (3,)) float32: (dx, dy, dz) as a fraction of v_max * Delta t, through
+        ``planning.action``'s map; see :meth:`displacement`."""
         return self.action_spaces[agent]
 
     # ------------------------------------------------------------------ API
@@ -179,8 +179,7 @@ class UavCoverageEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
         a = np.stack([np.asarray(actions.get(ag, self._hold()), dtype=np.float64).reshape(3)
                       for ag in self.possible_agents])
-        self._before = (self.world.pos, self._centre, self._rng_channel.bit_generator.state,
-                        self._rng_cover.bit_generator.state)
+        self._before = (self.world.pos, self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state)
         move = self.world.move(self.displacement(a))
         svc = self._serve()
         self._service = svc
@@ -210,19 +209,18 @@ class UavCoverageEnv(ParallelEnv):
             raise TwinError("what_if replays the last step; call step first")
         w = self.world
         a = np.asarray(actions, dtype=np.float64).reshape(w.n_uavs, 3)
-        after = (w.pos, w.k, self._service, self._centre, self._rng_channel.bit_generator.state,
-                 self._rng_cover.bit_generator.state)
+        after = (w.pos, w.k, self._service, self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state)
         try:
-            w.pos, w.k, self._centre = self._before[0], w.k - 1, self._before[1]  # the cluster action's centres
-            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = self._before[2:]
+            w.pos, w.k = self._before[0], w.k - 1
+            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = self._before[1:]
             move = w.move(self.displacement(a))
             self._service = self._serve(prediction=self._prediction)
             phi, _ = self._terms(self._service, move)
             obs = np.stack(list(obs_blocks.observations(self).values()))
             state = self.state()
         finally:
-            w.pos, w.k, self._service, self._centre = after[:4]
-            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = after[4:]
+            w.pos, w.k, self._service = after[:3]
+            self._rng_channel.bit_generator.state, self._rng_cover.bit_generator.state = after[3:]
         return obs, state, phi
 
     def state(self) -> np.ndarray:
@@ -285,16 +283,6 @@ class UavCoverageEnv(ParallelEnv):
         return Service(users, assoc.uav, assoc.rate_bps, assoc.snr_db, los_now, covered, q_u, assoc.load,
                        check.total_rays, order, check)
 
-    def _phi_energy(self, move: Move) -> float:
-        """Phi_energy of a step: the paper's distance form (the longer of the commanded leg and the
-        path flown) or, with ``energy_term = "propulsion"``, the propulsion model's energy of the
-        flown leg, at least that of the commanded horizontal leg."""
-        w = self.world
-        if self.config.energy_term == "distance":
-            return rw.phi_energy(np.maximum(move.flown_m, move.commanded_m), w.v_max, w.dt_s)
-        e = np.maximum(step_energy_j(move.dp, w.dt_s), propulsion_power_w(move.commanded_m / w.dt_s) * w.dt_s)
-        return rw.phi_energy_propulsion(e, *self._energy_bounds)
-
     def _terms(self, svc: Service, move: Move) -> tuple[np.ndarray, dict[str, Any]]:
         w, c = self.world, self.config
         served = svc.uav >= 0
@@ -302,7 +290,7 @@ class UavCoverageEnv(ParallelEnv):
             rw.phi_thr(svc.snr_db[served], len(svc.users.index), self.snr_max_db),
             rw.phi_cov(svc.q_u),
             rw.phi_bal(self._covered_load(svc)),
-            self._phi_energy(move),
+            rw.phi_energy(np.maximum(move.flown_m, move.commanded_m), w.v_max, w.dt_s),  # the longer of leg and path
             rw.phi_coll(w.pos, c.d_shift_m, c.k_scale_m),
         ])
         u = svc.users.urllc

@@ -153,28 +153,6 @@ def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: 
 
 
 @compiled
-def ego_counts(users_xy: np.ndarray, pos: np.ndarray, cell_m: float, g: int, urllc: np.ndarray,
-               uncovered: np.ndarray) -> np.ndarray:
-    """(3, m, g * g) user counts in each UAV's egocentric g x g grid of ``cell_m`` cells (the UAV
-    at the grid's centre): URLLC users, eMBB users, uncovered users. Cell (i, j) holds the users
-    with floor((x - x_uav) / cell_m + g / 2) = i, the same for y and j."""
-    m = pos.shape[0]
-    out = np.zeros((3, m, g * g))
-    half = g / 2.0
-    for k in range(m):
-        for u in range(users_xy.shape[0]):
-            fi = np.floor((users_xy[u, 0] - pos[k, 0]) / cell_m + half)
-            fj = np.floor((users_xy[u, 1] - pos[k, 1]) / cell_m + half)
-            if fi < 0 or fj < 0 or fi >= g or fj >= g:
-                continue
-            cell = int(fi) * g + int(fj)
-            out[0 if urllc[u] else 1, k, cell] += 1.0
-            if uncovered[u]:
-                out[2, k, cell] += 1.0
-    return out
-
-
-@compiled
 def pairs_in_range(poses: np.ndarray, points: np.ndarray, r2: float) -> tuple[np.ndarray, np.ndarray]:
     """(pose index, point index) int64 arrays of every pair of ``poses`` (c, 3) and ``points``
     (n, 3) [m] at most sqrt(r2) apart (float64 differences, pose-major order)."""

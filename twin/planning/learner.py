@@ -1,5 +1,5 @@
-"""The learner side of a training run: n-step transitions into the replay buffer, the update
-cadence, and where the updates run (``planning.learner``).
+"""The learner side of a training run: transitions into the replay buffer, the update cadence,
+and where the updates run (``planning.learner``).
 
 - ``inline`` (the default): an update round runs the moment the cadence calls for it (every
   ``update_every`` stored transitions), inside the episode, on a minibatch drawn then; the next
@@ -53,7 +53,7 @@ def run_updates(agent: Any, batches: Any) -> dict[str, float]:
 
 def check_mode(agent: Any, config: PlanningConfig) -> None:
     """``learner = lagged | process`` needs an agent whose acting part can be copied on its own
-    (MADDPG's actors), and no lookahead labels (they read the critics while acting)."""
+    (MADDPG's actors)."""
     mode = config.learner
     if mode == "inline" or not getattr(agent, "learns", True):
         return
@@ -61,9 +61,6 @@ def check_mode(agent: Any, config: PlanningConfig) -> None:
         raise TwinError(f"planning.learner = {mode} runs the updates apart from the acting policy, which "
                         f"{agent.name} cannot (its actions and its updates draw from one generator); set "
                         "learner = inline")
-    if config.lookahead_bc > 0:
-        raise TwinError(f"planning.learner = {mode} keeps the critics away from the acting side, and lookahead_bc "
-                        f"= {config.lookahead_bc} reads them while acting; set lookahead_bc = 0 or learner = inline")
 
 
 @dataclass
@@ -78,7 +75,6 @@ class Learner:
     due: int = 0
     """Updates called for and not yet run (``lagged`` and ``process``: those of the last episode)."""
     last_losses: dict[str, float] = field(default_factory=dict)
-    _pending: list[dict[str, Any]] = field(default_factory=list)
     _rng: Any = None
     _batches: list[dict[str, torch.Tensor]] = field(default_factory=list)
     _worker: UpdateProcess | None = None
@@ -93,14 +89,13 @@ class Learner:
 
     @property
     def warming_up(self) -> bool:
-        """Whether the transitions seen so far (buffered or pending) are still in the warm-up."""
-        return self.buffer is not None and self.total_steps + len(self._pending) < self.config.warmup_steps
+        """Whether the transitions seen so far are still in the warm-up."""
+        return self.buffer is not None and self.total_steps < self.config.warmup_steps
 
     def episode(self, rng: np.random.Generator | None) -> None:
         """Start an episode whose minibatches are drawn from ``rng``; with a lagged learner, draw
         the minibatches of the rounds still due now and start them (``process``: in the other
         process, while this episode plays)."""
-        self._pending = []
         self._rng = rng
         if not self.lagged or rng is None:
             return
@@ -139,18 +134,21 @@ class Learner:
             self._worker = None
 
     def observe(self, rng: np.random.Generator, *, last: bool = False, **transition: np.ndarray) -> None:
-        """One env transition; stored as an n-step transition (``n_step``) once n are pending, the
-        rest of an episode's pending ones when ``last`` (the time limit) or ``done`` arrives."""
+        """One env transition, stored as a one-step transition (discount gamma, 0 after a terminal
+        state; a time limit, ``last``, bootstraps); runs the update rounds the cadence calls for."""
         if self.buffer is None:
             return
-        self._pending.append(transition)
         c = self.config
-        terminal = bool(transition["done"])
-        if len(self._pending) >= c.n_step:
-            self._emit()
-        if last or terminal:
-            while self._pending:
-                self._emit()
+        done = float(transition["done"])
+        self.buffer.add(**{**transition, "done": done, "discount": 0.0 if done else c.gamma})
+        self.total_steps += 1
+        if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
+                and self.total_steps % c.update_every == 0:
+            if self.lagged:
+                self.due += c.updates_per_round
+                return
+            batches = (self.buffer.sample(c.batch_size, self._rng) for _ in range(c.updates_per_round))
+            self.last_losses = {**self.last_losses, **run_updates(self.agent, batches)}
 
     def store(self, **transition: np.ndarray) -> None:
         """One counterfactual one-step transition (:meth:`UavCoverageEnv.what_if`): into the buffer
@@ -164,8 +162,7 @@ class Learner:
         """``counterfactuals`` replays of the step just taken (:meth:`UavCoverageEnv.what_if`): in
         the j-th, UAV j mod m flies a uniform action and the others fly theirs (COMA's per-agent
         counterfactual: each UAV's own move against the rest held fixed). Stores them (:meth:`store`)
-        and returns the real transition, labelled with each UAV's best action by the agent's
-        one-step lookahead when ``lookahead_bc`` is on."""
+        (a teacher's label, when the real one carries it, with them) and returns the real transition."""
         c, action = self.config, real["action"]
         m = len(action)
         others = []
@@ -174,42 +171,9 @@ class Learner:
             other[j % m] = rng.uniform(-1.0, 1.0, 3)
             o2, s2, phi2 = env.what_if(other)
             others.append({**real, "action": other, "phi": phi2, "next_obs": o2, "next_state": s2})
-        if c.lookahead_bc > 0:
-            cands = [real, *others]
-            value = self.agent.lookahead(np.stack([t["phi"] for t in cands]), np.stack([t["next_obs"] for t in cands]),
-                                         np.stack([t["next_state"] for t in cands]), real["omega"],
-                                         0.0 if real["done"] else c.gamma)
-            best = np.array(action, dtype=np.float64)
-            for i in range(m):  # UAV i's label: the best of its own candidates and the real step
-                mine = [0, *(1 + j for j in range(len(others)) if j % m == i)]
-                best[i] = cands[mine[int(np.argmax(value[mine]))]]["action"][i]
-            label = {"best_action": best, "has_best": 1.0}
-            real, others = {**real, **label}, [{**t, **label} for t in others]
         for t in others:
             self.store(**t)
         return real
-
-    def _emit(self) -> None:
-        """Store the oldest pending transition with the discounted sum of the pending rewards."""
-        c = self.config
-        first, tail = self._pending[0], self._pending[-1]
-        phi = np.zeros(5)
-        g = 1.0
-        for t in self._pending:
-            phi += g * np.asarray(t["phi"], dtype=np.float64)
-            g *= c.gamma
-        done = float(tail["done"])
-        self.buffer.add(**{**first, "phi": phi, "next_obs": tail["next_obs"], "next_state": tail["next_state"],
-                           "done": done, "discount": 0.0 if done else g})
-        self._pending.pop(0)
-        self.total_steps += 1
-        if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
-                and self.total_steps % c.update_every == 0:
-            if self.lagged:
-                self.due += c.updates_per_round
-                return
-            batches = (self.buffer.sample(c.batch_size, self._rng) for _ in range(c.updates_per_round))
-            self.last_losses = {**self.last_losses, **run_updates(self.agent, batches)}
 
 
 # ---------------------------------------------------------------------- the update process

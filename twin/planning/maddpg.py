@@ -9,23 +9,19 @@ in o_i and s, so the policy can act on it).
 
     a'       = clip(mu'(o'_j) + clip(N(0, target_noise), +-target_noise_clip), -1, 1)   for every j
     Q'       = the target critic (of the twin pair) with the smaller omega . Q'(s', a')
-    y        = Phi_n + gamma^n * (1 - done) * Q'                                             (5,)
-               (n-step returns, ``n_step``: Phi_n the discounted sum of n steps' terms)
+    y        = Phi + gamma * (1 - done) * Q'                                                 (5,)
     L_critic = sum over the pair of mean || Q_k(s, a) - y ||^2
     L_actor  = -mean omega . Q_1(s, o, mu(o_1), .., mu(o_N)) + preact_penalty * mean(pre-tanh^2)
-               (shared parameters; per-UAV actors: agent i's action from mu_i, the others' from the batch)
 
 What is taken from where (and why):
 
-- **Parameter sharing** (``share_parameters``, BenchMARL's default for MADDPG): one actor for
-  every UAV with the agent's one-hot id appended to its input, and one critic pair: the reward is
-  common to all UAVs, so per-UAV critics would all estimate the same return; sharing gives the
+- **Parameter sharing** (BenchMARL's default for MADDPG): one actor for every UAV with the
+  agent's one-hot id appended to its input, and one critic pair: the reward is common to all UAVs, so per-UAV critics would all estimate the same return; sharing gives the
   actor m samples per transition. With a shared actor the policy gradient moves every UAV's
   action at once (FACMAC's centralised gradient): one critic pass per update instead of m.
 - **The critic sees every observation** beside the global state (openai/maddpg feeds all
-  observations): the local user counts around each UAV are what its value depends on.
-  ``critic = "factored"`` (the default) decomposes it, :class:`FactoredCritic`; ``"joint"`` is
-  one MLP over everything.
+  observations): the local user counts around each UAV are what its value depends on. It is
+  decomposed over the UAVs, :class:`FactoredCritic`.
 - **Clipped double-Q, target smoothing, delayed policy updates** (TD3, Fujimoto et al. 2018;
   CleanRL's td3_continuous_action: noise 0.2 clipped at 0.5, policy delay 2): the plain critic
   overestimated (omega . Q above the bound 1 / (1 - gamma) times the best per-step reward).
@@ -75,71 +71,14 @@ class Actor(nn.Module):
         return torch.tanh(pre), pre
 
 
-class Critic(nn.Module):
-    """Q: (global state, every observation, joint action) -> (5,) per-term values, one MLP.
-
-    As in openai/maddpg, the critic sees all agents' observations (here beside the global state):
-    the egocentric grids say how many users are around each UAV, which the global grids only say
-    through a pose-by-cell interaction the critic would have to learn first."""
-
-    def __init__(self, n_agents: int, obs_dim: int, state_dim: int, act_dim: int, hidden: int) -> None:
-        super().__init__()
-        self.net = mlp(state_dim + n_agents * (obs_dim + act_dim), 5, hidden)
-
-    def forward(self, state: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """state (..., state_dim), obs (..., m, obs_dim), actions (..., m, 3) -> (..., 5)."""
-        return self.net(torch.cat([state, obs.flatten(-2), actions.flatten(-2)], dim=-1))
-
-    def shift(self, delta: torch.Tensor) -> None:
-        """Add ``delta`` (5,) to every output (the last layer's bias)."""
-        with torch.no_grad():
-            self.net[-1].bias += delta
-
-
-class ProbeBase(nn.Module):
-    """The probe-greedy planner (:class:`twin.planning.baselines.ProbePlanner`) as a function of
-    the observation alone: fly to the bearing probe that sees the most (inside the walls when they
-    are observed), else stay, climbing to h_max; as an env action of the ``delta`` or ``ball``
-    map. It is the planner's action exactly when ``probe_m`` <= v_max Delta t (a wall nearer than
-    a probe is then within the observed reach). ``policy_base = "probe"`` adds the actor's output
-    to it (residual policy learning, Johannink et al. 2019; Silver et al. 2018), so the learner
-    starts from the rule and learns what to change."""
-
-    def __init__(self, layout: Any) -> None:
-        super().__init__()
-        self.start, self.k = int(layout.start), len(layout.offsets)
-        self.climb, self.walls, self.ball = float(layout.climb), layout.walls, layout.action == "ball"
-        self.register_buffer("offsets", torch.as_tensor(np.asarray(layout.offsets), dtype=torch.float32),
-                             persistent=False)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        here = obs[..., self.start]
-        bearings = obs[..., self.start + 1:self.start + 1 + self.k]
-        best = bearings.argmax(-1)
-        move = (bearings.gather(-1, best[..., None])[..., 0] > here).to(obs.dtype)
-        dh = self.offsets[best] * move[..., None]
-        if self.walls is not None:  # west, east, south, north over the reach; 1 = a reach or more away
-            w = obs[..., self.walls:self.walls + 4]
-            w = torch.where(w < 1.0, w, torch.full_like(w, torch.inf))
-            dh = torch.stack([torch.maximum(torch.minimum(dh[..., 0], w[..., 1]), -w[..., 0]),
-                              torch.maximum(torch.minimum(dh[..., 1], w[..., 3]), -w[..., 2])], -1)
-        dz = (1.0 - obs[..., 2]) * self.climb  # pose altitude feature: (z - h_min) / (h_max - h_min)
-        d = torch.cat([dh, dz[..., None]], -1)
-        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1.0)
-        if self.ball:  # ball_to_cube
-            m = d.abs().amax(-1, keepdim=True).clamp_min(1e-12)
-            d = d * d.norm(dim=-1, keepdim=True) / m
-        return d.clamp(-1.0, 1.0)
-
-
 class FactoredCritic(nn.Module):
     """Q(s, a) = sum_i q(o_i, id_i, a_i) + V(s), each (5,): a value-decomposition critic (VDN,
     Sunehag et al. 2018, with a state term as in QMIX/FACMAC's mixers).
 
     Most of the reward adds up over UAVs (Phi_thr and Phi_cov count each UAV's served users,
     Phi_energy each UAV's leg); one shared q learns what a UAV's own move is worth from m samples
-    per transition, and o_i holds the other UAVs' poses for the pair terms. The joint MLP critic
-    must find that structure in a (state + m obs + m actions)-dimensional input first."""
+    per transition, and o_i holds the other UAVs' poses for the pair terms (one MLP over the state,
+    every observation and the joint action would have to find that structure first)."""
 
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, act_dim: int, hidden: int) -> None:
         super().__init__()
@@ -156,9 +95,6 @@ class FactoredCritic(nn.Module):
         """Add ``delta`` (5,) to every output (V's last bias: it enters Q once, the q_i m times)."""
         with torch.no_grad():
             self.v[-1].bias += delta
-
-
-CRITICS = {"joint": Critic, "factored": FactoredCritic}
 
 
 def noise_std(config: PlanningConfig, episode: int) -> float:
@@ -217,36 +153,25 @@ class Maddpg:
     learns = True
 
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: PlanningConfig,
-                 generator: torch.Generator, act_dim: int = 3, probe_layout: Any = None,
-                 ahead_layout: Any = None) -> None:
+                 generator: torch.Generator, act_dim: int = 3, ahead_layout: Any = None) -> None:
         self.n, self.act_dim, self.config = n_agents, act_dim, config
-        self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "probe_layout": probe_layout,
-                                                       "ahead_layout": ahead_layout})
-        self.shared = bool(config.share_parameters)
+        self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "ahead_layout": ahead_layout})
         self.generator = generator
         h = config.hidden
-        n_sets = 1 if self.shared else n_agents
-        in_dim = obs_dim + (n_agents if self.shared else 0)
-        n_q = 2 if config.twin_critics else 1
+        in_dim = obs_dim + n_agents
         self.scoring = config.actor == "scores"
+        # one shared actor and one critic pair (clipped double-Q), each in a list of one set
         if self.scoring:
-            if ahead_layout is None or act_dim != 3 or not self.shared:
-                raise TwinError("actor = scores picks one of the look-ahead sensor's candidates with one shared "
-                                "actor; set observe_ahead = true and share_parameters = true, or actor = mlp")
+            if ahead_layout is None or act_dim != 3:
+                raise TwinError("actor = scores picks one of the look-ahead sensor's candidates; set observe_ahead = "
+                                "true, or actor = mlp")
             from twin.planning.scoring import ScoringActor
 
-            self.actors = nn.ModuleList(ScoringActor(ahead_layout, in_dim, h) for _ in range(n_sets))
+            self.actors = nn.ModuleList([ScoringActor(ahead_layout, in_dim, h)])
         else:
-            self.actors = nn.ModuleList(Actor(in_dim, act_dim, h) for _ in range(n_sets))
-        make = CRITICS[config.critic]
-        self.base = None
-        if config.policy_base == "probe":
-            if probe_layout is None or probe_layout.action not in ("delta", "ball"):
-                raise TwinError("policy_base = probe needs observe_probes = true and action = delta or ball; "
-                                "set them or policy_base = none")
-            self.base = ProbeBase(probe_layout)
-        self.critics = nn.ModuleList(nn.ModuleList(make(n_agents, obs_dim, state_dim, act_dim, h)
-                                                   for _ in range(n_q)) for _ in range(n_sets))
+            self.actors = nn.ModuleList([Actor(in_dim, act_dim, h)])
+        self.critics = nn.ModuleList([nn.ModuleList(FactoredCritic(n_agents, obs_dim, state_dim, act_dim, h)
+                                                    for _ in range(2))])
         init_uniform(self.actors, generator)
         init_uniform(self.critics, generator)
         self.target_actors = copy.deepcopy(self.actors)
@@ -270,17 +195,9 @@ class Maddpg:
         return torch.cat([obs, self._ids.expand(*obs.shape[:-1], self.n)], dim=-1)
 
     def _policy(self, actors: nn.ModuleList, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(actions, pre-activations) (..., m, 3) for observations (..., m, obs_dim); with a base
-        policy the actors' outputs are residuals added to it (clipped to the action box). A
-        scoring actor's pre-activations are its scores (..., m, n)."""
-        if self.shared:
-            a, pre = actors[0](self._actor_input(obs))
-        else:
-            outs = [actors[i](obs[..., i, :]) for i in range(self.n)]
-            a, pre = torch.stack([o[0] for o in outs], dim=-2), torch.stack([o[1] for o in outs], dim=-2)
-        if self.base is not None:
-            a = (self.base(obs) + a).clamp(-1.0, 1.0)
-        return a, pre
+        """(actions, pre-activations) (..., m, 3) for observations (..., m, obs_dim). A scoring
+        actor's pre-activations are its scores (..., m, n)."""
+        return actors[0](self._actor_input(obs))
 
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:
@@ -292,33 +209,19 @@ class Maddpg:
             a = a + noise * rng.standard_normal(a.shape)
         return np.clip(a, -1.0, 1.0)
 
-    def lookahead(self, phi: np.ndarray, next_obs: np.ndarray, next_state: np.ndarray, omega: np.ndarray,
-                  discount: float) -> np.ndarray:
-        """(K,) one-step lookahead values of K candidate actions from one state: omega . Phi (K, 5) of
-        each (the twin's :meth:`UavCoverageEnv.what_if`) plus ``discount`` times the pessimistic
-        target critic's omega . Q' at its next state under the target policy."""
-        w = torch.as_tensor(np.asarray(omega), dtype=torch.float32)
-        with torch.no_grad():
-            no = torch.as_tensor(np.asarray(next_obs), dtype=torch.float32)
-            ns = torch.as_tensor(np.asarray(next_state), dtype=torch.float32)
-            a2 = self._policy(self.target_actors, no)[0]
-            v = torch.stack([(q(ns, no, a2) * w).sum(-1) for q in self.target_critics[0]]).min(0).values
-        return np.asarray(phi, dtype=np.float64) @ np.asarray(omega, dtype=np.float64) + discount * v.numpy()
-
-    def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor], agents: slice = slice(None),
-                   pre: torch.Tensor | None = None) -> torch.Tensor:
-        """``lookahead_bc`` times the mean squared distance (over the labelled transitions, summed
-        over the action's components, averaged over the UAVs ``agents`` of ``a_new``'s columns)
-        from the policy's actions to the lookahead's best; 0 without labels. A scoring actor's
-        distance is the cross-entropy of its scores ``pre`` on the label's nearest candidate."""
+    def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor], pre: torch.Tensor) -> torch.Tensor:
+        """With a teacher, ``teacher_bc`` times the mean squared distance (over the labelled
+        transitions, summed over the action's components, averaged over the UAVs) from the
+        policy's actions to the teacher's; 0 without labels. A scoring actor's distance is the
+        cross-entropy of its scores ``pre`` on the label's nearest candidate."""
         c = self.config
-        weight = c.lookahead_bc if c.lookahead_bc > 0 else (c.teacher_bc if c.teacher != "none" else 0.0)
+        weight = c.teacher_bc if c.teacher != "none" else 0.0
         if weight <= 0 or "has_best" not in batch:
             return torch.zeros(())
         has = batch["has_best"]
-        label = batch["best_action"][:, agents]
-        if self.scoring and pre is not None:
-            x = self._actor_input(batch["obs"])[:, agents]
+        label = batch["best_action"]
+        if self.scoring:
+            x = self._actor_input(batch["obs"])
             d = self.actors[0].imitation(x, pre, label).mean(-1)
         else:
             d = ((a_new - label) ** 2).sum(-1).mean(-1)  # (B,)
@@ -379,39 +282,22 @@ class Maddpg:
         if self.updates % c.policy_delay or self.updates <= c.critic_warmup_updates:
             if self.updates <= c.critic_warmup_updates:  # the targets follow the critic meanwhile
                 soft_update(*self._critic_targets, c.tau)
-                if c.teacher != "none" and self.shared and self.updates % c.policy_delay == 0:
+                if c.teacher != "none" and self.updates % c.policy_delay == 0:
                     # a teacher's labels train the actor meanwhile (behaviour cloning alone)
                     a_new, pre = self._policy(self.actors, obs)
-                    loss = c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre=pre)
+                    loss = c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre)
                     optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
                     soft_update(*self._actor_targets, c.tau)
                     out["actor_loss"] = float(loss.item())
             return out
-        if self.shared:
-            # every UAV's action from the current (shared) policy at once: the centralised policy
-            # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
-            a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
-            with frozen(self._critic_params[0], self.freeze_critics):
-                q = self.critics[0][0](state, obs, a_new)
-                loss = self._q_term(q, omega) + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre=pre)
-                optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
-            actor_losses = [float(loss.item())]
-        else:
-            # MADDPG's own-action gradient: agent i's action from its actor, the others' from the batch
-            actor_losses, pres = [], []
-            for i in range(self.n):
-                a_i, pre_i = self.actors[i](obs[:, i])
-                if self.base is not None:
-                    a_i = (self.base(obs[:, i]) + a_i).clamp(-1.0, 1.0)
-                joint = torch.cat([action[:, :i], a_i[:, None], action[:, i + 1:]], 1)
-                with frozen(self._critic_params[i], self.freeze_critics):
-                    q = self.critics[i][0](state, obs, joint)
-                    loss = self._q_term(q, omega) + c.preact_penalty * (pre_i**2).mean() \
-                        + self._imitation(a_i[:, None], batch, slice(i, i + 1))
-                    optimizer_step(self.actor_optimizers[i], loss, self._actor_params[i], c.grad_clip)
-                actor_losses.append(float(loss.item()))
-                pres.append(pre_i.detach())
-            pre = torch.stack(pres, 1)
+        # every UAV's action from the current (shared) policy at once: the centralised policy
+        # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
+        a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
+        with frozen(self._critic_params[0], self.freeze_critics):
+            q = self.critics[0][0](state, obs, a_new)
+            loss = self._q_term(q, omega) + c.preact_penalty * (pre**2).mean() + self._imitation(a_new, batch, pre)
+            optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
+        actor_losses = [float(loss.item())]
         soft_update(*self._actor_targets, c.tau)
         soft_update(*self._critic_targets, c.tau)
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96

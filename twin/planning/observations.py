@@ -2,17 +2,14 @@
 
 Observation of UAV i (all in [-1, 1]; see docs/PLANNING.md):
 
-- own pose: x, y over the city size, altitude over [h_min, h_max]        (3)
+- own pose: zeros for x, y (a policy places itself relative to users and UAVs, it cannot
+  memorise places), altitude over [h_min, h_max]                           (3)
 - every other UAV's pose relative to i, same scaling, in agent order      (3 (m - 1))
-- ``observe_density`` (off by default): an egocentric G x G grid (cell ``grid_cell_m``) centred
-  on i: URLLC users, eMBB users and URLLC users not covered at the last step, each as density
-  relative to a uniform spread / 4 (3 G^2), and a global 4 x 4 grid over the city: all users and
-  uncovered URLLC users, same scaling (32)
 - the share of the users that i serves                                    (1)
 - its K nearest URLLC users: offset over the radio range, covered by i, covered by another (4 K)
 - the episode's reward weights omega (the WeightNet's choice; the reference weights until
   ``set_weights``)                                                         (5)
-- ``observe_cluster``: the offset to its own demand cluster's centre and the cluster's share (3)
+- the offset to its own demand cluster's centre and the cluster's share (:func:`cluster`)  (3)
 - ``observe_probes``: LoS probes around and above it (:func:`probes`)  (10)
 - ``observe_walls``: its distance to the flight box's four side walls over one step's reach (4)
 - ``observe_ahead``: the look-ahead sensor on the candidate grid (:func:`ahead`)  (``AHEAD``)
@@ -36,11 +33,8 @@ from typing import Any
 import numpy as np
 
 from twin.geometry import URLLC_WEIGHT, kmeans, nearest_k
-from twin.planning.kernels import ego_counts
 from twin.planning.placement import ALTITUDES, BEARINGS, RINGS, CandidateGrid, cover, segments_clear
 
-OBS_GLOBAL_CELLS = 4
-"""Cells per side of the coarse global grid in every agent's observation."""
 PROBES = 8
 """Bearings of the LoS probes in the observation (``observe_probes``)."""
 PROBE_BEARINGS = np.column_stack([np.cos(2.0 * np.pi * np.arange(PROBES) / PROBES),
@@ -50,18 +44,6 @@ AHEAD = len(RINGS[1:]) * BEARINGS * len(ALTITUDES) + len(ALTITUDES)
 """Candidates of the look-ahead sensor (``observe_ahead``): the default candidate grid."""
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
-
-
-@dataclass(frozen=True)
-class ProbeLayout:
-    """Where an observation holds the LoS probes, read by a policy that acts on them
-    (``policy_base = "probe"``); offsets and lengths are in displacement units (dp / (v_max dt))."""
-
-    start: int  # index of the probe at the UAV; the PROBES bearing probes follow, then the one above
-    offsets: np.ndarray  # (PROBES, 2): the bearing probes' horizontal offsets from the UAV
-    climb: float  # (h_max - h_min) over the reach: the altitude feature's span
-    walls: int | None  # index of the four wall distances (west, east, south, north), or None
-    action: str  # the env's action map ("delta" or "ball" for a base policy)
 
 
 @dataclass(frozen=True)
@@ -172,18 +154,15 @@ def nearest_urllc(env: Any) -> np.ndarray:
 def cluster(env: Any) -> np.ndarray:
     """(m, 3): each UAV's offset to its own demand cluster (the weighted k-means centroid of
     :func:`twin.geometry.kmeans` from the UAVs' positions, the k-means planner's
-    target) over the city's larger side, and the cluster's share of the users' weight; keeps
-    the centres in ``_centre`` (m, 2) for the ``cluster`` action."""
+    target) over the city's larger side, and the cluster's share of the users' weight."""
     w, u = env.world, env._service.users
     m = w.n_uavs
     if len(u.index) == 0:
-        env._centre = w.pos[:, :2].copy()
         return np.zeros((m, 3))
     wt = np.where(u.urllc, URLLC_WEIGHT, 1.0)
     c = kmeans(u.xyz[:, :2], wt, w.pos[:, :2])
     label = ((u.xyz[:, None, :2] - c[None, :, :]) ** 2).sum(-1).argmin(1)
     share = np.bincount(label, weights=wt, minlength=m) / wt.sum()
-    env._centre = c
     return np.column_stack([(c - w.pos[:, :2]) / max(w.size), share])
 
 
@@ -215,20 +194,6 @@ def probes(env: Any) -> np.ndarray:
         ok = segments_clear(w.los, xyz[ui], cand[mi, pi])
         np.add.at(out, (mi[ok], pi[ok]), 1.0)
     return np.minimum(out / PROBE_SCALE, 1.0)
-
-
-
-def probe_layout(env: Any) -> ProbeLayout | None:
-    """Where an observation holds the probes and the walls (``observe_probes``, else None)."""
-    if not env.config.observe_probes:
-        return None
-    end = env.obs_dim - (AHEAD if env.config.observe_ahead else 0)
-    walls = end - 4 if env.config.observe_walls else None
-    start = (end if walls is None else walls) - (PROBES + 2)
-    w = env.world
-    reach = w.v_max * w.dt_s
-    off = env.config.probe_m / reach * PROBE_BEARINGS
-    return ProbeLayout(start, off, (w.h_max - w.h_min) / reach, walls, env.config.action)
 
 
 
@@ -278,44 +243,24 @@ def observations(env: Any) -> dict[str, np.ndarray]:
     w, c, svc = env.world, env.config, env._service
     m, u = w.n_uavs, svc.users
     pose = pose_features(env, w.pos)
-    if not c.observe_xy:
-        pose[:, :2] = 0.0
+    pose[:, :2] = 0.0
     rel = w.pos[None, :, :] - w.pos[:, None, :]  # (m, m, 3): j relative to i
     rel /= np.array([w.size[0], w.size[1], max(w.h_max - w.h_min, 1e-9)])
     off = ~np.eye(m, dtype=bool)
     rel = rel[off].reshape(m, m - 1, 3)
     load = svc.load / max(1, len(u.index))
-    centres = cluster(env) if c.observe_cluster or c.action == "cluster" else None
-    extra = [centres] if c.observe_cluster else []
+    extra = [cluster(env)]
     if c.observe_probes:
         extra.append(probes(env))
     if c.observe_walls:
         extra.append(walls(env))
     if c.observe_ahead:
         extra.append(ahead(env))
-    dens = density_features(env) if c.observe_density else []
-    out = np.concatenate([pose, rel.reshape(m, -1), *dens, load[:, None], nearest_urllc(env),
+    out = np.concatenate([pose, rel.reshape(m, -1), load[:, None], nearest_urllc(env),
                           np.broadcast_to(env.omega, (m, 5)), *extra], axis=1)
     out = np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
     return {ag: out[i] for i, ag in enumerate(env.possible_agents)}
 
-
-
-def density_features(env: Any) -> list[np.ndarray]:
-    """The egocentric grids (m, 3 G^2), all UAVs at once (one compiled pass over UAVs x users),
-    and the global grids (m, 2 OBS_GLOBAL_CELLS^2) of the observation (``observe_density``)."""
-    w, c, svc = env.world, env.config, env._service
-    m, G, u = w.n_uavs, c.grid_cells, svc.users
-    area_cells = w.size[0] * w.size[1] / (c.grid_cell_m**2)
-    uncovered = uncovered_mask(env)
-    counts = ego_counts(u.xyz, w.pos, float(c.grid_cell_m), G, u.urllc, uncovered)
-    n_urllc = int(np.count_nonzero(u.urllc))
-    ego = [np.minimum(counts[k] * area_cells / (4.0 * max(total, 1)), 1.0)
-           for k, total in enumerate((n_urllc, len(u.index) - n_urllc, int(np.count_nonzero(uncovered))))]
-    cells = global_cells(env, u.xyz[:, :2], OBS_GLOBAL_CELLS)
-    n2 = OBS_GLOBAL_CELLS**2
-    glob = np.concatenate([density(cells, n2, n2), density(cells[uncovered], n2, n2)])
-    return [*ego, np.broadcast_to(glob, (m, len(glob)))]
 
 
 def global_state(env: Any) -> np.ndarray:
@@ -334,10 +279,11 @@ def global_state(env: Any) -> np.ndarray:
 def obs_dim(config: Any, n_uavs: int) -> int:
     """The length of one UAV's observation under ``config``."""
     m = n_uavs
-    d = 3 + 3 * (m - 1) + 1 + 4 * config.near_users + 5
-    d += 3 * config.grid_cells**2 + 2 * OBS_GLOBAL_CELLS**2 if config.observe_density else 0
-    d += (3 if config.observe_cluster else 0) + (PROBES + 2 if config.observe_probes else 0)
+    d = 3 + 3 * (m - 1) + 1 + 4 * config.near_users + 5 + 3
+    d += PROBES + 2 if config.observe_probes else 0
     return d + (4 if config.observe_walls else 0) + (AHEAD if config.observe_ahead else 0)
 
 
-__all__ = ["AHEAD", "AheadLayout", "AheadSensor", "ahead", "ahead_layout", "OBS_GLOBAL_CELLS", "PROBES", "PROBE_BEARINGS", "PROBE_SCALE", "ProbeLayout", "nearest_urllc", "cluster", "probes", "probe_layout", "walls", "pose_features", "global_cells", "density", "uncovered_mask", "observations", "density_features", "global_state", "obs_dim"]
+__all__ = ["AHEAD", "AheadLayout", "AheadSensor", "ahead", "ahead_layout", "PROBES", "PROBE_BEARINGS", "PROBE_SCALE",
+           "nearest_urllc", "cluster", "probes", "walls", "pose_features", "global_cells", "density", "uncovered_mask",
+           "observations", "global_state", "obs_dim"]

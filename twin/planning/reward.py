@@ -73,14 +73,6 @@ def phi_energy(distance_m: np.ndarray, v_max_mps: float, dt_s: float) -> float:
     return _unit(1.0 - float(d.sum()) / (max(d.size, 1) * v_max_mps * dt_s))
 
 
-def phi_energy_propulsion(energy_j: np.ndarray, least_j: float, most_j: float) -> float:
-    """1 - mean_i (E_i - E_least) / (E_most - E_least) over the UAVs' step energies E_i [J]
-    (the propulsion model of ``twin.planning.energy``, the energy metric's own): hovering is not
-    the cheapest flight, cruising near V_me is."""
-    e = np.asarray(energy_j, dtype=np.float64)
-    return _unit(1.0 - float((e.mean() - least_j) / max(most_j - least_j, EPS))) if e.size else 1.0
-
-
 def phi_coll(uav_xyz: np.ndarray, d_shift_m: float, k_scale_m: float) -> float:
     """1 - mean over UAV pairs of exp(-max(0, d_ij - d_shift) / k_scale) (1 with fewer than two UAVs).
 
