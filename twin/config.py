@@ -166,8 +166,10 @@ class CoverageConfig:
     history: int = _f(8, "velocity samples fed to the LSTM-MDN H", lo=1, hi=1000)
     components: int = _f(5, "MDN mixture components K (with K >= 4 the last two are anchored at a left and a "
                          "right turn)", lo=1, hi=64)
-    region: str = _f("disc", "disc (the paper's worst case) | street (disc within walkable/drivable area)",
-                     choices=("disc", "street"))
+    region: str = _f("street", "the mobility region C of every coverage check (the planning env's, the predictive "
+                     "planner's and twin verify's): street (the disc of reach cut to the walkable/drivable area: "
+                     "nobody stands inside a building) | disc (the paper's worst case, building interiors included)",
+                     choices=("street", "disc"))
     min_radius_m: float = _f(0.5, "mobility radius floor for users standing still [m]", lo=0.0, lo_open=True,
                           hi=1000.0)
 
@@ -184,9 +186,6 @@ class PlanningConfig:
                             "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "
                             "(the same Gaussian through twin.coverage.estimators.pis)",
                             choices=("auto", "mdn", "builtin", "coverage"))
-    pis_region: str = _f("street", "the region C of the env's coverage check (pis, fa): street (the disc of reach cut "
-                         "to the street area, twin.coverage.street: nobody stands inside a building) | disc (the "
-                         "paper's worst case, building interiors included)", choices=("street", "disc"))
     action: str = _f("delta", "what an action in [-1, 1]^3 means: delta (the paper's displacement dp = a v_max "
                      "Delta t, its norm clipped to v_max Delta t) | ball (a displacement too, the cube [-1, 1]^3 "
                      "mapped radially onto the ball: dp = a max_i |a_i| / |a| v_max Delta t, so the speed is "

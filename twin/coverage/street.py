@@ -5,7 +5,7 @@ interiors and private lots, where nobody walks or drives, and every such point i
 ``manhattan`` 12 % of a covered pedestrian's disc lies inside buildings, and only 7.5 % of the
 users with LoS at the decision instant have a disc P_f below 1 % (the median is 0.23); over the
 disc cut to the street area (walkable or drivable) the median is 0 and 55 % pass. The env's
-check therefore uses C = disc ∩ street (``planning.pis_region = "street"``, the default).
+check therefore uses C = disc ∩ street (``coverage.region = "street"``, the default).
 
 The street area (the city's walkable ∪ drivable polygons) is rasterised once per bundle at
 ``CELL_M`` (cell centres inside the polygons) and cached in the bundle folder. For a disc the

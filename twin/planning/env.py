@@ -96,7 +96,7 @@ class UavCoverageEnv(ParallelEnv):
 
             coarse = CoarseCity.of(scenario)
         street = None
-        if mode in ("pis", "fa") and self.config.pis_region == "street":
+        if mode in ("pis", "fa") and scenario.config.coverage.region == "street":
             from twin.coverage.street import StreetMask
 
             street = StreetMask.of(scenario)

@@ -11,7 +11,7 @@ For each decision:
 1. **Predict** where each URLLC user will be when it is served (the interval after t_{k+1}):
    N draws of Algorithm 1's defensive mixture q_pis = alpha q_pred + (1 - alpha) U(C), q_pred
    the predicted position at t_{k+1}, C the user's disc of reach (its speed x Delta t around its
-   position at t_k, cut to the street area where ``planning.pis_region = "street"``; draws off
+   position at t_k, cut to the street area where ``coverage.region = "street"``; draws off
    the street carry no weight). The mixture is the belief: alpha of it where the predictor
    expects the user, the rest anywhere the user can reach, so a pose scores by the share of the
    user's possible positions it covers (the paper's continuous-coverage region) rather than by one
@@ -76,7 +76,7 @@ class PredictivePlanner(Planner):
         cov = env.scenario.config.coverage
         self.alpha, self.samples = float(cov.alpha), int(cov.samples)
         self.street = None
-        if cfg.pis_region == "street" and score != "snapshot":
+        if cov.region == "street" and score != "snapshot":
             from twin.coverage.street import StreetMask
 
             self.street = StreetMask.of(env.scenario)
