@@ -129,7 +129,7 @@ FOREIGN = {
 def _foreign_text(how: str, original: str) -> str:
     run = json.loads(original)
     if how == "newer format":
-        return json.dumps({**run, "format": 2})
+        return json.dumps({**run, "format": run["format"] + 1})
     if how == "no scenario":
         return json.dumps({k: v for k, v in run.items() if k != "scenario"})
     if how == "torn":
@@ -150,6 +150,25 @@ def test_foreign_run_json(world: dict[str, Path], tmp_path: Path, capsys: pytest
         refused(rc, err, "run.json")
         assert snapshot(run) == before
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_a_run_folder_of_an_older_format_is_refused_with_the_retraining_command(
+        world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """A run folder written before the run format changed (its planning config has keys this twin
+    does not know) is refused by every command that reads it, naming the command that retrains it."""
+    run = _private_run(world, tmp_path)
+    old = json.loads((run / "run.json").read_text())
+    old["format"] -= 1
+    old["config"]["observe_density"] = False  # a key of the older planning config
+    (run / "run.json").write_text(json.dumps(old))
+    before = snapshot(run)
+    for argv in (["evaluate", run], ["train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run,
+                                     "--resume", "--cache-dir", world["cache"]],
+                 ["report", run, "--out", tmp_path / "report"]):
+        rc, _, err = cli(capsys, *argv)
+        msg = refused(rc, err, f"run folder {run} was written by an older twin", "retrain it with 'twin train ")
+        assert f"--algo {old['algo']} --seed {old['seed']}" in msg
+        assert snapshot(run) == before
 
 
 def test_run_json_is_a_folder_and_out_is_a_file(world: dict[str, Path], tmp_path: Path,

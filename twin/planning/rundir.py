@@ -26,12 +26,14 @@ import torch
 
 from twin.atomic import full_disk, is_full, write_bytes
 from twin.config import SEED_MAX, to_dict
-from twin.errors import TwinError, shown
+from twin.errors import TwinError, clipped, shown
 from twin.planning.buffer import ReplayBuffer
 
 log = logging.getLogger(__name__)
 
-FORMAT = 1
+FORMAT = 2
+"""The run format: run.json's ``format`` and every checkpoint's. 2: the curated planning config (a
+run of format 1 records keys that no longer exist); a folder of another format is refused."""
 KEEP_CHECKPOINTS = 3
 LOCK_NAME = "run.lock"
 # run.json keys every twin run has, with their types; then the keys a run may have, with theirs
@@ -173,9 +175,15 @@ class RunDir:
                 what = f"no {key!r}" if key not in run else f"{key} = {str(v)[:40]!r}"
                 raise TwinError(f"{self.run_json}: not a twin training run ({what}); point at a folder written by "
                                 "'twin train'")
+        if run["format"] < FORMAT:
+            ref = run.get("scenario_ref") if isinstance(run.get("scenario_ref"), str) else run["scenario"]
+            eps = run.get("episodes") if isinstance(run.get("episodes"), int) else "N"
+            raise TwinError(f"run folder {self.root} was written by an older twin (run format {run['format']}, this "
+                            f"twin reads {FORMAT}); retrain it with 'twin train {clipped(ref, 80)} --algo "
+                            f"{clipped(run['algo'], 30)} --seed {run['seed']} --episodes {eps} --out NEW_FOLDER'")
         if run["format"] != FORMAT:
-            raise TwinError(f"{self.run_json}: run format {run['format']} (this twin reads {FORMAT}); train it again "
-                            "with this twin")
+            raise TwinError(f"{self.run_json}: run format {run['format']} (this twin reads {FORMAT}); read it with the "
+                            "twin that wrote it, or train it again with this one")
         bad = _bad_field(run, RUN_OPTIONAL, optional=True)
         if bad is None and not 0 <= run["seed"] <= SEED_MAX:
             bad = "seed"
