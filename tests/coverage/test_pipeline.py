@@ -54,12 +54,13 @@ def test_cases_do_not_depend_on_the_sampling_seed(tiny_scenario) -> None:  # noq
     assert len(c) and (c.radii >= tiny_scenario.config.coverage.min_radius_m).all()
 
 
-@pytest.mark.parametrize("method", ["uniform", "pis", "fa", "ce", "exact"])
+@pytest.mark.parametrize("method, region", [("uniform", None), ("pis", None), ("fa", None), ("ce", "disc"),
+                                            ("exact", None), ("pis", "disc")])
 def test_verify_json(tiny_scenario, trained: Path, cache_root: Path, tmp_path: Path, method: str,  # noqa: ANN001
-                     capsys: pytest.CaptureFixture) -> None:
+                     region: str | None, capsys: pytest.CaptureFixture) -> None:
     toml = _toml(tmp_path)
     args = ["verify", str(toml), "--method", method, "--json", "--cache-dir", str(cache_root), "--step", "2",
-            "--checkpoint", str(trained), "--compare"]
+            "--checkpoint", str(trained), "--compare", *(["--region", region] if region else [])]
     assert main(args + ["--seed", "1"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert main(args + ["--seed", "2"]) == 0
@@ -71,6 +72,15 @@ def test_verify_json(tiny_scenario, trained: Path, cache_root: Path, tmp_path: P
         assert 0.0 <= row["p_fail"] and len(row["uav_m"]) == 3
     assert [r["uav_m"] for r in out["users"]] == [r["uav_m"] for r in other["users"]]  # same cases
     assert out["summary"]["method"] == method and out["summary"]["users"] == len(out["users"])
+    assert out["summary"]["region"] == (region or "street")  # coverage.region, the env's region by default
+
+
+def test_verify_ce_on_the_default_street_region_names_the_disc(cache_root: Path, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture) -> None:
+    args = ["verify", str(_toml(tmp_path)), "--method", "ce", "--cache-dir", str(cache_root), "--step", "2"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "needs disc regions; use --region disc" in err and err.count("\n") == 1
 
 
 @pytest.mark.parametrize("method", ["pis", "is"])
