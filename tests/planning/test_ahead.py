@@ -86,6 +86,14 @@ def test_the_scoring_actor_takes_a_candidate_and_lists_the_rule_first(scn: Scena
     actor = agent.actors[0]
     first = actor.candidate_actions(x, actor.shortlist(x))[:, 0].numpy()
     np.testing.assert_allclose(first, make_agent("ahead", env, CFG, 0).act(obs, None), atol=1e-6)
+    # the shortlist is the head of the rule's order, exactly, over the states of a few steps
+    for _ in range(3):
+        x = agent._actor_input(torch.as_tensor(obs))
+        order = env.ahead_layout.order(obs[:, env.ahead_layout.start:], obs[:, 2])
+        np.testing.assert_array_equal(actor.shortlist(x).numpy(), order[:, :actor.shortlist(x).shape[-1]])
+        a = agent.act(obs, None)
+        nxt, *_ = env.step({ag: a[i].astype(np.float32) for i, ag in enumerate(env.possible_agents)})
+        obs = np.stack([nxt[ag] for ag in env.possible_agents])
     # the critic's gradient reaches the scores through the straight-through action
     act, s = actor(x)
     act.sum().backward()

@@ -170,18 +170,17 @@ class AheadPlanner(Planner):
         env = self.env
         if env.ahead_layout is not None:  # the learners' own observation
             layout = env.ahead_layout
-            o = np.asarray(obs, dtype=np.float64)
+            o = np.asarray(obs, dtype=np.float32)
             reading, z = o[:, layout.start:layout.start + len(layout)], o[:, 2]
         else:  # the same sensor, read by the rule alone
             if env._ahead is None:
                 env._ahead = blocks.AheadSensor(env)
             s = env._ahead
             layout = blocks.AheadLayout(0, s.offsets, s.altitudes, s.climb)
-            reading = blocks.ahead(env).astype(np.float32).astype(np.float64)  # as observed
+            reading = blocks.ahead(env).astype(np.float32)  # as observed
             z = np.clip(blocks.pose_features(env, env.world.pos)[:, 2], -1.0, 1.0).astype(np.float32)
         acts = layout.actions(z)  # (m, n, 3)
-        leg = np.minimum(np.linalg.norm(acts, axis=-1), 1.0)
-        best = [int(np.lexsort((leg[i], -reading[i]))[0]) for i in range(len(acts))]
+        best = layout.order(reading, z)[:, 0]
         return acts[np.arange(len(acts)), best]
 
 

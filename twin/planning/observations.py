@@ -61,6 +61,19 @@ class AheadLayout:
     def __len__(self) -> int:
         return len(self.altitudes)
 
+    def order(self, reading: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """(..., n) the candidates in the look-ahead rule's order for readings (..., n) and altitude
+        features (...,): reading down, then the leg up, then grid order; in float32, as observed
+        (the scoring actor's shortlist is this order's head, computed the same way)."""
+        r = np.asarray(reading, dtype=np.float32)
+        z = np.asarray(z, dtype=np.float32)
+        dz = np.clip((self.altitudes.astype(np.float32) - z[..., None]) * np.float32(self.climb), -1.0, 1.0)
+        off2 = (self.offsets.astype(np.float32) ** 2).sum(-1)
+        leg2 = np.minimum(off2 + dz * dz, np.float32(1.0))
+        by_leg = np.argsort(leg2, axis=-1, kind="stable")
+        by_reading = np.argsort(-np.take_along_axis(r, by_leg, -1), axis=-1, kind="stable")
+        return np.take_along_axis(by_leg, by_reading, -1)
+
     def actions(self, z: np.ndarray) -> np.ndarray:
         """(..., n, 3) candidate actions for altitude features ``z`` (...,)."""
         z = np.asarray(z, dtype=np.float64)
