@@ -108,7 +108,8 @@ class AheadSensor:
 def ahead(env: Any) -> np.ndarray:
     """(m, AHEAD): the twin's look-ahead as a sensor. For each UAV and each pose of its candidate
     grid (the targets one step can reach, flown by the flight rule): the URLLC users that no other
-    UAV covers now whose predicted position at the next decision instant (q_pred's mean) is
+    UAV covers now (served, in LoS and at the SNR threshold: the same in every coverage mode, so
+    a learner reads the same sensor whatever its reward verifies) whose predicted position at the next decision instant (q_pred's mean) is
     within reach of that pose with LoS (a real ray), as a share of the URLLC users. Reads nothing
     after t_k; the argmax over it is the ``ahead`` rule."""
     t0 = time.perf_counter()
@@ -123,7 +124,7 @@ def ahead(env: Any) -> np.ndarray:
     mix = s.q_pred.advance(w.sample, u.index[sel]).mixture
     xy = (mix.weights[:, :, None] * mix.means).sum(1)
     points = np.column_stack([xy, np.full(len(xy), w.user_height)])
-    owner = np.where(svc.q_u, svc.uav[sel], -1)
+    owner = np.where(svc.covered[sel], svc.uav[sel], -1)  # covered now: served, LoS, SNR (any coverage mode)
     for i in range(m):
         c = cover(w.los, points, s.grid.poses(w.pos[i]), s.reach_m)
         out[i] = c.gains(((owner < 0) | (owner == i)).astype(np.float64))
