@@ -60,29 +60,12 @@ TINY_1UAV = {"uavs": {"count": 1, "decision_interval_s": 5.0}, "planning": {"epi
 overlap). With 30 min (27 min of training, 3 min held out) the learners fitted the crowds they
 had seen: above the probe rule on training windows, below climb on the held-out ones
 (docs/PLANNING.md), as manhattan's learners did on 30 min of traffic."""
-TINY_WARMUP = ("warmup_steps=300", "critic_warmup_updates=100")
-"""Rung 2's warm-ups, sized to its 1 500 transitions (the defaults, 1 000 random transitions and
-500 critic-only updates, are sized for 50 000: at 150 x 10 steps they left 250 updates, all
-critic-only, and the evaluated actor was its random initialisation)."""
 TINY_ACTION = "action=ball"
-"""Rung 2's action map, the learner's and the probe rule's beside it."""
-TINY_LEARNER = ("update_every=1", "updates_per_round=4", "observe_walls=true", "preact_penalty=0.01",
-                "critic_init=return", TINY_ACTION, "counterfactuals=5")
-"""Rung 2's learner: 4 updates per env step, the small-budget practice (REDQ, DroQ), since 1 500
-transitions at the default 0.5 gave the actor 250 steps; 5 counterfactual steps per exploring
-step (the twin replays the step with other actions, so the critic sees several actions from each
-of the few states it has), since without them the seeds spread too wide for the 3-seed bound
-(10 held-out windows: 3.86 / 3.54 / 3.53 against climb's 3.34, and 3.63-3.87 with them, at 1.1x
-the run time on this 1-UAV world; docs/PLANNING.md has seeds 3-5); the wall features, since one UAV whose
-step reaches 40 % of the city cannot tell the flight box it pushes into from open air; and a
-pre-activation penalty of 1e-2, since at 4 updates per step the default 1e-3 left 28-35 % of the
-action components saturated (bang-bang flight), 1e-2 0-3 %; critics that start at the return
-level, since from PyTorch's near-zero start the critic's value was still climbing at the last
-episode (omega . Q 1.6 -> 5.6 against ~7.2) and its slope in the action was its error; and the
-ball action map, since under the norm clip the learner flew full speed from actions whose norm
-was past 1, where the distance energy term has no slope (docs/PLANNING.md). The defaults it
-shares with every learner include no density grids and one-step TD, which were chosen here first
-(on one UAV in a 360 m city the grids are 107 of the 149 inputs to fit from 1 500 transitions)."""
+"""Rung 2's action map, the learner's (in its preset) and the probe rule's beside it."""
+SMALL_BUDGET = "small-budget"
+"""Rung 2's learner: the preset twin/planning/presets/small-budget.toml, each key with the reason its
+default failed on 1 500 transitions. The defaults it shares with every learner include no
+density grids and one-step TD, which were chosen here first."""
 
 
 def t_bound(values: list[float], lower: bool = True) -> float:
@@ -259,7 +242,9 @@ def _plain(cfg: Any) -> dict[str, Any]:
 def rung2(ladder: Ladder, quick: bool = False) -> dict[str, Any]:
     scn = ladder.scenario_file("tiny", "tiny-1uav", TINY_1UAV)
     fixed = ("weights=fixed",)
-    res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *TINY_WARMUP, *TINY_LEARNER)) for s in SEEDS]
+    from twin.planning.preset import as_sets
+
+    res = ladder.runs(2, [Run(scn, "maddpg", s, 150, (*fixed, *as_sets(SMALL_BUDGET))) for s in SEEDS]
                       + [Run(scn, "climb", 0, 1, fixed), Run(scn, "probe", 0, 1, (*fixed, TINY_ACTION))])
     lo = t_bound(_mean(res["maddpg"], "utility"))
     climb = res["climb"][0]["utility"]
