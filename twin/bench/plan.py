@@ -81,20 +81,26 @@ def ray_call_us(scenario: Any) -> float:
 
 
 class _Timed:
-    """A planner whose ``act`` calls are timed (everything else passes through)."""
+    """``inner`` with the calls of its method ``method`` timed (everything else passes through):
+    a planner's ``act``, the look-ahead sensor's ``read``."""
 
-    def __init__(self, agent: Any) -> None:
-        self.agent = agent
+    def __init__(self, inner: Any, method: str = "act") -> None:
+        self.inner, self.method = inner, method
         self.seconds: list[float] = []
 
-    def act(self, *a: Any, **k: Any) -> np.ndarray:
+    def _timed(self, *a: Any, **k: Any) -> Any:
         t = time.perf_counter()
-        out = self.agent.act(*a, **k)
+        out = getattr(self.inner, self.method)(*a, **k)
         self.seconds.append(time.perf_counter() - t)
         return out
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self.agent, name)
+        return self._timed if name == self.method else getattr(self.inner, name)
+
+
+def _median_ms(seconds: list[float]) -> float:
+    """The median of ``seconds`` without the first call (which compiles), in ms."""
+    return round(1000.0 * float(np.median(seconds[1:] or seconds)), 3)
 
 
 def _fit_kmeans(env: Any, agent: Any, weights: Any, seed: int, scenario: Any, config: Any) -> None:
@@ -111,6 +117,11 @@ def _row(name: str, env: Any, agent: Any, weights: Any, episodes: int, bound: bo
     from twin.planning.evaluate import evaluate_policy
 
     timed = _Timed(agent)
+    sensor = None
+    if env._ahead is not None or name == "ahead":  # the look-ahead sensor the policy (or the rule) reads
+        from twin.planning.observations import AheadSensor
+
+        env._ahead = sensor = _Timed(env._ahead or AheadSensor(env), "read")
     t = time.perf_counter()
     m = evaluate_policy(env, timed, weights, episodes, bound=bound)
     row = {"planner": name, "urllc_cr": round(m["urllc_cr"], 2),
@@ -123,10 +134,9 @@ def _row(name: str, env: Any, agent: Any, weights: Any, episodes: int, bound: bo
         row.update({"bound": round(m["urllc_bound"], 2), "coverable": round(m["urllc_coverable"], 2),
                     "share_of_bound": round(m["share_of_bound"], 4), "bound_violations": m["bound_violations"],
                     "bound_inexact_steps": m["bound_inexact_steps"]})
-    row["latency_ms_per_decision"] = round(1000.0 * float(np.median(timed.seconds[1:] or timed.seconds)), 3)
-    sensor = getattr(env, "_ahead", None)
-    if sensor is not None and sensor.seconds:  # the look-ahead sensor the policy (or the rule) reads
-        row["sensor_ms_per_decision"] = round(1000.0 * float(np.median(sensor.seconds[1:] or sensor.seconds)), 3)
+    row["latency_ms_per_decision"] = _median_ms(timed.seconds)
+    if sensor is not None and sensor.seconds:
+        row["sensor_ms_per_decision"] = _median_ms(sensor.seconds)
     row["wall_s"] = round(time.perf_counter() - t, 1)
     return row
 

@@ -175,8 +175,7 @@ class AheadPlanner(Planner):
         else:  # the same sensor, read by the rule alone
             if env._ahead is None:
                 env._ahead = blocks.AheadSensor(env)
-            s = env._ahead
-            layout = blocks.AheadLayout(0, s.offsets, s.altitudes, s.climb)
+            layout = env._ahead.layout(0)
             reading = blocks.ahead(env).astype(np.float32)  # as observed
             z = np.clip(blocks.pose_features(env, env.world.pos)[:, 2], -1.0, 1.0).astype(np.float32)
         acts = layout.actions(z)  # (m, n, 3)

@@ -26,7 +26,6 @@ observation is their concatenation in the order above (:func:`observations`), cl
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,43 +100,46 @@ class AheadSensor:
         self.offsets = np.repeat(self.grid.offsets / reach, n_alt, axis=0)
         self.altitudes = np.tile((self.grid.altitudes - w.h_min) / max(w.h_max - w.h_min, 1e-9), len(self.grid.offsets))
         self.climb = (w.h_max - w.h_min) / reach
-        self.seconds: list[float] = []
-        """Wall time of each reading (all UAVs): the sensor's share of a decision's latency."""
+
+    def layout(self, start: int) -> AheadLayout:
+        """The sensor's candidates as an observation holds them from index ``start``."""
+        return AheadLayout(start, self.offsets, self.altitudes, self.climb)
+
+    def read(self, env: Any) -> np.ndarray:
+        """(m, AHEAD) the reading of every UAV of ``env`` (:func:`ahead`)."""
+        w, svc = env.world, env._service
+        m = w.n_uavs
+        out = np.zeros((m, len(self.grid)))
+        u = svc.users
+        sel = np.flatnonzero(u.urllc)
+        if len(sel) == 0:
+            return out
+        mix = self.q_pred.advance(w.sample, u.index[sel]).mixture
+        xy = (mix.weights[:, :, None] * mix.means).sum(1)
+        points = np.column_stack([xy, np.full(len(xy), w.user_height)])
+        owner = np.where(svc.covered[sel], svc.uav[sel], -1)  # covered now: served, LoS, SNR (any coverage mode)
+        for i in range(m):
+            c = cover(w.los, points, self.grid.poses(w.pos[i]), self.reach_m)
+            out[i] = c.gains(((owner < 0) | (owner == i)).astype(np.float64))
+        return out / len(sel)
 
 
 def ahead(env: Any) -> np.ndarray:
-    """(m, AHEAD): the twin's look-ahead as a sensor. For each UAV and each pose of its candidate
-    grid (the targets one step can reach, flown by the flight rule): the URLLC users that no other
-    UAV covers now (served, in LoS and at the SNR threshold: the same in every coverage mode, so
-    a learner reads the same sensor whatever its reward verifies) whose predicted position at the next decision instant (q_pred's mean) is
+    """(m, AHEAD): the twin's look-ahead as a sensor (``env._ahead``, an :class:`AheadSensor`). For
+    each UAV and each pose of its candidate grid (the targets one step can reach, flown by the
+    flight rule): the URLLC users that no other UAV covers now (served, in LoS and at the SNR
+    threshold: the same in every coverage mode, so a learner reads the same sensor whatever its
+    reward verifies) whose predicted position at the next decision instant (q_pred's mean) is
     within reach of that pose with LoS (a real ray), as a share of the URLLC users. Reads nothing
     after t_k; the argmax over it is the ``ahead`` rule."""
-    t0 = time.perf_counter()
-    s, w, svc = env._ahead, env.world, env._service
-    m = w.n_uavs
-    out = np.zeros((m, len(s.grid)))
-    u = svc.users
-    sel = np.flatnonzero(u.urllc)
-    if len(sel) == 0:
-        s.seconds.append(time.perf_counter() - t0)
-        return out
-    mix = s.q_pred.advance(w.sample, u.index[sel]).mixture
-    xy = (mix.weights[:, :, None] * mix.means).sum(1)
-    points = np.column_stack([xy, np.full(len(xy), w.user_height)])
-    owner = np.where(svc.covered[sel], svc.uav[sel], -1)  # covered now: served, LoS, SNR (any coverage mode)
-    for i in range(m):
-        c = cover(w.los, points, s.grid.poses(w.pos[i]), s.reach_m)
-        out[i] = c.gains(((owner < 0) | (owner == i)).astype(np.float64))
-    s.seconds.append(time.perf_counter() - t0)
-    return out / len(sel)
+    return env._ahead.read(env)
 
 
 def ahead_layout(env: Any) -> AheadLayout | None:
     """Where an observation holds the look-ahead sensor (``observe_ahead``, else None): its last block."""
     if not env.config.observe_ahead:
         return None
-    s = env._ahead
-    return AheadLayout(env.obs_dim - len(s.grid), s.offsets, s.altitudes, s.climb)
+    return env._ahead.layout(env.obs_dim - len(env._ahead.grid))
 
 
 def nearest_urllc(env: Any) -> np.ndarray:

@@ -67,14 +67,16 @@ class ScoringActor(nn.Module):
         self.candidate = nn.Linear(3, SCORE_HIDDEN, bias=False)
         self.reading = nn.Linear(3, SCORE_HIDDEN, bias=False)
         k = min(SHORTLIST, self.n)
-        self.register_buffer("rank", torch.arange(k, dtype=torch.float32) / max(k - 1, 1), persistent=False)
+        place = torch.arange(k, dtype=torch.float32)
+        self.register_buffer("place", place, persistent=False)  # 0 the rule's choice, k - 1 the last listed
+        self.register_buffer("rank", place / max(k - 1, 1), persistent=False)  # the place over the list's length
         self.out = nn.Linear(SCORE_HIDDEN, 1)
         self.prior = nn.Parameter(torch.tensor(RULE_PRIOR))
         self.gain = nn.Parameter(torch.zeros(()))  # ReZero: the network's term starts at 0
-        self.register_buffer("place", torch.arange(k, dtype=torch.float32), persistent=False)
 
     def shortlist(self, x: torch.Tensor) -> torch.Tensor:
-        """(..., k) indices of the candidates scored: the ``SHORTLIST`` largest readings."""
+        """(..., k) indices of the candidates scored: the head of the look-ahead rule's order
+        (:meth:`twin.planning.observations.AheadLayout.order`, the same sorts in torch)."""
         dz = ((self.altitudes - x[..., 2:3]) * self.climb).clamp(-1.0, 1.0)
         leg2 = (self.offsets2 + dz * dz).clamp(max=1.0)  # the squared leg over the reach, as the rule's
         # the rule's order: reading down, then leg up, then grid order (two stable sorts)
@@ -92,10 +94,10 @@ class ScoringActor(nn.Module):
         """(..., k) the scores of candidates ``idx`` (..., k)."""
         r = x[..., self.start:self.start + self.n].gather(-1, idx) * READING_SCALE
         ctx = self.context(torch.cat([x[..., :self.start], x[..., self.start + self.n:]], -1))
-        rank = self.rank.expand(r.shape)  # the rule's order: 0 its choice, 1 the last listed
+        rank = self.rank.expand(r.shape)
         rd = torch.stack([r, r - r[..., :1], rank], -1)  # (..., k, 3); the list is sorted, r[0] the largest
         h = torch.relu(ctx[..., None, :] + self.candidate(self.geo)[idx] + self.reading(rd))
-        return self.gain * self.out(h)[..., 0] - self.prior * self.place[:r.shape[-1]]
+        return self.gain * self.out(h)[..., 0] - self.prior * self.place
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         idx = self.shortlist(x)
