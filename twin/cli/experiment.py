@@ -2,7 +2,8 @@
 
 - ``paper``: the paper's comparison and ablation as one parallel grid, written up;
 - ``ladder``: the learnability ladder (:mod:`twin.experiments.ladder`);
-- ``reference``: TorchRL's MADDPG beside the in-house learner (:mod:`twin.experiments.reference`).
+- ``reference``: TorchRL's MADDPG beside the in-house learner (:mod:`twin.experiments.reference`);
+- ``curve``: one run's held-out URLLC CR against env steps (:mod:`twin.experiments.curve`).
 
 ``twin experiment NAME --help`` lists only what that experiment takes.
 """
@@ -26,6 +27,7 @@ ABOUT = {
     "paper": "the paper's comparison and ablation as one parallel grid, written up as EXPERIMENTS.md",
     "ladder": "the learnability ladder: reward sanity, then learners against climb-and-hover and k-means",
     "reference": "TorchRL's MADDPG on the coverage game, beside the in-house learner",
+    "curve": "a learning curve: one run trained in legs to 1.5 M env steps, scored on held-out windows at each",
 }
 
 
@@ -35,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "lists one experiment's flags.")
     names = p.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True,
                              parser_class=strict_parser(type(p)))
-    for name, add in (("paper", _paper_args), ("ladder", _ladder_args), ("reference", _reference_args)):
+    for name, add in (("paper", _paper_args), ("ladder", _ladder_args), ("reference", _reference_args),
+                      ("curve", _curve_args)):
         e = names.add_parser(name, help=ABOUT[name], description=f"twin experiment {name}: {ABOUT[name]}.")
         func = add(e)
         add_cache_arg(e)
@@ -77,6 +80,52 @@ def _reference_args(p: argparse.ArgumentParser) -> Any:
     p.add_argument("--quick", action="store_true", help="2 training episodes per seed (for smoke tests)")
     p.add_argument("--seed", type=SEED, default=0, help="the first of the three seeds (default 0)")
     return cmd_reference
+
+
+def _curve_args(p: argparse.ArgumentParser) -> Any:
+    from twin.experiments.curve import MILESTONES
+    from twin.planning.preset import names as preset_names
+
+    p.add_argument("scenario", nargs="?", default="manhattan", metavar="SCENARIO",
+                   help="the scenario (default manhattan)")
+    p.add_argument("--algo", default="maddpg-pis", help="a learner (default maddpg-pis)")
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--steps", type=int_range(1, 100_000_000, "a number of env steps"), default=MILESTONES[-1],
+                   help=f"env steps of the last point (default {MILESTONES[-1]}); the points: "
+                        + ", ".join(str(m) for m in MILESTONES) + " below it")
+    p.add_argument("--out", required=True, help="the curve's folder (curve.json, train/); run again to continue")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                   help="planning config override (repeatable; part of the curve's identity)")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="a named set of planning keys under --set: " + ", ".join(preset_names()))
+    p.add_argument("--json", action="store_true", help="print the curve as JSON")
+    return cmd_curve
+
+
+def cmd_curve(args: argparse.Namespace) -> int:
+    import torch
+
+    from twin.experiments.curve import run
+    from twin.planning import parse_overrides
+    from twin.planning.train import check_algo
+
+    check_algo(args.algo)
+    overrides = parse_overrides(args.sets)
+    if args.preset is not None:
+        from twin.planning import preset
+
+        overrides = {**preset.load(args.preset), **overrides}
+    out = check_out_dir(args.out)
+    torch.set_num_threads(1)
+    scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
+    ref = str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
+    curve = run(scn, args.algo, seed=args.seed, out=out, steps=args.steps, planning=overrides, cache_ref=ref,
+                say=(lambda m: None) if args.json else (lambda m: print(m, flush=True)))
+    if args.json:
+        emit_result(curve, True)
+    else:
+        print(f"{len(curve['rows'])} points in {out / 'curve.json'}")
+    return 0
 
 
 def cmd_ladder(args: argparse.Namespace) -> int:
