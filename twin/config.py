@@ -175,16 +175,109 @@ class CoverageConfig:
 
 
 @dataclass(frozen=True)
+class TrainingConfig:
+    """``[planning.training]``: what every learner (MADDPG, MADDPG-PIS/FA, SAC, MADDPG-BO) shares."""
+
+    gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
+    tau: float = _f(0.01, "target network soft-update rate", lo=0.0, lo_open=True, hi=1.0)
+    actor_lr: float = _f(1e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
+    critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
+    hidden: int = _f(128, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
+    batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)
+    buffer_size: int = _f(100000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
+    warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0,
+                            hi=100_000_000)
+    update_every: int = _f(2, "one gradient update of every network per this many env steps (2: 0.5 updates "
+                           "per step)", lo=1, hi=1000)
+    updates_per_round: int = _f(1, "gradient updates of every network in each update round (one round per update_every "
+                                "env steps; updates per env step = updates_per_round / update_every)", lo=1, hi=1000)
+    learner: str = _f("inline", "where the update rounds run: inline (when the cadence calls for them, inside the "
+                      "episode) | lagged (those an episode calls for run during the next one, on minibatches drawn "
+                      "when it starts: the policy one episode behind) | process (lagged, in a second process on the "
+                      "other core: the same numbers as lagged, in about half the time)",
+                      choices=("inline", "lagged", "process"))
+    counterfactuals: int = _f(0, "after each exploring env step, this many counterfactual steps replayed by "
+                              "the twin from the same poses over the same traffic (UavCoverageEnv.what_if): in the "
+                              "j-th, UAV j mod m flies a uniform action of [-1, 1]^3 and the others the actions they "
+                              "flew; stored as one-step transitions beside the real one", lo=0, hi=64)
+    grad_clip: float = _f(0.5, "max gradient norm of every actor and critic step (openai/maddpg's 0.5; 0 = off)",
+                          lo=0.0, hi=1e6)
+    device: str = _f("cpu", "where the networks train: cpu | cuda | auto (CUDA when torch sees a GPU); cpu by "
+                     "default because CUDA does not give CPU's numbers bit for bit (twin.planning.device)",
+                     choices=("cpu", "cuda", "auto"))
+
+
+@dataclass(frozen=True)
+class MaddpgConfig:
+    """``[planning.maddpg]``: MADDPG's own keys (MADDPG-PIS, MADDPG-FA and MADDPG-BO's trials too)."""
+
+    actor: str = _f("mlp", "the actor: mlp (two ReLU layers, tanh) | scores (one score per candidate pose of "
+                    "the look-ahead sensor, the best candidate's action taken, twin.planning.scoring; needs "
+                    "observe_ahead)", choices=("mlp", "scores"))
+    policy_delay: int = _f(2, "actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
+    critic_init: str = _f("default", "where the critics' values start: default (PyTorch's initialisation, "
+                          "near 0) | return (at the first update each critic's output is shifted so that its mean "
+                          "over the minibatch is the minibatch's stationary per-term return, Phi_n / (1 - gamma^n))",
+                          choices=("default", "return"))
+    teacher: str = _f("none", "distil a planner into the shared actor: none | predictive | "
+                      "predictive-snapshot | oracle | probe (DAgger for teacher_episodes episodes: every transition "
+                      "labelled with the teacher's action at its state, the behaviour the teacher's action with a "
+                      "probability falling from 1 to 0 over the phase, else the student's; then RL fine-tuning with "
+                      "the labelled transitions kept in the replay and the TD3+BC actor loss)",
+                      choices=("none", "predictive", "predictive-snapshot", "oracle", "probe", "ahead"))
+    teacher_episodes: int = _f(200, "DAgger episodes with a teacher (labels and mixed behaviour)", lo=1,
+                                hi=10_000_000)
+    teacher_bc: float = _f(1.0, "with a teacher: weight of the behaviour-cloning term mean |mu(o_i) - "
+                           "a_teacher|^2 (over the labelled transitions of a minibatch)", lo=0.0, hi=1e6)
+    teacher_alpha: float = _f(2.5, "with a teacher: TD3+BC's alpha: the Q term of the actor loss is scaled "
+                              "by alpha / mean |omega . Q| of the minibatch (0 = behaviour cloning only)", lo=0.0,
+                              hi=1e6)
+    critic_warmup_updates: int = _f(500, "critic-only updates before the actor's first step (an untrained "
+                                    "critic's slope would steer the actor, at Adam's full step size)", lo=0,
+                                    hi=100_000_000)
+    target_noise: float = _f(0.2, "std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)
+    target_noise_clip: float = _f(0.5, "the smoothing noise is clipped to +-this", lo=0.0, hi=2.0)
+    preact_penalty: float = _f(1e-3, "actor loss + this * mean(pre-tanh action^2): keeps the tanh out of "
+                               "saturation (openai/maddpg's 1e-3)", lo=0.0, hi=10.0)
+    noise_start: float = _f(0.15, "Gaussian exploration std at episode 1 (fraction of the action bound)", lo=0.0,
+                         hi=10.0)
+    noise_end: float = _f(0.02, "exploration std after the decay", lo=0.0, hi=10.0)
+    noise_decay_episodes: int = _f(1000, "episodes of linear noise decay", lo=1, hi=10_000_000)
+
+
+@dataclass(frozen=True)
+class SacConfig:
+    """``[planning.sac]``: SAC's own keys."""
+
+    alpha_lr: float = _f(1e-3, "entropy-temperature learning rate", lo=0.0, lo_open=True, hi=1.0)
+    alpha_init: float = _f(0.05, "initial entropy temperature (rewards are ~0.3 per step: 1 would drown "
+                               "them)", lo=0.0, lo_open=True, hi=10.0)
+    target_entropy: float = _f(-1.0, "target entropy per action dimension (x the joint action size)",
+                                   lo=-10.0, hi=10.0)
+
+
+@dataclass(frozen=True)
+class BoConfig:
+    """``[planning.bo]``: MADDPG-BO's search."""
+
+    trials: int = _f(6, "Bayesian-optimisation trials", lo=1, hi=1000)
+    episodes: int = _f(40, "training episodes per trial (more than the warm-up)", lo=1, hi=100000)
+    eval_episodes: int = _f(3, "held-out validation windows scoring each trial (deterministic "
+                               "policy)", lo=1, hi=1000)
+
+
+@dataclass(frozen=True)
 class PlanningConfig:
-    """Planning: episodes, the reward, and the learners' hyperparameters."""
+    """``[planning]``: episodes, observation, action and reward, and one sub-table per owner of the
+    learners' keys (:data:`PLANNING_SECTIONS`)."""
 
     episode_steps: int = _f(25, "decision steps per episode (25 x 10 s = 250 s of traffic)", lo=1, hi=100000)
     train_fraction: float = _f(0.75, "first share of the recorded traffic used for training windows; "
                                "evaluation windows lie in the rest [0-1]", lo=0.0, lo_open=True, hi=0.95)
     pis_estimator: str = _f("auto", "PIS q_pred: auto (mdn when <bundle>/predictor.pt loads for the scenario, "
-                            "else builtin) | mdn (the trained LSTM-MDN through twin.coverage.estimators.pis) | "
-                            "builtin (constant-velocity Gaussian, this package's batched estimator) | coverage "
-                            "(the same Gaussian through twin.coverage.estimators.pis)",
+                            "else builtin) | mdn (the trained LSTM-MDN) | builtin (a constant-velocity Gaussian, the draws "
+                            "allocated to the mixture's parts in fixed shares) | coverage (the same Gaussian, each "
+                            "draw's part picked at random); all three through twin.coverage.estimators.pis",
                             choices=("auto", "mdn", "builtin", "coverage"))
     action: str = _f("delta", "what an action in [-1, 1]^3 means: delta (the paper's displacement dp = a v_max "
                      "Delta t, its norm clipped to v_max Delta t) | ball (a displacement too, the cube [-1, 1]^3 "
@@ -198,7 +291,7 @@ class PlanningConfig:
                              "tell a wall it would push into from open air without seeing its absolute x, y")
     observe_ahead: bool = _f(False, "observation: the look-ahead sensor: on each of the UAV's candidate poses (the "
                              "oracle's grid of targets one step reaches), the share of the URLLC users no other UAV "
-                             "covers whose predicted position at the next decision (q_pred's mean) it reaches with LoS")
+                             "serves in LoS now whose predicted position at the next decision (q_pred's mean) it reaches with LoS")
     probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0, hi=100_000.0)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)
@@ -224,73 +317,11 @@ class PlanningConfig:
     weight_prior: float = _f(0.1, "WeightNet: strength of an L2 pull of its (centred) mean logits towards the fixed "
                              "weights' (a Gaussian prior; 0 = none, the paper's WeightNet: the REINFORCE noise then "
                              "walks omega to a face of the simplex on long runs)", lo=0.0, hi=1e6)
-    # learners
-    gamma: float = _f(0.95, "discount factor", lo=0.0, hi=1.0)
-    tau: float = _f(0.01, "target network soft-update rate", lo=0.0, lo_open=True, hi=1.0)
-    actor_lr: float = _f(1e-4, "actor learning rate", lo=0.0, lo_open=True, hi=1.0)
-    critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
-    hidden: int = _f(128, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
-    batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)
-    buffer_size: int = _f(100000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
-    warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0,
-                            hi=100_000_000)
-    update_every: int = _f(2, "one gradient update of every network per this many env steps (2: 0.5 updates "
-                           "per step)", lo=1, hi=1000)
-    updates_per_round: int = _f(1, "gradient updates of every network in each update round (one round per update_every "
-                                "env steps; updates per env step = updates_per_round / update_every)", lo=1, hi=1000)
-    learner: str = _f("inline", "where the update rounds run: inline (when the cadence calls for them, inside the "
-                      "episode) | lagged (those an episode calls for run during the next one, on minibatches drawn "
-                      "when it starts: the policy one episode behind) | process (lagged, in a second process on the "
-                      "other core: the same numbers as lagged, in about half the time)",
-                      choices=("inline", "lagged", "process"))
-    actor: str = _f("mlp", "MADDPG's actor: mlp (two ReLU layers, tanh) | scores (one score per candidate pose of "
-                    "the look-ahead sensor, the best candidate's action taken, twin.planning.scoring; needs "
-                    "observe_ahead)", choices=("mlp", "scores"))
-    policy_delay: int = _f(2, "MADDPG: actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
-    critic_init: str = _f("default", "MADDPG: where the critics' values start: default (PyTorch's initialisation, "
-                          "near 0) | return (at the first update each critic's output is shifted so that its mean "
-                          "over the minibatch is the minibatch's stationary per-term return, Phi_n / (1 - gamma^n))",
-                          choices=("default", "return"))
-    counterfactuals: int = _f(0, "learners: after each exploring env step, this many counterfactual steps replayed by "
-                              "the twin from the same poses over the same traffic (UavCoverageEnv.what_if): in the "
-                              "j-th, UAV j mod m flies a uniform action of [-1, 1]^3 and the others the actions they "
-                              "flew; stored as one-step transitions beside the real one", lo=0, hi=64)
-    teacher: str = _f("none", "MADDPG: distil a planner into the shared actor: none | predictive | "
-                      "predictive-snapshot | oracle | probe (DAgger for teacher_episodes episodes: every transition "
-                      "labelled with the teacher's action at its state, the behaviour the teacher's action with a "
-                      "probability falling from 1 to 0 over the phase, else the student's; then RL fine-tuning with "
-                      "the labelled transitions kept in the replay and the TD3+BC actor loss)",
-                      choices=("none", "predictive", "predictive-snapshot", "oracle", "probe", "ahead"))
-    teacher_episodes: int = _f(200, "MADDPG: DAgger episodes with a teacher (labels and mixed behaviour)", lo=1,
-                                hi=10_000_000)
-    teacher_bc: float = _f(1.0, "MADDPG with a teacher: weight of the behaviour-cloning term mean |mu(o_i) - "
-                           "a_teacher|^2 (over the labelled transitions of a minibatch)", lo=0.0, hi=1e6)
-    teacher_alpha: float = _f(2.5, "MADDPG with a teacher: TD3+BC's alpha: the Q term of the actor loss is scaled "
-                              "by alpha / mean |omega . Q| of the minibatch (0 = behaviour cloning only)", lo=0.0,
-                              hi=1e6)
-    critic_warmup_updates: int = _f(500, "MADDPG: critic-only updates before the actor's first step (an untrained "
-                                    "critic's slope would steer the actor, at Adam's full step size)", lo=0,
-                                    hi=100_000_000)
-    target_noise: float = _f(0.2, "MADDPG: std of the target-policy smoothing noise (TD3; 0 = off)", lo=0.0, hi=2.0)
-    target_noise_clip: float = _f(0.5, "MADDPG: the smoothing noise is clipped to +-this", lo=0.0, hi=2.0)
-    preact_penalty: float = _f(1e-3, "actor loss + this * mean(pre-tanh action^2): keeps the tanh out of "
-                               "saturation (openai/maddpg's 1e-3)", lo=0.0, hi=10.0)
-    grad_clip: float = _f(0.5, "max gradient norm of every actor and critic step (openai/maddpg's 0.5; 0 = off)",
-                          lo=0.0, hi=1e6)
-    noise_start: float = _f(0.15, "Gaussian exploration std at episode 1 (fraction of the action bound)", lo=0.0,
-                         hi=10.0)
-    noise_end: float = _f(0.02, "exploration std after the decay", lo=0.0, hi=10.0)
-    noise_decay_episodes: int = _f(1000, "episodes of linear noise decay", lo=1, hi=10_000_000)
-    sac_alpha_lr: float = _f(1e-3, "SAC entropy-temperature learning rate", lo=0.0, lo_open=True, hi=1.0)
-    sac_alpha_init: float = _f(0.05, "SAC initial entropy temperature (rewards are ~0.3 per step: 1 would drown "
-                               "them)", lo=0.0, lo_open=True, hi=10.0)
-    sac_target_entropy: float = _f(-1.0, "SAC target entropy per action dimension (x the joint action size)",
-                                   lo=-10.0, hi=10.0)
-    bo_trials: int = _f(6, "MADDPG-BO: Bayesian-optimisation trials", lo=1, hi=1000)
-    bo_episodes: int = _f(40, "MADDPG-BO: training episodes per trial (more than the warm-up)", lo=1, hi=100000)
-    bo_eval_episodes: int = _f(3, "MADDPG-BO: held-out validation windows scoring each trial (deterministic "
-                               "policy)", lo=1, hi=1000)
     checkpoint_every: int = _f(50, "write a checkpoint every this many episodes", lo=1, hi=10_000_000)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    maddpg: MaddpgConfig = field(default_factory=MaddpgConfig)
+    sac: SacConfig = field(default_factory=SacConfig)
+    bo: BoConfig = field(default_factory=BoConfig)
 
     @property
     def fixed_weights(self) -> tuple[float, float, float, float, float]:
@@ -373,6 +404,9 @@ def resolve_path(ref: str, source_dir: str) -> Path:
     return Path(source_dir) / ref
 
 
+PLANNING_SECTIONS = ("training", "maddpg", "sac", "bo")
+"""The sub-tables of ``[planning]``: the learners' keys, by owner (twin.planning.algos says which
+algorithm reads which)."""
 SECTIONS = ("network", "buildings", "demand", "users", "uavs", "radio", "coverage", "planning")
 _KINDS = ("pedestrian", "vehicle")
 
@@ -442,9 +476,21 @@ def _build(cls: type, data: dict, where: str) -> Any:
     kwargs = {}
     for key, value in data.items():
         if key not in fields:
+            home = [n for n, h in hints.items() if n in fields and dataclasses.is_dataclass(h)
+                    and key in {f.name for f in dataclasses.fields(h)}]
+            if home:  # a learner's key written flat in [planning]
+                raise TwinError(f"{where}: unknown key {shown(key)}; it belongs in the sub-table "
+                                f"[{where.split(': ')[-1]}.{home[0]}]")
             known = ", ".join(sorted(fields))
             raise TwinError(f"{where}: unknown key {shown(key)}; known keys here: {known}")
-        kwargs[key] = _check_value(f"{where}.{key}" if where else key, fields[key], value, hints[key])
+        at = f"{where}.{key}" if where else key
+        if dataclasses.is_dataclass(hints[key]):  # a sub-table ([planning.maddpg])
+            if not isinstance(value, dict):
+                raise TwinError(f"{at} must be a table, got {shown(value)}; write it as a [{at.split(': ')[-1]}] "
+                                "section")
+            kwargs[key] = _build(hints[key], value, at)
+        else:
+            kwargs[key] = _check_value(at, fields[key], value, hints[key])
     return cls(**kwargs)
 
 
@@ -493,9 +539,9 @@ def _cross_check(cfg: ScenarioConfig, origin: str) -> None:
     pl = cfg.planning
     if pl.w_thr + pl.w_cov + pl.w_bal + pl.w_energy + pl.w_coll <= 0:
         raise TwinError(f"{origin}: planning.w_thr..w_coll are all 0; give at least one a positive value")
-    if pl.noise_end > pl.noise_start:
-        raise TwinError(f"{origin}: planning.noise_end ({pl.noise_end}) > planning.noise_start "
-                        f"({pl.noise_start}); make the exploration noise decay")
+    if pl.maddpg.noise_end > pl.maddpg.noise_start:
+        raise TwinError(f"{origin}: planning.maddpg.noise_end ({pl.maddpg.noise_end}) > planning.maddpg.noise_start "
+                        f"({pl.maddpg.noise_start}); make the exploration noise decay")
     if cfg.demand.duration_s < cfg.demand.step_s:
         raise TwinError(f"{origin}: demand.duration_s is shorter than one demand.step_s; record at least one step")
     _check_work(cfg, origin)

@@ -11,6 +11,8 @@ characters.
 
 from __future__ import annotations
 
+import json
+
 import re
 import tomllib
 from pathlib import Path
@@ -107,3 +109,32 @@ def check_tree(data: Any, origin: str) -> None:
         elif isinstance(node, str) and len(node) > MAX_STRING_CHARS:
             raise TwinError(f"{origin}: {where} is a string of {len(node)} characters, more than "
                             f"{MAX_STRING_CHARS}; give a shorter value")
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def dumps(data: dict[str, Any], header: str = "") -> str:
+    """A config dict as TOML text: its scalars, then each table (``[planning]``, its sub-tables as
+    ``[planning.maddpg]``), ``header`` as comment lines on top."""
+    lines = [f"# {ln}" for ln in header.splitlines()]
+
+    def table(d: dict[str, Any], name: str) -> None:
+        if name:
+            lines.extend(["", f"[{name}]"])
+        lines.extend(f"{k} = {_value(v)}" for k, v in d.items() if not isinstance(v, dict))
+        for k, v in d.items():
+            if isinstance(v, dict):
+                table(v, f"{name}.{k}" if name else k)
+
+    table(data, "")
+    return "\n".join(lines) + "\n"

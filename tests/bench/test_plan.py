@@ -17,7 +17,7 @@ def test_bench_plan_rows_the_planners_and_a_run_beside_the_ceiling(tiny_scenario
 
     scn = Scenario(tiny_config(uavs={"count": 2, "decision_interval_s": 2.0},
                                planning={"episode_steps": 4, "train_fraction": 0.5, "weights": "fixed",
-                                         "hidden": 16, "batch_size": 8, "warmup_steps": 4}),
+                                         "training": {"hidden": 16, "batch_size": 8, "warmup_steps": 4}}),
                    tiny_scenario.folder)
     train(scn, "maddpg", episodes=2, seed=0, out=tmp_path / "run")
     r = run(scn, planners=("hover", "probe", "predictive"), runs=(str(tmp_path / "run"),), episodes=2)

@@ -10,7 +10,7 @@ from twin.scenario import Scenario
 def test_bench_train_times_the_env_and_the_learning_loop(tiny_scenario: Scenario) -> None:
     from twin.bench.train import REFERENCE_RATIO, run
 
-    scn = Scenario(tiny_config(planning={"episode_steps": 3, "batch_size": 16}), tiny_scenario.folder)
+    scn = Scenario(tiny_config(planning={"episode_steps": 3, "training": {"batch_size": 16}}), tiny_scenario.folder)
     r = run(scn, quick=True)
     assert r["q_pred"] in ("builtin", "mdn") and r["copies"] == 1
     assert r["update_ratio"] == REFERENCE_RATIO and r["update_ratio_config"] == 0.5

@@ -8,8 +8,9 @@ from tests.bench.test_help import help_text, owns_only_its_flags
 from twin.cli.experiment import ABOUT
 
 OWN = {"paper": ("--budget", "--seeds", "--second", "--resume", "--workers", "--ray", "--no-estimator-bench"),
-       "ladder": ("--rung", "--jobs", "--set"),
-       "reference": ("[SCENARIO]", "--seed ")}
+       "ladder": ("--rung", "--jobs"),
+       "curve": ("--steps", "--preset", "--algo")}
+SHARED = {"--set": ("ladder", "curve"), "[SCENARIO]": ("reference", "curve"), "--seed ": ("reference", "curve")}
 
 
 @pytest.mark.parametrize("name", sorted(ABOUT))
@@ -18,6 +19,8 @@ def test_each_experiment_lists_its_own_flags(capsys: pytest.CaptureFixture, name
     assert f"twin experiment {name}" in text and "--cache-dir" in text
     assert ("--out" in text) == (name != "reference") and ("--json" in text) == (name != "paper")
     owns_only_its_flags(text, OWN, name, f"twin experiment {name}")
+    for flag, owners in SHARED.items():
+        assert (flag in text) == (name in owners), f"{flag} in 'twin experiment {name} --help'"
 
 
 def test_experiment_help_lists_the_experiments(capsys: pytest.CaptureFixture) -> None:

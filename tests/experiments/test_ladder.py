@@ -12,7 +12,8 @@ from twin.config import from_dict, to_dict
 from twin.coverage.predictor import auto_predictor
 from twin.errors import TwinError
 from twin.experiments.grid import Job
-from twin.experiments.ladder import EVAL_EPISODES, RUNGS, Ladder, Run, _toml
+from twin.experiments.ladder import EVAL_EPISODES, RUNGS, Ladder, Run
+from twin.tomlfile import dumps
 from twin.experiments.runner import run_dir
 from twin.scenario import load_scenario
 
@@ -23,7 +24,7 @@ def test_ladder_trains_the_lstm_mdn_once_and_by_epochs(tmp_path: Path) -> None:
     d = to_dict(from_dict(TINY, origin="tiny"))
     d.pop("source_dir", None)
     scn_file = tmp_path / "tinytest.toml"
-    scn_file.write_text(_toml(d))
+    scn_file.write_text(dumps(d))
     ladder = Ladder(tmp_path / "ladder", cache=str(cache))
 
     path = Path(ladder.predictor(str(scn_file)))

@@ -31,5 +31,5 @@ def test_quick_reference_trains_and_evaluates(scn: Scenario, capsys: pytest.Capt
         assert len(row["windows"]) == r["eval_episodes"]
     for s in r["summary"].values():
         assert s["ci95"][0] <= s["mean"] <= s["ci95"][1]
-    assert r["hyperparameters"]["gamma"] == scn.config.planning.gamma
+    assert r["hyperparameters"]["gamma"] == scn.config.planning.training.gamma
     assert len(r["loadavg_start"]) == 3 and r["wall_s"] > 0

@@ -158,7 +158,7 @@ def test_a_run_folder_of_an_older_format_is_refused_with_the_retraining_command(
     does not know) is refused by every command that reads it, naming the command that retrains it."""
     run = _private_run(world, tmp_path)
     old = json.loads((run / "run.json").read_text())
-    old["format"] -= 1
+    old["format"] = 1
     old["config"]["observe_density"] = False  # a key of the older planning config
     (run / "run.json").write_text(json.dumps(old))
     before = snapshot(run)
@@ -169,6 +169,37 @@ def test_a_run_folder_of_an_older_format_is_refused_with_the_retraining_command(
         msg = refused(rc, err, f"run folder {run} was written by an older twin", "retrain it with 'twin train ")
         assert f"--algo {old['algo']} --seed {old['seed']}" in msg
         assert snapshot(run) == before
+
+
+def test_a_run_folder_of_format_2_is_read(world: dict[str, Path], tmp_path: Path,
+                                          capsys: pytest.CaptureFixture) -> None:
+    """Format 2 kept the learners' keys flat in [planning] (sac_* and bo_* named so): such a folder
+    evaluates and resumes as the nested run it is."""
+    from twin.planning.rundir import RENAMED
+
+    run = _private_run(world, tmp_path)
+    new = json.loads((run / "run.json").read_text())
+    back = {v: k for k, v in RENAMED.items()}
+
+    def flat(d: dict) -> dict:
+        out = {k: v for k, v in d.items() if not isinstance(v, dict)}
+        for sec, vals in d.items():
+            if isinstance(vals, dict):
+                out.update({back.get(f"{sec}.{k}", k): v for k, v in vals.items()})
+        return out
+
+    old = {**new, "format": 2, "config": flat(new["config"]),
+           "scenario_config": {**new["scenario_config"], "planning": flat(new["scenario_config"]["planning"])},
+           "scenario_defaults": {**new["scenario_defaults"], "planning": flat(new["scenario_defaults"]["planning"])}}
+    assert "gamma" in old["config"] and "training" not in old["config"]
+    (run / "run.json").write_text(json.dumps(old))
+    rc, out, err = cli(capsys, "evaluate", run, "--episodes", "1", "--json")
+    assert rc == 0, err
+    rc, _, err = cli(capsys, "train", world["toml"], "--algo", "maddpg", "--episodes", "5", "--out", run, "--resume",
+                     "--cache-dir", world["cache"])
+    assert rc == 0, err
+    again = json.loads((run / "run.json").read_text())
+    assert again["format"] == 3 and again["config"]["training"] == new["config"]["training"]
 
 
 def test_run_json_is_a_folder_and_out_is_a_file(world: dict[str, Path], tmp_path: Path,
@@ -185,7 +216,8 @@ def test_run_json_is_a_folder_and_out_is_a_file(world: dict[str, Path], tmp_path
 
 # ---------------------------------------------------------------------- resume in another world
 CHANGES = [("radio", "tx_power_dbm", -50.0), ("coverage", "epsilon", 0.5), ("uavs", "max_speed_mps", 5.0),
-           ("planning", "gamma", 0.5), ("users", "min_presence_s", 21.0)]
+           ("planning.training", "gamma", 0.5), ("planning.maddpg", "policy_delay", 3),
+           ("users", "min_presence_s", 21.0)]
 
 
 @pytest.mark.parametrize(("sec", "key", "value"), CHANGES, ids=[f"{s}.{k}" for s, k, _ in CHANGES])
@@ -267,16 +299,19 @@ def test_predictor_is_replaced_only_with_force(world: dict[str, Path], tmp_path:
     assert (bundle / "predictor.pt").read_bytes() != b"an older predictor"
 
 
-@pytest.mark.parametrize(("key", "refuse"), [("planning.batch_size", False), ("radio.tx_power_dbm", True)])
+@pytest.mark.parametrize(("key", "refuse"), [("planning.training.batch_size", False), ("radio.tx_power_dbm", True)])
 def test_a_moved_default(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture, key: str,
                          refuse: bool) -> None:
     """A run made when twin's default was another: the world changed for radio (refused, saying why);
     not for planning, whose config the run keeps in run.json."""
     run = _private_run(world, tmp_path)
     info = json.loads((run / "run.json").read_text())
-    sec, name = key.split(".")
+    *path, name = key.split(".")
     for part in ("scenario_config", "scenario_defaults"):
-        info[part][sec][name] = 7  # what the file left at the default, and the default then
+        table = info[part]
+        for sec in path:
+            table = table[sec]
+        table[name] = 7  # what the file left at the default, and the default then
     (run / "run.json").write_text(json.dumps(info))
     argv = ["train", world["toml"], "--algo", "maddpg", "--episodes", "5", "--out", run, "--resume",
             "--cache-dir", world["cache"]]

@@ -154,8 +154,8 @@ def test_report_compares_runs(scn: Scenario, tmp_path: Path) -> None:
 
 def test_maddpg_bo_search(scn: Scenario, tmp_path: Path) -> None:
     pytest.importorskip("optuna")
-    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4, bo_trials=2, bo_episodes=2,
-                          bo_eval_episodes=1)
+    cfg = planning_config(episode_steps=3, hidden=16, batch_size=8, warmup_steps=4, trials=2, episodes=2,
+                          eval_episodes=1)
     r = train(scn, "maddpg-bo", episodes=2, seed=0, out=tmp_path / "bo", config=cfg)
     assert r.episodes_done == 2
     best = json.loads((tmp_path / "bo" / "bo.json").read_text())["best"]
@@ -185,7 +185,7 @@ def test_demo_training_leaves_its_critic_only_warm_up(quick: bool, caplog: pytes
     with caplog.at_level("WARNING"):
         check_budget("maddpg-pis", episodes, config)
     assert "will not train" not in caplog.text  # the demo's actor takes steps (it did not with the defaults)
-    assert config.critic_warmup_updates < episodes * config.episode_steps // config.update_every
+    assert config.maddpg.critic_warmup_updates < episodes * config.episode_steps // config.training.update_every
 
 
 def _kmeans_numpy(points, w, c, iters=10):

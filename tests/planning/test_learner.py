@@ -1,4 +1,4 @@
-"""Where the updates run (``planning.learner``): a lagged learner's update process gives the
+"""Where the updates run (``planning.training.learner``): a lagged learner's update process gives the
 same run as the lagged learner in one process, resumes exactly, runs every update the cadence
 calls for one episode late, and refuses what it cannot do."""
 

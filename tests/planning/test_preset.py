@@ -9,7 +9,7 @@ import pytest
 
 from tests.test_cli import twin
 from twin.errors import TwinError
-from twin.planning import parse_overrides, planning_config
+from twin.planning import parse_overrides, planning_config, value_of
 from twin.planning.preset import as_sets, load, names
 
 
@@ -19,7 +19,7 @@ def test_every_preset_is_a_valid_planning_config() -> None:
         keys = load(name)
         assert keys
         cfg = planning_config(keys)
-        assert all(getattr(cfg, k) == v for k, v in keys.items())
+        assert all(value_of(cfg, k) == v for k, v in keys.items())
         assert parse_overrides(as_sets(name)) == keys  # the ladder's form says the same
 
 
@@ -39,8 +39,9 @@ def test_train_applies_the_preset_under_set(tmp_path: Path) -> None:
              env={"TWIN_CACHE_DIR": str(tmp_path / "cache")})
     assert r.returncode == 0, r.stderr
     cfg = json.loads((out / "run.json").read_text())["config"]
-    assert cfg["observe_ahead"] is True and cfg["actor"] == "scores" and cfg["teacher"] == "ahead"
-    assert cfg["actor_lr"] == 0.01  # --set wins
+    assert cfg["observe_ahead"] is True and cfg["maddpg"]["actor"] == "scores" and cfg["maddpg"]["teacher"] == "ahead"
+    assert cfg["training"]["actor_lr"] == 0.01  # --set wins
+    assert "sac" not in cfg and "bo" not in cfg  # a MADDPG run records the sections it reads
     r = twin("train", "tiny", "--algo", "maddpg", "--episodes", "3", "--out", str(out), "--resume",
              "--preset", "student", env={"TWIN_CACHE_DIR": str(tmp_path / "cache")})
     assert r.returncode == 2 and "new runs only" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -1,4 +1,4 @@
-"""Distilling a planner into MADDPG's shared actor (planning.teacher): DAgger labels, the TD3+BC actor
+"""Distilling a planner into MADDPG's shared actor (planning.maddpg.teacher): DAgger labels, the TD3+BC actor
 loss, resume, a student that sees only its observation, refusals."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Counterfactual steps (``UavCoverageEnv.what_if``) and the transitions they give the learners
-(``planning.counterfactuals``)."""
+(``planning.training.counterfactuals``)."""
 
 from __future__ import annotations
 

@@ -36,7 +36,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     env_rate(fa_env, 20, rng)
     fa_rate, fa_extra = env_rate(fa_env, n, rng)
     # training: the trainer's episode loop at the config's update ratio
-    train = train_rate(env, config.update_every, config.updates_per_round, 30 if quick else 300, seed)["steps_s"]
+    train = train_rate(env, config.training.update_every, config.training.updates_per_round, 30 if quick else 300, seed)["steps_s"]
     total_steps = 2000 * config.episode_steps
     return {
         "scenario": scenario.config.name, "uavs": len(env.possible_agents), **extra,

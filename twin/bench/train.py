@@ -8,7 +8,7 @@ has a trained predictor, else constant velocity: ``q_pred`` says which ran). The
 - ``train_steps_s``: env steps per second of the trainer's episode loop (``play_episode`` with a
   ``Learner``: actor inference, exploration noise, transitions, replay sampling and MADDPG
   updates) at the reference update ratio ``REFERENCE_RATIO`` updates per env step, the updates
-  in a second process (``planning.learner = "process"``, twin.planning.learner);
+  in a second process (``planning.training.learner = "process"``, twin.planning.learner);
 - ``train_steps_s_inline``: the same with the updates inline (one process, the default loop);
 - ``train_steps_s_benchmarl``: as ``train_steps_s`` at BenchMARL's ratio (1 update per 6 steps);
 - ``train_steps_s_config``: the scenario's own ratio (``updates_per_round / update_every``, 0.5
@@ -76,7 +76,7 @@ def train_rate(env: UavCoverageEnv, update_every: int, updates_per_round: int, s
     config = replace_config(env.config, update_every=update_every, updates_per_round=updates_per_round,
                             warmup_steps=0, critic_warmup_updates=0, weights="fixed", learner=mode)
     agent = make_agent("maddpg", env, config, seed)
-    learner = Learner(agent, ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim),
+    learner = Learner(agent, ReplayBuffer(config.training.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim),
                       config)
     weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
 
@@ -87,7 +87,7 @@ def train_rate(env: UavCoverageEnv, update_every: int, updates_per_round: int, s
                          sample_rng=sample_rng)
 
     ep = config.episode_steps
-    fill = -(-config.batch_size // ep) + 2  # whole episodes until updates run at every step (lagged: one more)
+    fill = -(-config.training.batch_size // ep) + 2  # whole episodes until updates run at every step (lagged: one more)
     try:
         episodes(1, fill)
         act, update, finish = _Timed(agent.act), _Timed(agent.update), _Timed(learner.finish)
@@ -146,7 +146,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
     ref = train_rate(env, every, 1, steps, seed, mode="process")
     inline = train_rate(env, every, 1, steps, seed, mode="inline")
     bench = train_rate(env, BENCHMARL_EVERY, 1, steps, seed, mode="process")
-    own = train_rate(env, config.update_every, config.updates_per_round, steps, seed, mode=config.learner)
+    own = train_rate(env, config.training.update_every, config.training.updates_per_round, steps, seed, mode=config.training.learner)
     floor = max(FLOOR_STEPS_S, 0.5 * env_s)
     return {
         "scenario": scenario.config.name, "uavs": len(env.possible_agents), "q_pred": env.pis_estimator,
@@ -154,7 +154,7 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, **_: Any) -> 
         "copies": 1, "env_steps_s": env_s, "train_steps_s": ref["steps_s"], "update_ratio": ref["ratio"],
         "learner": "process", "train_steps_s_inline": inline["steps_s"],
         "train_steps_s_benchmarl": bench["steps_s"], "update_ratio_benchmarl": bench["ratio"],
-        "train_steps_s_config": own["steps_s"], "update_ratio_config": own["ratio"], "learner_config": config.learner,
+        "train_steps_s_config": own["steps_s"], "update_ratio_config": own["ratio"], "learner_config": config.training.learner,
         "env_step_ms": ref["env_step_ms"], "act_ms": ref["act_ms"], "wait_ms": ref["wait_ms"],
         "update_ms": inline["update_ms"], "env_step_ms_inline": inline["env_step_ms"],
         "timed_steps": ref["steps"], "updates": ref["updates"], "updates_config": own["updates"],

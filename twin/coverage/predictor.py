@@ -225,7 +225,7 @@ class Predictor:
 
         One fused [x, h, 1] @ W matmul per layer into reused buffers, on one BLAS thread (at a
         batch of ~30 users, handing the matmul to OpenBLAS's thread pool costs more than it
-        saves, and far more when the cores are shared: see docs/PLANNING.md). The buffers belong
+        saves, and far more when the cores are shared: see docs/COVERAGE.md). The buffers belong
         to the Predictor: one thread at a time per Predictor."""
         hid, m = self.model.hidden, len(x)
         xh, gates = self._buffers(m)

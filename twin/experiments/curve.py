@@ -82,7 +82,8 @@ def run(scenario: Any, algo: str, *, seed: int, out: str | Path, steps: int, pla
     try:
         check_budget(algo, points[0], config)
     except TwinError as e:
-        raise TwinError(f"the curve's first point ({points[0]} episodes of {config.episode_steps} steps): {e}") from None
+        raise TwinError(f"the curve's first point, {points[0]} episodes of {config.episode_steps} steps, is refused; "
+                        f"{e}") from None
     done = {r["episodes"] for r in curve["rows"]}
     for episodes in points:
         if episodes in done:

@@ -38,13 +38,13 @@ class Budget:
 BUDGETS = {
     # smoke: seconds per run, for tests and a first look at the pipeline (numbers mean nothing)
     "smoke": Budget("smoke", episodes=2, eval_episodes=1,
-                    planning={"episode_steps": 2, "warmup_steps": 2, "batch_size": 8, "bo_trials": 2,
-                              "bo_episodes": 1, "checkpoint_every": 1}),
+                    planning={"episode_steps": 2, "warmup_steps": 2, "batch_size": 8, "bo.trials": 2,
+                              "bo.episodes": 1, "checkpoint_every": 1}),
     # small: rung 3's budget for every learner (run time in docs/EXPERIMENTS.md)
     # (10 held-out windows, as `twin experiment ladder`: 5 overlapping windows left ~3 points of window
     # noise in one seed's URLLC CR on manhattan)
     "small": Budget("small", episodes=250, eval_episodes=10,
-                    planning={"bo_trials": 3, "bo_episodes": 25, "checkpoint_every": 50}),
+                    planning={"bo.trials": 3, "bo.episodes": 25, "checkpoint_every": 50}),
     # full: the paper's 2000 episodes
     "full": Budget("full", episodes=2000, eval_episodes=20, planning={"checkpoint_every": 100}),
 }

@@ -46,6 +46,7 @@ from twin.errors import TwinError
 from twin.experiments.grid import Job
 from twin.experiments.runner import run_dir, run_local
 from twin.experiments.writeup import mean_ci
+from twin.tomlfile import dumps
 
 SEEDS = (0, 1, 2)
 EVAL_EPISODES = 10
@@ -144,28 +145,10 @@ class Ladder:
         for sec, vals in overrides.items():
             d[sec].update(vals)
         d.pop("source_dir", None)
-        text = _toml(d)
+        text = dumps(d)
         if not path.is_file() or path.read_text() != text:
             write_bytes(path, text.encode())
         return str(path)
-
-
-def _toml(d: dict[str, Any]) -> str:
-    """A scenario config dict (scalars at the top, one level of tables) as TOML text."""
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
-
-    lines = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict)]
-    for k, v in d.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{k}]", *(f"{kk} = {val(vv)}" for kk, vv in v.items())]
-    return "\n".join(lines) + "\n"
 
 
 def _mean(rows: list[dict[str, Any]], key: str) -> list[float]:

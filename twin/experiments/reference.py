@@ -99,17 +99,17 @@ def _build(env: Any, cfg: Any, m: int, obs_dim: int) -> tuple[Any, Any, Any]:
 
     spec = env.full_action_spec_unbatched[GROUP, "action"]
     actor_net = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=spec.shape[-1], n_agents=m, centralized=False,
-                              share_params=True, depth=2, num_cells=cfg.hidden, activation_class=torch.nn.ReLU)
+                              share_params=True, depth=2, num_cells=cfg.training.hidden, activation_class=torch.nn.ReLU)
     policy = ProbabilisticActor(
         TensorDictModule(actor_net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "param")]),
         spec=spec, in_keys=[(GROUP, "param")], out_keys=[(GROUP, "action")], distribution_class=TanhDelta,
         distribution_kwargs={"low": spec.space.low, "high": spec.space.high}, return_log_prob=False)
-    noise = AdditiveGaussianModule(spec=spec, annealing_num_steps=cfg.noise_decay_episodes * cfg.episode_steps,
-                                   action_key=(GROUP, "action"), sigma_init=float(cfg.noise_start),
-                                   sigma_end=float(min(cfg.noise_end, cfg.noise_start)))
+    noise = AdditiveGaussianModule(spec=spec, annealing_num_steps=cfg.maddpg.noise_decay_episodes * cfg.episode_steps,
+                                   action_key=(GROUP, "action"), sigma_init=float(cfg.maddpg.noise_start),
+                                   sigma_end=float(min(cfg.maddpg.noise_end, cfg.maddpg.noise_start)))
     explore = TensorDictSequential(policy, noise)
     critic_net = MultiAgentMLP(n_agent_inputs=obs_dim + spec.shape[-1], n_agent_outputs=1, n_agents=m,
-                               centralized=True, share_params=True, depth=2, num_cells=cfg.hidden,
+                               centralized=True, share_params=True, depth=2, num_cells=cfg.training.hidden,
                                activation_class=torch.nn.ReLU)
     critic = TensorDictSequential(
         TensorDictModule(lambda obs, action: torch.cat([obs, action], dim=-1),
@@ -118,7 +118,7 @@ def _build(env: Any, cfg: Any, m: int, obs_dim: int) -> tuple[Any, Any, Any]:
     loss = DDPGLoss(actor_network=policy, value_network=critic, delay_value=True, loss_function="l2")
     loss.set_keys(state_action_value=(GROUP, "state_action_value"), reward=(GROUP, "reward"),
                   done=(GROUP, "done"), terminated=(GROUP, "terminated"))
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.training.gamma)
     return policy, explore, loss
 
 
@@ -136,15 +136,15 @@ def train_one(scenario: Any, cfg: Any, seed: int, episodes: int, *, log: Any = N
     env = PettingZooWrapper(base, return_state=True, group_map={GROUP: list(base.possible_agents)},
                             categorical_actions=False, seed=seed)
     policy, explore, loss = _build(env, cfg, m, base.obs_dim)
-    updater = SoftUpdate(loss, tau=cfg.tau)
-    optimisers = {"loss_actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.actor_lr),
+    updater = SoftUpdate(loss, tau=cfg.training.tau)
+    optimisers = {"loss_actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.training.actor_lr),
                   "loss_value": torch.optim.Adam(loss.value_network_params.flatten_keys().values(),
-                                                 lr=cfg.critic_lr)}
+                                                 lr=cfg.training.critic_lr)}
     steps = cfg.episode_steps
     collector = Collector(env, explore, frames_per_batch=steps, total_frames=episodes * steps,
-                          init_random_frames=cfg.warmup_steps, auto_register_policy_transforms=False)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), sampler=RandomSampler(),
-                          batch_size=cfg.batch_size)
+                          init_random_frames=cfg.training.warmup_steps, auto_register_policy_transforms=False)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.training.buffer_size), sampler=RandomSampler(),
+                          batch_size=cfg.training.batch_size)
     frames = updates = 0
     returns, losses = [], {"loss_actor": [], "loss_value": []}
     t0 = time.perf_counter()
@@ -153,15 +153,15 @@ def train_one(scenario: Any, cfg: Any, seed: int, episodes: int, *, log: Any = N
         buffer.extend(data)
         frames += data.numel()
         returns.append(float(data["next", GROUP, "reward"][:, 0].sum()))
-        due = (frames // cfg.update_every - cfg.warmup_steps // cfg.update_every) * cfg.updates_per_round \
-            if frames > cfg.warmup_steps else 0
-        while updates < due and len(buffer) >= cfg.batch_size:
+        due = (frames // cfg.training.update_every - cfg.training.warmup_steps // cfg.training.update_every) * cfg.training.updates_per_round \
+            if frames > cfg.training.warmup_steps else 0
+        while updates < due and len(buffer) >= cfg.training.batch_size:
             vals = loss(buffer.sample())
             for name in ("loss_actor", "loss_value"):
                 opt = optimisers[name]
                 vals[name].backward()
-                if cfg.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], cfg.grad_clip)
+                if cfg.training.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], cfg.training.grad_clip)
                 opt.step()
                 opt.zero_grad()
                 losses[name].append(float(vals[name].detach()))
@@ -254,7 +254,7 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0) -> dict[str, Any]:
     episodes = 2 if quick else EPISODES
     if quick:  # one episode of warm-up, so that the second one runs the update path
         warm = cfg.episode_steps
-        cfg = replace_config(cfg, warmup_steps=warm, batch_size=min(cfg.batch_size, warm))
+        cfg = replace_config(cfg, warmup_steps=warm, batch_size=min(cfg.training.batch_size, warm))
     load0, t0 = os.getloadavg(), time.perf_counter()
     per_seed = []
     for s in (seed + k for k in SEEDS):

@@ -20,7 +20,7 @@ from twin.config import NAME_RE, NAME_RULE, DemandConfig, ScenarioConfig, _sha25
 from twin.errors import TwinError
 from twin.osm.extract import EXTRACT_NAME, OsmInput, check_input, write_extract
 from twin.scenario import Progress, build_bundle, bundled_scenario_dir, read_manifest, user_scenario_dir
-from twin.tomlfile import read_toml
+from twin.tomlfile import dumps, read_toml
 
 MAX_EXTENT_M = 25_000.0  # the largest side of an imported area [m]; a city district, not a country
 
@@ -98,28 +98,6 @@ def scenario_data(name: str, osm_copy: Path, bbox: list[float] | None, extent: l
     }
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} to TOML")
-
-
-def to_toml(data: dict[str, Any], header: str = "") -> str:
-    """A flat scenario dict (top-level keys and one level of tables) as TOML text."""
-    lines = [f"# {ln}" for ln in header.splitlines()]
-    lines += [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
-    for sec, vals in data.items():
-        if isinstance(vals, dict):
-            lines += ["", f"[{sec}]"] + [f"{k} = {_toml_value(v)}" for k, v in vals.items()]
-    return "\n".join(lines) + "\n"
-
-
 def _atomic_write(path: Path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
@@ -179,7 +157,7 @@ def import_osm(file: str | Path, name: str, *, bbox: list[float] | None = None, 
     header = (f"Imported by 'twin import-osm' from {src.path.name}" + (f", cropped to {box}" if box else "")
               + f".\nOSM data (c) OpenStreetMap contributors, ODbL 1.0. Users scaled to the extract "
               f"(~{extent_m(extent)[0]:.0f} m x {extent_m(extent)[1]:.0f} m).")
-    _atomic_write(toml_path, to_toml(data, header))
+    _atomic_write(toml_path, dumps(data, header))
     if old is not None and old != copy.resolve() and old.parent == data_dir.resolve():
         old.unlink(missing_ok=True)
     return ImportResult(toml_path, bundle, built, dataclasses.replace(cfg), manifest)

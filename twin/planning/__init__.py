@@ -8,18 +8,23 @@ Layout (PettingZoo MPE's world / scenario / env split):
 - :mod:`env`      ``UavCoverageEnv`` (ParallelEnv) wiring world, radio, coverage and reward;
 - :mod:`buffer`, :mod:`maddpg`, :mod:`sac`, :mod:`bo`, :mod:`baselines`  the planners;
 - :mod:`rollout`  one traced episode of any planner (what the recorder and the viewer draw);
-- :mod:`train`, :mod:`evaluate`, :mod:`report`, :mod:`commands`  runs, metrics and the CLI.
+- :mod:`train`, :mod:`evaluate`, :mod:`report`  runs, metrics and reports (the CLI: twin.cli.planning).
 
 :class:`PlanningConfig` is the ``[planning]`` section of a scenario file (defined in
-:mod:`twin.config` with the other sections); :func:`planning_config` validates overrides of it.
+:mod:`twin.config` with the other sections), with one sub-table per owner of the learners' keys:
+``[planning.training]`` (every learner's), ``[planning.maddpg]``, ``[planning.sac]`` and
+``[planning.bo]``; :func:`planning_config` validates overrides of it, ``--set maddpg.policy_delay=3``
+or, a bare name being unique, ``--set policy_delay=3``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
+import typing
 from typing import Any
 
-from twin.config import PlanningConfig, _build, to_dict
+from twin.config import PLANNING_SECTIONS, PlanningConfig, _build, to_dict
 from twin.errors import TwinError, shown
 from twin.tomlfile import scan
 
@@ -27,24 +32,82 @@ TERMS = ("thr", "cov", "bal", "energy", "coll")
 """The reward components, in the order of every (5,) Phi / omega vector."""
 
 
+def _fields(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+OWN_KEYS = tuple(k for k in _fields(PlanningConfig) if k not in PLANNING_SECTIONS)
+"""``[planning]``'s own keys (episode, observation, action, reward, runs)."""
+SECTION_KEYS = {s: _fields(typing.get_type_hints(PlanningConfig)[s]) for s in PLANNING_SECTIONS}
+"""Each sub-table's keys; a key's bare name is unique across them and ``[planning]``'s own (tested),
+so ``--set gamma=0.9`` means ``--set training.gamma=0.9``."""
+
+
+def section_of(key: str, origin: str = "--set") -> tuple[str | None, str]:
+    """(sub-table or None for ``[planning]``'s own, field) of a ``--set`` key: ``maddpg.policy_delay``,
+    or a bare name that one table holds."""
+    head, dot, tail = key.partition(".")
+    if dot:
+        if head not in SECTION_KEYS:
+            raise TwinError(f"{origin}: unknown section {shown(head)} in {shown(key)}; the sections of [planning] "
+                            f"are {', '.join(PLANNING_SECTIONS)}")
+        if tail not in SECTION_KEYS[head]:
+            raise TwinError(f"{origin}: unknown key {shown(key)}; [planning.{head}] holds "
+                            f"{', '.join(SECTION_KEYS[head])}")
+        return head, tail
+    if key in OWN_KEYS:
+        return None, key
+    owners = [s for s, keys in SECTION_KEYS.items() if key in keys]
+    if owners:
+        return owners[0], key
+    raise TwinError(f"{origin}: unknown key {shown(key)}; known keys: {', '.join(OWN_KEYS)}, and "
+                    + "; ".join(f"{s}.{{{', '.join(k)}}}" for s, k in SECTION_KEYS.items()))
+
+
+def value_of(cfg: PlanningConfig, key: str) -> Any:
+    """The value ``cfg`` holds for a ``--set`` key (``maddpg.actor`` or ``actor``)."""
+    section, name = section_of(key)
+    return getattr(cfg if section is None else getattr(cfg, section), name)
+
+
+def nest(data: dict[str, Any], origin: str = "--set") -> dict[str, Any]:
+    """``data`` in the nested form of ``[planning]``: sub-tables as dicts, and every dotted or bare
+    key of a sub-table (``--set``'s forms) moved into its table, in order (a later entry wins)."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in PLANNING_SECTIONS and isinstance(value, dict):
+            out[key] = {**out.get(key, {}), **value}
+            continue
+        section, name = section_of(key, origin)
+        if section is None:
+            out[name] = value
+        else:
+            out[section] = {**out.get(section, {}), name: value}
+    return out
+
+
 def planning_config(data: dict[str, Any] | None = None, *, origin: str = "planning", **kwargs: Any) -> PlanningConfig:
-    """A validated PlanningConfig from plain data (a ``[planning]`` TOML table) and/or keyword overrides.
+    """A validated PlanningConfig from plain data (a ``[planning]`` table, its sub-tables nested or
+    named by ``--set``'s dotted or bare keys) and/or keyword overrides (bare keys).
 
     Unknown keys, wrong types and out-of-range values raise TwinError naming the key.
     """
-    merged = {**(data or {}), **kwargs}
+    merged = nest({**(data or {}), **kwargs}, origin)
     cfg = _build(PlanningConfig, merged, origin)
     if cfg.w_thr + cfg.w_cov + cfg.w_bal + cfg.w_energy + cfg.w_coll <= 0:
         raise TwinError(f"{origin}: the fixed weights w_thr..w_coll are all 0; give at least one a positive value")
-    if cfg.noise_end > cfg.noise_start:
-        raise TwinError(f"{origin}: noise_end ({cfg.noise_end}) > noise_start ({cfg.noise_start}); "
+    m = cfg.maddpg
+    if m.noise_end > m.noise_start:
+        raise TwinError(f"{origin}: maddpg.noise_end ({m.noise_end}) > maddpg.noise_start ({m.noise_start}); "
                         "make the exploration noise decay")
     return cfg
 
 
-def config_dict(cfg: PlanningConfig) -> dict[str, Any]:
-    """The config as plain data (what run.json stores)."""
-    return to_dict(cfg)
+def config_dict(cfg: PlanningConfig, sections: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """The config as plain data (what run.json stores): ``[planning]``'s own keys and the sub-tables
+    in ``sections`` (every one when None; an algorithm's: ``twin.planning.algos.Algo.sections``)."""
+    d = to_dict(cfg)
+    return d if sections is None else {k: v for k, v in d.items() if k not in PLANNING_SECTIONS or k in sections}
 
 
 def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
@@ -65,8 +128,9 @@ def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
 
 
 def replace_config(cfg: PlanningConfig, **kwargs: Any) -> PlanningConfig:
-    """A validated copy of ``cfg`` with some fields changed."""
-    return planning_config({**to_dict(cfg), **kwargs})
+    """A validated copy of ``cfg`` with some fields changed (bare keys, as ``--set``'s)."""
+    return planning_config(to_dict(cfg), **kwargs)
 
 
-__all__ = ["TERMS", "PlanningConfig", "planning_config", "config_dict", "parse_overrides", "replace_config"]
+__all__ = ["OWN_KEYS", "SECTION_KEYS", "TERMS", "PlanningConfig", "config_dict", "nest", "parse_overrides",
+           "planning_config", "replace_config", "section_of", "value_of"]

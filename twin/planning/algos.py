@@ -50,9 +50,10 @@ def _predictive(score: str) -> Callable[[Any, Any, Any], Any]:
 class Algo:
     """One planner: ``make(env, config, generator)`` builds it; ``coverage`` is the env's Phi_cov
     check it trains and is evaluated with (pis | fa | snapshot); ``family`` maddpg | sac | planner;
-    ``learns`` (a learner with a replay buffer); ``teachable`` (``planning.teacher`` distils into
+    ``learns`` (a learner with a replay buffer); ``teachable`` (``planning.maddpg.teacher`` distils into
     it); ``privileged`` (reads the users' true positions); ``grid`` (a row of the paper's
-    comparison, ``twin experiment paper``)."""
+    comparison, ``twin experiment paper``); :attr:`sections`, the sub-tables of ``[planning]`` it
+    reads (what its run.json stores)."""
 
     name: str
     make: Callable[[Any, Any, Any], Any]
@@ -62,6 +63,12 @@ class Algo:
     teachable: bool = False
     privileged: bool = False
     grid: bool = False
+
+    @property
+    def sections(self) -> tuple[str, ...]:
+        if self.name == "maddpg-bo":
+            return ("training", "maddpg", "bo")
+        return {"maddpg": ("training", "maddpg"), "sac": ("training", "sac")}.get(self.family, ())
 
 
 _ENTRIES = (
@@ -104,8 +111,8 @@ def make_env(scenario: Any, algo: str, config: Any, split: str = "train") -> Any
 def make_agent(algo: str, env: Any, config: Any, seed: int) -> Any:
     """The learner (or planner) ``algo`` for ``env``; networks initialised from ``seed``."""
     entry = TABLE[check_algo(algo)]
-    if config.teacher != "none" and not entry.teachable:
-        raise TwinError(f"planning.teacher = {config.teacher} distils into MADDPG's shared actor, which {algo} "
+    if config.maddpg.teacher != "none" and not entry.teachable:
+        raise TwinError(f"planning.maddpg.teacher = {config.maddpg.teacher} distils into MADDPG's shared actor, which {algo} "
                         f"does not train that way; use --algo {' or '.join(TEACHABLE)} or teacher = none")
     import torch
 

@@ -7,11 +7,11 @@ built on torch and scipy, which twin already depends on (bayes_opt would add sci
 BoTorch/Ax are heavier). Imported lazily: only MADDPG-BO needs it.
 
 Search space: actor_lr, critic_lr in [1e-4, 3e-3] (log), tau in [1e-3, 5e-2] (log), noise_start
-in [0.05, 0.5], batch_size in {64, 128, 256} (as an integer power of two). Budget: ``bo_trials``
-trials, each a fresh MADDPG trained for ``bo_episodes`` episodes on the *fit* windows (the first
+in [0.05, 0.5], batch_size in {64, 128, 256} (as an integer power of two). Budget: ``bo.trials``
+trials, each a fresh MADDPG trained for ``bo.episodes`` episodes on the *fit* windows (the first
 80 % of the training traffic; snapshot coverage, as for MADDPG; the warm-up capped at half the
 trial so every trial learns), scored by its deterministic policy's mean reference utility on
-``bo_eval_episodes`` *val* windows (the last 20 % of the training traffic, never trained on).
+``bo.eval_episodes`` *val* windows (the last 20 % of the training traffic, never trained on).
 The best parameters then train the real run on all training windows.
 """
 
@@ -39,7 +39,7 @@ def _suggest(trial: Any, base: PlanningConfig) -> dict[str, Any]:
         "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
         "tau": trial.suggest_float("tau", 1e-3, 5e-2, log=True),
         "noise_start": noise_start,
-        "noise_end": min(base.noise_end, noise_start),
+        "noise_end": min(base.maddpg.noise_end, noise_start),
         "batch_size": 2 ** trial.suggest_int("log2_batch", 6, 8),
     }
 
@@ -47,9 +47,9 @@ def _suggest(trial: Any, base: PlanningConfig) -> dict[str, Any]:
 def trial_config(config: PlanningConfig) -> PlanningConfig:
     """A trial's config: the warm-up shortened to half the trial's transitions when it would
     take more (a trial that never leaves its warm-up would rank untrained policies)."""
-    steps = config.bo_episodes * config.episode_steps
-    return replace_config(config, warmup_steps=min(config.warmup_steps, steps // 2),
-                          critic_warmup_updates=min(config.critic_warmup_updates, steps // 4))
+    steps = config.bo.episodes * config.episode_steps
+    return replace_config(config, warmup_steps=min(config.training.warmup_steps, steps // 2),
+                          critic_warmup_updates=min(config.maddpg.critic_warmup_updates, steps // 4))
 
 
 def search(scenario: Any, config: PlanningConfig, seed: int, *,
@@ -65,7 +65,7 @@ def search(scenario: Any, config: PlanningConfig, seed: int, *,
     except ModuleNotFoundError:
         raise TwinError("MADDPG-BO needs optuna; install it with 'pip install \"optuna>=3.6\"'") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=min(3, config.bo_trials))
+    sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=min(3, config.bo.trials))
     study = optuna.create_study(direction="maximize", sampler=sampler)
     if trials_log is not None:
         Path(trials_log).write_text("")
@@ -84,5 +84,5 @@ def search(scenario: Any, config: PlanningConfig, seed: int, *,
             on_trial(row)
         return value if np.isfinite(value) else -1e9
 
-    study.optimize(score, n_trials=config.bo_trials)
+    study.optimize(score, n_trials=config.bo.trials)
     return _suggest(optuna.trial.FixedTrial(study.best_trial.params), config)

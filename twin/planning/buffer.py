@@ -28,7 +28,7 @@ class ReplayBuffer:
     (m, 3), phi (5,), omega (5,), done () (1.0 only at a true terminal state; time limits
     bootstrap), discount () (the factor of the bootstrapped value: gamma^k for a k-step
     transition, 0 after a terminal state; phi is then the k steps' discounted sum), best_action
-    (m, 3) and has_best () (the teacher's action at this state, when ``planning.teacher``
+    (m, 3) and has_best () (the teacher's action at this state, when ``planning.maddpg.teacher``
     labelled it; 0 otherwise).
     """
 

@@ -204,7 +204,7 @@ class UavCoverageEnv(ParallelEnv):
         step's, the channel and coverage draws are the real step's (the same action gives the same
         transition; other actions are compared under common random numbers), and the env is left
         exactly as the real step left it: a counterfactual transition for the learners
-        (``planning.counterfactuals``) that does not change the episode."""
+        (``planning.training.counterfactuals``) that does not change the episode."""
         if self._before is None:
             raise TwinError("what_if replays the last step; call step first")
         w = self.world

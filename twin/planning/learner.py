@@ -1,5 +1,5 @@
 """The learner side of a training run: transitions into the replay buffer, the update cadence,
-and where the updates run (``planning.learner``).
+and where the updates run (``planning.training.learner``).
 
 - ``inline`` (the default): an update round runs the moment the cadence calls for it (every
   ``update_every`` stored transitions), inside the episode, on a minibatch drawn then; the next
@@ -54,11 +54,11 @@ def run_updates(agent: Any, batches: Any) -> dict[str, float]:
 def check_mode(agent: Any, config: PlanningConfig) -> None:
     """``learner = lagged | process`` needs an agent whose acting part can be copied on its own
     (MADDPG's actors)."""
-    mode = config.learner
+    mode = config.training.learner
     if mode == "inline" or not getattr(agent, "learns", True):
         return
     if not hasattr(agent, "policy_state"):
-        raise TwinError(f"planning.learner = {mode} runs the updates apart from the acting policy, which "
+        raise TwinError(f"planning.training.learner = {mode} runs the updates apart from the acting policy, which "
                         f"{agent.name} cannot (its actions and its updates draw from one generator); set "
                         "learner = inline")
 
@@ -66,7 +66,7 @@ def check_mode(agent: Any, config: PlanningConfig) -> None:
 @dataclass
 class Learner:
     """The agent with its replay buffer; counts transitions for warm-up and update cadence, and
-    runs the update rounds where ``config.learner`` says (module doc)."""
+    runs the update rounds where ``config.training.learner`` says (module doc)."""
 
     agent: Any
     buffer: ReplayBuffer | None
@@ -85,12 +85,12 @@ class Learner:
 
     @property
     def lagged(self) -> bool:
-        return self.buffer is not None and self.config.learner != "inline"
+        return self.buffer is not None and self.config.training.learner != "inline"
 
     @property
     def warming_up(self) -> bool:
         """Whether the transitions seen so far are still in the warm-up."""
-        return self.buffer is not None and self.total_steps < self.config.warmup_steps
+        return self.buffer is not None and self.total_steps < self.config.training.warmup_steps
 
     def episode(self, rng: np.random.Generator | None) -> None:
         """Start an episode whose minibatches are drawn from ``rng``; with a lagged learner, draw
@@ -100,9 +100,9 @@ class Learner:
         if not self.lagged or rng is None:
             return
         c = self.config
-        batches = [self.buffer.sample(c.batch_size, rng) for _ in range(self.due)]
+        batches = [self.buffer.sample(c.training.batch_size, rng) for _ in range(self.due)]
         self.due = 0
-        if c.learner == "process":
+        if c.training.learner == "process":
             if self._worker is None:
                 self._worker = UpdateProcess(self.agent, c)
             self._worker.submit(batches)
@@ -140,14 +140,14 @@ class Learner:
             return
         c = self.config
         done = float(transition["done"])
-        self.buffer.add(**{**transition, "done": done, "discount": 0.0 if done else c.gamma})
+        self.buffer.add(**{**transition, "done": done, "discount": 0.0 if done else c.training.gamma})
         self.total_steps += 1
-        if self.total_steps > c.warmup_steps and len(self.buffer) >= c.batch_size \
-                and self.total_steps % c.update_every == 0:
+        if self.total_steps > c.training.warmup_steps and len(self.buffer) >= c.training.batch_size \
+                and self.total_steps % c.training.update_every == 0:
             if self.lagged:
-                self.due += c.updates_per_round
+                self.due += c.training.updates_per_round
                 return
-            batches = (self.buffer.sample(c.batch_size, self._rng) for _ in range(c.updates_per_round))
+            batches = (self.buffer.sample(c.training.batch_size, self._rng) for _ in range(c.training.updates_per_round))
             self.last_losses = {**self.last_losses, **run_updates(self.agent, batches)}
 
     def store(self, **transition: np.ndarray) -> None:
@@ -156,7 +156,7 @@ class Learner:
         if self.buffer is None:
             return
         done = float(transition["done"])
-        self.buffer.add(**transition, discount=0.0 if done else self.config.gamma)
+        self.buffer.add(**transition, discount=0.0 if done else self.config.training.gamma)
 
     def what_ifs(self, env: Any, real: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
         """``counterfactuals`` replays of the step just taken (:meth:`UavCoverageEnv.what_if`): in
@@ -166,7 +166,7 @@ class Learner:
         c, action = self.config, real["action"]
         m = len(action)
         others = []
-        for j in range(c.counterfactuals):
+        for j in range(c.training.counterfactuals):
             other = action.copy()
             other[j % m] = rng.uniform(-1.0, 1.0, 3)
             o2, s2, phi2 = env.what_if(other)

@@ -50,6 +50,7 @@ from torch import nn
 
 from twin.errors import TwinError
 from twin.planning import PlanningConfig
+from twin.planning.device import resolve as resolve_device
 from twin.planning.reward import init_uniform
 
 
@@ -99,8 +100,8 @@ class FactoredCritic(nn.Module):
 
 def noise_std(config: PlanningConfig, episode: int) -> float:
     """Exploration std at ``episode`` (1-based): linear from noise_start to noise_end."""
-    f = min(1.0, max(0, episode - 1) / config.noise_decay_episodes)
-    return config.noise_start + f * (config.noise_end - config.noise_start)
+    f = min(1.0, max(0, episode - 1) / config.maddpg.noise_decay_episodes)
+    return config.maddpg.noise_start + f * (config.maddpg.noise_end - config.maddpg.noise_start)
 
 
 def soft_update(target: nn.Module | list[torch.Tensor], source: nn.Module | list[torch.Tensor], tau: float) -> None:
@@ -157,9 +158,9 @@ class Maddpg:
         self.n, self.act_dim, self.config = n_agents, act_dim, config
         self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "ahead_layout": ahead_layout})
         self.generator = generator
-        h = config.hidden
+        h = config.training.hidden
         in_dim = obs_dim + n_agents
-        self.scoring = config.actor == "scores"
+        self.scoring = config.maddpg.actor == "scores"
         # one shared actor and one critic pair (clipped double-Q), each in a list of one set
         if self.scoring:
             if ahead_layout is None or act_dim != 3:
@@ -176,14 +177,17 @@ class Maddpg:
         init_uniform(self.critics, generator)
         self.target_actors = copy.deepcopy(self.actors)
         self.target_critics = copy.deepcopy(self.critics)
-        self.actor_optimizers = [adam(a.parameters(), config.actor_lr) for a in self.actors]
-        self.critic_optimizers = [adam(c.parameters(), config.critic_lr) for c in self.critics]
+        self.device = resolve_device(config.training.device)
+        for nets in (self.actors, self.critics, self.target_actors, self.target_critics):
+            nets.to(self.device)
+        self.actor_optimizers = [adam(a.parameters(), config.training.actor_lr) for a in self.actors]
+        self.critic_optimizers = [adam(c.parameters(), config.training.critic_lr) for c in self.critics]
         # parameter lists, once (Module.parameters() walks the module tree on every call)
         self._actor_params = [list(a.parameters()) for a in self.actors]
         self._critic_params = [list(c.parameters()) for c in self.critics]
         self._actor_targets = (list(self.target_actors.parameters()), list(self.actors.parameters()))
         self._critic_targets = (list(self.target_critics.parameters()), list(self.critics.parameters()))
-        self._ids = torch.eye(n_agents)
+        self._ids = torch.eye(n_agents, device=self.device)
         self.updates = 0
         self.freeze_critics = True
         """Whether an actor step runs with the critics' parameters frozen (:func:`frozen`); off
@@ -202,9 +206,9 @@ class Maddpg:
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:
         """(m, 3) actions for observations ``obs`` (m, obs_dim); Gaussian noise of std ``noise``."""
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
         with torch.no_grad():
-            a = self._policy(self.actors, o)[0].numpy().astype(np.float64)
+            a = self._policy(self.actors, o)[0].cpu().numpy().astype(np.float64)
         if noise > 0 and rng is not None:
             a = a + noise * rng.standard_normal(a.shape)
         return np.clip(a, -1.0, 1.0)
@@ -215,7 +219,7 @@ class Maddpg:
         policy's actions to the teacher's; 0 without labels. A scoring actor's distance is the
         cross-entropy of its scores ``pre`` on the label's nearest candidate."""
         c = self.config
-        weight = c.teacher_bc if c.teacher != "none" else 0.0
+        weight = c.maddpg.teacher_bc if c.maddpg.teacher != "none" else 0.0
         if weight <= 0 or "has_best" not in batch:
             return torch.zeros(())
         has = batch["has_best"]
@@ -231,26 +235,26 @@ class Maddpg:
         """The updates that fall in the DAgger episodes (``teacher_episodes`` x ``episode_steps``
         transitions at the learner's cadence): the actor imitates alone meanwhile."""
         c = self.config
-        if c.teacher == "none":
+        if c.maddpg.teacher == "none":
             return 0
-        return c.teacher_episodes * c.episode_steps * c.updates_per_round // c.update_every
+        return c.maddpg.teacher_episodes * c.episode_steps * c.training.updates_per_round // c.training.update_every
 
     def _penalty(self, pre: torch.Tensor) -> torch.Tensor:
         """``preact_penalty`` x mean(pre-tanh^2): keeps the tanh out of saturation (a scoring actor has
         no tanh, and its scores' scale is its sharpness: none)."""
         if self.scoring:
             return torch.zeros(())
-        return self.config.preact_penalty * (pre**2).mean()
+        return self.config.maddpg.preact_penalty * (pre**2).mean()
 
     def _q_term(self, q: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
         """The actor loss's -omega . Q, scaled by TD3+BC's alpha / mean |omega . Q| with a teacher
         (0 in the DAgger episodes: behaviour cloning alone, then RL fine-tuning)."""
         v = (q * omega).sum(-1)
-        if self.config.teacher == "none":
+        if self.config.maddpg.teacher == "none":
             return -v.mean()
         if self.updates <= self.dagger_updates():
             return torch.zeros(())
-        return -self.config.teacher_alpha * v.mean() / v.abs().mean().detach().clamp(min=1e-6)
+        return -self.config.maddpg.teacher_alpha * v.mean() / v.abs().mean().detach().clamp(min=1e-6)
 
     # ------------------------------------------------------------------ learning
     def _target(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
@@ -258,9 +262,9 @@ class Maddpg:
         c = self.config
         with torch.no_grad():
             a2 = self._policy(self.target_actors, batch["next_obs"])[0]
-            if c.target_noise > 0:
-                eps = torch.randn(a2.shape, generator=self.generator) * c.target_noise
-                a2 = (a2 + eps.clamp(-c.target_noise_clip, c.target_noise_clip)).clamp(-1.0, 1.0)
+            if c.maddpg.target_noise > 0:
+                eps = torch.randn(a2.shape, generator=self.generator).to(a2.device) * c.maddpg.target_noise
+                a2 = (a2 + eps.clamp(-c.maddpg.target_noise_clip, c.maddpg.target_noise_clip)).clamp(-1.0, 1.0)
             omega = batch["omega"]
             out = []
             for pair in self.target_critics:
@@ -273,28 +277,30 @@ class Maddpg:
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """One critic step (every set), and every ``policy_delay`` steps an actor step and the targets."""
         c = self.config
+        if self.device.type != "cpu":
+            batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         obs, state, action, omega = batch["obs"], batch["state"], batch["action"], batch["omega"]
-        if self.updates == 0 and c.critic_init == "return":
+        if self.updates == 0 and c.maddpg.critic_init == "return":
             self._init_values(batch)
         ys = self._target(batch)
         critic_losses, q_values = [], []
         for k, pair in enumerate(self.critics):
             qs = [q(state, obs, action) for q in pair]
             loss = sum(((q - ys[k]) ** 2).mean() for q in qs)
-            optimizer_step(self.critic_optimizers[k], loss, self._critic_params[k], c.grad_clip)
+            optimizer_step(self.critic_optimizers[k], loss, self._critic_params[k], c.training.grad_clip)
             critic_losses.append(float(loss.item()) / len(qs))
             q_values.append(float((qs[0].detach() * omega).sum(-1).mean()))
         self.updates += 1
         out = {"critic_loss": float(np.mean(critic_losses)), "q": float(np.mean(q_values))}
-        if self.updates % c.policy_delay or self.updates <= c.critic_warmup_updates:
-            if self.updates <= c.critic_warmup_updates:  # the targets follow the critic meanwhile
-                soft_update(*self._critic_targets, c.tau)
-                if c.teacher != "none" and self.updates % c.policy_delay == 0:
+        if self.updates % c.maddpg.policy_delay or self.updates <= c.maddpg.critic_warmup_updates:
+            if self.updates <= c.maddpg.critic_warmup_updates:  # the targets follow the critic meanwhile
+                soft_update(*self._critic_targets, c.training.tau)
+                if c.maddpg.teacher != "none" and self.updates % c.maddpg.policy_delay == 0:
                     # a teacher's labels train the actor meanwhile (behaviour cloning alone)
                     a_new, pre = self._policy(self.actors, obs)
                     loss = self._penalty(pre) + self._imitation(a_new, batch, pre)
-                    optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
-                    soft_update(*self._actor_targets, c.tau)
+                    optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.training.grad_clip)
+                    soft_update(*self._actor_targets, c.training.tau)
                     out["actor_loss"] = float(loss.item())
             return out
         # every UAV's action from the current (shared) policy at once: the centralised policy
@@ -303,10 +309,10 @@ class Maddpg:
         with frozen(self._critic_params[0], self.freeze_critics):
             q = self.critics[0][0](state, obs, a_new)
             loss = self._q_term(q, omega) + self._penalty(pre) + self._imitation(a_new, batch, pre)
-            optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.grad_clip)
+            optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.training.grad_clip)
         actor_losses = [float(loss.item())]
-        soft_update(*self._actor_targets, c.tau)
-        soft_update(*self._critic_targets, c.tau)
+        soft_update(*self._actor_targets, c.training.tau)
+        soft_update(*self._critic_targets, c.training.tau)
         if self.scoring:  # scores saturate nothing
             return {**out, "actor_loss": float(np.mean(actor_losses))}
         sat = float((pre.detach().abs() > 2.0).float().mean())  # tanh(2) = 0.96
@@ -335,7 +341,7 @@ class Maddpg:
     def policy_state(self) -> dict[str, np.ndarray]:
         """What acting needs (the actors' parameters), as arrays: what a lagged learner's update
         process sends back after each round."""
-        return {k: v.numpy().copy() for k, v in self.actors.state_dict().items()}
+        return {k: v.cpu().numpy().copy() for k, v in self.actors.state_dict().items()}
 
     def load_policy_state(self, d: dict[str, np.ndarray]) -> None:
         self.actors.load_state_dict({k: torch.from_numpy(v) for k, v in d.items()})

@@ -1,7 +1,7 @@
 """Named planning presets: a few ``[planning]`` keys that belong together, one TOML file each.
 
 ``twin train ... --preset NAME`` applies ``twin/planning/presets/NAME.toml`` over the scenario's
-``[planning]`` section and under ``--set``; the run's ``run.json`` records the resulting config,
+``[planning]`` section and under ``--set`` (the file's ``[maddpg]`` table is ``[planning.maddpg]``); the run's ``run.json`` records the resulting config,
 so a run never depends on the preset file again. Each file's comments say what it is for.
 """
 
@@ -22,11 +22,18 @@ def names() -> tuple[str, ...]:
 
 
 def load(name: str) -> dict[str, Any]:
-    """The planning keys of preset ``name``; TwinError naming the presets for an unknown name."""
+    """The planning keys of preset ``name`` as ``--set`` keys (a sub-table's as ``maddpg.actor``);
+    TwinError naming the presets for an unknown name."""
     path = PRESETS_DIR / f"{name}.toml"
     if not name or "/" in name or not path.is_file():
         raise TwinError(f"unknown preset {name!r}; use one of {', '.join(names())}")
-    return tomllib.loads(path.read_text())
+    out: dict[str, Any] = {}
+    for key, value in tomllib.loads(path.read_text()).items():
+        if isinstance(value, dict):  # [maddpg] in the file is [planning.maddpg]
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            out[key] = value
+    return out
 
 
 def as_sets(name: str) -> tuple[str, ...]:

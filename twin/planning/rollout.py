@@ -151,7 +151,7 @@ def episode(env: UavCoverageEnv, agent: Any, weights: Any, *, env_seed: int,
         trace.steps.append(_step_trace(env, 0, np.full((m, 3), np.nan), info0["phi"], float("nan"), info0))
     if learner is not None:
         learner.episode(sample_rng)
-    # counterfactual actions (planning.counterfactuals) from a stream of their own, so that the
+    # counterfactual actions (planning.training.counterfactuals) from a stream of their own, so that the
     # episode's own draws do not depend on how many there are
     what_rng = np.random.default_rng([env_seed, 1])
     teacher_rng, pick_rng = np.random.default_rng([env_seed, 2]), np.random.default_rng([env_seed, 3])
@@ -185,7 +185,7 @@ def episode(env: UavCoverageEnv, agent: Any, weights: Any, *, env_seed: int,
                         next_obs=np.stack([obs[a] for a in agents]), next_state=next_state, done=done)
             if label is not None:
                 real.update(best_action=label, has_best=1.0)
-            if explore and learner.config.counterfactuals:
+            if explore and learner.config.training.counterfactuals:
                 real = learner.what_ifs(env, real, what_rng)
             learner.observe(sample_rng, **real, last=not env.agents)
         state = next_state
@@ -211,8 +211,8 @@ def episode(env: UavCoverageEnv, agent: Any, weights: Any, *, env_seed: int,
         "detoured": sums["detoured"] / steps,
         "saturated": sums["saturated"] / steps,
         "edge": sums["edge"] / steps,
-        "utility": weights.utility(phis_arr, env.config.gamma) if weights is not None
-        else utility(phis_arr, env.config.fixed_weights, env.config.gamma),
+        "utility": weights.utility(phis_arr, env.config.training.gamma) if weights is not None
+        else utility(phis_arr, env.config.fixed_weights, env.config.training.gamma),
         "phi": phis_arr.mean(0).round(6).tolist(),
         "omega": np.round(omega, 6).tolist(),
         "steps": steps,

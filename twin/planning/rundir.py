@@ -31,9 +31,23 @@ from twin.planning.buffer import ReplayBuffer
 
 log = logging.getLogger(__name__)
 
-FORMAT = 2
-"""The run format: run.json's ``format`` and every checkpoint's. 2: the curated planning config (a
-run of format 1 records keys that no longer exist); a folder of another format is refused."""
+FORMAT = 3
+"""The run format: run.json's ``format`` and every checkpoint's. 3: the learners' keys in the
+sub-tables of ``[planning]``. A format-2 folder (the same keys, flat) is read: its configs are
+nested on reading (:func:`upgrade_planning`); a folder of format 1 records keys that no longer
+exist and is refused."""
+READS = (2, 3)
+RENAMED = {"sac_alpha_lr": "sac.alpha_lr", "sac_alpha_init": "sac.alpha_init",
+           "sac_target_entropy": "sac.target_entropy", "bo_trials": "bo.trials", "bo_episodes": "bo.episodes",
+           "bo_eval_episodes": "bo.eval_episodes"}
+"""Format 2's names of the keys that format 3 renames in their sub-table."""
+
+
+def upgrade_planning(flat: dict[str, Any]) -> dict[str, Any]:
+    """A format-2 ``[planning]`` dict (one flat table) in format 3's nested form."""
+    from twin.planning import nest
+
+    return nest({RENAMED.get(k, k): v for k, v in flat.items()}, "run.json")
 KEEP_CHECKPOINTS = 3
 LOCK_NAME = "run.lock"
 # run.json keys every twin run has, with their types; then the keys a run may have, with theirs
@@ -175,15 +189,17 @@ class RunDir:
                 what = f"no {key!r}" if key not in run else f"{key} = {str(v)[:40]!r}"
                 raise TwinError(f"{self.run_json}: not a twin training run ({what}); point at a folder written by "
                                 "'twin train'")
-        if run["format"] < FORMAT:
+        if run["format"] < READS[0]:
             ref = run.get("scenario_ref") if isinstance(run.get("scenario_ref"), str) else run["scenario"]
             eps = run.get("episodes") if isinstance(run.get("episodes"), int) else "N"
             raise TwinError(f"run folder {self.root} was written by an older twin (run format {run['format']}, this "
                             f"twin reads {FORMAT}); retrain it with 'twin train {clipped(ref, 80)} --algo "
                             f"{clipped(run['algo'], 30)} --seed {run['seed']} --episodes {eps} --out NEW_FOLDER'")
-        if run["format"] != FORMAT:
+        if run["format"] not in READS:
             raise TwinError(f"{self.run_json}: run format {run['format']} (this twin reads {FORMAT}); read it with the "
                             "twin that wrote it, or train it again with this one")
+        if run["format"] == 2:
+            run = self._upgrade(run)
         bad = _bad_field(run, RUN_OPTIONAL, optional=True)
         if bad is None and not 0 <= run["seed"] <= SEED_MAX:
             bad = "seed"
@@ -192,6 +208,20 @@ class RunDir:
         if bad is not None:
             raise TwinError(f"{self.run_json}: not a twin training run ({bad} = {shown(run.get(bad), 40)}); point at a "
                             "folder written by 'twin train'")
+        return run
+
+    def _upgrade(self, run: dict[str, Any]) -> dict[str, Any]:
+        """A format-2 run.json in format 3's form (its configs nested); the file is rewritten as such
+        when the run is resumed."""
+        run = {**run, "format": FORMAT}
+        try:
+            run["config"] = upgrade_planning(run["config"])
+            for key in ("scenario_config", "scenario_defaults"):
+                if isinstance(run.get(key), dict) and isinstance(run[key].get("planning"), dict):
+                    run[key] = {**run[key], "planning": upgrade_planning(run[key]["planning"])}
+        except TwinError as e:
+            raise TwinError(f"{self.run_json}: a format-2 config this twin cannot read ({e}); train it again with "
+                            "this twin") from None
         return run
 
     def check_world(self, run: dict[str, Any], scfg: Any) -> None:
@@ -337,7 +367,7 @@ class RunDir:
             first = str(e).splitlines()[0] if str(e) else type(e).__name__
             raise TwinError(f"{path}: damaged or foreign checkpoint ({first[:120]}); delete it to resume "
                             "from the previous one") from None
-        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        if not isinstance(payload, dict) or payload.get("format") not in READS:
             raise TwinError(f"{path}: not a twin planning checkpoint; delete it to resume from the previous one")
         bad = _bad_field(payload, CKPT_KEYS) or _bad_field(payload, CKPT_OPTIONAL, optional=True)
         if bad is None:

@@ -38,7 +38,7 @@ SHORTLIST = 32
 """Candidates scored per UAV: those with the largest readings, ties to the shorter leg (the look-ahead
 rule's order); the rest are never picked. The rule's choice is always on the list, first."""
 SCORE_HIDDEN = 32
-"""Hidden units of the per-candidate layer (the context layers have ``planning.hidden``): the
+"""Hidden units of the per-candidate layer (the context layers have ``planning.training.hidden``): the
 B x m x n x SCORE_HIDDEN pass is the actor's whole cost."""
 RULE_PRIOR = 1.0
 """The scores start at -RULE_PRIOR x the place on the shortlist (a learnt scale), the network's

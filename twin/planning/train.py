@@ -78,43 +78,47 @@ def fit_planner(agent: Any, env: UavCoverageEnv, weights: AdaptiveWeights, seed:
 
 
 def make_teacher(env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
-    """The planner that ``planning.teacher`` names, on the learner's own env (None without one). The
+    """The planner that ``planning.maddpg.teacher`` names, on the learner's own env (None without one). The
     predictive teachers plan with the scenario's LSTM-MDN or not at all (``pis_estimator = "mdn"``:
     one line naming ``twin train-predictor`` where it does not load); a teacher is worth
     distilling only at its best."""
-    if config.teacher == "none":
+    if config.maddpg.teacher == "none":
         return None
-    return make_agent(config.teacher, env, replace_config(config, teacher="none", pis_estimator="mdn"), seed)
+    return make_agent(config.maddpg.teacher, env, replace_config(config, teacher="none", pis_estimator="mdn"), seed)
 
 
 def planned_updates(episodes: int, config: PlanningConfig) -> int:
     """The learner updates a run of ``episodes`` episodes takes after its warm-up."""
     steps = episodes * config.episode_steps
-    return max(0, steps - config.warmup_steps) // config.update_every * config.updates_per_round
+    return max(0, steps - config.training.warmup_steps) // config.training.update_every * config.training.updates_per_round
 
 
 def check_budget(algo: str, episodes: int, config: PlanningConfig) -> None:
-    """A learner whose run would end inside its warm-up (random actions, no update) or its teacher's
-    DAgger phase is refused."""
-    if config.teacher != "none" and episodes < config.teacher_episodes:
-        raise TwinError(f"{episodes} episodes end inside the {config.teacher_episodes} DAgger episodes of teacher = "
-                        f"{config.teacher}; ask for at least {config.teacher_episodes} episodes or lower "
-                        "planning.teacher_episodes (--set teacher_episodes=N)")
+    """A learner on a device this machine lacks (``planning.training.device``), or whose run would
+    end inside its warm-up (random actions, no update) or its teacher's DAgger phase, is refused."""
+    if TABLE[algo].learns:  # a device this machine lacks: before anything is built
+        from twin.planning.device import resolve
+
+        resolve(config.training.device)
+    if config.maddpg.teacher != "none" and episodes < config.maddpg.teacher_episodes:
+        raise TwinError(f"{episodes} episodes end inside the {config.maddpg.teacher_episodes} DAgger episodes of teacher = "
+                        f"{config.maddpg.teacher}; ask for at least {config.maddpg.teacher_episodes} episodes or lower "
+                        "planning.maddpg.teacher_episodes (--set teacher_episodes=N)")
     steps = episodes * config.episode_steps
     entry = TABLE[check_algo(algo)]
-    if entry.learns and steps <= config.warmup_steps:
-        need = config.warmup_steps // config.episode_steps + 1
+    if entry.learns and steps <= config.training.warmup_steps:
+        need = config.training.warmup_steps // config.episode_steps + 1
         raise TwinError(f"{episodes} episodes x {config.episode_steps} steps = {steps} transitions do not pass the "
-                        f"{config.warmup_steps}-step warm-up, so {algo} would learn nothing; ask for at least {need} "
-                        "episodes or lower planning.warmup_steps (--set warmup_steps=N)")
-    rounds = config.updates_per_round
+                        f"{config.training.warmup_steps}-step warm-up, so {algo} would learn nothing; ask for at least {need} "
+                        "episodes or lower planning.training.warmup_steps (--set warmup_steps=N)")
+    rounds = config.training.updates_per_round
     updates = planned_updates(episodes, config)
-    if entry.family == "maddpg" and updates <= config.critic_warmup_updates:
-        need = (config.warmup_steps + (config.critic_warmup_updates // rounds + 1) * config.update_every) \
+    if entry.family == "maddpg" and updates <= config.maddpg.critic_warmup_updates:
+        need = (config.training.warmup_steps + (config.maddpg.critic_warmup_updates // rounds + 1) * config.training.update_every) \
             // config.episode_steps + 1
         log.warning("%d episodes give %d updates, within the %d critic-only updates, so %s's actor will not train; "
-                    "ask for at least %d episodes or lower planning.critic_warmup_updates (--set "
-                    "critic_warmup_updates=N)", episodes, updates, config.critic_warmup_updates, algo, need)
+                    "ask for at least %d episodes or lower planning.maddpg.critic_warmup_updates (--set "
+                    "critic_warmup_updates=N)", episodes, updates, config.maddpg.critic_warmup_updates, algo, need)
 
 
 def learns(agent: Any) -> bool:
@@ -189,7 +193,7 @@ class Trainer:
                 self.dir.write_json(self.dir.run_json, {
                     "format": FORMAT, "scenario": scfg.name, "scenario_ref": self.scenario_ref,
                     "scenario_hash": scfg.build_hash(), "algo": self.algo,
-                    "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.planning_base),
+                    "seed": self.seed, "episodes": self.episodes, "config": config_dict(self.planning_base, TABLE[self.algo].sections),
                     "scenario_config": plain_config(scfg), "scenario_defaults": plain_config(type(scfg)()),
                     "created_unix": time.time()})
         except BaseException:
@@ -231,7 +235,7 @@ class Trainer:
         self.weights = AdaptiveWeights(self.env.state_dim, self.config if learner
                                        else replace_config(self.config, weights="fixed"), g)
         m = len(self.env.possible_agents)
-        buffer = ReplayBuffer(self.config.buffer_size, m, self.env.obs_dim, self.env.state_dim) if learner else None
+        buffer = ReplayBuffer(self.config.training.buffer_size, m, self.env.obs_dim, self.env.state_dim) if learner else None
         self.learner = Learner(self.agent, buffer, self.config)
         self.teacher = make_teacher(self.env, self.config, self.seed) if learner else None
         self.done = 0
@@ -250,7 +254,7 @@ class Trainer:
             except (OSError, ValueError, KeyError, TypeError) as e:
                 raise TwinError(f"{path}: damaged ({str(e)[:80]}); delete it to run the search again") from None
         else:
-            self.on_status(f"MADDPG-BO: {self.config.bo_trials} trials x {self.config.bo_episodes} episodes")
+            self.on_status(f"MADDPG-BO: {self.config.bo.trials} trials x {self.config.bo.episodes} episodes")
             best = search(self.scenario, self.config, self.seed, objective=trial_utility, failures=(NanLoss,),
                           trials_log=self.dir.root / "bo_trials.jsonl",
                           on_trial=lambda t: self.on_status(f"BO trial {t['trial']}: utility {t['value']:.3f}"))
@@ -347,11 +351,11 @@ class Trainer:
         env_seed, rng, sample_rng = episode_rngs(self.seed, episode)
         noise = noise_std(self.config, episode) if learns(self.agent) else 0.0
         try:
-            dagger = self.teacher is not None and episode <= self.config.teacher_episodes
+            dagger = self.teacher is not None and episode <= self.config.maddpg.teacher_episodes
             record, _ = play_episode(self.env, self.agent, self.weights, env_seed=env_seed, explore=True, noise=noise,
                                      rng=rng, learner=self.learner, sample_rng=sample_rng,
                                      teacher=self.teacher if dagger else None,
-                                     beta=1.0 - (episode - 1) / self.config.teacher_episodes if dagger else 0.0)
+                                     beta=1.0 - (episode - 1) / self.config.maddpg.teacher_episodes if dagger else 0.0)
         except NanLoss as e:
             where = f"{self.last_ckpt.name} (episode {self.done})" if self.last_ckpt else "none yet"
             raise TwinError(f"{e} became NaN in episode {episode}; training stopped, the last good checkpoint is "
@@ -374,18 +378,18 @@ def train(scenario: Any, algo: str, *, episodes: int, seed: int, out: str | Path
 
 
 def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
-    """Train a fresh MADDPG for ``config.bo_episodes`` episodes on the *fit* windows, then score its
+    """Train a fresh MADDPG for ``config.bo.episodes`` episodes on the *fit* windows, then score its
     deterministic policy (no noise, the WeightNet's mean) by the mean reference utility over
-    ``bo_eval_episodes`` *val* windows: traffic the trial never trained on (``world.SPLITS``).
+    ``bo.eval_episodes`` *val* windows: traffic the trial never trained on (``world.SPLITS``).
     MADDPG-BO's objective (:func:`twin.planning.bo.search`)."""
     config = trial_config(config)
     env = make_env(scenario, "maddpg", config, split="fit")
     agent = make_agent("maddpg", env, config, seed)
     weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
-    buffer = ReplayBuffer(config.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
+    buffer = ReplayBuffer(config.training.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
     learner = Learner(agent, buffer, config)
     try:
-        for episode in range(1, config.bo_episodes + 1):
+        for episode in range(1, config.bo.episodes + 1):
             env_seed, rng, sample_rng = episode_rngs(seed, episode)
             record, _ = play_episode(env, agent, weights, env_seed=env_seed, explore=True,
                                      noise=noise_std(config, episode), rng=rng, learner=learner, sample_rng=sample_rng)
@@ -394,7 +398,7 @@ def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
         learner.close()
     val = make_env(scenario, "maddpg", config, split="val")
     scores = []
-    for k, start in enumerate(val.world.eval_starts(config.bo_eval_episodes)):
+    for k, start in enumerate(val.world.eval_starts(config.bo.eval_episodes)):
         env_seed, rng, _ = episode_rngs(seed + VAL_SEED_OFFSET, k + 1)
         record, _ = play_episode(val, agent, weights, env_seed=env_seed, explore=False, noise=0.0, rng=rng,
                                  start=int(start))
