@@ -41,7 +41,7 @@ def test_the_sensor_counts_what_rays_say(scn: Scenario) -> None:
     mix = s.q_pred.advance(w.sample, svc.users.index[sel]).mixture
     xy = (mix.weights[:, :, None] * mix.means).sum(1)
     pts = np.column_stack([xy, np.full(len(xy), w.user_height)])
-    owner = np.where(svc.covered[sel], svc.uav[sel], -1)
+    owner = np.where(svc.los[sel], svc.uav[sel], -1)
     for i in range(w.n_uavs):
         poses = s.grid.poses(w.pos[i])
         for k in range(0, len(poses), 7):
@@ -153,7 +153,7 @@ def test_a_scoring_actor_needs_the_sensor(scn: Scenario) -> None:
 
 
 def test_the_sensor_reads_the_same_whatever_the_reward_verifies(scn: Scenario) -> None:
-    """Coverage now (served, LoS, SNR) decides who another UAV covers, not the mode's Q_u."""
+    """Service now (served in LoS) decides whom another UAV keeps, not the mode's Q_u nor the SNR."""
     import dataclasses
 
     from twin.planning.observations import ahead
@@ -164,8 +164,10 @@ def test_the_sensor_reads_the_same_whatever_the_reward_verifies(scn: Scenario) -
     env._service = dataclasses.replace(svc, q_u=~svc.q_u)  # another verification's verdicts
     np.testing.assert_array_equal(ahead(env), base)
     sel = np.flatnonzero(svc.users.urllc)
-    covered, uav = svc.covered.copy(), svc.uav.copy()
-    covered[sel], uav[sel] = True, 0  # every URLLC user covered now by UAV 0
-    env._service = dataclasses.replace(svc, covered=covered, uav=uav)
+    env._service = dataclasses.replace(svc, covered=~svc.covered)  # another SNR verdict on every link
+    np.testing.assert_array_equal(ahead(env), base)
+    los, uav = svc.los.copy(), svc.uav.copy()
+    los[sel], uav[sel] = True, 0  # every URLLC user served in LoS now by UAV 0
+    env._service = dataclasses.replace(svc, los=los, uav=uav)
     assert base[1].max() > 0 and ahead(env)[1].max() == 0  # UAV 1 sees no one left (the check can fail)
     env._service = svc

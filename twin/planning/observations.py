@@ -117,7 +117,7 @@ class AheadSensor:
         mix = self.q_pred.advance(w.sample, u.index[sel]).mixture
         xy = (mix.weights[:, :, None] * mix.means).sum(1)
         points = np.column_stack([xy, np.full(len(xy), w.user_height)])
-        owner = np.where(svc.covered[sel], svc.uav[sel], -1)  # covered now: served, LoS, SNR (any coverage mode)
+        owner = np.where(svc.los[sel], svc.uav[sel], -1)  # served in LoS now, whatever the SNR (any coverage mode)
         for i in range(m):
             c = cover(w.los, points, self.grid.poses(w.pos[i]), self.reach_m)
             out[i] = c.gains(((owner < 0) | (owner == i)).astype(np.float64))
@@ -127,11 +127,13 @@ class AheadSensor:
 def ahead(env: Any) -> np.ndarray:
     """(m, AHEAD): the twin's look-ahead as a sensor (``env._ahead``, an :class:`AheadSensor`). For
     each UAV and each pose of its candidate grid (the targets one step can reach, flown by the
-    flight rule): the URLLC users that no other UAV covers now (served, in LoS and at the SNR
-    threshold: the same in every coverage mode, so a learner reads the same sensor whatever its
-    reward verifies) whose predicted position at the next decision instant (q_pred's mean) is
-    within reach of that pose with LoS (a real ray), as a share of the URLLC users. Reads nothing
-    after t_k; the argmax over it is the ``ahead`` rule."""
+    flight rule): the URLLC users that no other UAV serves in LoS now (whatever the link's SNR; the
+    same in every coverage mode, so a learner reads the same sensor whatever its reward verifies)
+    whose predicted position at the next decision instant (q_pred's mean) is within reach of that
+    pose with LoS (a real ray), as a share of the URLLC users. A user another UAV serves in LoS
+    below the SNR threshold is left to that UAV, which keeps it in LoS and nears it: on manhattan's
+    held-out windows the rule covers 46.75 % so and 45.93 % when such users count as free
+    (docs/EXPERIMENTS.md). Reads nothing after t_k; the argmax over it is the ``ahead`` rule."""
     return env._ahead.read(env)
 
 
