@@ -13,20 +13,18 @@ from twin.coverage.estimators import (
     blocked,
     exact,
     exact_path,
+    failure_aware_is,
     failure_probability,
     importance_sampling,
     pis,
     uniform_mc,
 )
+from twin.coverage.guide import CoarseCity
 from twin.coverage.proposals import (
     GaussianMixture,
-    PolygonUniform,
     UniformProposal,
-    coarse_city,
     defensive_mixture,
-    failure_aware,
     gaussian_disc_mass,
-    guide_regions,
 )
 from twin.coverage.region import Disc, Discs, mobility_radius, street_regions
 from twin.errors import TwinError
@@ -76,11 +74,6 @@ def test_exact_share_and_unbiased_estimators(scene: tuple) -> None:
         broad = GaussianMixture(np.ones((len(d), 1)), d.centers[:, None, :] + 1.0,
                                 np.repeat(d.radii[:, None, None], 2, axis=2)).take(rep)  # IS with a broad q
         _check_unbiased(importance_sampling(emb, dd, broad, 100, rng, UAV, H, truncation=trunc).p_fail, p, r)
-    coarse = ShadowLos(*coarse_city(BOX, HEIGHT), BOUNDS)
-    g = PolygonUniform(guide_regions(coarse, d, UAV, H)).take(rep)
-    e = importance_sampling(emb, dd, failure_aware(dd, g), 100, rng, UAV, H)
-    _check_unbiased(e.p_fail, p, r)
-    assert e.rays.max() == 100
 
 
 @settings(max_examples=15, deadline=None)
@@ -111,7 +104,7 @@ def test_pis_weights_bounded(alpha: float, dx: float, s: float, r: float, seed: 
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), method=st.sampled_from(["uniform", "is", "pis", "fa"]))
 def test_same_seed_same_estimate(scene: tuple, seed: int, method: str) -> None:
-    emb, sh = scene
+    emb, _ = scene
     d = Discs(CENTERS, RADII)
 
     def once() -> np.ndarray:
@@ -123,7 +116,7 @@ def test_same_seed_same_estimate(scene: tuple, seed: int, method: str) -> None:
         elif method == "pis":
             e = pis(emb, d, _mixture(d), 0.6, 50, rng, UAV, H)
         else:
-            e = importance_sampling(emb, d, failure_aware(d, guide_regions(sh, d, UAV, H)), 50, rng, UAV, H)
+            e = failure_aware_is(emb, d, CoarseCity(BOX, HEIGHT), 50, rng, UAV, H)
         return np.concatenate([e.p_fail, e.std_err, e.rays])
 
     assert np.array_equal(once(), once())

@@ -104,6 +104,7 @@ def test_verify_without_a_checkpoint_uses_constant_velocity(cache_root: Path, tm
     (["--method", "magic"], "use one of"),
     (["--checkpoint", "/nonexistent/p.pt"], "no predictor checkpoint"),
     (["--step", "100000"], "outside the traffic"),
+    (["--method", "fa", "--truncation", "renormalise"], "not to fa; use --truncation zero"),
 ])
 def test_verify_bad_input_one_line(cache_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
                                    extra: list, fragment: str) -> None:

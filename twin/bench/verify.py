@@ -29,18 +29,12 @@ import shapely
 
 from twin.coverage.adaptive import cross_entropy
 from twin.coverage.cases import Cases, decision_steps, step_cases
-from twin.coverage.estimators import exact_path, failure_aware_is, importance_sampling, pis, uniform_mc
+from twin.coverage.estimators import exact_path, failure_aware_is, pis, uniform_mc
 from twin.coverage.guide import CoarseCity, Guide
 from twin.coverage.predictor import Predictor, StreamingPredictor, load_predictor
-from twin.coverage.proposals import (
-    GaussianMixture,
-    PolygonUniform,
-    defensive_mixture,
-    failure_aware,
-    guide_regions,
-)
-from twin.coverage.region import Discs
-from twin.coverage.verify import _coarse_los, checkpoint_path, predicted_mixtures
+from twin.coverage.proposals import GaussianMixture, defensive_mixture
+from twin.coverage.region import Discs, PolygonRegions
+from twin.coverage.verify import checkpoint_path, predicted_mixtures
 from twin.radio.los import LosEngine
 from twin.radio.shadows import ShadowLos
 from twin.scenario import Scenario
@@ -149,18 +143,16 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, checkpoint: s
     mix = _concat_mix([predicted_mixtures(scn, pred, c)[0] for c, _ in groups])
     discs = Discs(centers, radii)
     m = len(discs)
-    coarse = _coarse_los(scn)
-    guides = PolygonUniform(guide_regions(coarse, discs, uavs, h))
     ex_los = scn.los_engine("exact")
     fail = np.array([shapely.intersection(ex_los.shadow(uavs[i], h), discs.polygons()[i]) if p_exact[i] > 0
                      else shapely.Polygon() for i in range(m)], dtype=object)
     cc = CoarseCity.of(scn)
     methods = [("uniform", 100, None, "zero"), ("uniform", 1000, None, "zero"), ("pis", 100, 0.3, "zero"),
                ("pis", 100, 0.6, "zero"), ("pis", 100, 0.9, "zero"), ("pis", 100, 0.6, "renormalise"),
-               ("fa", 100, None, "zero"), ("fa-poly", 100, None, "zero"), ("ce", 100, None, "zero")]
+               ("fa", 100, None, "zero"), ("ce", 100, None, "zero")]
     rng = np.random.default_rng(seed)
     fa_guide = Guide(discs, cc, uavs, h, FA_BETA)
-    theory = _theory(discs, mix, guides, fa_guide, fail, p_exact, methods, np.random.default_rng([seed, 1]))
+    theory = _theory(discs, mix, fa_guide, fail, p_exact, methods, np.random.default_rng([seed, 1]))
     est: dict[int, dict[str, np.ndarray]] = {}
     chunk = max(1, 4000 // repeats)
     for j, (name, n, a, tr) in enumerate(methods):
@@ -172,11 +164,8 @@ def run(scenario: Scenario, *, quick: bool = False, seed: int = 0, checkpoint: s
                 e = uniform_mc(scn.los, reg, n, rng, uavs[idx], h, epsilon=cov.epsilon)
             elif name == "pis":
                 e = pis(scn.los, reg, mix.take(idx), a, n, rng, uavs[idx], h, epsilon=cov.epsilon, truncation=tr)
-            elif name in ("fa", "ce"):
-                e = _adaptive(name, scn.los, reg, cc, n, rng, uavs[idx], h, cov.epsilon)
             else:
-                e = importance_sampling(scn.los, reg, failure_aware(reg, guides.take(idx)), n, rng, uavs[idx], h,
-                                        epsilon=cov.epsilon)
+                e = _adaptive(name, scn.los, reg, cc, n, rng, uavs[idx], h, cov.epsilon)
             k = len(idx) // repeats
             res["p"][c0:c0 + k] = e.p_fail.reshape(k, repeats)
             res["rays"][c0:c0 + k] = e.rays.reshape(k, repeats)
@@ -218,15 +207,16 @@ def _adaptive(name: str, los: LosEngine, reg: Discs, cc: CoarseCity, n: int, rng
     return cross_entropy(los, reg, n, rng, uavs, h, beta=CE_BETA, epsilon=eps)
 
 
-def _theory(discs: Discs, mix: GaussianMixture, guides: PolygonUniform, fa_guide: Guide, fail: np.ndarray,
+def _theory(discs: Discs, mix: GaussianMixture, fa_guide: Guide, fail: np.ndarray,
             p: np.ndarray, methods: list, rng: np.random.Generator,
             points: int = 2000) -> dict[int, dict[str, np.ndarray]]:
     """Per method and case: the exact variance of one term and Theorem 2's minimum q / p on F
     (NaN for the cross-entropy IS, whose terms are not iid)."""
     m = len(discs)
-    zf = PolygonUniform(fail).sample(points, rng)  # (m, points, 2), NaN rows where F is empty
-    has = ~np.isnan(zf[:, 0, 0])
-    zf = np.where(np.isnan(zf), discs.centers[:, None, :], zf)
+    has = shapely.area(fail) > 0
+    zf = np.repeat(discs.centers[:, None, :], points, axis=1)  # (m, points, 2): uniform in F, the centre where F is empty
+    if has.any():
+        zf[has] = PolygonRegions(fail[has], discs.take(np.flatnonzero(has))).sample_uniform(points, rng)
     inside = discs.contains(zf) & has[:, None]
     pz = 1.0 / discs.area[:, None]
     out = {}
@@ -240,10 +230,6 @@ def _theory(discs: Discs, mix: GaussianMixture, guides: PolygonUniform, fa_guide
             scale = qq.mass(discs) if tr == "renormalise" else np.ones(m)
         elif name == "fa":
             q = fa_guide.pdf(zf, inside)
-            scale = np.ones(m)
-        elif name == "fa-poly":
-            qq = failure_aware(discs, guides)
-            q = qq.pdf(zf, inside)
             scale = np.ones(m)
         else:  # the martingale bound: each term y <= 1 / (1 - beta) given the past, E[y | past] = P
             bound = np.where(p > 0, np.maximum(p / (1.0 - CE_BETA) - p**2, 0.0), 0.0)
@@ -336,10 +322,9 @@ def _latency(scn: Scenario, pred: Predictor, quick: bool, seed: int) -> dict[str
     first = step_cases(scn, int(run_steps[0]))
     stream.warm(tr, int(run_steps[0]), np.unique(first.users))
     rng = np.random.default_rng([seed, 3])
-    coarse = _coarse_los(scn)
     cc = CoarseCity.of(scn)
     times: dict[str, dict[int, list[float]]] = {"uniform": {100: [], 1000: []}, "pis": {100: []}, "fa": {100: []},
-                                                "fa-poly": {100: []}, "ce": {100: []}}
+                                                "ce": {100: []}}
     h = scn.config.radio.user_height_m
     for k in run_steps[1:]:
         c = step_cases(scn, int(k))
@@ -358,10 +343,6 @@ def _latency(scn: Scenario, pred: Predictor, quick: bool, seed: int) -> dict[str
             t0 = time.perf_counter()
             _adaptive(name, scn.los, reg, cc, 100, rng, c.uavs, h, cov.epsilon)
             times[name][100].append((time.perf_counter() - t0) / len(c))
-        t0 = time.perf_counter()
-        q = failure_aware(reg, guide_regions(coarse, reg, c.uavs, h))
-        importance_sampling(scn.los, reg, q, 100, rng, c.uavs, h, epsilon=cov.epsilon)
-        times["fa-poly"][100].append((time.perf_counter() - t0) / len(c))
     return {k: {n: float(np.median(v) * 1e6) for n, v in d.items() if v} for k, d in times.items()}
 
 

@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="decision step index, time = step * Delta t (default 10, or the last step)")
     p.add_argument("--seed", type=SEED, default=0, help="seeds the sampling only")
     p.add_argument("--region", default=None, help="disc | street (default coverage.region: street)")
-    p.add_argument("--truncation", default="zero", help="zero | renormalise: draws outside C")
+    p.add_argument("--truncation", default="zero", help="zero | renormalise: draws outside C (renormalise: is, pis)")
     p.add_argument("--continuous", type=int_range(0, 10000, "a number of points"), default=0, metavar="L",
                    help="continuous-time variant: check L points along each path (0 = end positions only)")
     p.add_argument("--uavs", default="fleet",

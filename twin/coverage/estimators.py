@@ -34,7 +34,7 @@ import shapely
 
 from twin.coverage import kernels
 from twin.coverage.proposals import GaussianMixture, UniformProposal, check_alpha, defensive_mixture
-from twin.coverage.region import Discs, Region
+from twin.coverage.region import Discs, PolygonRegions, Region
 from twin.errors import TwinError
 
 TRUNCATIONS = ("zero", "renormalise")
@@ -336,32 +336,39 @@ def _defensive_draw(pred: Any, region: Region, alpha: float, n: int, rng: np.ran
     return out.reshape(m, n, 2)
 
 
-def failure_aware_is(los: Any, region: Discs, coarse: Any, n: int, rng: np.random.Generator, uavs: Any,
+def failure_aware_is(los: Any, region: Region, coarse: Any, n: int, rng: np.random.Generator, uavs: Any,
                      user_height: float, *, beta: float = 0.9, epsilon: float = 0.01,
                      path_points: int = 0, street: Any = None) -> Estimate:
     """IS with the failure-aware proposal q_fa = beta q_G + (1 - beta) U(C), the guide q_G built
     per row from the coarse city's shadows (:mod:`twin.coverage.guide`; no rays spent on it).
 
-    ``coarse``: a :class:`twin.coverage.guide.CoarseCity`. Draws outside C (a piece reaches a
-    little past the disc) cost no ray and count as zero; w = p / q_fa <= 1 / (1 - beta). ``street``:
-    module doc.
+    ``coarse``: a :class:`twin.coverage.guide.CoarseCity`. ``region``: discs, or street regions
+    (:func:`twin.coverage.region.street_regions`: the guide of each disc cut to its street polygon,
+    U(C) uniform on the polygon, every draw inside; :meth:`twin.coverage.guide.Guide.sample_within`).
+    On discs a draw outside C (a piece reaches a little past the circle) costs no ray and counts
+    as zero. w = p / q_fa <= 1 / (1 - beta). ``street``: module doc.
     """
     from twin.coverage.guide import Guide
 
     n = check_samples(n)
     b = check_alpha(beta, "beta")
-    if not isinstance(region, Discs):
-        raise TwinError("the compiled failure-aware guide needs disc regions; use coverage.region = 'disc'")
+    if not isinstance(region, (Discs, PolygonRegions)):
+        raise TwinError("the failure-aware proposal needs discs or street regions; use coverage.region = 'disc' or 'street'")
     u = _uav_rows(uavs, len(region))
-    guide = Guide(region, coarse, u, user_height, b)
-    z = guide.sample(n, rng)
-    inside, q, pts, flat = guide.terms(z, user_height)
-    if path_points == 0:
-        f = np.zeros(inside.shape, dtype=bool)
-        if len(flat):
-            f.reshape(-1)[flat] = _nlos(los, pts, u.take(flat // n, axis=0), street)
-    else:
+    if isinstance(region, PolygonRegions):
+        z, q = Guide(region.discs, coarse, u, user_height, b).sample_within(region, n, rng)
+        inside = np.ones(q.shape, dtype=bool)
         f = _failures(los, region, z, inside, u, user_height, path_points, street)
+    else:
+        guide = Guide(region, coarse, u, user_height, b)
+        z = guide.sample(n, rng)
+        inside, q, pts, flat = guide.terms(z, user_height)
+        if path_points == 0:
+            f = np.zeros(inside.shape, dtype=bool)
+            if len(flat):
+                f.reshape(-1)[flat] = _nlos(los, pts, u.take(flat // n, axis=0), street)
+        else:
+            f = _failures(los, region, z, inside, u, user_height, path_points, street)
     y = np.zeros(inside.shape)
     np.divide(1.0 / region.area[:, None], q, out=y, where=f)
     return _result(y, inside.sum(1) * max(1, path_points), epsilon, draws=(z, inside, f))

@@ -17,7 +17,11 @@ the UAV is skipped. Buildings are sorted by x, so each user touches the building
 
 No rays are spent on the guide, and whatever it covers the estimate stays unbiased: q_fa >=
 (1 - beta) / |C| on C, so every weight p / q_fa <= 1 / (1 - beta). A user with no piece, or whose
-UAV sits inside a (coarse) building, samples U(C) alone (beta = 0 for that row).
+UAV sits inside a (coarse) building, samples U(C) alone (beta = 0 for that row). On a street
+region R within the disc (``twin verify``'s default region), :meth:`Guide.sample_within` cuts the
+guide to R: beta q_G 1_R / G(R) + (1 - beta) U(R), G(R) exact from the pieces' intersections with R.
+
+This is the product's one failure-aware proposal (docs/COVERAGE.md says why).
 
 The compiled loops (culling, pieces, draws, density) are in :mod:`twin.coverage.kernels`.
 """
@@ -41,6 +45,12 @@ from twin.coverage.kernels import (
 )
 from twin.coverage.region import Discs
 from twin.errors import TwinError
+
+MIN_STREET_MASS = 0.05
+"""A row whose guide puts less than this share of its mass on its street region samples U(region)
+alone (the guide cut to the region draws by rejection: at most 1 / MIN_STREET_MASS tries a draw)."""
+MAX_TRIES = 10_000
+"""Rejection rounds of :meth:`Guide.sample_within` before it gives up."""
 
 GROW_M = 0.05
 """The coarse hulls' growth and height margin [m]: a hull prism already contains its building, so
@@ -197,6 +207,49 @@ class Guide:
         return guide_terms(np.ascontiguousarray(z, dtype=np.float64), self.region.centers, self.region.radii,
                       self.region.area, self.beta_row, self.total, self.row_start, self.verts, self.nv, self.area,
                       self.bbox, float(user_height))
+
+    def sample_within(self, region: Any, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Draws of beta q_G|R + (1 - beta) U(R) for m polygons R within the rows' discs (street
+        regions), q_G|R = q_G 1_R / G(R) the guide cut to R (rejection; G(R), q_G's mass in R, by
+        :meth:`mass_in`), beta = 0 where G(R) < MIN_STREET_MASS: z (m, n, 2), all in R, and q there."""
+        gr = self.mass_in(region)
+        beta = np.where(gr >= MIN_STREET_MASS, self.beta_row, 0.0)
+        todo = rng.random((self.m, n)) < beta[:, None]
+        z = region.sample_uniform(n, rng)
+        for _ in range(MAX_TRIES):
+            rows = np.flatnonzero(todo.any(1))
+            if len(rows) == 0:
+                break
+            zg = self._guided(rows, n, rng)  # n draws of q_G for each row still short of draws in R
+            t = todo[rows]
+            r, j = np.nonzero(t)
+            ok = shapely.contains_xy(region.polys[rows[r]], zg[r, j, 0], zg[r, j, 1])
+            z[rows[r[ok]], j[ok]] = zg[r[ok], j[ok]]
+            todo[rows[r[ok]], j[ok]] = False
+        else:
+            raise TwinError("the failure-aware guide hardly meets a street region; use coverage.region = 'disc'")
+        den = (self.total * gr)[:, None]
+        g = np.divide(self.counts(z), den, out=np.zeros(z.shape[:2]), where=den > 0)
+        return z, beta[:, None] * g + (1.0 - beta[:, None]) / region.area[:, None]
+
+    def _guided(self, rows: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(len(rows), n, 2) draws of q_G alone for the listed rows (each with pieces)."""
+        counts = self.row_start[rows + 1] - self.row_start[rows]
+        idx = np.repeat(self.row_start[rows] - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        u = rng.random((len(rows) * n, 4))
+        return guide_draw(u, n, np.ones(len(rows)), self.region.centers[rows], self.region.radii[rows], start,
+                          self.verts[idx], self.nv[idx], self.area[idx], self.total[rows],
+                          self.tri_cum[idx]).reshape(len(rows), n, 2)
+
+    def mass_in(self, region: Any) -> np.ndarray:
+        """(m,) q_G's mass inside m polygons: the row's sum of area(piece ∩ polygon) over its total."""
+        p = np.flatnonzero(self.area > 0)
+        owner = np.searchsorted(self.row_start, p, side="right") - 1
+        pieces = np.array([shapely.Polygon(self.verts[k, :self.nv[k]]) for k in p], dtype=object).reshape(-1)
+        cut = shapely.area(shapely.intersection(pieces, region.polys[owner]))
+        s = np.bincount(owner, weights=cut, minlength=self.m)
+        return np.divide(s, self.total, out=np.zeros(self.m), where=self.total > 0)
 
     def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
         """(m, n) q_fa density [1/m^2] at z (m, n, 2)."""

@@ -13,7 +13,7 @@ Every proposal offers
 - ``take(index)``: the rows at ``index`` (repeats allowed, nothing recomputed).
 
 The paper's defensive mixture q_pis = alpha q_pred + (1 - alpha) U(C) is :func:`defensive_mixture`;
-the failure-aware proposal of docs/COVERAGE.md is :func:`failure_aware`.
+the failure-aware proposal of docs/COVERAGE.md is :class:`twin.coverage.guide.Guide`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import shapely
 from scipy.special import ndtr
 
 from twin.coverage.region import Discs, Region
@@ -175,81 +174,6 @@ def gaussian_disc_mass(mu: np.ndarray, sigma: np.ndarray, center: np.ndarray, ra
     return np.clip(half * (px * py * h * _GL_W).sum(-1), 0.0, 1.0)
 
 
-class PolygonUniform:
-    """Uniform over one polygon per user (an empty polygon gives an all-zero row).
-
-    Sampling picks a triangle of a constrained Delaunay triangulation by area, then a uniform
-    point in it; the density is 1[z in polygon] / area.
-
-    Args:
-        polys: (m,) shapely Polygons/MultiPolygons (empty allowed) [m].
-    """
-
-    def __init__(self, polys: Any, _tri: tuple | None = None) -> None:
-        self.polys = np.asarray(polys, dtype=object).reshape(-1)
-        self.m = len(self.polys)
-        self.area = shapely.area(self.polys).astype(np.float64)
-        self.valid = self.area > 0
-        shapely.prepare(self.polys)
-        if _tri is None:
-            tris, owner = [], []
-            for i in np.flatnonzero(self.valid):
-                t = shapely.get_parts(shapely.constrained_delaunay_triangles(self.polys[i]))
-                xy = shapely.get_coordinates(shapely.get_exterior_ring(t)).reshape(-1, 4, 2)[:, :3]
-                tris.append(xy)
-                owner.append(np.full(len(xy), i))
-            _tri = (np.concatenate(tris) if tris else np.zeros((0, 3, 2)),
-                    np.concatenate(owner) if owner else np.zeros(0, np.int64))
-        self._tri, self._owner = _tri
-        e1, e2 = self._tri[:, 1] - self._tri[:, 0], self._tri[:, 2] - self._tri[:, 0]
-        ta = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-        self._cum = np.cumsum(ta)
-        tot = np.bincount(self._owner, weights=ta, minlength=self.m)
-        self._row_end = np.cumsum(tot)
-        self._row_start = self._row_end - tot
-
-    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        return self.sample_at(np.repeat(np.arange(self.m), n), rng).reshape(self.m, n, 2)
-
-    def sample_at(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        u = rng.random((3, len(rows)))
-        out = np.full((len(rows), 2), np.nan)
-        ok = np.flatnonzero(self.valid[rows])
-        if len(ok) == 0:
-            return out
-        r = rows[ok]
-        s, e = self._row_start[r], self._row_end[r]
-        t = np.minimum(np.searchsorted(self._cum, s + u[0, ok] * (e - s), side="right"), len(self._cum) - 1)
-        a, b = u[1, ok], u[2, ok]
-        flip = a + b > 1
-        a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
-        tri = self._tri[t]
-        out[ok] = tri[:, 0] + a[:, None] * (tri[:, 1] - tri[:, 0]) + b[:, None] * (tri[:, 2] - tri[:, 0])
-        return out
-
-    def pdf(self, z: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
-        out = np.zeros(z.shape[:2])
-        rows = np.flatnonzero(self.valid)
-        if len(rows):
-            ins = shapely.contains_xy(self.polys[rows, None], z[rows, :, 0], z[rows, :, 1])
-            out[rows] = ins / self.area[rows, None]
-        return out
-
-    def mass(self, region: Region) -> np.ndarray:
-        """1 where the polygon lies inside the region (guides are cut from inscribed discs)."""
-        return self.valid.astype(np.float64)
-
-    def take(self, index: Any) -> PolygonUniform:
-        i = np.asarray(index, dtype=np.int64)
-        # the selected rows' triangles (rows own consecutive runs of the table): no re-triangulation
-        counts = np.bincount(self._owner, minlength=self.m)
-        starts = np.cumsum(counts) - counts
-        c = counts[i]
-        tri_idx = np.repeat(starts[i] - np.cumsum(c) + c, c) + np.arange(int(c.sum()))
-        own = np.repeat(np.arange(len(i)), c)
-        return PolygonUniform(self.polys[i], (self._tri[tri_idx], own.astype(np.int64)))
-
-
 class Mixture:
     """sum_j w_j q_j, with per-user weights.
 
@@ -311,50 +235,3 @@ def defensive_mixture(pred: Any, region: Region, alpha: float) -> Mixture:
     """The paper's q_pis = alpha q_pred + (1 - alpha) U(C), alpha in [0, 1)."""
     a = check_alpha(alpha)
     return Mixture([pred, UniformProposal(region)], [a, 1.0 - a])
-
-
-def guide_regions(coarse_los: Any, region: Region, uavs: np.ndarray, user_height: float) -> np.ndarray:
-    """(m,) the coarse model's NLoS area inside each user's region (inscribed disc polygons).
-
-    ``coarse_los`` is a ShadowLos on a coarsened city (see :func:`coarse_city`): its shadow
-    covers the true one when the coarse buildings contain the real ones, but the estimate stays
-    unbiased whatever it covers (the uniform fallback keeps every weight bounded).
-    """
-    polys = region.polygons(inscribed=True)
-    uavs = np.broadcast_to(np.asarray(uavs, dtype=np.float64), (len(region), 3))
-    keys, inv = np.unique(uavs, axis=0, return_inverse=True)
-    out = np.empty(len(region), dtype=object)
-    for k, uav in enumerate(keys):
-        rows = np.flatnonzero(inv.reshape(-1) == k)
-        sh = coarse_los.shadow(uav, user_height)
-        out[rows] = shapely.intersection(sh, polys[rows])
-    return out
-
-
-def coarse_city(footprints: list, heights: np.ndarray, grow_m: float = 0.5,
-                raise_m: float = 0.5) -> tuple[list, np.ndarray]:
-    """A cheap, conservative stand-in for the city: each footprint's oriented bounding box grown
-    by ``grow_m`` [m] and each height raised by ``raise_m`` [m] (a box city, 4 vertices a building)."""
-    boxes = [shapely.buffer(shapely.oriented_envelope(p), grow_m, join_style="mitre") for p in footprints]
-    return boxes, np.asarray(heights, dtype=np.float64) + raise_m
-
-
-FULL_GUIDE_SHARE = 0.98
-"""A guide with at least this share of the region's area is dropped (the row samples U(C))."""
-
-
-def failure_aware(region: Region, guides: Any, beta: float = 0.9, pred: Any = None,
-                  alpha: float = 0.0) -> Mixture:
-    """q_fa = beta U(G) + (1 - beta) q_base, G = the coarse NLoS area in C (rows without one, or
-    with G covering >= FULL_GUIDE_SHARE of C: q_base).
-
-    q_base is U(C), or the defensive mixture alpha q_pred + (1 - alpha) U(C) when ``pred`` is given.
-    """
-    b = check_alpha(beta, "beta")
-    base = UniformProposal(region) if pred is None else defensive_mixture(pred, region, alpha)
-    g = guides if isinstance(guides, PolygonUniform) else PolygonUniform(guides)
-    # a guide covering (almost) all of C adds nothing but a thin ring of weight 1 / (1 - beta)
-    # between the inscribed polygon and the circle, hit once in ~1e5 draws: use U(C) alone there
-    use = g.valid & (g.area < FULL_GUIDE_SHARE * region.area)
-    w = np.stack([np.where(use, b, 0.0), np.where(use, 1.0 - b, 1.0)], axis=1)
-    return Mixture([g, base], w)

@@ -93,24 +93,15 @@ class Discs:
         out[:, 1] = self.centers[rows, 1] + r * (rho * np.sin(ang))
         return out
 
-    def polygons(self, *, inscribed: bool = False) -> np.ndarray:
-        """(m,) shapely polygons for the discs (512 vertices).
-
-        ``inscribed=False`` (exact NLoS shares): the radius is scaled so that the polygon's area
-        equals pi r^2. ``inscribed=True`` (guide regions sampled from): every vertex on the circle,
-        so that the polygon lies inside the disc.
-        """
-        k = 4 * DISC_SEGMENTS
-        scale = 1.0 if inscribed else np.sqrt(2.0 * np.pi / (k * np.sin(2.0 * np.pi / k)))
-        if not inscribed and self._poly is not None:
-            return self._poly
-        ang = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
-        ring = np.stack([np.cos(ang), np.sin(ang)], axis=1) * scale
-        coords = self.centers[:, None, :] + self.radii[:, None, None] * ring[None]
-        polys = shapely.polygons(coords)
-        if not inscribed:
-            self._poly = polys
-        return polys
+    def polygons(self) -> np.ndarray:
+        """(m,) shapely polygons for the discs (512 vertices), the radius scaled so that the
+        polygon's area equals pi r^2 (exact NLoS shares)."""
+        if self._poly is None:
+            k = 4 * DISC_SEGMENTS
+            ang = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+            ring = np.stack([np.cos(ang), np.sin(ang)], axis=1) * np.sqrt(2.0 * np.pi / (k * np.sin(2.0 * np.pi / k)))
+            self._poly = shapely.polygons(self.centers[:, None, :] + self.radii[:, None, None] * ring[None])
+        return self._poly
 
     def take(self, index: Any) -> Discs:
         """The discs at ``index`` (an int array, possibly with repeats)."""
@@ -187,7 +178,7 @@ class PolygonRegions:
             got += len(z)
         raise TwinError("a street region is too thin to sample; use coverage.region = 'disc'")
 
-    def polygons(self, *, inscribed: bool = False) -> np.ndarray:
+    def polygons(self) -> np.ndarray:
         """(m,) the polygons themselves (they are the region: no approximation)."""
         return self.polys
 

@@ -15,7 +15,7 @@ from twin.coverage.check import CoverageCheck
 from twin.coverage.estimators import check_samples, exact, exact_path, importance_sampling
 from twin.coverage.guide import CoarseCity
 from twin.coverage.predictor import Predictor, StreamingPredictor, auto_predictor, checkpoint_file, load_predictor
-from twin.coverage.proposals import check_alpha, coarse_city, failure_aware, guide_regions
+from twin.coverage.proposals import check_alpha
 from twin.coverage.qpred import ConstantVelocity
 from twin.coverage.region import Discs, Region, street_regions
 from twin.errors import TwinError
@@ -75,6 +75,9 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
         raise TwinError(f"--method {method!r} is not a method; use one of {', '.join(METHODS)}")
     n = check_samples(cov.samples if samples is None else samples)
     a = check_alpha(cov.alpha if alpha is None else alpha)
+    if method == "fa" and truncation != "zero":
+        raise TwinError("--truncation renormalise applies to the Gaussian proposals (is, pis), not to fa; use "
+                        "--truncation zero (fa counts its few draws outside C as zero)")
     if path_points < 0:
         raise TwinError(f"--continuous {path_points} is not allowed; give the number of points along the path (>= 1), or 0")
     if step is None:  # decision step 10 (100 s into the default traffic), or the last one
@@ -91,13 +94,12 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
     h = cases.user_height
     los = scn.los  # engines are built before the clock starts
     exact_los = scn.los_engine("exact") if (compare or method == "exact") else None
-    disc_fa = method == "fa" and isinstance(reg, Discs) and truncation == "zero"
-    coarse = (CoarseCity.of(scn) if disc_fa else _coarse_los(scn)) if method == "fa" else None
+    coarse = CoarseCity.of(scn) if method == "fa" else None
     short = np.zeros(len(cases), bool)
-    checked = method in ("uniform", "pis") or disc_fa  # the coverage check the planner runs
+    checked = method in ("uniform", "pis", "fa")  # the coverage check the planner runs
     check = CoverageCheck(los, cov, h, method, coarse=coarse, samples=n, alpha=a) if checked else None
     t0 = time.perf_counter()
-    if method == "uniform":
+    if method in ("uniform", "fa"):
         est = check.estimate(reg, None, cases.uavs, rng, path_points=path_points)
     elif method in ("is", "pis"):
         mix, short = predicted_mixtures(scn, pred, cases)
@@ -106,16 +108,10 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
         else:
             est = importance_sampling(los, reg, mix, n, rng, cases.uavs, h, epsilon=cov.epsilon,
                                       truncation=truncation, target=mix, path_points=path_points)
-    elif disc_fa:
-        est = check.estimate(reg, None, cases.uavs, rng, path_points=path_points)
     elif method == "ce":
         if not isinstance(reg, Discs):
             raise TwinError("--method ce needs disc regions; use --region disc")
         est = cross_entropy(los, reg, n, rng, cases.uavs, h, epsilon=cov.epsilon, path_points=path_points)
-    elif method == "fa":
-        q = failure_aware(reg, guide_regions(coarse, reg, cases.uavs, h))
-        est = importance_sampling(los, reg, q, n, rng, cases.uavs, h, epsilon=cov.epsilon,
-                                  truncation=truncation, path_points=path_points)
     else:
         est = exact(exact_los, reg, cases.uavs, h, epsilon=cov.epsilon)
     elapsed = time.perf_counter() - t0
@@ -157,10 +153,3 @@ def run_verify(scn: Any, *, method: str = "pis", samples: int | None = None, alp
         summary["mean_abs_error"] = float(np.mean(np.abs(ex.p_fail - est.p_fail)))
     return {"users": rows, "summary": summary}
 
-
-def _coarse_los(scn: Any) -> Any:
-    """A ShadowLos on the coarse (box, grown) city that guides the failure-aware proposal."""
-    from twin.radio.shadows import ShadowLos
-
-    boxes, heights = coarse_city(scn.city.footprints, scn.city.heights)
-    return ShadowLos(boxes, heights, scn.city.bounds)
