@@ -12,7 +12,6 @@ characters.
 from __future__ import annotations
 
 import json
-
 import re
 import tomllib
 from pathlib import Path

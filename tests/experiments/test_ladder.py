@@ -13,9 +13,9 @@ from twin.coverage.predictor import auto_predictor
 from twin.errors import TwinError
 from twin.experiments.grid import Job
 from twin.experiments.ladder import EVAL_EPISODES, RUNGS, Ladder, Run
-from twin.tomlfile import dumps
 from twin.experiments.runner import run_dir
 from twin.scenario import load_scenario
+from twin.tomlfile import dumps
 
 
 def test_ladder_trains_the_lstm_mdn_once_and_by_epochs(tmp_path: Path) -> None:

@@ -64,7 +64,7 @@ def run(scenario: Any, algo: str, *, seed: int, out: str | Path, steps: int, pla
     windows; returns the curve."""
     import dataclasses
 
-    from twin.planning import config_dict, planning_config
+    from twin.planning import planning_config
     from twin.planning.evaluate import evaluate_policy, load_policy
     from twin.planning.train import Trainer, check_budget
 

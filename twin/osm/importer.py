@@ -9,7 +9,6 @@ Demand and user counts scale with the extract's size (:func:`scale_to_extent`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
