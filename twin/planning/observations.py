@@ -131,9 +131,8 @@ def ahead(env: Any) -> np.ndarray:
     same in every coverage mode, so a learner reads the same sensor whatever its reward verifies)
     whose predicted position at the next decision instant (q_pred's mean) is within reach of that
     pose with LoS (a real ray), as a share of the URLLC users. A user another UAV serves in LoS
-    below the SNR threshold is left to that UAV, which keeps it in LoS and nears it: on manhattan's
-    held-out windows the rule covers 46.75 % so and 45.93 % when such users count as free
-    (docs/EXPERIMENTS.md). Reads nothing after t_k; the argmax over it is the ``ahead`` rule."""
+    below the SNR threshold counts as that UAV's: on manhattan's held-out windows the rule covers
+    46.75 % so and 45.93 % when such users count as free (docs/EXPERIMENTS.md). Reads nothing after t_k; the argmax over it is the ``ahead`` rule."""
     return env._ahead.read(env)
 
 
