@@ -167,8 +167,9 @@ class CoverageConfig:
     components: int = _f(5, "MDN mixture components K (with K >= 4 the last two are anchored at a left and a "
                          "right turn)", lo=1, hi=64)
     region: str = _f("street", "the mobility region C of every coverage check (the planning env's, the predictive "
-                     "planner's and twin verify's): street (the disc of reach cut to the walkable/drivable area: "
-                     "nobody stands inside a building) | disc (the paper's worst case, building interiors included)",
+                     "planner's and twin verify's): street (the disc of reach cut to the union of the walkable and "
+                     "drivable areas, for every user: nobody stands inside a building) | disc (the paper's worst "
+                     "case, building interiors included)",
                      choices=("street", "disc"))
     min_radius_m: float = _f(0.5, "mobility radius floor for users standing still [m]", lo=0.0, lo_open=True,
                           hi=1000.0)

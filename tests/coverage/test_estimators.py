@@ -147,7 +147,7 @@ def test_street_region_estimates(scene: tuple) -> None:
     emb, sh = scene
     d = Discs([[38.0, 0.0], [41.0, 1.0], [0.0, 30.0]], [8.0, 4.0, 3.0])
     street = shapely.box(-100, -2, 100, 2)  # a 4 m wide street along y = 0
-    reg = street_regions(d, np.array([0, 1, 0]), street, street)
+    reg = street_regions(d, street)
     want = [shapely.Point(c).buffer(r, 256).intersection(street).area for c, r in zip(d.centers, d.radii)]
     assert np.allclose(reg.area[:2], want[:2], rtol=1e-3) and np.isclose(reg.area[2], d.area[2], rtol=1e-3)
     p = exact(sh, reg, UAV, H).p_fail

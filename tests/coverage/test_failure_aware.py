@@ -20,19 +20,27 @@ BETA = 0.9
 def _cases(scn, street: bool = False) -> tuple:  # noqa: ANN001
     """Every (URLLC user, UAV) case of the decision steps with 1e-4 < exact P_f < 1 - 1e-4: regions
     (per step), UAVs, P_f, user height."""
-    ex = scn.los_engine("exact")
+    ex, streets = scn.los_engine("exact"), scn.city.streets
     regs, uavs, ps = [], [], []
     for k in decision_steps(scn)[1:]:
         c = step_cases(scn, int(k), all_uavs=True, uavs="both")
         if len(c) == 0:
             continue
-        reg = street_regions(c.discs(), c.kind, scn.city.walkable, scn.city.drivable) if street else c.discs()
+        reg = street_regions(c.discs(), streets) if street else c.discs()
         p = exact(ex, reg, c.uavs, c.user_height).p_fail
         sel = np.flatnonzero((p > 1e-4) & (p < 1 - 1e-4))
         regs.append(reg.take(sel))
         uavs.append(c.uavs[sel])
         ps.append(p[sel])
     return regs, np.concatenate(uavs), np.concatenate(ps), scn.config.radio.user_height_m
+
+
+def _q_within(g: Guide, reg, z: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """beta q_G 1_R / G(R) + (1 - beta) U(R) at z (m, n, 2) in R, beta = 0 where G(R) < MIN_STREET_MASS."""
+    gr = g.mass_in(reg)
+    b = np.where(gr >= MIN_STREET_MASS, g.beta_row, 0.0)[:, None]
+    den = (g.total * gr)[:, None]
+    return b * np.divide(g.counts(z), den, out=np.zeros(z.shape[:2]), where=den > 0) + (1.0 - b) / reg.area[:, None]
 
 
 def _stack(regs: list) -> Discs:
@@ -118,9 +126,15 @@ def test_the_estimate_averages_to_the_exact_p_f_on_street_regions(tiny_scenario)
         g = Guide(reg.discs, cc, uavs[at:at + m], h, BETA)
         z, q = g.sample_within(reg, 4000, np.random.default_rng(14 + at))
         assert reg.contains(z).all() and (q > 0).all()
+        assert np.allclose(q, _q_within(g, reg, z), rtol=1e-12)
         w = 1.0 / (reg.area[:, None] * q)
         assert (w <= 1.0 / (1.0 - BETA) + 1e-9).all()
-        wm, ws = w.mean(1), w.std(1, ddof=1) / np.sqrt(4000)
+        # the SE from the exact variance, E_q[w^2] - 1 = E_U(R)[w] - 1, by uniform points of R: where the
+        # guide misses a sliver of R (w = 1 / (1 - beta) there, drawn a few times in 4000 or not at all)
+        # the sample SE of 4000 draws is near 0
+        zu = reg.sample_uniform(20_000, np.random.default_rng(15 + at))
+        var = np.maximum((1.0 / (reg.area[:, None] * _q_within(g, reg, zu))).mean(1) - 1.0, 0.0)
+        wm, ws = w.mean(1), np.sqrt(var / 4000)
         assert np.all(np.abs(wm - 1.0) <= 4 * ws + 1e-9), (wm, ws)
         guided += int((g.mass_in(reg) >= MIN_STREET_MASS).sum())
         at += m

@@ -6,8 +6,9 @@ simply m = 1 (:func:`Disc`).
 
 - :class:`Discs`: the paper's mobility disc C = {z : |z - u_t| <= r}, r = v_u * Delta t.
 - :class:`PolygonRegions`: any polygon per user; :func:`street_regions` builds C intersected with
-  the walkable area (pedestrians) or the drivable area (vehicles): a user cannot be inside a
-  building.
+  the street area, the city's walkable ∪ drivable polygons, for every user (a user cannot be
+  inside a building; pedestrians cross roads and vehicles stop at kerbs): the region the planning
+  env's street raster (:mod:`twin.coverage.street`) represents on 1 m cells.
 
 Radius floor: a user standing still has r = v * Delta t = 0, for which C has no area and the
 uniform density 1/A does not exist. :func:`mobility_radius` floors r at ``coverage.min_radius_m``
@@ -190,19 +191,17 @@ class PolygonRegions:
 Region = Discs | PolygonRegions
 
 
-def street_regions(discs: Discs, kind: np.ndarray, walkable: Any, drivable: Any,
-                   min_share: float = 0.01) -> PolygonRegions:
-    """C intersected with the walkable area (kind 0, pedestrians) or drivable area (kind 1).
+def street_regions(discs: Discs, street: Any, min_share: float = 0.01) -> PolygonRegions:
+    """C intersected with ``street``, the street area (``city.streets``: walkable ∪ drivable), for
+    every user.
 
     A user whose disc holds less than ``min_share`` of street area (a position just off the
     mapped lanes) keeps the whole disc polygon.
     """
     disc_p = discs.polygons()
-    kind = np.asarray(kind).reshape(-1)
-    areas = [walkable, drivable]
     polys = np.empty(len(discs), dtype=object)
     for i in range(len(discs)):
-        cut = shapely.intersection(disc_p[i], areas[int(kind[i]) == 1])
+        cut = shapely.intersection(disc_p[i], street)
         polys[i] = cut if cut.area >= min_share * disc_p[i].area else disc_p[i]
     return PolygonRegions(polys, discs)
 

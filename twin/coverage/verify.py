@@ -30,13 +30,14 @@ def checkpoint_path(scn: Any, explicit: str | Path | None = None) -> Path:
 
 
 def make_region(scn: Any, cases: Cases, kind: str | None = None) -> Region:
-    """The cases' mobility regions: discs, or discs within the street area (coverage.region)."""
+    """The cases' mobility regions (coverage.region): discs, or discs within the street area
+    (walkable ∪ drivable, every user: the planning env's region, :mod:`twin.coverage.street`)."""
     kind = kind or scn.config.coverage.region
     discs = cases.discs()
     if kind == "disc":
         return discs
     if kind == "street":
-        return street_regions(discs, cases.kind, scn.city.walkable, scn.city.drivable)
+        return street_regions(discs, scn.city.streets)
     raise TwinError(f"region {kind!r} is not allowed; use 'disc' or 'street'")
 
 
