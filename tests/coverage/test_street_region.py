@@ -76,3 +76,26 @@ def test_the_env_raster_and_twin_verify_polygons_are_one_street_region(tiny_scen
     assert ((p > 0.05) & (p < 0.95)).sum() >= 5  # and some shadows clip C
     assert np.all(np.abs(share - poly_share) <= tol_share), np.abs(share - poly_share) / tol_share
     assert np.all(np.abs(p_env - p) <= tol_p + 4 * se), (np.abs(p_env - p) - 4 * se) / tol_p
+
+
+def test_a_disc_with_no_street_cell_is_checked_whole(tiny_scenario) -> None:  # noqa: ANN001
+    """A user just off the raster (its disc holds no street cell centre) is checked over its whole
+    disc, with rays, as without the street; not passed with P_f = 0 and no ray."""
+    from twin.coverage.proposals import constant_velocity
+
+    scn = tiny_scenario
+    mask = StreetMask.of(scn)
+    cov = scn.config.coverage
+    h = scn.config.radio.user_height_m
+    x0, y0, x1, y1 = scn.city.bounds
+    xy = np.array([[x1 + 40.0, y0 + 40.0], [x0 + 0.5 * (x1 - x0), y0 + 0.5 * (y1 - y0)]])  # off the raster; inside
+    r = np.array([5.0, 5.0])
+    assert mask.share(xy[:1], r[:1])[0] < 0.0  # no street cell
+    uavs = np.array([[x1 - 20.0, y0 + 20.0, 80.0], [x1 - 20.0, y0 + 20.0, 80.0]])
+    pred = Prediction(constant_velocity(xy, np.zeros((2, 2)), 1.0, 5.0), r)
+    street = CoverageCheck(scn.los, cov, h, "uniform", street=mask, samples=200)
+    plain = CoverageCheck(scn.los, cov, h, "uniform", street=None, samples=200)
+    got = street(xy, uavs, np.random.default_rng(0), prediction=pred)
+    whole = plain(xy[:1], uavs[:1], np.random.default_rng(1), prediction=pred.take([0]))
+    assert got.rays[0] == 200 and got.rays[1] > 0
+    assert abs(got.p_fail[0] - whole.p_fail[0]) <= 4 * max(got.std_err[0], whole.std_err[0], 0.01)

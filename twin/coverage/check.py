@@ -103,8 +103,16 @@ class CoverageCheck:
         scale = np.where(share > 0.0, 1.0 / np.where(share > 0.0, share, 1.0), 1.0)
         p = np.where(share > 0.0, est.p_fail / np.where(share > 0.0, share, 1.0), est.p_fail)
         rays = (est.inside & self.street.contains(est.samples)).sum(1, dtype=np.int64)  # the draws that cast a ray
-        return Estimate(p, est.std_err * scale, rays, p < self.epsilon, est.p_pred, est.samples, est.inside, est.nlos,
-                        radius=r)
+        out = Estimate(p, est.std_err * scale, rays, p < self.epsilon, est.p_pred, est.samples, est.inside, est.nlos,
+                       radius=r)
+        off = np.flatnonzero(share <= 0.0)
+        if len(off):  # no street cell in the disc (a user just off the raster): C is the whole disc
+            whole = self.estimate(Discs(xy[off], r[off]), prediction.take(off).mixture,
+                                  np.asarray(uavs)[off] if np.ndim(uavs) == 2 else uavs, rng)
+            for name in ("p_fail", "std_err", "rays", "q_u", "p_pred", "samples", "inside", "nlos"):
+                if getattr(out, name) is not None and getattr(whole, name) is not None:
+                    getattr(out, name)[off] = getattr(whole, name)
+        return out
 
     def estimate(self, region: Any, mixture: GaussianMixture | None, uavs: np.ndarray, rng: np.random.Generator,
                  *, truncation: str = "zero", path_points: int = 0, street: Any = None) -> Estimate:
