@@ -225,8 +225,7 @@ class Maddpg:
         has = batch["has_best"]
         label = batch["best_action"]
         if self.scoring:
-            x = self._actor_input(batch["obs"])
-            d = self.actors[0].imitation(x, pre, label).mean(-1)
+            d = self.actors[0].imitation(pre, label).mean(-1)
         else:
             d = ((a_new - label) ** 2).sum(-1).mean(-1)  # (B,)
         return weight * (d * has).sum() / has.sum().clamp(min=1.0)

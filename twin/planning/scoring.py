@@ -73,6 +73,7 @@ class ScoringActor(nn.Module):
         self.out = nn.Linear(SCORE_HIDDEN, 1)
         self.prior = nn.Parameter(torch.tensor(RULE_PRIOR))
         self.gain = nn.Parameter(torch.zeros(()))  # ReZero: the network's term starts at 0
+        self.listed: torch.Tensor | None = None
 
     def shortlist(self, x: torch.Tensor) -> torch.Tensor:
         """(..., k) indices of the candidates scored: the head of the look-ahead rule's order
@@ -103,15 +104,18 @@ class ScoringActor(nn.Module):
         idx = self.shortlist(x)
         s = self.scores(x, idx)
         acts = self.candidate_actions(x, idx)
+        self.listed = acts.detach()  # what :meth:`imitation` labels against (the same minibatch's forward)
         soft = (torch.softmax(s, -1)[..., None] * acts).sum(-2)
         hard = acts.gather(-2, s.argmax(-1)[..., None, None].expand(*s.shape[:-1], 1, 3))[..., 0, :]
         return hard + soft - soft.detach(), s
 
-    def imitation(self, x: torch.Tensor, scores: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
-        """(...,) cross-entropy of ``scores`` (over the shortlist) on the listed candidate nearest
-        each label action (..., 3)."""
+    def imitation(self, scores: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+        """(...,) cross-entropy of ``scores`` (over the shortlist), the last forward pass's, on the
+        listed candidate nearest each label action (..., 3)."""
+        acts = self.listed
+        if acts is None or acts.shape[:-1] != scores.shape:
+            raise ValueError("imitation scores the candidates of the forward pass that made the scores; run it first")
         with torch.no_grad():
-            acts = self.candidate_actions(x, self.shortlist(x))
             target = ((acts - label[..., None, :]) ** 2).sum(-1).argmin(-1)
         return nn.functional.cross_entropy(scores.reshape(-1, scores.shape[-1]), target.reshape(-1),
                                            reduction="none").reshape(target.shape)
