@@ -50,8 +50,9 @@ def _load(run: Path, label: str | None = None) -> dict[str, Any]:
         tail = rows[-max(1, len(rows) // 10):]
         summary = {k: float(np.mean([r[k] for r in tail])) for k, _ in COLUMNS if k in tail[0]}
         source = f"training, last {len(tail)} episodes"
-    if label is None:
-        label = f"{NAMES.get(info.get('algo', ''), info.get('algo', run.name))} [{run.name}]"
+    if label is None:  # the method, and the folder where its name says more than the method's
+        algo = info.get("algo", run.name)
+        label = NAMES.get(algo, algo) + ("" if run.name == algo else f" [{run.name}]")
     return {"run": run, "label": label, "rows": rows, "summary": summary, "source": source}
 
 
