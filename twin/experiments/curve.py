@@ -8,7 +8,8 @@ resumed run replays exactly what an uninterrupted one does (the exploration sche
 episodes, the random streams per episode), so the curve is the curve of one long run; a curve run
 again skips its finished milestones and continues the run from its last checkpoint.
 
-``python -m twin.experiments.curve FIG.png OUT...`` draws the curves of one or more such folders.
+``python -m twin.experiments.curve FIG.png OUT... [--ref NAME=PERCENT]...`` draws the curves of one or
+more such folders, with reference figures (a rule's, a planner's) as horizontal lines.
 """
 
 from __future__ import annotations
@@ -108,8 +109,9 @@ def run(scenario: Any, algo: str, *, seed: int, out: str | Path, steps: int, pla
     return curve
 
 
-def figure(path: str | Path, folders: list[str | Path]) -> Path:
-    """Held-out URLLC CR against env steps (log axis) for each curve folder, the paper's budget marked."""
+def figure(path: str | Path, folders: list[str | Path], refs: dict[str, float] | None = None) -> Path:
+    """Held-out URLLC CR against env steps (log axis) for each curve folder, the paper's budget
+    marked, and ``refs`` (name -> URLLC CR %, e.g. a rule's) as horizontal lines."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -125,13 +127,19 @@ def figure(path: str | Path, folders: list[str | Path]) -> Path:
         label = f"{s['algo']}{' ' + ','.join(f'{k}={v}' for k, v in s['planning'].items()) if s['planning'] else ''}" \
                 f" s{s['seed']}"
         ax.plot([r["env_steps"] for r in rows], [r["urllc_cr"] for r in rows], marker="o", label=label[:60])
+    for k, (name, value) in enumerate((refs or {}).items()):
+        ax.axhline(value, color=f"C{k + 3}", ls="--", lw=1)
+        ax.text(0.01, value, f"{name} {value:.1f} %", color=f"C{k + 3}", fontsize=8, va="bottom",
+                transform=ax.get_yaxis_transform())
     ax.axvline(50_000, color="grey", ls=":", lw=1)
-    ax.text(50_000, ax.get_ylim()[0], " paper's 2000 episodes", color="grey", fontsize=8, va="bottom")
+    ax.text(50_000, 0.01, " paper's 2000 episodes", color="grey", fontsize=8, va="bottom",
+            transform=ax.get_xaxis_transform())
     ax.set_xscale("log")
+    ax.set_xlim(MILESTONES[0] / 1.5, MILESTONES[-1] * 1.5)  # the whole budget, however far the runs are
     ax.set_xlabel("env steps (episodes x 25)")
     ax.set_ylabel("held-out URLLC CR [%] (10 windows)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="center right")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -140,10 +148,27 @@ def figure(path: str | Path, folders: list[str | Path]) -> Path:
     return path
 
 
-if __name__ == "__main__":
-    if len(sys.argv) < 3:
-        sys.exit("usage: python -m twin.experiments.curve FIG.png CURVE_DIR...")
+def main(argv: list[str]) -> int:
+    """``FIG.png CURVE_DIR... [--ref NAME=PERCENT]...``"""
+    folders, refs, rest = [], {}, list(argv[1:])
+    while rest:
+        item = rest.pop(0)
+        if item == "--ref" and rest:
+            name, _, value = rest.pop(0).partition("=")
+            try:
+                refs[name] = float(value)
+            except ValueError:
+                sys.exit(f"twin: error: --ref {name}={value}: not NAME=PERCENT; write e.g. --ref 'probe rule=32.95'")
+        else:
+            folders.append(item)
+    if not argv or not folders:
+        sys.exit("usage: python -m twin.experiments.curve FIG.png CURVE_DIR... [--ref NAME=PERCENT]...")
     try:
-        print(figure(sys.argv[1], sys.argv[2:]))
+        print(figure(argv[0], folders, refs))
     except TwinError as e:
         sys.exit(f"twin: error: {e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
