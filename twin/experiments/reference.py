@@ -203,6 +203,18 @@ class TorchRLPilot:
         return a
 
 
+def action_stats(actions: list[np.ndarray]) -> dict[str, Any]:
+    """The spread of a policy's (m, 3) actions over the evaluation states (the module doc's
+    ``action_std``, ``distinct_actions``, ``uav_action_spread``), their range and mean."""
+    acts = np.stack(actions)  # (N, m, 3)
+    flat = np.round(acts.reshape(len(acts), -1), 4)
+    return {"action_std": float(acts.std(axis=0).mean()),
+            "distinct_actions": float(len(np.unique(flat, axis=0)) / len(flat)),
+            "uav_action_spread": float(acts.std(axis=1).mean()) if acts.shape[1] > 1 else 0.0,
+            "action_min": float(acts.min()), "action_max": float(acts.max()),
+            "action_mean": np.round(acts.reshape(-1, acts.shape[-1]).mean(0), 4).tolist()}
+
+
 def evaluate_policy(scenario: Any, cfg: Any, policy: Any, episodes: int = EVAL_EPISODES) -> dict[str, Any]:
     """``twin evaluate``'s windows and channel seeds, the deterministic ``policy``; the metrics means."""
     import torch
@@ -223,13 +235,7 @@ def evaluate_policy(scenario: Any, cfg: Any, policy: Any, episodes: int = EVAL_E
                               rng=np.random.default_rng(ss), start=start)
         records.append(rec)
     out = {k: float(np.mean([r[k] for r in records])) for k in METRICS[:11]}
-    acts = np.stack(pilot.actions)  # (N, m, 3)
-    out["action_std"] = float(acts.std(axis=0).mean())
-    flat = np.round(acts.reshape(len(acts), -1), 4)
-    out["distinct_actions"] = float(len(np.unique(flat, axis=0)) / len(flat))
-    out["uav_action_spread"] = float(acts.std(axis=1).mean()) if acts.shape[1] > 1 else 0.0
-    out["action_min"], out["action_max"] = float(acts.min()), float(acts.max())
-    out["action_mean"] = np.round(acts.reshape(-1, acts.shape[-1]).mean(0), 4).tolist()
+    out.update(action_stats(pilot.actions))
     out["per_episode_utility"] = [round(float(r["utility"]), 6) for r in records]
     out["windows"] = starts
     return out
@@ -246,7 +252,7 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0) -> dict[str, Any]:
     import torch
     import torchrl
 
-    from twin.planning import replace_config
+    from twin.planning import replace_config, value_of
 
     torch.set_num_threads(1)
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # its INFO lines go to stdout, past --json
@@ -268,7 +274,7 @@ def run(scenario: Any, *, quick: bool = False, seed: int = 0) -> dict[str, Any]:
     keys = ("episodes", "action", "episode_steps", "warmup_steps", "update_every", "updates_per_round", "batch_size", "buffer_size",
             "gamma", "tau", "actor_lr", "critic_lr", "hidden", "grad_clip", "noise_start", "noise_end",
             "noise_decay_episodes", "train_fraction")
-    hp = {k: (episodes if k == "episodes" else getattr(cfg, k)) for k in keys}
+    hp = {k: (episodes if k == "episodes" else value_of(cfg, k)) for k in keys}
     return {
         "scenario": scenario.config.name, "algo": "torchrl-maddpg", "quick": bool(quick),
         "seeds": [r["seed"] for r in per_seed], "eval_episodes": EVAL_EPISODES, "coverage": "snapshot",
