@@ -9,15 +9,16 @@ from twin.cli.experiment import ABOUT
 
 OWN = {"paper": ("--budget", "--seeds", "--second", "--resume", "--workers", "--ray", "--no-estimator-bench"),
        "ladder": ("--rung", "--jobs"),
-       "curve": ("--steps", "--preset", "--algo")}
-SHARED = {"--set": ("ladder", "curve"), "[SCENARIO]": ("reference", "curve"), "--seed ": ("reference", "curve")}
+       "curve": ("--preset",)}
+SHARED = {"--set": ("ladder", "curve"), "[SCENARIO]": ("reference", "mappo", "curve"),
+          "--seed ": ("reference", "mappo", "curve"), "--steps": ("mappo", "curve"), "--algo": ("mappo", "curve")}
 
 
 @pytest.mark.parametrize("name", sorted(ABOUT))
 def test_each_experiment_lists_its_own_flags(capsys: pytest.CaptureFixture, name: str) -> None:
     text = help_text(capsys, "experiment", name)
     assert f"twin experiment {name}" in text and "--cache-dir" in text
-    assert ("--out" in text) == (name != "reference") and ("--json" in text) == (name != "paper")
+    assert ("--out" in text) == (name not in ("reference", "mappo")) and ("--json" in text) == (name != "paper")
     owns_only_its_flags(text, OWN, name, f"twin experiment {name}")
     for flag, owners in SHARED.items():
         assert (flag in text) == (name in owners), f"{flag} in 'twin experiment {name} --help'"

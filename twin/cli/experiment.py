@@ -3,6 +3,7 @@
 - ``paper``: the paper's comparison and ablation as one parallel grid, written up;
 - ``ladder``: the learnability ladder (:mod:`twin.experiments.ladder`);
 - ``reference``: TorchRL's MADDPG beside the in-house learner (:mod:`twin.experiments.reference`);
+- ``mappo``: TorchRL's MAPPO or IPPO beside the in-house learners (:mod:`twin.experiments.mappo`);
 - ``curve``: one run's held-out URLLC CR against env steps (:mod:`twin.experiments.curve`).
 
 ``twin experiment NAME --help`` lists only what that experiment takes.
@@ -27,6 +28,7 @@ ABOUT = {
     "paper": "the paper's comparison and ablation as one parallel grid, written up as EXPERIMENTS.md",
     "ladder": "the learnability ladder: reward sanity, then learners against climb-and-hover and k-means",
     "reference": "TorchRL's MADDPG on the coverage game, beside the in-house learner",
+    "mappo": "TorchRL's MAPPO or IPPO on the coverage game, beside the in-house learners, at rung 4's env steps",
     "curve": "a learning curve: one run trained in legs to 1.5 M env steps, scored on held-out windows at each",
 }
 
@@ -38,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     names = p.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True,
                              parser_class=strict_parser(type(p)))
     for name, add in (("paper", _paper_args), ("ladder", _ladder_args), ("reference", _reference_args),
-                      ("curve", _curve_args)):
+                      ("mappo", _mappo_args), ("curve", _curve_args)):
         e = names.add_parser(name, help=ABOUT[name], description=f"twin experiment {name}: {ABOUT[name]}.")
         func = add(e)
         add_cache_arg(e)
@@ -80,6 +82,21 @@ def _reference_args(p: argparse.ArgumentParser) -> Any:
     p.add_argument("--quick", action="store_true", help="2 training episodes per seed (for smoke tests)")
     p.add_argument("--seed", type=SEED, default=0, help="the first of the three seeds (default 0)")
     return cmd_reference
+
+
+def _mappo_args(p: argparse.ArgumentParser) -> Any:
+    from twin.experiments.mappo import ALGOS, STEPS
+
+    p.add_argument("scenario", nargs="?", default="manhattan", metavar="SCENARIO",
+                   help="the scenario (default manhattan)")
+    p.add_argument("--algo", choices=ALGOS, default="mappo",
+                   help="mappo (centralised critic) or ippo (decentralised critic); default mappo")
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--steps", type=int_range(1, 100_000_000, "a number of env steps"), default=STEPS,
+                   help=f"training env steps, in whole batches of 200 episodes (default {STEPS})")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--quick", action="store_true", help="2 batches of 2 training episodes (for smoke tests)")
+    return cmd_mappo
 
 
 def _curve_args(p: argparse.ArgumentParser) -> Any:
@@ -142,6 +159,15 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
     scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
     emit_result(run(scn, quick=args.quick, seed=args.seed), args.json)
+    return 0
+
+
+def cmd_mappo(args: argparse.Namespace) -> int:
+    from twin.experiments.mappo import _require, run
+
+    _require()  # before the scenario is opened (or built)
+    scn, _ = open_scenario(args.scenario, args.cache_dir, quiet=args.json)
+    emit_result(run(scn, algo=args.algo, seed=args.seed, steps=args.steps, quick=args.quick), args.json)
     return 0
 
 
