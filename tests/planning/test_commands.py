@@ -100,9 +100,15 @@ def test_evaluate_is_deterministic_and_needs_a_run(scn: Scenario, tmp_path: Path
         evaluate(tmp_path / "run", scn, episodes=0)
 
 
-def test_evaluate_scores_a_planner_under_another_coverage_check(scn: Scenario, kmeans_run: Path) -> None:
+def test_evaluate_scores_a_planner_under_another_coverage_check(tiny_scenario: Scenario, tmp_path: Path) -> None:
     from twin.errors import TwinError
 
+    # 5 s decisions: over 2 s the users' discs are so small that Algorithm 1 agrees with the LoS at
+    # the instant on every user-step of these windows, and the two checks could not be told apart
+    scn = Scenario(tiny_config(uavs={"count": 2, "decision_interval_s": 5.0}), tiny_scenario.folder)
+    kmeans_run = tmp_path / "run"
+    train(scn, "kmeans", episodes=1, seed=0, out=kmeans_run,
+          config=planning_config(**KMEANS_CONFIG, train_fraction=0.5))
     own = evaluate(kmeans_run, scn, episodes=2)
     pis = evaluate(kmeans_run, scn, episodes=2, coverage="pis")
     assert own["coverage"] == "snapshot" and pis["coverage"] == "pis"
