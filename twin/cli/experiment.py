@@ -75,9 +75,13 @@ def _ladder_args(p: argparse.ArgumentParser) -> Any:
     return cmd_ladder
 
 
-def _reference_args(p: argparse.ArgumentParser) -> Any:
+def _scenario_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default="manhattan", metavar="SCENARIO",
                    help="the scenario (default manhattan)")
+
+
+def _reference_args(p: argparse.ArgumentParser) -> Any:
+    _scenario_arg(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quick", action="store_true", help="2 training episodes per seed (for smoke tests)")
     p.add_argument("--seed", type=SEED, default=0, help="the first of the three seeds (default 0)")
@@ -87,8 +91,7 @@ def _reference_args(p: argparse.ArgumentParser) -> Any:
 def _mappo_args(p: argparse.ArgumentParser) -> Any:
     from twin.experiments.mappo import ALGOS, STEPS
 
-    p.add_argument("scenario", nargs="?", default="manhattan", metavar="SCENARIO",
-                   help="the scenario (default manhattan)")
+    _scenario_arg(p)
     p.add_argument("--algo", choices=ALGOS, default="mappo",
                    help="mappo (centralised critic) or ippo (decentralised critic); default mappo")
     p.add_argument("--seed", type=SEED, default=0)
@@ -103,8 +106,7 @@ def _curve_args(p: argparse.ArgumentParser) -> Any:
     from twin.experiments.curve import MILESTONES
     from twin.planning.preset import names as preset_names
 
-    p.add_argument("scenario", nargs="?", default="manhattan", metavar="SCENARIO",
-                   help="the scenario (default manhattan)")
+    _scenario_arg(p)
     p.add_argument("--algo", default="maddpg-pis", help="a learner (default maddpg-pis)")
     p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--steps", type=int_range(1, 100_000_000, "a number of env steps"), default=MILESTONES[-1],
