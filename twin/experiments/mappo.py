@@ -64,11 +64,9 @@ METRICS = ("urllc_cr", "urllc_cr_continuous", "utility", "reward", "embb_cr", "t
 
 
 def _require() -> None:
-    try:
-        import tensordict  # noqa: F401
-        import torchrl  # noqa: F401
-    except ModuleNotFoundError:
-        raise TwinError("twin experiment mappo needs TorchRL; pip install 'twin[reference]'") from None
+    from twin.experiments.reference import require_torchrl
+
+    require_torchrl("mappo")
 
 
 def check_algo(algo: str) -> str:

@@ -56,12 +56,13 @@ METRICS = ("urllc_cr", "utility", "reward", "saturated", "edge", "blocked", "thr
            "energy_kj", "q_u_rate", "action_std", "distinct_actions", "uav_action_spread")
 
 
-def _require() -> None:
+def require_torchrl(command: str) -> None:
+    """One line naming the install when TorchRL (``twin[reference]``) is missing for ``command``."""
     try:
         import tensordict  # noqa: F401
         import torchrl  # noqa: F401
     except ModuleNotFoundError:
-        raise TwinError("twin experiment reference needs TorchRL; pip install 'twin[reference]'") from None
+        raise TwinError(f"twin experiment {command} needs TorchRL; pip install 'twin[reference]'") from None
 
 
 def _interval(values: list[float]) -> dict[str, Any]:
@@ -247,7 +248,7 @@ def _log(msg: str) -> None:
 
 def run(scenario: Any, *, quick: bool = False, seed: int = 0) -> dict[str, Any]:
     """Train and evaluate TorchRL's MADDPG for seeds 0, 1, 2 (``seed`` offsets them) on ``scenario``."""
-    _require()
+    require_torchrl("reference")
     import tensordict
     import torch
     import torchrl
