@@ -318,7 +318,7 @@ class PlanningConfig:
     weight_prior: float = _f(0.1, "WeightNet: strength of an L2 pull of its (centred) mean logits towards the fixed "
                              "weights' (a Gaussian prior; 0 = none, the paper's WeightNet: the REINFORCE noise then "
                              "walks omega to a face of the simplex on long runs)", lo=0.0, hi=1e6)
-    checkpoint_every: int = _f(50, "write a checkpoint every this many episodes", lo=1, hi=10_000_000)
+    checkpoint_every: int = _f(1, "write a checkpoint every this many episodes", lo=1, hi=10_000_000)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     maddpg: MaddpgConfig = field(default_factory=MaddpgConfig)
     sac: SacConfig = field(default_factory=SacConfig)

@@ -367,7 +367,9 @@ def test_a_damaged_street_raster_is_rebuilt(world: dict[str, Path], tmp_path: Pa
 CKPT_FORGED = {"no total_steps": lambda p: {k: v for k, v in p.items() if k != "total_steps"},
                "episode 'abc'": lambda p: {**p, "episode": "abc"}, "due [1]": lambda p: {**p, "due": [1]},
                "episode of another file": lambda p: {**p, "episode": 3}, "negative steps": lambda p: {**p, "total_steps": -5},
-               "a buffer elsewhere": lambda p: {**p, "buffer": "../../run.json"}, "agent a list": lambda p: {**p, "agent": []}}
+               "a buffer elsewhere": lambda p: {**p, "buffer": "../../run.json"}, "agent a list": lambda p: {**p, "agent": []},
+               "a journal count of -1": lambda p: {**p, "journal": -1},
+               "a journal count '7'": lambda p: {**p, "journal": "7"}}
 
 
 @pytest.mark.parametrize("how", list(CKPT_FORGED))
@@ -454,3 +456,18 @@ def test_a_forged_long_value_in_run_json_is_quoted_short(world: dict[str, Path],
                      "--cache-dir", world["cache"])
     msg = refused(rc, err, "radio.tx_power_dbm = 'watt watt")
     assert len(msg) < len(str(run)) + 400, msg
+
+
+JOURNAL_DAMAGE = {"cut short": lambda p: p.write_bytes(p.read_bytes()[:4096 + 10]),
+                  "its header overwritten": lambda p: p.write_bytes(b"\0" * 64 + p.read_bytes()[64:])}
+
+
+@pytest.mark.parametrize("how", list(JOURNAL_DAMAGE))
+def test_a_damaged_buffer_journal_is_one_line(world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture,
+                                              how: str) -> None:
+    run = _private_run(world, tmp_path)
+    JOURNAL_DAMAGE[how](run / "checkpoints" / "buffer.journal")
+    before = snapshot(run)
+    argv = ["train", world["toml"], "--algo", "maddpg", "--episodes", "6", "--out", run, "--resume"]
+    refused(*cli(capsys, *argv, "--cache-dir", world["cache"])[::2], "buffer.journal", "empty buffer")
+    assert snapshot(run) == before

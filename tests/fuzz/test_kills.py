@@ -209,6 +209,8 @@ def _episodes(run: Path) -> list[int]:
 
 TRAIN_MOMENTS = {
     "mid-episodes": ([], lambda run: lambda p: len(_episodes(run)) >= 3),
+    "mid-episodes, a checkpoint each (the default)": (["--set", "checkpoint_every=1"],
+                                                       lambda run: lambda p: len(_episodes(run)) >= 4),
     "a checkpoint written": ([], lambda run: lambda p: RunDir(run).latest() is not None),
     "the update process running": (["--set", "learner=process"],
                                    lambda run: lambda p: len(_episodes(run)) >= 1
@@ -222,10 +224,12 @@ def test_sigkill_during_training(world: dict[str, Path], tmp_path: Path, moment:
     run = tmp_path / "run"
     base = ["train", world["toml"], "--algo", "maddpg", "--seed", "0", "--out", run, "--cache-dir", world["cache"]]
     kids = kill_when([*base, "--episodes", "100000", *SMALL, *extra], when(run))
-    if extra:
+    if "learner=process" in extra:
         assert any("twin.planning.learner" in cmd for cmd in kids.values()), kids
     assert (run / "run.lock").exists()  # left by the killed writer, taken over below
     done = RunDir(run).latest()[0] if RunDir(run).latest() else 0
+    if "checkpoint_every=1" in extra:  # at most the episode in progress is lost
+        assert len(_episodes(run)) - done <= 1 and done >= 3
     rc = main([*map(str, base), "--episodes", str(done + 2), "--resume"])
     assert rc == 0
     assert _episodes(run) == list(range(1, done + 3))

@@ -63,6 +63,17 @@ def test_resume_continues_exactly(scn: Scenario, tmp_path: Path) -> None:
     assert strip(full) == strip(part)
 
 
+def test_resume_after_the_ring_wraps_draws_the_same_minibatches(scn: Scenario, tmp_path: Path) -> None:
+    """A buffer of 7 transitions, 3 a step: it has wrapped by the resume, and every transition must be
+    back in its slot for the resumed run to draw the same minibatches."""
+    cfg = replace_config(CFG, buffer_size=7, batch_size=4, checkpoint_every=1)
+    train(scn, "maddpg", episodes=5, seed=3, out=tmp_path / "full", config=cfg)
+    train(scn, "maddpg", episodes=3, seed=3, out=tmp_path / "part", config=cfg)
+    train(scn, "maddpg", episodes=5, seed=3, out=tmp_path / "part", resume=True)
+    full, part = RunDir(tmp_path / "full").read_metrics(), RunDir(tmp_path / "part").read_metrics()
+    assert strip(full) == strip(part)
+
+
 def test_refusals(scn: Scenario, tmp_path: Path) -> None:
     out = tmp_path / "run"
     with pytest.raises(TwinError, match="unknown algorithm"):

@@ -75,9 +75,8 @@ def test_counterfactuals_add_transitions_not_steps(scn: Scenario, tmp_path) -> N
         runs[k] = (res, RunDir(tmp_path / f"k{k}").read_metrics())
     sizes = {}
     for k in (0, 3):
-        last = sorted((tmp_path / f"k{k}").rglob("buffer-*.npz"))[-1]
-        with np.load(last, allow_pickle=False) as d:
-            sizes[k] = len(d["obs"])
+        run = RunDir(tmp_path / f"k{k}")
+        sizes[k] = run.load_checkpoint(run.latest()[1])["journal"]
     assert sizes[0] == 4 * 3 and sizes[3] == 4 * 3 * 4
     # the warm-up counts real steps: the first episode is random in both runs, and the same
     first = [{k: v for k, v in runs[k][1][0].items() if k in ("reward", "urllc_cr", "utility")} for k in (0, 3)]

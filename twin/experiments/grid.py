@@ -44,9 +44,9 @@ BUDGETS = {
     # (10 held-out windows, as `twin experiment ladder`: 5 overlapping windows left ~3 points of window
     # noise in one seed's URLLC CR on manhattan)
     "small": Budget("small", episodes=250, eval_episodes=10,
-                    planning={"bo.trials": 3, "bo.episodes": 25, "checkpoint_every": 50}),
+                    planning={"bo.trials": 3, "bo.episodes": 25}),
     # full: the paper's 2000 episodes
-    "full": Budget("full", episodes=2000, eval_episodes=20, planning={"checkpoint_every": 100}),
+    "full": Budget("full", episodes=2000, eval_episodes=20, planning={}),
 }
 
 

@@ -2,7 +2,8 @@
 
 Stores the (5,) Phi terms and the episode's weights omega rather than one scalar reward, so that
 the vector critic of MADDPG learns each term's return and SAC can scalarise with the weights
-the transition was collected under. Saved and loaded as a plain ``.npz`` (no pickle).
+the transition was collected under. On disk it is a journal (:mod:`twin.planning.journal`);
+runs checkpointed before the journal hold it as a plain ``.npz`` (no pickle), which :meth:`load` reads.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from twin.atomic import write_atomic
 from twin.errors import TwinError
 
 FIELDS = ("obs", "state", "action", "phi", "omega", "next_obs", "next_state", "done", "discount", "best_action",
@@ -40,6 +40,8 @@ class ReplayBuffer:
         self.data = {k: np.zeros((self.capacity, *s), dtype=np.float32) for k, s in shapes.items()}
         self.pos = 0
         self.size = 0
+        self.added = 0
+        """Transitions taken so far; the one numbered ``g`` sits in slot ``g % capacity``."""
 
     def __len__(self) -> int:
         return self.size
@@ -48,7 +50,8 @@ class ReplayBuffer:
         """Store one transition given as keyword arrays (every name of :data:`FIELDS`)."""
         for k in FIELDS:
             self.data[k][self.pos] = transition.get(k, 0.0) if k in OPTIONAL else transition[k]
-        self.pos = (self.pos + 1) % self.capacity
+        self.added += 1
+        self.pos = self.added % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
@@ -57,16 +60,9 @@ class ReplayBuffer:
         return {k: torch.from_numpy(v[idx]) for k, v in self.data.items()}
 
     # ------------------------------------------------------------------ disk
-    def save(self, path: Path) -> None:
-        """Write the filled part atomically (temporary file, then rename)."""
-        n = self.size
-        order = np.arange(n) if n < self.capacity else (np.arange(n) + self.pos) % n  # oldest first
-        arrays = {k: v[order] for k, v in self.data.items()}
-        write_atomic(path, lambda f: np.savez(f, **arrays, capacity=self.capacity),
-                     size_hint=sum(a.nbytes for a in arrays.values()))
-
     def load(self, path: Path) -> None:
-        """Refill from :meth:`save` output; TwinError when the file is damaged or does not fit."""
+        """Refill from a ``.npz`` of the buffer (oldest first), as checkpoints written before the
+        journal hold it; TwinError when the file is damaged or does not fit."""
         try:
             with np.load(Path(path), allow_pickle=False) as d:
                 arrays = {k: d[k] for k in FIELDS if k in d.files or k not in OPTIONAL}
@@ -83,5 +79,5 @@ class ReplayBuffer:
                 self.data[k][:keep] = arrays[k][n - keep:]
             else:  # a buffer saved before the field existed
                 self.data[k][:keep] = 0.0
-        self.size = keep
+        self.size = self.added = keep
         self.pos = keep % self.capacity

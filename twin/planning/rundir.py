@@ -28,6 +28,8 @@ from twin.atomic import full_disk, is_full, write_bytes
 from twin.config import SEED_MAX, to_dict
 from twin.errors import TwinError, clipped, shown
 from twin.planning.buffer import ReplayBuffer
+from twin.planning.journal import NAME as JOURNAL
+from twin.planning.journal import Journal
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +61,9 @@ RUN_OPTIONAL: dict[str, type | tuple[type, ...]] = {
 CKPT_KEYS: dict[str, type | tuple[type, ...]] = {
     "algo": str, "seed": int, "episode": int, "total_steps": int, "n_agents": int, "obs_dim": int, "state_dim": int,
     "config": dict, "agent": dict, "weights": dict}
-CKPT_OPTIONAL: dict[str, type | tuple[type, ...]] = {"due": int, "buffer": str}
+CKPT_OPTIONAL: dict[str, type | tuple[type, ...]] = {"due": int, "journal": int, "buffer": str}
+"""``journal``: the transitions the buffer had taken (its journal); ``buffer``: the ``.npz`` of the
+buffer that checkpoints written before the journal name instead."""
 BUFFER_NAME = re.compile(r"^buffer-\d{6}\.npz$")
 
 
@@ -72,6 +76,7 @@ class RunDir:
         self.metrics = self.root / "metrics.jsonl"
         self.ckpts = self.root / "checkpoints"
         self.lock_path = self.root / LOCK_NAME
+        self.journal = Journal(self.ckpts / JOURNAL)
         self._lock_fd: int | None = None
         self.torn_lines: list[int] = []  # 1-based numbers of the lines the last read_metrics skipped
 
@@ -130,7 +135,7 @@ class RunDir:
         if not self.run_json.is_file():
             return
         ours = re.compile(r"^\.?(run\.json|metrics\.jsonl|bo\.json|fit\.json|evaluation[\w-]*\.json|ckpt-\d+\.pt"
-                          r"|buffer-\d+\.npz)(\.\d+\.tmp|\.tmp|\.tmp\.npz)$")
+                          r"|buffer-\d+\.npz|buffer\.journal)(\.\d+\.tmp|\.tmp|\.tmp\.npz)$")
         for folder in (self.root, self.ckpts):
             for p in folder.glob("*tmp*"):
                 if ours.match(p.name) and p.is_file() and not p.is_symlink():
@@ -333,27 +338,19 @@ class RunDir:
             os.close(fd)
 
     def save_checkpoint(self, episode: int, payload: dict[str, Any], buffer: ReplayBuffer | None) -> Path:
+        """Write checkpoint ``episode``: the buffer's new transitions onto the journal first, then
+        the payload naming how many it holds; the last ``KEEP_CHECKPOINTS`` stay."""
         self.ckpts.mkdir(parents=True, exist_ok=True)
         if buffer is not None:
-            bpath = self.ckpts / f"buffer-{episode:06d}.npz"
-            buffer.save(bpath)
-            payload["buffer"] = bpath.name
+            payload["journal"] = self.journal.append(buffer)
         path = self.ckpts / f"ckpt-{episode:06d}.pt"
         blob = io.BytesIO()  # torch's own writer reports a full disk as a RuntimeError without the path
         torch.save(payload, blob)
-        try:
-            write_bytes(path, blob.getvalue())
-        except BaseException:  # the previous checkpoint and its buffer stay the latest; this buffer goes
-            if buffer is not None and not path.exists():
-                (self.ckpts / payload["buffer"]).unlink(missing_ok=True)
-            raise
-        keep = self.checkpoints()[-KEEP_CHECKPOINTS:]
+        write_bytes(path, blob.getvalue())
         for _, p in self.checkpoints()[:-KEEP_CHECKPOINTS]:
             p.unlink(missing_ok=True)
-        wanted = {f"buffer-{e:06d}.npz" for e, _ in keep[-1:]}
-        for b in self.ckpts.glob("buffer-*.npz"):
-            if b.name not in wanted:
-                b.unlink(missing_ok=True)
+        for b in self.ckpts.glob("buffer-*.npz"):  # a buffer of the format before the journal, now superseded
+            b.unlink(missing_ok=True)
         return path
 
     def load_checkpoint(self, path: Path) -> dict[str, Any]:
@@ -376,6 +373,7 @@ class RunDir:
                       "total_steps": payload["total_steps"] >= 0, "due": payload.get("due", 0) >= 0,
                       "n_agents": payload["n_agents"] >= 1, "obs_dim": payload["obs_dim"] >= 1,
                       "state_dim": payload["state_dim"] >= 1,
+                      "journal": payload.get("journal", 0) >= 0,
                       "buffer": BUFFER_NAME.match(payload.get("buffer", "buffer-000000.npz")) is not None}
             bad = next((k for k, ok in checks.items() if not ok), None)
         if bad is not None:

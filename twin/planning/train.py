@@ -7,7 +7,8 @@ A run directory holds::
     run.lock                    while a trainer writes the folder: its pid (one writer per folder)
     metrics.jsonl               one JSON object per finished episode, in order, each exactly once
     checkpoints/ckpt-NNNNNN.pt  networks, optimisers, WeightNet, counters (torch, weights only)
-    checkpoints/buffer-NNNNNN.npz  the replay buffer of the latest checkpoint (plain arrays)
+    checkpoints/buffer.journal  the replay buffer's transitions, appended at each checkpoint
+                                (:mod:`twin.planning.journal`)
     bo.json, bo_trials.jsonl    MADDPG-BO's search result and trials
 
 Determinism: every random draw of episode e comes from ``SeedSequence(seed, spawn_key=(e,))``
@@ -15,9 +16,12 @@ Determinism: every random draw of episode e comes from ``SeedSequence(seed, spaw
 what the uninterrupted one would have done. A resume is refused when any key of the scenario's
 config differs from the one in run.json (the message names the key).
 
-Checkpoints are written every ``checkpoint_every`` episodes, at the end, and on SIGINT/SIGTERM
-(the episode in progress is finished first; a second signal stops at once). Each file is
-written to a temporary name and renamed into place; the last ``KEEP_CHECKPOINTS`` are kept.
+Checkpoints are written every ``checkpoint_every`` episodes (by default every one, so a run
+killed however it is killed loses at most the episode in progress), at the end, and on
+SIGINT/SIGTERM (the episode in progress is finished first; a second signal stops at once). Each
+file is written to a temporary name and renamed into place; the last ``KEEP_CHECKPOINTS`` are
+kept. The replay buffer is not written whole: each checkpoint appends the transitions since the
+previous one to its journal.
 """
 
 from __future__ import annotations
@@ -286,7 +290,9 @@ class Trainer:
         except (KeyError, RuntimeError, ValueError, TypeError) as e:
             raise TwinError(f"{path}: checkpoint does not fit this run ({str(e).splitlines()[0][:120]}); "
                             "delete it to resume from the previous one") from None
-        if self.learner.buffer is not None:
+        if self.learner.buffer is not None and "journal" in p:
+            self.dir.journal.restore(self.learner.buffer, p["journal"], path)
+        elif self.learner.buffer is not None:
             bname = p.get("buffer")
             bpath = self.dir.ckpts / bname if bname else None
             if bpath is not None and bpath.is_file():
