@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import errno
 import fcntl
 import json
@@ -366,6 +368,25 @@ class Scenario:
 
     def __repr__(self) -> str:
         return f"Scenario({self.config.name!r}, {self.folder})"
+
+
+def with_interval(scenario: Scenario, interval_s: float | None) -> Scenario:
+    """``scenario`` with the UAVs' decision interval set to ``interval_s`` [s] (None: as it is): the
+    same traffic store, replayed at another stride, episodes as long in seconds as before (as many
+    whole decision steps as fit). One line when Delta t is not a whole number of the store's steps."""
+    if interval_s is None:
+        return scenario
+    dt = float(scenario.traffic.dt)
+    k = float(interval_s) / dt
+    if not interval_s > 0 or abs(k - round(k)) > 1e-9 or round(k) < 1:
+        raise TwinError(f"--interval {interval_s:g}: the decision interval must be a whole number of the store's "
+                        f"{dt:g} s steps; give a multiple of {dt:g}")
+    cfg = scenario.config
+    steps = max(1, int(round(cfg.planning.episode_steps * cfg.uavs.decision_interval_s / float(interval_s))))
+    out = copy.copy(scenario)  # shares the loaded city, traffic and LoS engine
+    out.config = dataclasses.replace(cfg, uavs=dataclasses.replace(cfg.uavs, decision_interval_s=float(interval_s)),
+                                     planning=dataclasses.replace(cfg.planning, episode_steps=steps))
+    return out
 
 
 def load_scenario(name_or_path: str | Path, *, cache: str | Path | None = None,

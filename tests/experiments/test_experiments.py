@@ -32,16 +32,38 @@ def scn_path(tiny_scenario, cache_root, tmp_path) -> str:
 def test_grid_shape() -> None:
     jobs = paper_grid("manhattan", "braunschweig", "small", 3)
     comp = [j for j in jobs if j.group == "comparison"]
-    # 5 learners x 3 seeds and 5 deterministic planners x 1 seed, in both cities; 3 ablation rows x 3 seeds
-    assert len(comp) == 2 * (5 * 3 + 5) and len(jobs) == len(comp) + 3 * 3
+    # 5 learners x 3 seeds and 6 deterministic planners x 1 seed, in both cities; 3 ablation rows x 3 seeds
+    assert len(comp) == 2 * (5 * 3 + 6) and len(jobs) == len(comp) + 3 * 3
     assert {j.algo for j in comp} == set(METHODS) and all(j.episodes == 1 for j in comp if j.algo in PLANNERS)
     assert len({j.id for j in jobs}) == len(jobs)
     # several comparison cities, each once, in order; the ablation on the first only
     three = paper_grid("manhattan", ["braunschweig", "manhattan-sparse", "manhattan"], "small", 3)
     assert [s for s in dict.fromkeys(j.scenario for j in three)] == ["manhattan", "braunschweig", "manhattan-sparse"]
-    assert len(three) == 3 * (5 * 3 + 5) + 3 * 3 and {j.scenario for j in three if j.group == "ablation"} == {"manhattan"}
+    assert len(three) == 3 * (5 * 3 + 6) + 3 * 3 and {j.scenario for j in three if j.group == "ablation"} == {"manhattan"}
     with pytest.raises(TwinError, match="unknown budget 'huge'"):
         paper_grid("manhattan", None, "huge", 3)
+
+
+def test_a_grid_at_another_interval_takes_as_many_env_steps() -> None:
+    own, at60 = paper_grid("manhattan", None, "small", 2), paper_grid("manhattan", None, "small", 2, 60.0)
+    learners = [j for j in at60 if j.algo not in PLANNERS]
+    # 250 episodes of 25 steps of 10 s; at 60 s an episode is 4 steps, so 6250 / 4 = 1563 episodes
+    assert {j.episodes for j in learners} == {1563} and all(j.interval_s == 60.0 for j in at60)
+    assert all(j.episodes == 1 for j in at60 if j.algo in PLANNERS)
+    assert not {j.id for j in own} & {j.id for j in at60}
+    assert "interval_s" not in own[0].to_dict()  # the grids of the scenarios' own interval keep their ids
+    with pytest.raises(TwinError, match="must be positive"):
+        paper_grid("manhattan", None, "small", 2, 0.0)
+
+
+def test_a_job_at_another_interval_trains_and_scores_there(scn_path, cache_root, tmp_path) -> None:
+    from twin.experiments.job import run_job
+
+    job = Job("comparison", scn_path, "kmeans", 0, 1, 1, planning=dict(SMOKE), interval_s=4.0)
+    result = run_job(job, tmp_path / "r", str(cache_root))
+    run = json.loads((tmp_path / "r" / "train" / "run.json").read_text())
+    assert run["scenario_config"]["uavs"]["decision_interval_s"] == 4.0
+    assert result["metrics"]["urllc_cr_continuous"] >= 0
 
 
 def test_local_grid_runs_resumes_and_survives_a_dying_worker(scn_path, cache_root, tmp_path) -> None:
@@ -137,3 +159,13 @@ def test_cli_refuses_bad_input(tmp_path: Path) -> None:
     assert r.returncode == 2 and "unknown scenario 'atlantis'" in r.stderr and not (tmp_path / "x").exists()
     r = twin("experiment", "table", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "unknown experiment 'table'" in r.stderr
+
+
+def test_cli_refuses_a_bad_interval_before_writing(scn_path, cache_root, tmp_path: Path) -> None:
+    from tests.test_cli import twin
+
+    for bad, says in (("0", "must be positive"), ("2.5", "whole number of the store's")):
+        r = twin("experiment", "paper", "--scenario", scn_path, "--second", "", "--interval", bad,
+                 "--no-estimator-bench", "--out", str(tmp_path / "x"), "--cache-dir", str(cache_root))
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert not (tmp_path / "x").exists()

@@ -172,8 +172,8 @@ def test_greedy_and_the_integer_program_against_brute_force(seed: int) -> None:
 
 
 def test_bad_decision_intervals_are_refused_in_one_line(scn: Scenario) -> None:
-    from twin.bench.plan import with_interval
     from twin.errors import TwinError
+    from twin.scenario import with_interval
 
     with pytest.raises(TwinError, match="whole number of the store's"):
         with_interval(scn, 2.5)

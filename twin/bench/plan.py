@@ -30,8 +30,6 @@ velocity (with ``twin verify``'s one-line notice).
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import os
 import time
 from pathlib import Path
@@ -42,31 +40,13 @@ import torch
 
 from twin.errors import TwinError
 from twin.experiments.writeup import mean_ci
+from twin.scenario import with_interval
 
 DEFAULT_SCENARIO = "manhattan"
 PLANNERS = ("hover", "kmeans", "probe", "ahead", "predictive", "predictive-snapshot", "predictive-uniform", "oracle")
 EPISODES = 10
 PAIRED_WITH = "probe"
 """Each row's URLLC CR minus this planner's, window by window: ``vs_probe`` = [mean, 95 % half-width]."""
-
-
-def with_interval(scenario: Any, interval_s: float | None) -> Any:
-    """``scenario`` with the UAVs' decision interval set to ``interval_s`` [s] (None: as it is): the
-    same traffic store, replayed at another stride, episodes as long in seconds as before (as many
-    whole decision steps as fit). One line when Delta t is not a whole number of the store's steps."""
-    if interval_s is None:
-        return scenario
-    dt = float(scenario.traffic.dt)
-    k = float(interval_s) / dt
-    if not interval_s > 0 or abs(k - round(k)) > 1e-9 or round(k) < 1:
-        raise TwinError(f"--interval {interval_s:g}: the decision interval must be a whole number of the store's "
-                        f"{dt:g} s steps; give a multiple of {dt:g}")
-    cfg = scenario.config
-    steps = max(1, int(round(cfg.planning.episode_steps * cfg.uavs.decision_interval_s / float(interval_s))))
-    out = copy.copy(scenario)  # shares the loaded city, traffic and LoS engine
-    out.config = dataclasses.replace(cfg, uavs=dataclasses.replace(cfg.uavs, decision_interval_s=float(interval_s)),
-                                     planning=dataclasses.replace(cfg.planning, episode_steps=steps))
-    return out
 
 
 def ray_call_us(scenario: Any) -> float:

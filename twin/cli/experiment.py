@@ -59,6 +59,9 @@ def _paper_args(p: argparse.ArgumentParser) -> Any:
     p.add_argument("--workers", type=int_range(1, 1024, "a number of workers"), default=None, help="parallel runs (default: one per core)")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="run as tasks on a Ray cluster ('local' starts one)")
     p.add_argument("--no-estimator-bench", action="store_true", help="skip the Var(P_f)/latency measurement")
+    p.add_argument("--interval", type=float, default=None, metavar="S",
+                   help="train and score every run at this decision interval [s] (a whole number of the store's "
+                        "steps; the learners' episodes scaled to the same env steps)")
     return cmd_paper
 
 
@@ -176,21 +179,21 @@ def cmd_mappo(args: argparse.Namespace) -> int:
 def cmd_paper(args: argparse.Namespace) -> int:
     from twin.experiments.grid import paper_grid
     from twin.experiments.runner import prepare_out, run_local, run_ray
-    from twin.scenario import resolve
+    from twin.scenario import resolve, with_interval
 
     if args.workers is not None and args.workers < 1:
         raise TwinError(f"--workers {args.workers} is not allowed; give at least 1")
     for name in _scenarios(args):
         resolve(name)  # an unknown scenario fails before anything is written
-    jobs = paper_grid(args.scenario, _scenarios(args)[1:], args.budget, args.seeds)
+    jobs = paper_grid(args.scenario, _scenarios(args)[1:], args.budget, args.seeds, args.interval)
     out = check_out_dir(args.out)
-    prepare_out(out, jobs, args.resume)
     # build the bundles once, here, before the workers start
     from twin.coverage.predictor import train_if_missing
 
     for name in sorted({j.scenario for j in jobs}):
-        open_scenario(name, args.cache_dir)
+        with_interval(open_scenario(name, args.cache_dir)[0], args.interval)  # a bad interval fails here
         train_if_missing(name, args.cache_dir, announce=lambda m: print(m, flush=True))  # MADDPG-PIS's q_pred
+    prepare_out(out, jobs, args.resume)
     done = [0]
     t0 = time.perf_counter()
 
@@ -239,14 +242,17 @@ def write_report(out: Path, args: argparse.Namespace, jobs: list, outcomes: list
     results = load_results(out)
     scenarios = _scenarios(args)
     b = BUDGETS[args.budget]
-    lines = [f"# Experiments: the paper's comparison and ablation on twin ({args.budget} budget)", "",
-             f"- grid: {len(jobs)} runs, {args.seeds} seeds (0..{args.seeds - 1}), {b.episodes} training episodes "
+    at = "" if args.interval is None else f", decision interval {args.interval:g} s"
+    episodes = max((j.episodes for j in jobs), default=b.episodes)
+    lines = [f"# Experiments: the paper's comparison and ablation on twin ({args.budget} budget{at})", "",
+             f"- grid: {len(jobs)} runs, {args.seeds} seeds (0..{args.seeds - 1}), {episodes} training episodes "
              f"per learning run, {b.eval_episodes} held-out evaluation windows per run",
              f"- budget overrides of [planning]: `{json.dumps(b.planning)}`",
              f"- machine: {platform.machine()}, {os.cpu_count()} cores; wall time {wall_s / 60:.1f} min "
              f"(runs skipped as already done count 0)",
              f"- command: `twin experiment paper --scenario {args.scenario} --second '{args.second}' "
-             f"--budget {args.budget} --seeds {args.seeds} --out {args.out}`", "",
+             f"--budget {args.budget} --seeds {args.seeds}"
+             + ("" if args.interval is None else f" --interval {args.interval:g}") + f" --out {args.out}`", "",
              "Metrics are means over seeds with 95% Student-t confidence intervals, each seed's value being the "
              "mean over its held-out evaluation windows (`twin evaluate`). Coverage gap: the share of URLLC "
              "user-steps with a real NLoS moment inside the decision interval, checked densely along the true "

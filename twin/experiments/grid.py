@@ -65,6 +65,9 @@ class Job:
     planning: dict[str, Any] = field(default_factory=dict)  # [planning] overrides
     eval_coverage: str | None = None
     """Score the run under this coverage check (``twin evaluate --coverage``); None: its own."""
+    interval_s: float | None = None
+    """Train and score at this decision interval [s] (:func:`twin.scenario.with_interval`); None: the
+    scenario's own."""
 
     @property
     def id(self) -> str:
@@ -75,11 +78,12 @@ class Job:
         return f"{self.group}-{scn}-{tag}-s{self.seed}-{hashlib.sha256(blob).hexdigest()[:8]}"
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields, ``eval_coverage`` only when set: a job that scores by its own check has the
-        id and digest of the fields it sets."""
+        """The fields, ``eval_coverage`` and ``interval_s`` only when set: a job that scores by its
+        own check at its scenario's interval has the id and digest of the fields it sets."""
         d = asdict(self)
-        if d["eval_coverage"] is None:
-            del d["eval_coverage"]
+        for key in ("eval_coverage", "interval_s"):
+            if d[key] is None:
+                del d[key]
         return d
 
     @classmethod
@@ -87,26 +91,47 @@ class Job:
         return cls(**d)
 
 
-def paper_grid(scenario: str, others: str | list[str] | None, budget: str, seeds: int) -> list[Job]:
+def paper_grid(scenario: str, others: str | list[str] | None, budget: str, seeds: int,
+               interval_s: float | None = None) -> list[Job]:
     """The comparison on ``scenario`` and on each of ``others`` (one name or several), and the PIS
-    ablation on ``scenario``."""
+    ablation on ``scenario``; at decision interval ``interval_s`` (None: each scenario's own), with
+    the budget's episodes scaled so that every learner takes as many env steps as at the scenario's
+    own interval (episodes keep their length in seconds, so they have fewer, longer steps)."""
     if budget not in BUDGETS:
         raise TwinError(f"unknown budget {budget!r}; use one of {', '.join(BUDGETS)}")
     if seeds < 1:
         raise TwinError(f"--seeds {seeds} is not allowed; give at least 1 seed")
+    if interval_s is not None and not interval_s > 0:  # (not a multiple of the store's step: with_interval says)
+        raise TwinError(f"--interval {interval_s:g}: the decision interval must be positive; give a multiple of the "
+                        "store's step, e.g. --interval 60")
     b = BUDGETS[budget]
     jobs: list[Job] = []
     names = [others] if isinstance(others, str) else list(others or [])
     for scn in dict.fromkeys([scenario] + [n for n in names if n]):  # in order, each once
+        episodes = b.episodes if interval_s is None else same_steps(scn, b, interval_s)
         for algo in METHODS:
             for s in range(1 if algo in PLANNERS else seeds):  # planners are deterministic in evaluation
-                jobs.append(Job("comparison", scn, algo, s, 1 if algo in PLANNERS else b.episodes,
-                                b.eval_episodes, planning=dict(b.planning)))
+                jobs.append(Job("comparison", scn, algo, s, 1 if algo in PLANNERS else episodes,
+                                b.eval_episodes, planning=dict(b.planning), interval_s=interval_s))
+    episodes = b.episodes if interval_s is None else same_steps(scenario, b, interval_s)
     for label, alpha, n in ABLATION[1:]:  # alpha = 0.6, N = 100 is the comparison's maddpg-pis run
         for s in range(seeds):
-            jobs.append(Job("ablation", scenario, "maddpg-pis", s, b.episodes, b.eval_episodes, label=label,
-                            coverage={"alpha": alpha, "samples": n}, planning=dict(b.planning)))
+            jobs.append(Job("ablation", scenario, "maddpg-pis", s, episodes, b.eval_episodes, label=label,
+                            coverage={"alpha": alpha, "samples": n}, planning=dict(b.planning),
+                            interval_s=interval_s))
     return jobs
+
+
+def same_steps(scenario: str, budget: Budget, interval_s: float) -> int:
+    """Training episodes at ``interval_s`` that take as many env steps as ``budget.episodes`` at the
+    scenario's own interval (its config only; nothing is built)."""
+    from twin.config import load_config
+    from twin.scenario import resolve
+
+    cfg = load_config(resolve(scenario))
+    steps = int(budget.planning.get("episode_steps", cfg.planning.episode_steps))
+    at = max(1, int(round(steps * cfg.uavs.decision_interval_s / float(interval_s))))
+    return max(1, -(-budget.episodes * steps // at))
 
 
 def grid_digest(jobs: list[Job]) -> str:

@@ -24,10 +24,10 @@ def run_job(job: Job, run_dir: Path, cache: str | None = None) -> dict[str, Any]
     from twin.planning import planning_config
     from twin.planning.evaluate import evaluate
     from twin.planning.train import train
-    from twin.scenario import load_scenario
+    from twin.scenario import load_scenario, with_interval
 
     torch.set_num_threads(1)
-    scn = load_scenario(job.scenario, cache=cache)
+    scn = with_interval(load_scenario(job.scenario, cache=cache), job.interval_s)
     if job.coverage:
         cov = dataclasses.replace(scn.config.coverage, **job.coverage)
         scn.config = dataclasses.replace(scn.config, coverage=cov)

@@ -16,6 +16,7 @@ from twin.experiments.grid import ABLATION, METHODS, PLANNERS
 METRICS = (  # (key, column title, decimals)
     ("throughput_mbps", "Throughput (Mbps)", 1),
     ("urllc_cr", "URLLC CR (%)", 1),
+    ("urllc_cr_continuous", "URLLC CR continuous (%)", 1),
     ("embb_cr", "eMBB CR (%)", 1),
     ("energy_kj", "Energy (kJ)", 1),
     ("jain", "Jain's index", 3),

@@ -84,7 +84,7 @@ _ENTRIES = (
     Algo("probe", _baseline("ProbePlanner")),
     Algo("ahead", _baseline("AheadPlanner")),
     Algo("oracle", _baseline("OraclePlanner"), privileged=True, grid=True),
-    Algo("predictive", _predictive("pis")),
+    Algo("predictive", _predictive("pis"), grid=True),
     Algo("predictive-snapshot", _predictive("snapshot")),
     Algo("predictive-uniform", _predictive("uniform")),
 )
