@@ -12,6 +12,7 @@ from tests.conftest import tiny_config
 from tests.planning.test_predictive import changed_after, with_store
 from twin.errors import TwinError
 from twin.planning import planning_config, replace_config
+from twin.planning.observations import TIE_BREAK
 from twin.planning.train import Trainer, make_agent, make_env
 from twin.scenario import Scenario
 
@@ -45,12 +46,15 @@ def test_the_sensor_counts_what_rays_say(scn: Scenario) -> None:
     for i in range(w.n_uavs):
         poses = s.grid.poses(w.pos[i])
         for k in range(0, len(poses), 7):
-            n = 0
+            n, sure = 0, 0.0
             for j, p in enumerate(pts):
-                if 0 <= owner[j] != i or np.linalg.norm(p - poses[k]) > s.reach_m:
+                d = np.linalg.norm(p - poses[k])
+                if 0 <= owner[j] != i or d > s.reach_m or not w.los.visible(p[None, :], poses[k])[0]:
                     continue
-                n += bool(w.los.visible(p[None, :], poses[k])[0])
-            assert reading[i, k] == pytest.approx(n / len(sel), abs=1e-6)
+                n += 1
+                sure += float(env.channel.los_link_probability(d, env.config.snr_min_db))
+            assert reading[i, k] == pytest.approx((n + TIE_BREAK * sure) / len(sel), abs=1e-6)
+            assert int(reading[i, k] * len(sel) + 1e-9) == n  # the tie-break never adds a user
     assert reading.max() > 0  # the check can fail
 
 

@@ -111,3 +111,21 @@ def test_compiled_snr_matches_the_formulas(ch):
         want = want + 10 * np.log10(np.maximum(fading_power(los, r.rician_k, draws), 1e-30))
     assert np.allclose(got, want, rtol=0, atol=1e-9)
     assert np.allclose(ch.snr_db(users, uavs, los), ch.eirp_dbm - ch.noise_dbm - ch.path_loss_db(d, los), atol=1e-9)
+
+
+def test_the_link_probability_is_the_share_of_draws_that_clear_the_threshold(ch):
+    snr_min = 0.0
+    edge = ch.los_range_m(snr_min)
+    uav = np.array([[0.0, 0.0, 0.0]])
+    rng = np.random.default_rng(7)
+    for d in (0.3 * edge, 0.8 * edge, 0.97 * edge):  # (edge: capped at range_m, past which nobody serves)
+        users = np.tile([[d, 0.0, 0.0]], (20000, 1))
+        drawn = ch.snr_db(users, uav, np.ones((20000, 1), dtype=bool), rng=rng)[:, 0]
+        assert ch.los_link_probability(d, snr_min) == pytest.approx((drawn >= snr_min).mean(), abs=0.015)
+    d = np.linspace(1.0, ch.radio.range_m, 50)
+    p = ch.los_link_probability(d, snr_min)
+    assert np.all(np.diff(p) <= 0) and p[0] > 0.99 and ch.los_link_probability(ch.radio.range_m + 1, snr_min) == 0
+    # without draws the mean channel decides: a step at los_range_m
+    off = Channel(replace(RadioConfig(), fading=False, shadowing=False))
+    e = off.los_range_m(snr_min)
+    assert off.los_link_probability(0.99 * e, snr_min) == 1.0 and off.los_link_probability(1.01 * e, snr_min) == 0.0

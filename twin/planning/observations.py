@@ -43,6 +43,11 @@ AHEAD = len(RINGS[1:]) * BEARINGS * len(ALTITUDES) + len(ALTITUDES)
 """Candidates of the look-ahead sensor (``observe_ahead``): the default candidate grid."""
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
+TIE_BREAK = 1e-3
+"""Each user a look-ahead candidate reaches counts 1 + TIE_BREAK x the probability that its link
+clears the SNR threshold under shadowing and fading (:meth:`twin.radio.channel.Channel.los_link_probability`):
+never enough to outweigh one more user (30 users add at most 0.03), so among poses that reach as
+many users the one whose links are surer reads higher."""
 
 
 @dataclass(frozen=True)
@@ -118,9 +123,13 @@ class AheadSensor:
         xy = (mix.weights[:, :, None] * mix.means).sum(1)
         points = np.column_stack([xy, np.full(len(xy), w.user_height)])
         owner = np.where(svc.los[sel], svc.uav[sel], -1)  # served in LoS now, whatever the SNR (any coverage mode)
+        snr_min = env.config.snr_min_db
         for i in range(m):
-            c = cover(w.los, points, self.grid.poses(w.pos[i]), self.reach_m)
-            out[i] = c.gains(((owner < 0) | (owner == i)).astype(np.float64))
+            poses = self.grid.poses(w.pos[i])
+            c = cover(w.los, points, poses, self.reach_m)
+            free = ((owner < 0) | (owner == i)).astype(np.float64)[c.point]
+            sure = env.channel.los_link_probability(np.linalg.norm(poses[c.pose] - points[c.point], axis=1), snr_min)
+            out[i] = np.bincount(c.pose, weights=free * (1.0 + TIE_BREAK * sure), minlength=len(poses))
         return out / len(sel)
 
 
@@ -131,8 +140,12 @@ def ahead(env: Any) -> np.ndarray:
     same in every coverage mode, so a learner reads the same sensor whatever its reward verifies)
     whose predicted position at the next decision instant (q_pred's mean) is within reach of that
     pose with LoS (a real ray), as a share of the URLLC users. A user another UAV serves in LoS
-    below the SNR threshold counts as that UAV's: on manhattan's held-out windows the rule covers
-    46.75 % so and 45.93 % when such users count as free (docs/EXPERIMENTS.md). Reads nothing after t_k; the argmax over it is the ``ahead`` rule."""
+    below the SNR threshold counts as that UAV's (docs/EXPERIMENTS.md measures the alternatives).
+    Each user counts 1 + ``TIE_BREAK`` x its link's probability of clearing the SNR threshold, so
+    that poses reaching as many users are told apart by how sure their links are (where every
+    pose reaches every user, as on braunschweig, the tie went to the shorter leg and the UAVs
+    stayed at 150 m, their links at the edge of the threshold). Reads nothing after t_k; the
+    argmax over it is the ``ahead`` rule."""
     return env._ahead.read(env)
 
 

@@ -40,6 +40,11 @@ def pairwise_distance(users_xyz: np.ndarray, uavs_xyz: np.ndarray) -> np.ndarray
     return np.sqrt(np.einsum("nmk,nmk->nm", diff, diff))
 
 
+LINK_DRAWS = 1 << 16
+LINK_SEED = 20251223
+"""The draws and seed of :meth:`Channel.los_link_probability`'s table of shadowing plus fading."""
+
+
 class Channel:
     """The channel for one radio config (``twin.config.RadioConfig`` or any object with its fields)."""
 
@@ -53,6 +58,7 @@ class Channel:
         self.bandwidth_hz = float(radio.bandwidth_mhz) * 1e6
         self.noise_dbm = float(radio.noise_psd_dbm_hz + 10.0 * math.log10(self.bandwidth_hz) + radio.noise_figure_db)
         self.eirp_dbm = float(radio.tx_power_dbm + radio.tx_gain_dbi + radio.rx_gain_dbi)
+        self._x_sorted: np.ndarray | None = None
 
     def path_loss_db(self, d: Any, los: Any) -> np.ndarray:
         """Mean path loss [dB] at distance ``d`` [m] (any shape), LoS where ``los`` (broadcast)."""
@@ -109,6 +115,28 @@ class Channel:
         budget = self.eirp_dbm - self.noise_dbm - float(snr_min_db)
         d = 10.0 ** ((budget - r.los_alpha_db) / (10.0 * r.los_beta))
         return float(min(r.range_m, max(d, 0.0)))
+
+    def los_link_probability(self, d: Any, snr_min_db: float) -> np.ndarray:
+        """P(SNR >= ``snr_min_db``) of a LoS link at 3D distance ``d`` [m] (any shape) under the
+        configured shadowing and fading (a step at :meth:`los_range_m` when both are off); 0 past
+        ``range_m``, where no UAV serves. The shadowing-plus-fading term X [dB] does not depend on
+        d, so P = P(X >= snr_min_db - mean SNR(d)): X's distribution is tabulated once, from
+        ``LINK_DRAWS`` draws of a fixed seed (deterministic)."""
+        r = self.radio
+        d = np.asarray(d, dtype=np.float64)
+        margin = self.eirp_dbm - self.noise_dbm - self.path_loss_db(d, True) - float(snr_min_db)
+        if self._x_sorted is None:
+            rng = np.random.default_rng(LINK_SEED)
+            x = np.zeros(LINK_DRAWS)
+            if r.shadowing:
+                x += float(r.los_sigma_db) * rng.standard_normal(LINK_DRAWS)
+            if r.fading:
+                x += 10.0 * np.log10(np.maximum(fading_power(np.ones(LINK_DRAWS, dtype=bool), float(r.rician_k), rng),
+                                                1e-30))
+            self._x_sorted = np.sort(x)
+        xs = self._x_sorted
+        p = 1.0 - np.searchsorted(xs, -margin, side="left") / len(xs)
+        return np.where(d <= float(r.range_m), p, 0.0)
 
     def associate(self, snr_db: np.ndarray, in_range: np.ndarray) -> Any:
         """:func:`twin.radio.association.associate` with this channel's bandwidth."""
