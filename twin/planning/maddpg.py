@@ -207,7 +207,7 @@ class Maddpg:
             rng: np.random.Generator | None = None) -> np.ndarray:
         """(m, 3) actions for observations ``obs`` (m, obs_dim); Gaussian noise of std ``noise``."""
         o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
-        with torch.no_grad():
+        with torch.inference_mode():
             a = self._policy(self.actors, o)[0].cpu().numpy().astype(np.float64)
         if noise > 0 and rng is not None:
             a = a + noise * rng.standard_normal(a.shape)
