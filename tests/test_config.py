@@ -41,6 +41,9 @@ def test_bundled_scenarios_load() -> None:
     ("demand = 3\n", "must be a table"),
     ("[coverage]\nalpha = 1.0\n", "coverage.alpha = 1.0 is out of range"),
     ("[network]\nsource = 'file'\n", "needs network.file"),
+    ("[planning]\nw_thr = 0.0\nw_cov = 0.0\nw_bal = 0.0\nw_energy = 0.0\nw_coll = 0.0\n",
+     "planning.w_thr..w_coll are all 0"),
+    ("[planning.maddpg]\nnoise_start = 0.1\nnoise_end = 0.2\n", "planning.maddpg.noise_end (0.2) > planning.maddpg.noise_start"),
 ])
 def test_bad_values_name_the_key(tmp_path: Path, text: str, fragment: str) -> None:
     with pytest.raises(TwinError) as e:

@@ -537,15 +537,21 @@ def _cross_check(cfg: ScenarioConfig, origin: str) -> None:
         raise TwinError(f"{origin}: demand.source = 'files' needs demand.files; set demand.files = ['routes.rou.xml', ...]")
     if not (cfg.demand.pedestrians or cfg.demand.vehicles):
         raise TwinError(f"{origin}: demand.pedestrians and demand.vehicles are both false; enable at least one")
-    pl = cfg.planning
-    if pl.w_thr + pl.w_cov + pl.w_bal + pl.w_energy + pl.w_coll <= 0:
-        raise TwinError(f"{origin}: planning.w_thr..w_coll are all 0; give at least one a positive value")
-    if pl.maddpg.noise_end > pl.maddpg.noise_start:
-        raise TwinError(f"{origin}: planning.maddpg.noise_end ({pl.maddpg.noise_end}) > planning.maddpg.noise_start "
-                        f"({pl.maddpg.noise_start}); make the exploration noise decay")
+    check_planning(cfg.planning, origin, "planning.")
     if cfg.demand.duration_s < cfg.demand.step_s:
         raise TwinError(f"{origin}: demand.duration_s is shorter than one demand.step_s; record at least one step")
     _check_work(cfg, origin)
+
+
+def check_planning(pl: PlanningConfig, origin: str, prefix: str = "") -> None:
+    """What no single key of ``[planning]`` says: some fixed weight positive, the exploration noise
+    decaying. ``prefix``: how the message names the table's keys (``"planning."`` in a scenario file)."""
+    if pl.w_thr + pl.w_cov + pl.w_bal + pl.w_energy + pl.w_coll <= 0:
+        raise TwinError(f"{origin}: {prefix}w_thr..w_coll are all 0; give at least one a positive value")
+    m = pl.maddpg
+    if m.noise_end > m.noise_start:
+        raise TwinError(f"{origin}: {prefix}maddpg.noise_end ({m.noise_end}) > {prefix}maddpg.noise_start "
+                        f"({m.noise_start}); make the exploration noise decay")
 
 
 def _check_work(cfg: ScenarioConfig, origin: str) -> None:

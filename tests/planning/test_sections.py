@@ -71,3 +71,12 @@ def test_train_takes_a_dotted_set_and_records_the_tables(tmp_path: Path) -> None
     r = twin("train", "tiny", "--algo", "sac", "--episodes", "2", "--out", str(tmp_path / "bad"),
              "--set", "sac.policy_delay=2", env={"TWIN_CACHE_DIR": str(tmp_path / "cache")})
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "[planning.sac] holds" in r.stderr
+
+
+def test_the_cross_checks_hold_for_set_and_file_alike() -> None:
+    from twin.errors import TwinError
+
+    with pytest.raises(TwinError, match=r"maddpg.noise_end \(0.3\) > maddpg.noise_start.*make the exploration noise decay"):
+        planning_config(noise_start=0.1, noise_end=0.3)
+    with pytest.raises(TwinError, match="w_thr..w_coll are all 0; give at least one"):
+        planning_config(w_thr=0.0, w_cov=0.0, w_bal=0.0, w_energy=0.0, w_coll=0.0)

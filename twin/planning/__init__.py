@@ -24,7 +24,7 @@ import tomllib
 import typing
 from typing import Any
 
-from twin.config import PLANNING_SECTIONS, PlanningConfig, _build, to_dict
+from twin.config import PLANNING_SECTIONS, PlanningConfig, _build, check_planning, to_dict
 from twin.errors import TwinError, shown
 from twin.tomlfile import scan
 
@@ -94,12 +94,7 @@ def planning_config(data: dict[str, Any] | None = None, *, origin: str = "planni
     """
     merged = nest({**(data or {}), **kwargs}, origin)
     cfg = _build(PlanningConfig, merged, origin)
-    if cfg.w_thr + cfg.w_cov + cfg.w_bal + cfg.w_energy + cfg.w_coll <= 0:
-        raise TwinError(f"{origin}: the fixed weights w_thr..w_coll are all 0; give at least one a positive value")
-    m = cfg.maddpg
-    if m.noise_end > m.noise_start:
-        raise TwinError(f"{origin}: maddpg.noise_end ({m.noise_end}) > maddpg.noise_start ({m.noise_start}); "
-                        "make the exploration noise decay")
+    check_planning(cfg, origin)
     return cfg
 
 
