@@ -143,3 +143,16 @@ def test_wall_features_measure_the_flight_box_from_the_uav(scn: Scenario) -> Non
     assert walls[1] == pytest.approx(np.minimum(1.0, [half[0], half[0], half[1], half[1]]))
     ob = env.observations()
     assert ob["uav_0"][-4:] == pytest.approx(walls[0].astype(np.float32))
+
+
+def test_the_raster_reaches_the_outer_streets(scn: Scenario, mask: StreetMask) -> None:
+    """The outer sidewalks lie past the network's bounds; a user walking there is on the raster."""
+    street = shapely.union_all([scn.city.walkable, scn.city.drivable])
+    x0, y0, x1, y1 = scn.city.bounds
+    outside = shapely.difference(street, shapely.box(x0, y0, x1, y1))
+    assert not outside.is_empty  # the tiny city has such streets too
+    a0, b0, a1, b1 = outside.bounds
+    pts = np.random.default_rng(0).uniform((a0, b0), (a1, b1), size=(20000, 2))
+    pts = pts[shapely.contains_xy(outside, pts[:, 0], pts[:, 1])]
+    assert len(pts) > 20
+    assert mask.contains(pts).mean() > 0.9  # (cells whose centre lies just outside: the rim)

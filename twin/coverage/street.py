@@ -8,7 +8,8 @@ disc cut to the street area (walkable or drivable) the median is 0 and 55 % pass
 check therefore uses C = disc ∩ street (``coverage.region = "street"``, the default).
 
 The street area (the city's walkable ∪ drivable polygons) is rasterised once per bundle at
-``CELL_M`` (cell centres inside the polygons) and cached in the bundle folder. For a disc the
+``CELL_M`` (cell centres inside the polygons) over the city's bounds and the polygons' own
+(:func:`extent`), and cached in the bundle folder. For a disc the
 share of its cells that are street is counted exactly on the raster (row prefix sums), so the
 estimate P_f(C ∩ S) = sum over draws in C ∩ S of w 1_F / (N share) is unbiased for the rastered
 region up to the raster's resolution at the disc's rim (w = p_disc / q; draws outside S count 0
@@ -33,6 +34,19 @@ log = logging.getLogger(__name__)
 CELL_M = 1.0
 """Raster cell size [m]."""
 FILE = "street-mask.npz"
+
+
+def extent(city: Any) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) [m] the raster covers: the city's bounds and its street polygons' (the outer
+    streets' sidewalks reach past the network's bounds, 8.4 m on ``manhattan``, and users walk there)."""
+    import shapely
+
+    x0, y0, x1, y1 = (float(v) for v in city.bounds)
+    for area in (city.walkable, city.drivable):
+        if area is not None and not shapely.is_empty(area):
+            a0, b0, a1, b1 = area.bounds
+            x0, y0, x1, y1 = min(x0, a0), min(y0, b0), max(x1, a1), max(y1, b1)
+    return x0, y0, x1, y1
 
 
 class StreetMask:
@@ -69,11 +83,11 @@ class StreetMask:
 
     @classmethod
     def _read(cls, path: Path, city: Any, cell: float) -> StreetMask | None:
-        """The raster in ``path`` when it is this city's at ``cell`` m: a (H, W) bool mask of the city's
-        extent, a finite origin at its corner; None when it is another's (or an older layout)."""
+        """The raster in ``path`` when it is this city's at ``cell`` m: a (H, W) bool mask of its
+        :func:`extent`, a finite origin at its corner; None when it is another's (or an older layout)."""
         with np.load(path, allow_pickle=False) as d:
             mask, origin, c = d["mask"], d["origin"], d["cell"]
-        x0, y0, x1, y1 = (float(v) for v in city.bounds)
+        x0, y0, x1, y1 = extent(city)
         shape = (max(1, int(np.ceil((y1 - y0) / cell))), max(1, int(np.ceil((x1 - x0) / cell))))
         if (c.shape != () or float(c) != cell or mask.dtype != np.bool_ or mask.shape != shape
                 or origin.shape != (2,) or not np.allclose(origin, (x0, y0))):
@@ -92,7 +106,7 @@ class StreetMask:
         polygon's boundary may fall either way (contains_xy: outside); elsewhere the two agree."""
         import shapely
 
-        x0, y0, x1, y1 = (float(v) for v in city.bounds)
+        x0, y0, x1, y1 = extent(city)
         w, h = max(1, int(np.ceil((x1 - x0) / cell))), max(1, int(np.ceil((y1 - y0) / cell)))
         starts, stops = [], []  # flat (row, column) indices where a run of street cells starts / ends
         parts = [p for area in (city.walkable, city.drivable) for p in shapely.get_parts(area) if not p.is_empty]
