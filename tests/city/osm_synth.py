@@ -1,8 +1,8 @@
 """A deterministic synthetic OpenStreetMap extract: a street grid with buildings, for tests and benchmarks.
 
 No real extract ships with twin's dependencies that has both streets and many buildings, so the
-import figures in docs/OSM.md are measured on this generator. It writes plain OSM XML (version
-0.6) around a chosen origin:
+import figures in docs/EXPERIMENTS.md are measured on this generator. It writes plain OSM XML
+(version 0.6) around a chosen origin:
 
 - a ``blocks_x`` x ``blocks_y`` grid of ``highway=residential`` streets (the outer ring and every
   third street ``secondary``), ``block_m`` apart, plus a ``footway`` across the first block;

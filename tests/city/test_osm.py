@@ -424,8 +424,8 @@ def test_cli_error_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_synthetic_extract_reads_back(tmp_path):
-    """The generator behind docs/OSM.md's import figures writes what it says: deterministic XML
-    whose buildings osmium reads back, the unclosed multipolygon counted as broken."""
+    """The generator behind docs/EXPERIMENTS.md's import figures writes what it says: deterministic
+    XML whose buildings osmium reads back, the unclosed multipolygon counted as broken."""
     from tests.city.osm_synth import write_synthetic_osm
     from twin.osm.buildings import read_buildings
 
