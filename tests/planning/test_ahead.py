@@ -105,6 +105,30 @@ def test_the_scoring_actor_takes_a_candidate_and_lists_the_rule_first(scn: Scena
     assert actor.prior.grad is not None and actor.prior.grad.abs() > 0
 
 
+def test_the_numpy_decision_is_the_torch_forward_pass(scn: Scenario) -> None:
+    """agent.act (ScoringActor.act, numpy) takes the candidate the torch forward pass takes, also
+    once the learned term outweighs the rule's order, and reads the parameters as they are now."""
+    env, obs = started(scn)
+    agent = make_agent("maddpg", env, CFG, 0)
+    actor = agent.actors[0]
+    rng = np.random.default_rng(3)
+    differs = 0
+    for trial in range(40):
+        with torch.no_grad():
+            actor.gain.fill_(0.0 if trial == 0 else float(rng.uniform(0.5, 30.0)))
+            for prm in (actor.out.weight, actor.reading.weight, actor.candidate.weight):
+                prm.add_(torch.as_tensor(rng.normal(0, 0.3, prm.shape), dtype=torch.float32))
+        o = obs.copy()
+        o[:, env.ahead_layout.start:] *= rng.uniform(0.0, 2.0, o[:, env.ahead_layout.start:].shape)
+        with torch.no_grad():
+            want = actor(agent._actor_input(torch.as_tensor(o)))[0].numpy()
+        got = agent.act(o, None)
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        rule = make_agent("ahead", env, CFG, 0).act(o, None)
+        differs += int(np.abs(got - rule).max() > 1e-5)
+    assert differs > 10  # the learned term chose other candidates than the rule: the check can fail
+
+
 def test_the_untrained_actor_plays_the_rule_and_distilling_the_oracle_moves_it_there(scn: Scenario,
                                                                                      tmp_path: Path) -> None:
     cfg = replace_config(CFG, teacher="oracle", teacher_episodes=6, teacher_alpha=0.0, actor_lr=1e-2,

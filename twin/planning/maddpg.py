@@ -206,9 +206,14 @@ class Maddpg:
     def act(self, obs: np.ndarray, state: np.ndarray, *, noise: float = 0.0,
             rng: np.random.Generator | None = None) -> np.ndarray:
         """(m, 3) actions for observations ``obs`` (m, obs_dim); Gaussian noise of std ``noise``."""
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
-        with torch.inference_mode():
-            a = self._policy(self.actors, o)[0].cpu().numpy().astype(np.float64)
+        if self.scoring:  # one decision in numpy (ScoringActor.act), the same candidate as the torch pass
+            o = np.asarray(obs, dtype=np.float32)
+            a = self.actors[0].act(np.concatenate([o, np.eye(self.n, dtype=np.float32)[:len(o)]], -1))
+            a = a.astype(np.float64)
+        else:
+            o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
+            with torch.inference_mode():
+                a = self._policy(self.actors, o)[0].cpu().numpy().astype(np.float64)
         if noise > 0 and rng is not None:
             a = a + noise * rng.standard_normal(a.shape)
         return np.clip(a, -1.0, 1.0)

@@ -109,6 +109,34 @@ class ScoringActor(nn.Module):
         hard = acts.gather(-2, s.argmax(-1)[..., None, None].expand(*s.shape[:-1], 1, 3))[..., 0, :]
         return hard + soft - soft.detach(), s
 
+    def act(self, x: np.ndarray) -> np.ndarray:
+        """(m, 3) float32 the action :meth:`forward` takes for inputs ``x`` (m, in_dim), in numpy:
+        one decision's forward pass without torch's per-operation overhead (0.3 ms against 0.8 ms
+        for 5 UAVs, docs/EXPERIMENTS.md). The same sorts, gathers and float32 products as
+        :meth:`forward` (tested: the same candidate). It reads the parameters' storage each call,
+        so an update in place or a loaded state is what it plays."""
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        p = {k: v.detach().cpu().numpy() for k, v in self.named_parameters()}
+        alt, off = self.altitudes.cpu().numpy(), self.offsets.cpu().numpy()
+        reading = x[:, self.start:self.start + self.n]
+        dz = np.clip((alt - x[:, 2:3]) * np.float32(self.climb), -1.0, 1.0)
+        leg2 = np.minimum(self.offsets2.cpu().numpy() + dz * dz, np.float32(1.0))
+        by_leg = np.argsort(leg2, axis=-1, kind="stable")
+        r = np.take_along_axis(reading, by_leg, -1)
+        k = min(SHORTLIST, self.n)
+        idx = np.take_along_axis(by_leg, np.argsort(-r, axis=-1, kind="stable")[:, :k], -1)
+        r = np.take_along_axis(reading, idx, -1) * np.float32(READING_SCALE)
+        c = np.concatenate([x[:, :self.start], x[:, self.start + self.n:]], -1)
+        c = np.maximum(c @ p["context.0.weight"].T + p["context.0.bias"], 0.0)
+        ctx = c @ p["context.2.weight"].T + p["context.2.bias"]
+        rd = np.stack([r, r - r[:, :1], np.broadcast_to(self.rank.cpu().numpy(), r.shape)], -1)
+        geo = self.geo.cpu().numpy() @ p["candidate.weight"].T
+        h = np.maximum(ctx[:, None, :] + geo[idx] + rd @ p["reading.weight"].T, 0.0)
+        sc = p["gain"] * (h @ p["out.weight"][0] + p["out.bias"][0]) - p["prior"] * self.place.cpu().numpy()
+        best = idx[np.arange(len(idx)), sc.argmax(-1)]
+        dz = (alt[best] - x[:, 2]) * np.float32(self.climb)
+        return np.clip(np.column_stack([off[best], dz]), -1.0, 1.0).astype(np.float32)
+
     def imitation(self, scores: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
         """(...,) cross-entropy of ``scores`` (over the shortlist), the last forward pass's, on the
         listed candidate nearest each label action (..., 3)."""
