@@ -105,7 +105,9 @@ def test_training_on_a_full_disk(world: dict[str, Path], disk: Disk, capsys: pyt
     rd = RunDir(run)
     latest = rd.latest()
     for path, content in before.items():  # what was there is intact, unless a later checkpoint replaced it
-        if content is not None and Path(path).exists() and not path.endswith(("metrics.jsonl", "run.json")):
+        if content is not None and path.endswith("buffer.journal"):  # append-only: what was there is its head
+            assert Path(path).read_bytes()[:len(content)] == content, (path, msg)
+        elif content is not None and Path(path).exists() and not path.endswith(("metrics.jsonl", "run.json")):
             assert Path(path).read_bytes() == content, (path, msg)
     eps = [r["episode"] for r in rd.read_metrics()]
     assert rd.torn_lines == [] and eps == list(range(1, len(eps) + 1))  # no torn line
