@@ -86,6 +86,29 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     return write_atomic(path, lambda f: f.write(data), size_hint=len(data))
 
 
+def append_whole(path: str | Path, data: bytes | Callable[[int], bytes], *, create: bool = False) -> None:
+    """Append ``data`` to ``path`` in one write, on disk (fsync) before returning, or not at all:
+    on any error (a full disk: :func:`full_disk`'s line) the file is cut back to its size before,
+    so no torn tail is left. ``data`` may be a function of that size (a separator, say)."""
+    path = Path(path)
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | (os.O_CREAT if create else 0), 0o644)
+    try:
+        size = os.fstat(fd).st_size
+        blob = data(size) if callable(data) else data
+        try:
+            if os.write(fd, blob) != len(blob):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            os.fsync(fd)
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, size)
+            if is_full(e):
+                raise full_disk(path, len(blob)) from None
+            raise
+    finally:
+        os.close(fd)
+
+
 def copy_atomic(src: str | Path, dst: str | Path) -> Path:
     """Copy ``src`` to ``dst`` through :func:`write_atomic`."""
     src = Path(src)

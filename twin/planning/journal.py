@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from twin.atomic import full_disk, is_full, write_atomic
+from twin.atomic import append_whole, write_atomic
 from twin.errors import TwinError
 
 if TYPE_CHECKING:
@@ -81,22 +81,7 @@ class Journal:
             return added
         if added == self.count:
             return added
-        data = _records(buffer, self.count, added)
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
-        try:
-            size = os.fstat(fd).st_size
-            try:
-                if os.write(fd, data) != len(data):
-                    raise OSError(28, os.strerror(28))
-                os.fsync(fd)
-            except OSError as e:  # the file as it was, not a torn record
-                with contextlib.suppress(OSError):
-                    os.ftruncate(fd, size)
-                if is_full(e):
-                    raise full_disk(self.path, len(data)) from None
-                raise
-        finally:
-            os.close(fd)
+        append_whole(self.path, _records(buffer, self.count, added))  # a failed append leaves no torn record
         self.count = added
         return added
 

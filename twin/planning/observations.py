@@ -143,9 +143,9 @@ def ahead(env: Any) -> np.ndarray:
     below the SNR threshold counts as that UAV's (docs/EXPERIMENTS.md measures the alternatives).
     Each user counts 1 + ``TIE_BREAK`` x its link's probability of clearing the SNR threshold, so
     that poses reaching as many users are told apart by how sure their links are (where every
-    pose reaches every user, as on braunschweig, the tie went to the shorter leg and the UAVs
-    stayed at 150 m, their links at the edge of the threshold). Reads nothing after t_k; the
-    argmax over it is the ``ahead`` rule."""
+    pose reaches every user, as on braunschweig, ties to the shorter leg would keep the UAVs
+    where they start, at 150 m, their links at the edge of the threshold). Reads nothing after
+    t_k; the argmax over it is the ``ahead`` rule."""
     return env._ahead.read(env)
 
 

@@ -11,7 +11,6 @@ intact records the checkpoint has seen.
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import fcntl
 import io
@@ -24,7 +23,7 @@ from typing import Any
 
 import torch
 
-from twin.atomic import full_disk, is_full, write_bytes
+from twin.atomic import append_whole, write_bytes
 from twin.config import SEED_MAX, to_dict
 from twin.errors import TwinError, clipped, shown
 from twin.planning.buffer import ReplayBuffer
@@ -319,23 +318,8 @@ class RunDir:
     def append_metrics(self, record: dict[str, Any]) -> None:
         """Append one record as one whole line, in one write (after a newline if the file ends torn)."""
         line = (json.dumps(record) + "\n").encode()
-        fd = os.open(self.metrics, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            size = os.fstat(fd).st_size
-            if size and _last_byte(self.metrics, size) != b"\n":
-                line = b"\n" + line
-            try:
-                if os.write(fd, line) != len(line):
-                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-                os.fsync(fd)
-            except OSError as e:  # a full disk: the file as it was, not a torn line
-                with contextlib.suppress(OSError):
-                    os.ftruncate(fd, size)
-                if is_full(e):
-                    raise full_disk(self.metrics, len(line)) from None
-                raise
-        finally:
-            os.close(fd)
+        append_whole(self.metrics, lambda size: b"\n" + line if size and _last_byte(self.metrics, size) != b"\n"
+                     else line, create=True)
 
     def save_checkpoint(self, episode: int, payload: dict[str, Any], buffer: ReplayBuffer | None) -> Path:
         """Write checkpoint ``episode``: the buffer's new transitions onto the journal first, then

@@ -111,8 +111,8 @@ class ScoringActor(nn.Module):
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """(m, 3) float32 the action :meth:`forward` takes for inputs ``x`` (m, in_dim), in numpy:
-        one decision's forward pass without torch's per-operation overhead (0.3 ms against 0.8 ms
-        for 5 UAVs, docs/EXPERIMENTS.md). The same sorts, gathers and float32 products as
+        one decision's forward pass without torch's per-operation overhead (its latency:
+        docs/EXPERIMENTS.md). The same sorts, gathers and float32 products as
         :meth:`forward` (tested: the same candidate). It reads the parameters' storage each call,
         so an update in place or a loaded state is what it plays."""
         x = np.ascontiguousarray(x, dtype=np.float32)
