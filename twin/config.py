@@ -291,8 +291,9 @@ class PlanningConfig:
                              "walls over one step's reach (v_max dt), clipped to 1: egocentric, so a policy can "
                              "tell a wall it would push into from open air without seeing its absolute x, y")
     observe_ahead: bool = _f(False, "observation: the look-ahead sensor: on each of the UAV's candidate poses (the "
-                             "oracle's grid of targets one step reaches), the share of the URLLC users no other UAV "
-                             "serves in LoS now whose predicted position at the next decision (q_pred's mean) it reaches with LoS")
+                             "oracle's grid of targets one step reaches), the share of the URLLC users whose predicted position at the "
+                             "next decision (q_pred's mean) it reaches with LoS and no other UAV reaches from its place in "
+                             "the twin's placement (greedy, then best responses)")
     probe_m: float = _f(150.0, "LoS probe distance from the UAV [m]", lo=0.0, hi=100_000.0)
     near_users: int = _f(4, "observation: the K nearest URLLC users of each UAV (offset, whether it or another "
                          "UAV covers them)", lo=0, hi=64)

@@ -34,6 +34,9 @@ def started(scn: Scenario, cfg=CFG, algo: str = "maddpg"):
 
 
 def test_the_sensor_counts_what_rays_say(scn: Scenario) -> None:
+    """Each reading, by brute force over the users: those the pose reaches (range, a ray) that no
+    other UAV reaches from its place, plus the tie-break over every user the pose reaches; each UAV's
+    place reads the most of its readings (no UAV gains by moving alone)."""
     env, obs = started(scn)
     w, svc, s = env.world, env._service, env._ahead
     reading = obs[:, env.ahead_layout.start:]
@@ -42,19 +45,25 @@ def test_the_sensor_counts_what_rays_say(scn: Scenario) -> None:
     mix = s.q_pred.advance(w.sample, svc.users.index[sel]).mixture
     xy = (mix.weights[:, :, None] * mix.means).sum(1)
     pts = np.column_stack([xy, np.full(len(xy), w.user_height)])
-    owner = np.where(svc.los[sel], svc.uav[sel], -1)
+    place = s.placement
+    assert (place >= 0).all()
+    poses = [s.grid.poses(w.pos[i]) for i in range(w.n_uavs)]
+
+    def reaches(p: np.ndarray, q: np.ndarray) -> bool:
+        return bool(np.linalg.norm(p - q) <= s.reach_m and w.los.visible(p[None, :], q)[0])
+
     for i in range(w.n_uavs):
-        poses = s.grid.poses(w.pos[i])
-        for k in range(0, len(poses), 7):
+        others = [poses[j][place[j]] for j in range(w.n_uavs) if j != i]
+        for k in [*range(0, len(poses[i]), 7), int(place[i])]:
             n, sure = 0, 0.0
-            for j, p in enumerate(pts):
-                d = np.linalg.norm(p - poses[k])
-                if 0 <= owner[j] != i or d > s.reach_m or not w.los.visible(p[None, :], poses[k])[0]:
+            for p in pts:
+                if not reaches(p, poses[i][k]):
                     continue
-                n += 1
-                sure += float(env.channel.los_link_probability(d, env.config.snr_min_db))
+                n += not any(reaches(p, q) for q in others)
+                sure += float(env.channel.los_link_probability(np.linalg.norm(p - poses[i][k]), env.config.snr_min_db))
             assert reading[i, k] == pytest.approx((n + TIE_BREAK * sure) / len(sel), abs=1e-6)
             assert int(reading[i, k] * len(sel) + 1e-9) == n  # the tie-break never adds a user
+        assert reading[i, place[i]] == pytest.approx(reading[i].max(), abs=1e-6)
     assert reading.max() > 0  # the check can fail
 
 
@@ -181,7 +190,8 @@ def test_a_scoring_actor_needs_the_sensor(scn: Scenario) -> None:
 
 
 def test_the_sensor_reads_the_same_whatever_the_reward_verifies(scn: Scenario) -> None:
-    """Service now (served in LoS) decides whom another UAV keeps, not the mode's Q_u nor the SNR."""
+    """The sensor reads positions, predictions and rays, not the service of the moment: not the
+    mode's Q_u, nor the SNR verdicts, nor who serves whom."""
     import dataclasses
 
     from twin.planning.observations import ahead
@@ -189,13 +199,11 @@ def test_the_sensor_reads_the_same_whatever_the_reward_verifies(scn: Scenario) -
     env, _ = started(scn, CFG, "maddpg-pis")
     svc = env._service
     base = ahead(env)
-    env._service = dataclasses.replace(svc, q_u=~svc.q_u)  # another verification's verdicts
-    np.testing.assert_array_equal(ahead(env), base)
+    assert base.max() > 0
     sel = np.flatnonzero(svc.users.urllc)
-    env._service = dataclasses.replace(svc, covered=~svc.covered)  # another SNR verdict on every link
-    np.testing.assert_array_equal(ahead(env), base)
     los, uav = svc.los.copy(), svc.uav.copy()
     los[sel], uav[sel] = True, 0  # every URLLC user served in LoS now by UAV 0
-    env._service = dataclasses.replace(svc, los=los, uav=uav)
-    assert base[1].max() > 0 and ahead(env)[1].max() == 0  # UAV 1 sees no one left (the check can fail)
+    for other in (dict(q_u=~svc.q_u), dict(covered=~svc.covered), dict(los=los, uav=uav)):
+        env._service = dataclasses.replace(svc, **other)
+        np.testing.assert_array_equal(ahead(env), base)
     env._service = svc

@@ -13,7 +13,7 @@ import torch
 from tests.conftest import tiny_config
 from twin.planning import planning_config
 from twin.planning.evaluate import evaluate_policy
-from twin.planning.placement import Cover, best_cover, exact, greedy
+from twin.planning.placement import Cover, best_cover, exact, greedy, improve
 from twin.planning.reward import AdaptiveWeights
 from twin.planning.train import make_agent, make_env
 from twin.scenario import Scenario
@@ -169,6 +169,37 @@ def test_greedy_and_the_integer_program_against_brute_force(seed: int) -> None:
     assert unit.bound == max(np.logical_or.reduce([dense[i][c] for i, c in enumerate(ch)]).sum()
                              for ch in itertools.product(range(5), repeat=3))
     assert unit.coverable == int(np.logical_or.reduce([d.any(0) for d in dense]).sum())
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_best_responses_end_where_no_uav_gains_alone_and_never_lose(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    covers = random_covers(rng, 3, 5, 12, 0.25)
+    weight = rng.random(12)
+    bonus = [rng.random(5) * 1e-3 for _ in range(3)]
+    dense = [cv.dense() for cv in covers]
+
+    def potential(ch: np.ndarray) -> float:
+        hit = np.logical_or.reduce([dense[i][c] for i, c in enumerate(ch)])
+        return float(weight[hit].sum() + sum(b[c] for b, c in zip(bonus, ch)))
+
+    for start in (greedy(covers, weight).choice, rng.integers(0, 5, 3)):
+        ch = improve(covers, weight, start, bonus=bonus)
+        assert potential(ch) >= potential(start) - 1e-12
+        for i, c in itertools.product(range(3), range(5)):  # no single UAV's move raises the potential
+            alt = ch.copy()
+            alt[i] = c
+            assert potential(alt) <= potential(ch) + 1e-12
+
+
+def test_best_responses_mend_a_greedy_placement() -> None:
+    """UAV 0 takes the pair {0, 1} first (the tie goes to the lower UAV), so UAV 1, which reaches
+    nothing else, adds nothing: 2 of 3 points. Against UAV 1 there, UAV 0 moves to point 2: all 3."""
+    covers = [Cover(2, 3, np.array([0, 0, 1]), np.array([0, 1, 2])), Cover(2, 3, np.array([0, 0]), np.array([0, 1]))]
+    weight = np.ones(3)
+    g = greedy(covers, weight)
+    assert g.value == 2.0 and list(g.choice) == [0, 0]
+    assert list(improve(covers, weight, g.choice)) == [1, 0]
 
 
 def test_bad_decision_intervals_are_refused_in_one_line(scn: Scenario) -> None:

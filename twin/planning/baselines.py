@@ -21,8 +21,9 @@ references, not deployable policies.
   nothing a policy does not observe: a learner below it has not learnt to use its observation.
 - ``ahead``: the look-ahead rule, the learners' look-ahead sensor (``observe_ahead``,
   :func:`twin.planning.observations.ahead`) used by a rule: each UAV flies to the candidate pose
-  whose sensor reading is the largest (the predicted URLLC users no other UAV serves in LoS
-  now that it reaches with LoS), ties to the shorter leg. Decentralised: each UAV reads only its own sensor.
+  whose sensor reading is the largest (the predicted URLLC users it reaches with LoS that no
+  other UAV reaches from its place in the twin's placement), ties to the shorter leg. Each UAV
+  reads only its own sensor; the sensor is what coordinates them.
 - ``oracle``: greedy LoS placement with privileged positions. Each step it places the UAVs one
   by one: for UAV i it simulates the flight rule (``fly``) to every candidate target of a grid
   within reach (``ORACLE_RINGS`` rings x ``ORACLE_ALTITUDES`` altitudes), traces real rays from

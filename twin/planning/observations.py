@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from twin.geometry import URLLC_WEIGHT, kmeans, nearest_k
-from twin.planning.placement import ALTITUDES, BEARINGS, RINGS, CandidateGrid, cover, segments_clear
+from twin.planning.placement import ALTITUDES, BEARINGS, RINGS, CandidateGrid, cover, greedy, improve, segments_clear
 
 PROBES = 8
 """Bearings of the LoS probes in the observation (``observe_probes``)."""
@@ -44,10 +44,10 @@ AHEAD = len(RINGS[1:]) * BEARINGS * len(ALTITUDES) + len(ALTITUDES)
 PROBE_SCALE = 10.0
 """A probe's user count is observed over this many users (clipped to 1)."""
 TIE_BREAK = 1e-3
-"""Each user a look-ahead candidate reaches counts 1 + TIE_BREAK x the probability that its link
-clears the SNR threshold under shadowing and fading (:meth:`twin.radio.channel.Channel.los_link_probability`):
-never enough to outweigh one more user (30 users add at most 0.03), so among poses that reach as
-many users the one whose links are surer reads higher."""
+"""Each user a look-ahead candidate reaches adds TIE_BREAK x the probability that its link clears
+the SNR threshold under shadowing and fading (:meth:`twin.radio.channel.Channel.los_link_probability`)
+to the candidate's reading: never enough to outweigh one more user left to it (30 users add at most
+0.03), so among poses that leave a UAV as many users the one whose links are surer reads higher."""
 
 
 @dataclass(frozen=True)
@@ -105,16 +105,19 @@ class AheadSensor:
         self.offsets = np.repeat(self.grid.offsets / reach, n_alt, axis=0)
         self.altitudes = np.tile((self.grid.altitudes - w.h_min) / max(w.h_max - w.h_min, 1e-9), len(self.grid.offsets))
         self.climb = (w.h_max - w.h_min) / reach
+        self.placement = np.full(w.n_uavs, -1, dtype=np.int64)
 
     def layout(self, start: int) -> AheadLayout:
         """The sensor's candidates as an observation holds them from index ``start``."""
         return AheadLayout(start, self.offsets, self.altitudes, self.climb)
 
     def read(self, env: Any) -> np.ndarray:
-        """(m, AHEAD) the reading of every UAV of ``env`` (:func:`ahead`)."""
+        """(m, AHEAD) the reading of every UAV of ``env`` (:func:`ahead`); the placement it is read
+        against is left in ``self.placement`` (m,) (the pose index of each UAV, -1 none)."""
         w, svc = env.world, env._service
         m = w.n_uavs
         out = np.zeros((m, len(self.grid)))
+        self.placement = np.full(m, -1, dtype=np.int64)
         u = svc.users
         sel = np.flatnonzero(u.urllc)
         if len(sel) == 0:
@@ -122,30 +125,48 @@ class AheadSensor:
         mix = self.q_pred.advance(w.sample, u.index[sel]).mixture
         xy = (mix.weights[:, :, None] * mix.means).sum(1)
         points = np.column_stack([xy, np.full(len(xy), w.user_height)])
-        owner = np.where(svc.los[sel], svc.uav[sel], -1)  # served in LoS now, whatever the SNR (any coverage mode)
         snr_min = env.config.snr_min_db
+        covers, sure, legs = [], [], []
         for i in range(m):
             poses = self.grid.poses(w.pos[i])
             c = cover(w.los, points, poses, self.reach_m)
-            free = ((owner < 0) | (owner == i)).astype(np.float64)[c.point]
-            sure = env.channel.los_link_probability(np.linalg.norm(poses[c.pose] - points[c.point], axis=1), snr_min)
-            out[i] = np.bincount(c.pose, weights=free * (1.0 + TIE_BREAK * sure), minlength=len(poses))
+            covers.append(c)
+            sure.append(env.channel.los_link_probability(np.linalg.norm(poses[c.pose] - points[c.point], axis=1),
+                                                         snr_min))
+            legs.append(np.linalg.norm(poses - w.pos[i], axis=1))
+        ones = np.ones(len(sel))
+        bonus = [np.bincount(c.pose, weights=TIE_BREAK * p, minlength=len(self.grid)) for c, p in zip(covers, sure)]
+        place = improve(covers, ones, greedy(covers, ones, legs).choice, legs, bonus)
+        reached = np.zeros((m, len(sel)), dtype=bool)
+        for i, c in enumerate(covers):
+            reached[i, c.point[c.pose == place[i]]] = True
+        for i, c in enumerate(covers):
+            free = ~np.delete(reached, i, axis=0).any(0)
+            out[i] = np.bincount(c.pose, weights=free[c.point], minlength=len(self.grid)) + bonus[i]
+        self.placement = place
         return out / len(sel)
 
 
 def ahead(env: Any) -> np.ndarray:
-    """(m, AHEAD): the twin's look-ahead as a sensor (``env._ahead``, an :class:`AheadSensor`). For
-    each UAV and each pose of its candidate grid (the targets one step can reach, flown by the
-    flight rule): the URLLC users that no other UAV serves in LoS now (whatever the link's SNR; the
-    same in every coverage mode, so a learner reads the same sensor whatever its reward verifies)
-    whose predicted position at the next decision instant (q_pred's mean) is within reach of that
-    pose with LoS (a real ray), as a share of the URLLC users. A user another UAV serves in LoS
-    below the SNR threshold counts as that UAV's (docs/EXPERIMENTS.md measures the alternatives).
-    Each user counts 1 + ``TIE_BREAK`` x its link's probability of clearing the SNR threshold, so
-    that poses reaching as many users are told apart by how sure their links are (where every
-    pose reaches every user, as on braunschweig, ties to the shorter leg would keep the UAVs
-    where they start, at 150 m, their links at the edge of the threshold). Reads nothing after
-    t_k; the argmax over it is the ``ahead`` rule."""
+    """(m, AHEAD): the twin's look-ahead as a sensor (``env._ahead``, an :class:`AheadSensor`).
+
+    The twin predicts every URLLC user's position at the next decision instant (q_pred's mean)
+    and ray-checks it from every pose of every UAV's candidate grid (the targets one step can
+    reach, flown by the flight rule; a user counts where it is within reach of the pose with LoS,
+    a real ray). It places the UAVs on those poses, greedily and then by best responses
+    (:func:`twin.planning.placement.greedy`, :func:`twin.planning.placement.improve`) until no
+    single UAV reaches more users that no other one reaches. UAV i's reading of candidate k is
+    then: the predicted users pose k reaches that no other UAV reaches from its place, plus
+    ``TIE_BREAK`` x the probability that the link of each user pose k reaches clears the SNR
+    threshold, as a share of the URLLC users. The argmax over it (the ``ahead`` rule) is UAV
+    i's place, or a pose worth as much: the readings tell each UAV what the others leave to it,
+    so the UAVs do not crowd the same users (docs/EXPERIMENTS.md measures the alternatives). The
+    tie-break counts every user the pose reaches, those another UAV also reaches too: where
+    every pose reaches every user (braunschweig), it sends the UAVs to the surest links instead
+    of leaving them where they start, at 150 m, their links at the edge of the threshold. Reads
+    the users present and their past (through q_pred), the UAVs' poses and the city, nothing after
+    t_k and not the service of the moment, so a learner reads the same sensor whatever its reward
+    verifies; the argmax over it is the ``ahead`` rule."""
     return env._ahead.read(env)
 
 

@@ -10,7 +10,11 @@ monotone and submodular in the chosen poses, so
 
 - :func:`greedy` (the best (UAV, pose) pair among the UAVs not yet placed, again and again: the
   greedy algorithm on a partition matroid) reaches at least 1/2 of the optimum over the grid
-  (Fisher, Nemhauser & Wolsey 1978), and
+  (Fisher, Nemhauser & Wolsey 1978),
+- :func:`improve` moves one UAV at a time to its best pose against the others' (best responses,
+  the 1-swap local search of the same matroid) until none gains: it never lowers the covered
+  weight and ends where no single UAV can raise it (a pure Nash equilibrium of the coverage game,
+  whose potential is the covered weight), and
 - :func:`best_cover` solves the same problem exactly as an integer program (scipy's HiGHS
   ``milp``): max sum_j y_j subject to y_j <= sum_{(i, c) covers j} x_ic, sum_c x_ic = 1 for every
   UAV i, x binary, 0 <= y_j <= 1. Its optimum (or HiGHS's dual bound when a time limit stops it)
@@ -180,6 +184,52 @@ def greedy(covers: list[Cover], weight: np.ndarray, legs: list[np.ndarray] | Non
     return Placement(choice, value, np.asarray(order, dtype=np.int64), np.asarray(taken), value + slack)
 
 
+def improve(covers: list[Cover], weight: np.ndarray, choice: np.ndarray, legs: list[np.ndarray] | None = None,
+            bonus: list[np.ndarray] | None = None, rounds: int = 20) -> np.ndarray:
+    """Best responses from the placement ``choice`` (m,) (module doc): in turn, each UAV i takes
+    the pose with the most weight no other UAV's pose covers, plus ``bonus[i]`` (c_i,) (a score
+    of the pose alone), when that beats its own pose's; ties go to the shorter leg (``legs``),
+    then the lower pose index. Stops when a round moves no UAV or after ``rounds`` rounds.
+    Each move raises sum(covered weight) + sum_i bonus[i][choice_i], an exact potential, so
+    the moves never cycle. Returns the new choice (m,); -1 entries (UAVs without poses) stay."""
+    m = len(covers)
+    weight = np.asarray(weight, dtype=np.float64)
+    choice = np.asarray(choice, dtype=np.int64).copy()
+    n = len(weight)
+    hits = np.zeros((m, n), dtype=np.int64)  # hits[i, j]: whether UAV i's chosen pose covers point j
+
+    def take(i: int) -> None:
+        hits[i] = 0
+        if choice[i] >= 0:
+            cv = covers[i]
+            hits[i, cv.point[cv.pose == choice[i]]] = 1
+
+    for i in range(m):
+        take(i)
+    count = hits.sum(0)
+    for _ in range(rounds):
+        moved = False
+        for i in range(m):
+            cv = covers[i]
+            if cv.poses == 0:
+                continue
+            free = np.where(count - hits[i] > 0, 0.0, weight)
+            g = cv.gains(free)
+            if bonus is not None:
+                g = g + bonus[i]
+            leg = legs[i] if legs is not None else np.zeros(len(g))
+            best = int(np.lexsort((np.arange(len(g)), leg, -g))[0])
+            if choice[i] < 0 or g[best] > g[choice[i]] + 1e-12 * max(1.0, abs(g[best])):
+                count -= hits[i]
+                choice[i] = best
+                take(i)
+                count += hits[i]
+                moved = True
+        if not moved:
+            break
+    return choice
+
+
 @dataclass(frozen=True)
 class Ceiling:
     """The best placement of one step over a candidate set: ``coverable`` points that some pose of
@@ -278,4 +328,4 @@ def best_cover(covers: list[Cover], time_limit_s: float = MILP_TIME_LIMIT_S) -> 
 
 
 __all__ = ["ALTITUDES", "BEARINGS", "RINGS", "CandidateGrid", "Ceiling", "Cover", "Placement", "Exact", "best_cover", "cover", "exact",
-           "greedy", "segments_clear"]
+           "greedy", "improve", "segments_clear"]
