@@ -166,7 +166,7 @@ def ahead(env: Any) -> np.ndarray:
     of leaving them where they start, at 150 m, their links at the edge of the threshold. Reads
     the users present and their past (through q_pred), the UAVs' poses and the city, nothing after
     t_k and not the service of the moment, so a learner reads the same sensor whatever its reward
-    verifies; the argmax over it is the ``ahead`` rule."""
+    verifies."""
     return env._ahead.read(env)
 
 
