@@ -107,9 +107,20 @@ def test_the_scoring_actor_takes_a_candidate_and_lists_the_rule_first(scn: Scena
         a = agent.act(obs, None)
         nxt, *_ = env.step({ag: a[i].astype(np.float32) for i, ag in enumerate(env.possible_agents)})
         obs = np.stack([nxt[ag] for ag in env.possible_agents])
-    # the critic's gradient reaches the scores through the straight-through action
-    act, s = actor(x)
-    act.sum().backward()
+    # the critic values each listed candidate with its reading, as its forward pass does at that
+    # action, and the expected value of the choice reaches the scores
+    critic = agent.critics[0][0]
+    o = torch.as_tensor(obs)[None]
+    act, sc = actor(agent._actor_input(o))
+    vals = critic.candidate_values(o, actor.listed, actor.listed_reading)  # (1, m, k, 5)
+    ids = critic.ids.expand(*o.shape[:-1], critic.n)
+    for j in (0, 3, sc.shape[-1] - 1):
+        a_j = actor.listed[:, :, j]
+        want = critic.q(torch.cat([o, ids, a_j, critic.reading(o, a_j)], -1))
+        torch.testing.assert_close(vals[:, :, j], want, atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(critic.reading(o, act)[0, :, 0].detach().numpy(),
+                               actor.listed_reading[0, :, 0].numpy(), atol=1e-6)  # the rule's candidate's
+    (torch.softmax(sc, -1) * vals.sum(-1)).sum().backward()
     assert actor.gain.grad is not None and actor.gain.grad.abs() > 0  # (the network's weights follow the gain)
     assert actor.prior.grad is not None and actor.prior.grad.abs() > 0
 

@@ -32,6 +32,15 @@ What is taken from where (and why):
   instead of climbing to returns of up to 1 / (1 - gamma) first (docs/PLANNING.md, rung 2).
 - **Exploration** Gaussian noise on the action then clipped to the box (CleanRL's DDPG/TD3),
   std decaying linearly from noise_start to noise_end over noise_decay_episodes (:func:`noise_std`).
+- **A scoring actor** (``actor = "scores"``, :mod:`twin.planning.scoring`) picks one of its
+  shortlisted candidate poses. Its critic also reads the look-ahead reading of the candidate the
+  action flies to (the nearest one), and it is trained on the expected critic value of its choice,
+  L_actor = -mean omega . (sum_i sum_k p_ik q(o_i, i, a_ik, r_ik) + V(s)), p_i the softmax of
+  UAV i's scores (the factored critic scores each UAV's candidates alone; the "all-action" policy
+  gradient of mean actor-critic, Allen et al. 2017). Why: with the action as three numbers beside
+  196 readings, the critic ranked the candidates worse than the rule does, and its gradient at the
+  action moved the actor away from the rule (docs/EXPERIMENTS.md, "Learners that reach the
+  planners").
 
 MADDPG, MADDPG-PIS and MADDPG-BO share this code; MADDPG-PIS differs in where Phi_cov comes from
 (the env's coverage mode), MADDPG-BO in its searched hyperparameters.
@@ -81,16 +90,46 @@ class FactoredCritic(nn.Module):
     per transition, and o_i holds the other UAVs' poses for the pair terms (one MLP over the state,
     every observation and the joint action would have to find that structure first)."""
 
-    def __init__(self, n_agents: int, obs_dim: int, state_dim: int, act_dim: int, hidden: int) -> None:
+    def __init__(self, n_agents: int, obs_dim: int, state_dim: int, act_dim: int, hidden: int,
+                 layout: Any = None) -> None:
         super().__init__()
-        self.n = n_agents
-        self.q = mlp(obs_dim + n_agents + act_dim, 5, hidden)
+        self.n, self.obs_dim = n_agents, obs_dim
+        self.layout = layout
+        self.q = mlp(obs_dim + n_agents + act_dim + (layout is not None), 5, hidden)
         self.v = mlp(state_dim, 5, hidden)
         self.register_buffer("ids", torch.eye(n_agents), persistent=False)
+        if layout is not None:
+            self.register_buffer("offsets", torch.as_tensor(np.asarray(layout.offsets), dtype=torch.float32),
+                                 persistent=False)
+            self.register_buffer("altitudes", torch.as_tensor(np.asarray(layout.altitudes), dtype=torch.float32),
+                                 persistent=False)
+
+    def reading(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(..., m, 1): with a look-ahead ``layout``, the reading (x ``READING_SCALE``) of the candidate
+        nearest each action (..., m, 3), the one a scoring actor's action flies to."""
+        from twin.planning.scoring import READING_SCALE
+
+        lay = self.layout
+        dz = ((self.altitudes - obs[..., 2:3]) * float(lay.climb)).clamp(-1.0, 1.0)  # (..., m, n)
+        cand = torch.cat([self.offsets.expand(*dz.shape, 2), dz[..., None]], -1).clamp(-1.0, 1.0)
+        k = ((cand - actions[..., None, :]) ** 2).sum(-1).argmin(-1, keepdim=True)
+        return obs[..., lay.start:lay.start + len(lay)].gather(-1, k) * READING_SCALE
 
     def forward(self, state: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         ids = self.ids.expand(*obs.shape[:-1], self.n)
-        return self.q(torch.cat([obs, ids, actions], dim=-1)).sum(-2) + self.v(state)
+        extra = [self.reading(obs, actions)] if self.layout is not None else []
+        return self.q(torch.cat([obs, ids, actions, *extra], dim=-1)).sum(-2) + self.v(state)
+
+    def candidate_values(self, obs: torch.Tensor, actions: torch.Tensor, reading: torch.Tensor) -> torch.Tensor:
+        """(B, m, k, 5): each UAV's term q(o_i, i, a_ik, r_ik) at k candidate actions (B, m, k, 3) whose
+        readings are ``reading`` (B, m, k) (a look-ahead ``layout``). The first layer's observation
+        part is computed once per UAV: the cost is that of the k candidates' four inputs, not of k
+        whole observations."""
+        first, rest = self.q[0], self.q[1:]
+        d = self.obs_dim + self.n
+        base = torch.cat([obs, self.ids.expand(*obs.shape[:-1], self.n)], -1) @ first.weight[:, :d].T + first.bias
+        own = torch.cat([actions, reading[..., None]], -1) @ first.weight[:, d:].T
+        return rest(base[..., None, :] + own)
 
     def shift(self, delta: torch.Tensor) -> None:
         """Add ``delta`` (5,) to every output (V's last bias: it enters Q once, the q_i m times)."""
@@ -171,7 +210,8 @@ class Maddpg:
             self.actors = nn.ModuleList([ScoringActor(ahead_layout, in_dim, h)])
         else:
             self.actors = nn.ModuleList([Actor(in_dim, act_dim, h)])
-        self.critics = nn.ModuleList([nn.ModuleList(FactoredCritic(n_agents, obs_dim, state_dim, act_dim, h)
+        layout = ahead_layout if self.scoring else None
+        self.critics = nn.ModuleList([nn.ModuleList(FactoredCritic(n_agents, obs_dim, state_dim, act_dim, h, layout)
                                                     for _ in range(2))])
         init_uniform(self.actors, generator)
         init_uniform(self.critics, generator)
@@ -250,10 +290,10 @@ class Maddpg:
             return torch.zeros(())
         return self.config.maddpg.preact_penalty * (pre**2).mean()
 
-    def _q_term(self, q: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
-        """The actor loss's -omega . Q, scaled by TD3+BC's alpha / mean |omega . Q| with a teacher
-        (0 in the DAgger episodes: behaviour cloning alone, then RL fine-tuning)."""
-        v = (q * omega).sum(-1)
+    def _q_term(self, v: torch.Tensor) -> torch.Tensor:
+        """The actor loss's -omega . Q from the values v = omega . Q (B,), scaled by TD3+BC's alpha /
+        mean |omega . Q| with a teacher (0 in the DAgger episodes: behaviour cloning alone, then RL
+        fine-tuning)."""
         if self.config.maddpg.teacher == "none":
             return -v.mean()
         if self.updates <= self.dagger_updates():
@@ -311,8 +351,15 @@ class Maddpg:
         # gradient of FACMAC (Peng et al. 2021), one critic pass instead of one per agent
         a_new, pre = self._policy(self.actors, obs)  # (B, m, 3)
         with frozen(self._critic_params[0], self.freeze_critics):
-            q = self.critics[0][0](state, obs, a_new)
-            loss = self._q_term(q, omega) + self._penalty(pre) + self._imitation(a_new, batch, pre)
+            critic = self.critics[0][0]
+            if self.scoring:  # the expected value of the choice (module doc)
+                actor = self.actors[0]
+                q = critic.candidate_values(obs, actor.listed, actor.listed_reading)  # (B, m, k, 5)
+                mine = (torch.softmax(pre, -1) * (q * omega[:, None, None, :]).sum(-1)).sum((-1, -2))
+                v = mine + (critic.v(state) * omega).sum(-1)
+            else:
+                v = (critic(state, obs, a_new) * omega).sum(-1)
+            loss = self._q_term(v) + self._penalty(pre) + self._imitation(a_new, batch, pre)
             optimizer_step(self.actor_optimizers[0], loss, self._actor_params[0], c.training.grad_clip)
         actor_losses = [float(loss.item())]
         soft_update(*self._actor_targets, c.training.tau)

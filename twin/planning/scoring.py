@@ -6,8 +6,7 @@ scores every candidate from its reading, its geometry and the rest of the observ
 
     h_k  = relu(C(context) + G geo_k + u_1 r_k + u_2 (r_k - max_j r_j) + u_3 rank_k)   (SCORE_HIDDEN,)
     s_k  = g (v . h_k + b) - beta k             one score per candidate of the shortlist (k its place)
-    p    = softmax(s)
-    a    = a_{argmax s} + (sum_k p_k a_k - sg(sum_k p_k a_k))                  straight-through
+    a    = a_{argmax s}
 
 over a shortlist of the candidates in the look-ahead rule's order (the largest readings, ties to
 the shorter leg; rank_k the place on it over its length; beta, learnt, starts at ``RULE_PRIOR``
@@ -16,9 +15,10 @@ r_k the reading (x ``READING_SCALE``), geo_k the candidate's offset and altitude
 the observation without the sensor (plus the agent id) through two ReLU layers, and a_k the env
 action that flies to candidate k (:meth:`twin.planning.observations.AheadLayout.actions`). The
 action taken is a candidate's exactly (so the policy can express the look-ahead rule, the
-argmax of the reading); the gradient of the critic reaches the scores through the softmax's
-mean action (the straight-through estimator of Bengio et al. 2013, as MADDPG's discrete actions
-use Gumbel-softmax). One hidden layer over (candidate, context) pairs: the first layer is a sum
+argmax of the reading). RL trains the scores through p = softmax(s): MADDPG's actor loss is the
+critic's expected value of the choice, sum_k p_k Q(a_k) (:mod:`twin.planning.maddpg`), over the
+listed candidates and their readings that :meth:`ScoringActor.forward` leaves in ``listed`` and
+``listed_reading``. One hidden layer over (candidate, context) pairs: the first layer is a sum
 of per-context and per-candidate terms, so the cost is that of one elementwise pass over
 B x m x n x hidden, not an MLP per candidate.
 
@@ -74,6 +74,7 @@ class ScoringActor(nn.Module):
         self.prior = nn.Parameter(torch.tensor(RULE_PRIOR))
         self.gain = nn.Parameter(torch.zeros(()))  # ReZero: the network's term starts at 0
         self.listed: torch.Tensor | None = None
+        self.listed_reading: torch.Tensor | None = None
 
     def shortlist(self, x: torch.Tensor) -> torch.Tensor:
         """(..., k) indices of the candidates scored: the head of the look-ahead rule's order
@@ -104,10 +105,10 @@ class ScoringActor(nn.Module):
         idx = self.shortlist(x)
         s = self.scores(x, idx)
         acts = self.candidate_actions(x, idx)
-        self.listed = acts.detach()  # what :meth:`imitation` labels against (the same minibatch's forward)
-        soft = (torch.softmax(s, -1)[..., None] * acts).sum(-2)
-        hard = acts.gather(-2, s.argmax(-1)[..., None, None].expand(*s.shape[:-1], 1, 3))[..., 0, :]
-        return hard + soft - soft.detach(), s
+        # what :meth:`imitation` labels against and the critic values (the same minibatch's forward)
+        self.listed = acts.detach()
+        self.listed_reading = x[..., self.start:self.start + self.n].gather(-1, idx).detach() * READING_SCALE
+        return acts.gather(-2, s.argmax(-1)[..., None, None].expand(*s.shape[:-1], 1, 3))[..., 0, :], s
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """(m, 3) float32 the action :meth:`forward` takes for inputs ``x`` (m, in_dim), in numpy:
