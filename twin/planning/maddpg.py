@@ -107,11 +107,10 @@ class FactoredCritic(nn.Module):
     def reading(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """(..., m, 1): with a look-ahead ``layout``, the reading (x ``READING_SCALE``) of the candidate
         nearest each action (..., m, 3), the one a scoring actor's action flies to."""
-        from twin.planning.scoring import READING_SCALE
+        from twin.planning.scoring import READING_SCALE, flown_actions
 
         lay = self.layout
-        dz = ((self.altitudes - obs[..., 2:3]) * float(lay.climb)).clamp(-1.0, 1.0)  # (..., m, n)
-        cand = torch.cat([self.offsets.expand(*dz.shape, 2), dz[..., None]], -1).clamp(-1.0, 1.0)
+        cand = flown_actions(self.offsets, self.altitudes, float(lay.climb), obs[..., 2:3])  # (..., m, n, 3)
         k = ((cand - actions[..., None, :]) ** 2).sum(-1).argmin(-1, keepdim=True)
         return obs[..., lay.start:lay.start + len(lay)].gather(-1, k) * READING_SCALE
 

@@ -48,6 +48,14 @@ READING_SCALE = 10.0
 """The sensor's share of the URLLC users enters the scores times this (one user of 30 -> 0.33)."""
 
 
+def flown_actions(offsets: torch.Tensor, altitudes: torch.Tensor, climb: float, z: torch.Tensor) -> torch.Tensor:
+    """(..., k, 3) the env actions that fly to candidates of horizontal ``offsets`` (..., k, 2) and
+    target ``altitudes`` (..., k) from altitude features ``z`` (..., 1), as
+    :meth:`twin.planning.observations.AheadLayout.actions` (clipped to [-1, 1])."""
+    dz = (altitudes - z) * climb
+    return torch.cat([offsets.expand(*dz.shape, 2), dz[..., None]], -1).clamp(-1.0, 1.0)
+
+
 class ScoringActor(nn.Module):
     """mu: actor input (in_dim,) -> (action (3,), scores (n,)) over the candidates of ``layout``
     (:class:`twin.planning.observations.AheadLayout`; its indices are into the actor's input)."""
@@ -89,12 +97,16 @@ class ScoringActor(nn.Module):
 
     def candidate_actions(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """(..., k, 3) the env action of candidates ``idx`` (..., k) for inputs ``x`` (..., in_dim)."""
-        dz = (self.altitudes[idx] - x[..., 2:3]) * self.climb
-        return torch.cat([self.offsets[idx], dz[..., None]], -1).clamp(-1.0, 1.0)
+        return flown_actions(self.offsets[idx], self.altitudes[idx], self.climb, x[..., 2:3])
 
-    def scores(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        """(..., k) the scores of candidates ``idx`` (..., k)."""
-        r = x[..., self.start:self.start + self.n].gather(-1, idx) * READING_SCALE
+    def listed_readings(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """(..., k) the readings (x ``READING_SCALE``) of candidates ``idx`` (..., k)."""
+        return x[..., self.start:self.start + self.n].gather(-1, idx) * READING_SCALE
+
+    def scores(self, x: torch.Tensor, idx: torch.Tensor, r: torch.Tensor | None = None) -> torch.Tensor:
+        """(..., k) the scores of candidates ``idx`` (..., k), whose readings are ``r``
+        (:meth:`listed_readings`, computed when not given)."""
+        r = self.listed_readings(x, idx) if r is None else r
         ctx = self.context(torch.cat([x[..., :self.start], x[..., self.start + self.n:]], -1))
         rank = self.rank.expand(r.shape)
         rd = torch.stack([r, r - r[..., :1], rank], -1)  # (..., k, 3); the list is sorted, r[0] the largest
@@ -103,11 +115,12 @@ class ScoringActor(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         idx = self.shortlist(x)
-        s = self.scores(x, idx)
+        r = self.listed_readings(x, idx)
+        s = self.scores(x, idx, r)
         acts = self.candidate_actions(x, idx)
         # what :meth:`imitation` labels against and the critic values (the same minibatch's forward)
         self.listed = acts.detach()
-        self.listed_reading = x[..., self.start:self.start + self.n].gather(-1, idx).detach() * READING_SCALE
+        self.listed_reading = r.detach()
         return acts.gather(-2, s.argmax(-1)[..., None, None].expand(*s.shape[:-1], 1, 3))[..., 0, :], s
 
     def act(self, x: np.ndarray) -> np.ndarray:
@@ -150,4 +163,4 @@ class ScoringActor(nn.Module):
                                            reduction="none").reshape(target.shape)
 
 
-__all__ = ["RULE_PRIOR", "SHORTLIST", "SCORE_HIDDEN", "READING_SCALE", "ScoringActor"]
+__all__ = ["flown_actions", "RULE_PRIOR", "SHORTLIST", "SCORE_HIDDEN", "READING_SCALE", "ScoringActor"]
