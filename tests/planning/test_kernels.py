@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from twin.planning.kernels import legs_clear, roof_heights
+from twin.planning.kernels import TILE, legs_clear, path_roof, roof_heights, tile_max
 
 
 def _roof_numpy(h, x0, y0, res, xy):
@@ -25,12 +25,43 @@ def test_kernels_match_numpy():
     x0, y0, res = -13.0, 7.5, 2.0
     xy = rng.uniform(-40, 200, (5000, 2))  # points outside the raster too (clamped)
     assert np.array_equal(roof_heights(h, x0, y0, res, xy), _roof_numpy(h, x0, y0, res, xy))
+    top = tile_max(h)
+    assert top.shape == (-(-90 // TILE), -(-70 // TILE))
+    assert top.max() == h.max() and np.all(top[:, :] >= h[::TILE, ::TILE])
     a = np.c_[rng.uniform(-20, 180, (400, 2)), rng.uniform(0, 70, 400)]
     b = a + np.c_[rng.uniform(-30, 30, (400, 2)), rng.uniform(-10, 10, 400)]
     for k in (1, 2, 17, 40):
-        got = legs_clear(h, x0, y0, res, a, b, k)
+        got = legs_clear(h, top, x0, y0, res, a, b, k)
         assert np.array_equal(got, _legs_numpy(h, x0, y0, res, a, b, k)), k
-    assert 0 < legs_clear(h, x0, y0, res, a, b, 40).mean() < 1
+    assert 0 < legs_clear(h, top, x0, y0, res, a, b, 40).mean() < 1
+
+
+def test_leg_runs_skipped_by_the_tiles_give_the_sample_by_sample_answer():
+    """Where whole tiles are open or low, runs of samples pass on the tiles' bound; the answer is
+    still the per-sample one, for legs that graze a tall roof, end just above one or leave the
+    raster (clamped to the edge cells)."""
+    rng = np.random.default_rng(4)
+    h = np.zeros((200, 160))
+    for _ in range(25):  # blocks of 4-12 cells, 10-50 m, with open tiles between them
+        i, j, n = rng.integers(0, 190), rng.integers(0, 150), rng.integers(4, 12)
+        h[i:i + n, j:j + n] = np.maximum(h[i:i + n, j:j + n], rng.uniform(10, 50))
+    x0, y0, res = 3.0, -4.0, 2.0
+    top = tile_max(h)
+    a = np.c_[rng.uniform(-30, 430, (3000, 2)), rng.uniform(0, 60, 3000)]
+    b = a + np.c_[rng.uniform(-150, 150, (3000, 2)), rng.uniform(-20, 20, 3000)]
+    b[::5, 2] = a[::5, 2]  # level legs
+    roof_b = roof_heights(h, x0, y0, res, b[:, :2])
+    b[1::5, 2] = roof_b[1::5] + 1e-9  # ending a hair above a roof
+    for k in (2, 16, 17, 33, 120):
+        got = legs_clear(h, top, x0, y0, res, a, b, k)
+        assert np.array_equal(got, _legs_numpy(h, x0, y0, res, a, b, k)), k
+    clear = legs_clear(h, top, x0, y0, res, a, b, 120)
+    assert 0.2 < clear.mean() < 0.9
+    for p, q in zip(a[:500], b[:500]):  # the highest roof under a leg: every sample's, as numpy's
+        k = int(np.ceil(np.hypot(*(q[:2] - p[:2])) / res)) + 1
+        f = np.linspace(0.0, 1.0, k)[:, None]
+        want = _roof_numpy(h, x0, y0, res, p[:2] * (1.0 - f) + q[:2] * f).max()
+        assert path_roof(h, top, x0, y0, res, p[0], p[1], q[0], q[1]) == want
 
 
 def _move_numpy(w, actions):

@@ -30,24 +30,77 @@ def roof_heights(h: np.ndarray, x0: float, y0: float, res: float, xy: np.ndarray
     return out
 
 
+TILE = 16
+"""Raster cells per side of a tile of :func:`tile_max`'s coarse raster (32 m at the default 2 m)."""
+CHUNK = 32
+"""Samples of a leg that :func:`legs_clear` bounds at once by the tiles under them."""
+
+
 @compiled
-def legs_clear(h: np.ndarray, x0: float, y0: float, res: float, a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
+def tile_max(h: np.ndarray) -> np.ndarray:
+    """The coarse raster of ``h``: the largest value in each ``TILE`` x ``TILE`` block of cells."""
+    nx, ny = h.shape
+    out = np.zeros(((nx + TILE - 1) // TILE, (ny + TILE - 1) // TILE))
+    for i in range(nx):
+        for j in range(ny):
+            v = h[i, j]
+            if v > out[i // TILE, j // TILE]:
+                out[i // TILE, j // TILE] = v
+    return out
+
+
+@compiled
+def _tiles_over(top: np.ndarray, nx: int, ny: int, ia: int, ib: int, ja: int, jb: int) -> float:
+    """The largest of ``top`` over the tiles under the box of cells [ia, ib] x [ja, jb] (either
+    order), the box one cell wider on each side: a bound that no rounding of a point between the
+    box's corners can leave."""
+    t = 0.0
+    for ti in range(max(min(ia, ib) - 1, 0) // TILE, min(max(ia, ib) + 1, nx - 1) // TILE + 1):
+        for tj in range(max(min(ja, jb) - 1, 0) // TILE, min(max(ja, jb) + 1, ny - 1) // TILE + 1):
+            if top[ti, tj] > t:
+                t = top[ti, tj]
+    return t
+
+
+@compiled
+def legs_clear(h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float, a: np.ndarray, b: np.ndarray,
+               k: int) -> np.ndarray:
     """(m,) bool: at every one of ``k`` evenly spaced points from a[i] to b[i] ((m, 3) [m]), the
-    point is above the raster value under it (the point a (1 - f) + b f, f = linspace(0, 1, k))."""
+    point is above the raster value under it (the point a (1 - f) + b f, f = linspace(0, 1, k)).
+
+    ``top`` is :func:`tile_max` of ``h``. The samples go in runs of ``CHUNK``; a run whose lower
+    end is above every tile under the box of its cells (one cell wider on each side, so that no
+    rounding of a sample can leave it) passes without a lookup per sample. The answer is the
+    sample-by-sample one: a run is skipped only where each of its samples would pass."""
     nx, ny = h.shape
     m = a.shape[0]
     out = np.ones(m, dtype=np.bool_)
     step = 1.0 / (k - 1) if k > 1 else 0.0
     for i in range(m):
-        for s in range(k):
-            f = 1.0 if s == k - 1 and k > 1 else s * step  # as np.linspace: the end exact
-            g = 1.0 - f
-            x = a[i, 0] * g + b[i, 0] * f
-            y = a[i, 1] * g + b[i, 1] * f
-            z = a[i, 2] * g + b[i, 2] * f
-            if not h[_cell(x, x0, res, nx), _cell(y, y0, res, ny)] < z:
-                out[i] = False
-                break
+        s0 = 0
+        while s0 < k and out[i]:
+            s1 = min(s0 + CHUNK, k)  # the run s0 .. s1 - 1
+            f0 = 1.0 if s0 == k - 1 and k > 1 else s0 * step
+            f1 = 1.0 if s1 - 1 == k - 1 and k > 1 else (s1 - 1) * step
+            za = a[i, 2] * (1.0 - f0) + b[i, 2] * f0
+            zb = a[i, 2] * (1.0 - f1) + b[i, 2] * f1
+            t = _tiles_over(top, nx, ny, _cell(a[i, 0] * (1.0 - f0) + b[i, 0] * f0, x0, res, nx),
+                            _cell(a[i, 0] * (1.0 - f1) + b[i, 0] * f1, x0, res, nx),
+                            _cell(a[i, 1] * (1.0 - f0) + b[i, 1] * f0, y0, res, ny),
+                            _cell(a[i, 1] * (1.0 - f1) + b[i, 1] * f1, y0, res, ny))
+            if t + 1e-6 < min(za, zb):
+                s0 = s1
+                continue
+            for s in range(s0, s1):
+                f = 1.0 if s == k - 1 and k > 1 else s * step  # as np.linspace: the end exact
+                g = 1.0 - f
+                x = a[i, 0] * g + b[i, 0] * f
+                y = a[i, 1] * g + b[i, 1] * f
+                z = a[i, 2] * g + b[i, 2] * f
+                if not h[_cell(x, x0, res, nx), _cell(y, y0, res, ny)] < z:
+                    out[i] = False
+                    break
+            s0 = s1
     return out
 
 
@@ -60,24 +113,36 @@ def _push_up(h: np.ndarray, x0: float, y0: float, res: float, x: float, y: float
 
 
 @compiled
-def path_roof(h: np.ndarray, x0: float, y0: float, res: float, ax: float, ay: float, bx: float, by: float) -> float:
+def path_roof(h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float, ax: float, ay: float, bx: float,
+              by: float) -> float:
     """The highest raster value under the horizontal segment (ax, ay) -> (bx, by), sampled once per
-    cell (k = ceil(length / res) + 1 evenly spaced points, both ends included)."""
+    cell (k = ceil(length / res) + 1 evenly spaced points, both ends included). ``top`` is
+    :func:`tile_max` of ``h``: a run of ``CHUNK`` samples whose tiles are no higher than the
+    highest value found so far is skipped (it cannot raise it)."""
     nx, ny = h.shape
     k = int(math.ceil(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2) / res)) + 1
     step = 1.0 / (k - 1) if k > 1 else 0.0
-    top = 0.0
-    for s in range(k):
-        f = 1.0 if s == k - 1 and k > 1 else s * step
-        v = h[_cell(ax * (1.0 - f) + bx * f, x0, res, nx), _cell(ay * (1.0 - f) + by * f, y0, res, ny)]
-        if v > top:
-            top = v
-    return top
+    best = 0.0
+    for s0 in range(0, k, CHUNK):
+        s1 = min(s0 + CHUNK, k)
+        f0 = 1.0 if s0 == k - 1 and k > 1 else s0 * step
+        f1 = 1.0 if s1 - 1 == k - 1 and k > 1 else (s1 - 1) * step
+        t = _tiles_over(top, nx, ny, _cell(ax * (1.0 - f0) + bx * f0, x0, res, nx),
+                        _cell(ax * (1.0 - f1) + bx * f1, x0, res, nx), _cell(ay * (1.0 - f0) + by * f0, y0, res, ny),
+                        _cell(ay * (1.0 - f1) + by * f1, y0, res, ny))
+        if t <= best:
+            continue
+        for s in range(s0, s1):
+            f = 1.0 if s == k - 1 and k > 1 else s * step
+            v = h[_cell(ax * (1.0 - f) + bx * f, x0, res, nx), _cell(ay * (1.0 - f) + by * f, y0, res, ny)]
+            if v > best:
+                best = v
+    return best
 
 
 @compiled
 def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: np.ndarray, clearance: float,
-        h: np.ndarray, x0: float, y0: float, res: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One decision step of every UAV (``UavWorld.move``'s rules).
 
     Returns (new poses (m, 3), refused (m,) bool, detoured (m,) bool, path length flown (m,) [m]).
@@ -89,7 +154,8 @@ def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: 
     altitude at its x, y to the cruise height z_c = max(target z, highest roof under the
     horizontal leg + clearance), then flies horizontally towards the target with what is left of
     ``reach`` (detoured). Only when z_c is above hi[2] (a roof too tall on the way) is the
-    horizontal move refused: the UAV then only changes altitude (clipped, pushed up) at its x, y."""
+    horizontal move refused: the UAV then only changes altitude (clipped, pushed up) at its x, y.
+    ``top`` is :func:`tile_max` of the roof raster ``h``."""
     m = pos.shape[0]
     target = np.empty((m, 3))
     refused = np.zeros(m, dtype=np.bool_)
@@ -116,7 +182,7 @@ def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: 
             longest = max(longest, math.sqrt((target[i, 0] - pos[i, 0]) ** 2 + (target[i, 1] - pos[i, 1]) ** 2))
     if moved.any():
         k = int(math.ceil(longest / res)) + 1
-        clear = legs_clear(h, x0, y0, res, pos[moved], target[moved], k)
+        clear = legs_clear(h, top, x0, y0, res, pos[moved], target[moved], k)
         j = 0
         for i in range(m):
             if moved[i]:
@@ -129,7 +195,7 @@ def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: 
                                  + (target[i, 2] - pos[i, 2]) ** 2)
             continue
         tx, ty = target[i, 0], target[i, 1]
-        zc = max(min(target[i, 2], hi[2]), path_roof(h, x0, y0, res, pos[i, 0], pos[i, 1], tx, ty) + clearance)
+        zc = max(min(target[i, 2], hi[2]), path_roof(h, top, x0, y0, res, pos[i, 0], pos[i, 1], tx, ty) + clearance)
         zc = max(zc, lo[2])
         if zc > hi[2]:  # refused: altitude only, where it is
             refused[i] = True

@@ -114,9 +114,14 @@ class FactoredCritic(nn.Module):
         k = ((cand - actions[..., None, :]) ** 2).sum(-1).argmin(-1, keepdim=True)
         return obs[..., lay.start:lay.start + len(lay)].gather(-1, k) * READING_SCALE
 
-    def forward(self, state: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def forward(self, state: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor,
+                reading: torch.Tensor | None = None) -> torch.Tensor:
+        """Q (..., 5); ``reading``: :meth:`reading` of (obs, actions), computed when not given (a
+        twin pair shares one)."""
         ids = self.ids.expand(*obs.shape[:-1], self.n)
-        extra = [self.reading(obs, actions)] if self.layout is not None else []
+        if self.layout is not None and reading is None:
+            reading = self.reading(obs, actions)
+        extra = [reading] if self.layout is not None else []
         return self.q(torch.cat([obs, ids, actions, *extra], dim=-1)).sum(-2) + self.v(state)
 
     def candidate_values(self, obs: torch.Tensor, actions: torch.Tensor, reading: torch.Tensor) -> torch.Tensor:
@@ -300,6 +305,11 @@ class Maddpg:
         return -self.config.maddpg.teacher_alpha * v.mean() / v.abs().mean().detach().clamp(min=1e-6)
 
     # ------------------------------------------------------------------ learning
+    @staticmethod
+    def _reading(pair: nn.ModuleList, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor | None:
+        """The flown candidates' reading that both critics of ``pair`` read (None without a layout)."""
+        return pair[0].reading(obs, actions) if pair[0].layout is not None else None
+
     def _target(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
         """y (B, 5) for every critic set."""
         c = self.config
@@ -311,7 +321,8 @@ class Maddpg:
             omega = batch["omega"]
             out = []
             for pair in self.target_critics:
-                qs = torch.stack([q(batch["next_state"], batch["next_obs"], a2) for q in pair])  # (k, B, 5)
+                r = self._reading(pair, batch["next_obs"], a2)
+                qs = torch.stack([q(batch["next_state"], batch["next_obs"], a2, r) for q in pair])  # (k, B, 5)
                 pick = (qs * omega).sum(-1).argmin(0)  # (B,) the pessimistic one
                 q = qs.gather(0, pick[None, :, None].expand(1, *qs.shape[1:]))[0]
                 out.append(batch["phi"] + batch["discount"][:, None] * q)
@@ -328,7 +339,8 @@ class Maddpg:
         ys = self._target(batch)
         critic_losses, q_values = [], []
         for k, pair in enumerate(self.critics):
-            qs = [q(state, obs, action) for q in pair]
+            r = self._reading(pair, obs, action)
+            qs = [q(state, obs, action, r) for q in pair]
             loss = sum(((q - ys[k]) ** 2).mean() for q in qs)
             optimizer_step(self.critic_optimizers[k], loss, self._critic_params[k], c.training.grad_clip)
             critic_losses.append(float(loss.item()) / len(qs))

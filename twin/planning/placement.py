@@ -86,8 +86,8 @@ class CandidateGrid:
         reach = w.v_max * w.dt_s
         act = np.clip((target - pos) / reach, -1.0, 1.0)
         start = np.repeat(np.asarray(pos, dtype=np.float64)[None, :], len(act), axis=0)
-        return fly(start, act, reach, w._lo, w._hi, float(w.config.building_clearance_m), hm.h, hm.x0, hm.y0,
-                   hm.res)[0]
+        return fly(start, act, reach, w._lo, w._hi, float(w.config.building_clearance_m), hm.h, hm.top, hm.x0,
+                   hm.y0, hm.res)[0]
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ import shapely
 from twin.coverage.cases import decision_stride
 from twin.errors import TwinError
 from twin.planning import PlanningConfig
-from twin.planning.kernels import fly, roof_heights
+from twin.planning.kernels import fly, roof_heights, tile_max
 
 SPLITS = ("train", "eval", "fit", "val")
 """Window sets: train | eval (disjoint traffic); fit | val split the train part for hyperparameter
@@ -70,6 +70,9 @@ class Heightmap:
             inside = shapely.contains_xy(grown, gx, gy)
             block = self.h[i0:i1 + 1, j0:j1 + 1]
             np.maximum(block, np.where(inside, height, 0.0), out=block)
+        self.top = tile_max(self.h)
+        """The tallest roof of each tile of cells (:func:`twin.planning.kernels.tile_max`): what a leg
+        check bounds its runs of samples by."""
 
     def _ix(self, x: float) -> int:
         return int(np.clip((x - self.x0) // self.res, 0, self.nx - 1))
@@ -200,7 +203,8 @@ class UavWorld:
         hm = self.heightmap
         old = self.pos
         target, blocked, detoured, flown = fly(old, a, self.v_max * self.dt_s, self._lo, self._hi,
-                                               float(self.config.building_clearance_m), hm.h, hm.x0, hm.y0, hm.res)
+                                               float(self.config.building_clearance_m), hm.h, hm.top, hm.x0, hm.y0,
+                                               hm.res)
         self.pos = target
         self.k += 1
         reach = self.v_max * self.dt_s
