@@ -199,7 +199,8 @@ class TrainingConfig:
                       choices=("inline", "lagged", "process"))
     counterfactuals: int = _f(0, "after each exploring env step, this many counterfactual steps replayed by "
                               "the twin from the same poses over the same traffic (UavCoverageEnv.what_if): in the "
-                              "j-th, UAV j mod m flies a uniform action of [-1, 1]^3 and the others the actions they "
+                              "j-th, UAV j mod m flies a uniform action of [-1, 1]^3 (a scoring actor: a uniform pick "
+                              "of its shortlisted candidates) and the others the actions they "
                               "flew; stored as one-step transitions beside the real one", lo=0, hi=64)
     grad_clip: float = _f(0.5, "max gradient norm of every actor and critic step (openai/maddpg's 0.5; 0 = off)",
                           lo=0.0, hi=1e6)

@@ -125,6 +125,25 @@ def test_the_scoring_actor_takes_a_candidate_and_lists_the_rule_first(scn: Scena
     assert actor.prior.grad is not None and actor.prior.grad.abs() > 0
 
 
+def test_a_scoring_actors_counterfactual_is_one_of_its_listed_candidates(scn: Scenario) -> None:
+    """``counterfactuals`` with a scoring actor: UAV i's other action is a candidate of its shortlist,
+    drawn uniformly (several of them over a few draws); the mlp actor's stays uniform on [-1, 1]^3."""
+    env, obs = started(scn)
+    agent = make_agent("maddpg", env, CFG, 0)
+    actor = agent.actors[0]
+    x = agent._actor_input(torch.as_tensor(obs))
+    listed = actor.candidate_actions(x, actor.shortlist(x)).numpy()  # (m, k, 3)
+    rng = np.random.default_rng(0)
+    for i in range(len(obs)):
+        picks = np.stack([agent.counterfactual_action(obs, i, rng) for _ in range(20)])
+        gap = np.abs(picks[:, None, :] - listed[i][None]).sum(-1).min(1)
+        assert gap.max() < 1e-6
+        assert len(np.unique(picks.round(6), axis=0)) > 3
+    mlp = make_agent("maddpg", env, replace_config(CFG, actor="mlp"), 0)
+    a = mlp.counterfactual_action(obs, 0, np.random.default_rng(1))
+    np.testing.assert_array_equal(a, np.random.default_rng(1).uniform(-1.0, 1.0, 3))
+
+
 def test_the_numpy_decision_is_the_torch_forward_pass(scn: Scenario) -> None:
     """agent.act (ScoringActor.act, numpy) takes the candidate the torch forward pass takes, also
     once the learned term outweighs the rule's order, and reads the parameters as they are now."""

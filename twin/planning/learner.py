@@ -160,15 +160,19 @@ class Learner:
 
     def what_ifs(self, env: Any, real: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
         """``counterfactuals`` replays of the step just taken (:meth:`UavCoverageEnv.what_if`): in
-        the j-th, UAV j mod m flies a uniform action and the others fly theirs (COMA's per-agent
-        counterfactual: each UAV's own move against the rest held fixed). Stores them (:meth:`store`)
-        (a teacher's label, when the real one carries it, with them) and returns the real transition."""
+        the j-th, UAV j mod m flies another action and the others fly theirs (COMA's per-agent
+        counterfactual: each UAV's own move against the rest held fixed). The other action is a
+        uniform one of [-1, 1]^3, or for an agent that picks among candidates (a scoring actor,
+        ``counterfactual_action``) one of the candidates it chooses among, uniformly. Stores them
+        (:meth:`store`) (a teacher's label, when the real one carries it, with them) and returns the
+        real transition."""
         c, action = self.config, real["action"]
         m = len(action)
+        pick = getattr(self.agent, "counterfactual_action", None)
         others = []
         for j in range(c.training.counterfactuals):
             other = action.copy()
-            other[j % m] = rng.uniform(-1.0, 1.0, 3)
+            other[j % m] = pick(real["obs"], j % m, rng) if pick is not None else rng.uniform(-1.0, 1.0, 3)
             o2, s2, phi2 = env.what_if(other)
             others.append({**real, "action": other, "phi": phi2, "next_obs": o2, "next_state": s2})
         for t in others:

@@ -262,6 +262,19 @@ class Maddpg:
             a = a + noise * rng.standard_normal(a.shape)
         return np.clip(a, -1.0, 1.0)
 
+    def counterfactual_action(self, obs: np.ndarray, i: int, rng: np.random.Generator) -> np.ndarray:
+        """UAV i's action in a counterfactual replay (``counterfactuals``): with a scoring actor one
+        of the candidates on its shortlist for observations ``obs`` (m, obs_dim), uniformly (the
+        critic then learns the values of the poses the actor chooses among); else uniform on
+        [-1, 1]^3."""
+        if not self.scoring:
+            return rng.uniform(-1.0, 1.0, 3)
+        actor = self.actors[0]
+        x = self._actor_input(torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device))[i]
+        with torch.inference_mode():
+            listed = actor.candidate_actions(x, actor.shortlist(x))
+        return listed[int(rng.integers(len(listed)))].cpu().numpy().astype(np.float64)
+
     def _imitation(self, a_new: torch.Tensor, batch: dict[str, torch.Tensor], pre: torch.Tensor) -> torch.Tensor:
         """With a teacher, ``teacher_bc`` times the mean squared distance (over the labelled
         transitions, summed over the action's components, averaged over the UAVs) from the
