@@ -58,10 +58,12 @@ def test_a_curve_in_legs_is_one_run(scn, tmp_path: Path) -> None:
     assert again == curve and len(said) == 2
     from twin.experiments.curve import main
 
-    assert main([str(tmp_path / "fig.png"), str(tmp_path / "c"), "--ref", "rule=33"]) == 0
+    assert main([str(tmp_path / "fig.png"), str(tmp_path / "c"), "--label", "MADDPG", "--ref", "rule=33"]) == 0
     assert (tmp_path / "fig.png").stat().st_size > 10_000
     with pytest.raises(SystemExit, match="not NAME=PERCENT"):
         main([str(tmp_path / "fig.png"), str(tmp_path / "c"), "--ref", "rule=high"])
+    with pytest.raises(SystemExit, match="put it after CURVE_DIR"):
+        main([str(tmp_path / "fig.png"), "--label", "MADDPG", str(tmp_path / "c")])
     with pytest.raises(TwinError, match="holds the curve of"):
         run(scn, "maddpg", seed=2, out=tmp_path / "c", steps=0, planning=SMALL, cache_ref="tiny",
             eval_episodes=1, points=[3, 6])

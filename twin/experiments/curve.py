@@ -109,9 +109,11 @@ def run(scenario: Any, algo: str, *, seed: int, out: str | Path, steps: int, pla
     return curve
 
 
-def figure(path: str | Path, folders: list[str | Path], refs: dict[str, float] | None = None) -> Path:
+def figure(path: str | Path, folders: list[str | Path], refs: dict[str, float] | None = None,
+           labels: dict[str, str] | None = None) -> Path:
     """Held-out URLLC CR against env steps (log axis) for each curve folder, the paper's budget
-    marked, and ``refs`` (name -> URLLC CR %, e.g. a rule's) as horizontal lines."""
+    marked, and ``refs`` (name -> URLLC CR %, e.g. a rule's) as horizontal lines. A folder's line
+    is named ``labels[folder]``, else by its algorithm, settings and seed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,8 +126,9 @@ def figure(path: str | Path, folders: list[str | Path], refs: dict[str, float] |
             raise TwinError(f"{folder} holds no curve.json; run twin experiment curve --out {folder} first")
         rows = sorted(curve["rows"], key=lambda r: r["env_steps"])
         s = curve["spec"]
-        label = f"{s['algo']}{' ' + ','.join(f'{k}={v}' for k, v in s['planning'].items()) if s['planning'] else ''}" \
-                f" s{s['seed']}"
+        label = (labels or {}).get(str(folder)) or \
+            f"{s['algo']}{' ' + ','.join(f'{k}={v}' for k, v in s['planning'].items()) if s['planning'] else ''}" \
+            f" s{s['seed']}"
         ax.plot([r["env_steps"] for r in rows], [r["urllc_cr"] for r in rows], marker="o", label=label[:60])
     for k, (name, value) in enumerate((refs or {}).items()):
         ax.axhline(value, color=f"C{k + 3}", ls="--", lw=1)
@@ -139,7 +142,7 @@ def figure(path: str | Path, folders: list[str | Path], refs: dict[str, float] |
     ax.set_xlabel("env steps (episodes x 25)")
     ax.set_ylabel("held-out URLLC CR [%] (10 windows)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="center right")
+    ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -149,11 +152,16 @@ def figure(path: str | Path, folders: list[str | Path], refs: dict[str, float] |
 
 
 def main(argv: list[str]) -> int:
-    """``FIG.png CURVE_DIR... [--ref NAME=PERCENT]...``"""
-    folders, refs, rest = [], {}, list(argv[1:])
+    """``FIG.png CURVE_DIR [--label NAME]... [--ref NAME=PERCENT]...`` (``--label``: the line's name
+    for the folder before it)."""
+    folders, refs, labels, rest = [], {}, {}, list(argv[1:])
     while rest:
         item = rest.pop(0)
-        if item == "--ref" and rest:
+        if item == "--label" and rest:
+            if not folders:
+                sys.exit("twin: error: --label names the curve folder before it; put it after CURVE_DIR")
+            labels[folders[-1]] = rest.pop(0)
+        elif item == "--ref" and rest:
             name, _, value = rest.pop(0).partition("=")
             try:
                 refs[name] = float(value)
@@ -162,9 +170,9 @@ def main(argv: list[str]) -> int:
         else:
             folders.append(item)
     if not argv or not folders:
-        sys.exit("usage: python -m twin.experiments.curve FIG.png CURVE_DIR... [--ref NAME=PERCENT]...")
+        sys.exit("usage: python -m twin.experiments.curve FIG.png CURVE_DIR [--label NAME]... [--ref NAME=PERCENT]...")
     try:
-        print(figure(argv[0], folders, refs))
+        print(figure(argv[0], folders, refs, labels))
     except TwinError as e:
         sys.exit(f"twin: error: {e}")
     return 0
