@@ -142,7 +142,8 @@ def path_roof(h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float, 
 
 @compiled
 def fly(pos: np.ndarray, actions: np.ndarray, reach: float, lo: np.ndarray, hi: np.ndarray, clearance: float,
-        h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        h: np.ndarray, top: np.ndarray, x0: float, y0: float,
+        res: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One decision step of every UAV (``UavWorld.move``'s rules).
 
     Returns (new poses (m, 3), refused (m,) bool, detoured (m,) bool, path length flown (m,) [m]).
