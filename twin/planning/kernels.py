@@ -63,6 +63,21 @@ def _tiles_over(top: np.ndarray, nx: int, ny: int, ia: int, ib: int, ja: int, jb
 
 
 @compiled
+def _frac(s: int, k: int, step: float) -> float:
+    """Sample s's place in [0, 1] of k evenly spaced samples, as np.linspace: the end exact."""
+    return 1.0 if s == k - 1 and k > 1 else s * step
+
+
+@compiled
+def _run_top(top: np.ndarray, nx: int, ny: int, x0: float, y0: float, res: float, ax: float, ay: float, bx: float,
+             by: float, f0: float, f1: float) -> float:
+    """:func:`_tiles_over` for the run of samples from fraction f0 to f1 of the leg (ax, ay) -> (bx, by)."""
+    return _tiles_over(top, nx, ny, _cell(ax * (1.0 - f0) + bx * f0, x0, res, nx),
+                       _cell(ax * (1.0 - f1) + bx * f1, x0, res, nx), _cell(ay * (1.0 - f0) + by * f0, y0, res, ny),
+                       _cell(ay * (1.0 - f1) + by * f1, y0, res, ny))
+
+
+@compiled
 def legs_clear(h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float, a: np.ndarray, b: np.ndarray,
                k: int) -> np.ndarray:
     """(m,) bool: at every one of ``k`` evenly spaced points from a[i] to b[i] ((m, 3) [m]), the
@@ -80,19 +95,14 @@ def legs_clear(h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float,
         s0 = 0
         while s0 < k and out[i]:
             s1 = min(s0 + CHUNK, k)  # the run s0 .. s1 - 1
-            f0 = 1.0 if s0 == k - 1 and k > 1 else s0 * step
-            f1 = 1.0 if s1 - 1 == k - 1 and k > 1 else (s1 - 1) * step
+            f0, f1 = _frac(s0, k, step), _frac(s1 - 1, k, step)
             za = a[i, 2] * (1.0 - f0) + b[i, 2] * f0
             zb = a[i, 2] * (1.0 - f1) + b[i, 2] * f1
-            t = _tiles_over(top, nx, ny, _cell(a[i, 0] * (1.0 - f0) + b[i, 0] * f0, x0, res, nx),
-                            _cell(a[i, 0] * (1.0 - f1) + b[i, 0] * f1, x0, res, nx),
-                            _cell(a[i, 1] * (1.0 - f0) + b[i, 1] * f0, y0, res, ny),
-                            _cell(a[i, 1] * (1.0 - f1) + b[i, 1] * f1, y0, res, ny))
-            if t + 1e-6 < min(za, zb):
+            if _run_top(top, nx, ny, x0, y0, res, a[i, 0], a[i, 1], b[i, 0], b[i, 1], f0, f1) + 1e-6 < min(za, zb):
                 s0 = s1
                 continue
             for s in range(s0, s1):
-                f = 1.0 if s == k - 1 and k > 1 else s * step  # as np.linspace: the end exact
+                f = _frac(s, k, step)
                 g = 1.0 - f
                 x = a[i, 0] * g + b[i, 0] * f
                 y = a[i, 1] * g + b[i, 1] * f
@@ -125,15 +135,10 @@ def path_roof(h: np.ndarray, top: np.ndarray, x0: float, y0: float, res: float, 
     best = 0.0
     for s0 in range(0, k, CHUNK):
         s1 = min(s0 + CHUNK, k)
-        f0 = 1.0 if s0 == k - 1 and k > 1 else s0 * step
-        f1 = 1.0 if s1 - 1 == k - 1 and k > 1 else (s1 - 1) * step
-        t = _tiles_over(top, nx, ny, _cell(ax * (1.0 - f0) + bx * f0, x0, res, nx),
-                        _cell(ax * (1.0 - f1) + bx * f1, x0, res, nx), _cell(ay * (1.0 - f0) + by * f0, y0, res, ny),
-                        _cell(ay * (1.0 - f1) + by * f1, y0, res, ny))
-        if t <= best:
+        if _run_top(top, nx, ny, x0, y0, res, ax, ay, bx, by, _frac(s0, k, step), _frac(s1 - 1, k, step)) <= best:
             continue
         for s in range(s0, s1):
-            f = 1.0 if s == k - 1 and k > 1 else s * step
+            f = _frac(s, k, step)
             v = h[_cell(ax * (1.0 - f) + bx * f, x0, res, nx), _cell(ay * (1.0 - f) + by * f, y0, res, ny)]
             if v > best:
                 best = v
