@@ -213,9 +213,10 @@ class TrainingConfig:
 class MaddpgConfig:
     """``[planning.maddpg]``: MADDPG's own keys (MADDPG-PIS, MADDPG-FA and MADDPG-BO's trials too)."""
 
-    actor: str = _f("mlp", "the actor: mlp (two ReLU layers, tanh) | scores (one score per candidate pose of "
-                    "the look-ahead sensor, the best candidate's action taken, twin.planning.scoring; needs "
-                    "observe_ahead)", choices=("mlp", "scores"))
+    actor: str = _f("mlp", "the actor: mlp (two ReLU layers, tanh) | scores (one score per candidate pose, the "
+                    "best candidate's action taken, twin.planning.scoring: the look-ahead sensor's candidates "
+                    "with observe_ahead, else the LoS probes' (here and 8 bearings, at h_max); untrained, it "
+                    "plays the look-ahead rule or the probe rule)", choices=("mlp", "scores"))
     policy_delay: int = _f(2, "actor and target updates every this many critic updates (TD3)", lo=1, hi=100)
     critic_init: str = _f("default", "where the critics' values start: default (PyTorch's initialisation, "
                           "near 0) | return (at the first update each critic's output is shifted so that its mean "

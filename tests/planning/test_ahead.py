@@ -212,11 +212,39 @@ def test_the_sensor_reads_nothing_after_the_decision_instant(scn: Scenario) -> N
         np.testing.assert_array_equal(a, b)
 
 
-def test_a_scoring_actor_needs_the_sensor(scn: Scenario) -> None:
-    cfg = replace_config(CFG, observe_ahead=False)
+def test_a_scoring_actor_needs_a_sensor_of_candidates(scn: Scenario) -> None:
+    cfg = replace_config(CFG, observe_ahead=False, observe_probes=False)
     env = make_env(scn, "maddpg", cfg, split="eval")
-    with pytest.raises(TwinError, match="observe_ahead = true"):
+    with pytest.raises(TwinError, match="observe_ahead = true or observe_probes = true"):
         make_agent("maddpg", env, cfg, 0)
+
+
+def test_without_the_look_ahead_sensor_the_scoring_actor_picks_a_probe_and_starts_at_the_probe_rule(
+        scn: Scenario) -> None:
+    """On the paper's observation the candidates are the LoS probes (here and 8 bearings, flown to
+    at h_max): their readings are the observed probes, and the untrained actor plays the probe rule
+    at UAV poses drawn over the flight box (the same action wherever the rule's target is inside it)."""
+    from twin.planning.observations import PROBES, observations, probes
+
+    cfg = replace_config(CFG, observe_ahead=False, probe_m=40.0)
+    env, _ = started(scn, cfg)
+    layout, w = env.scoring_layout, env.world
+    assert env.ahead_layout is None and len(layout) == PROBES + 1
+    agent, rule = make_agent("maddpg", env, cfg, 0), make_agent("probe", env, cfg, 0)
+    rng = np.random.default_rng(0)
+    same = moved = 0
+    for _ in range(30):
+        w.pos[:] = rng.uniform(w._lo, w._hi, w.pos.shape)
+        o = observations(env)
+        obs = np.stack([o[ag] for ag in env.possible_agents])
+        np.testing.assert_array_equal(obs[:, layout.start:layout.start + len(layout)],
+                                      probes(env)[:, :PROBES + 1].astype(np.float32))
+        a, b = agent.act(obs, None), rule.act(obs, None)
+        listed = np.abs(layout.actions(obs[:, 2]) - b[:, None, :]).max(-1).min(-1) < 1e-6  # target not clipped
+        np.testing.assert_allclose(a[listed], b[listed], atol=1e-6)
+        same += int(listed.sum())
+        moved += int((np.abs(b[listed, :2]).max(-1) > 0).sum())
+    assert same >= 40 and moved >= 5  # the rule flew to a bearing: the check can fail
 
 
 def test_the_sensor_reads_the_same_whatever_the_reward_verifies(scn: Scenario) -> None:

@@ -19,7 +19,7 @@ def _maddpg(env: Any, config: Any, generator: Any) -> Any:
     from twin.planning.maddpg import Maddpg
 
     return Maddpg(len(env.possible_agents), env.obs_dim, env.state_dim, config, generator,
-                  ahead_layout=env.ahead_layout)
+                  layout=env.scoring_layout)
 
 
 def _sac(env: Any, config: Any, generator: Any) -> Any:

@@ -111,6 +111,8 @@ class UavCoverageEnv(ParallelEnv):
         self.obs_dim = obs_blocks.obs_dim(self.config, m)
         self._ahead = obs_blocks.AheadSensor(self) if self.config.observe_ahead else None
         self.ahead_layout = obs_blocks.ahead_layout(self)
+        self.scoring_layout = obs_blocks.scoring_layout(self)
+        """The candidates a scoring actor picks from (:func:`twin.planning.observations.scoring_layout`)."""
         self.actions = action_type(self)
         """What an action means (:func:`twin.planning.actions.action_type` of ``config.action``)."""
         self.state_dim = 3 * m + 3 * S * S + m + 1 + 5

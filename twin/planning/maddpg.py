@@ -33,8 +33,9 @@ What is taken from where (and why):
 - **Exploration** Gaussian noise on the action then clipped to the box (CleanRL's DDPG/TD3),
   std decaying linearly from noise_start to noise_end over noise_decay_episodes (:func:`noise_std`).
 - **A scoring actor** (``actor = "scores"``, :mod:`twin.planning.scoring`) picks one of its
-  shortlisted candidate poses. Its critic also reads the look-ahead reading of the candidate the
-  action flies to (the nearest one), and it is trained on the expected critic value of its choice,
+  shortlisted candidate poses (the look-ahead sensor's, or the LoS probes' on the paper's
+  observation). Its critic also reads the reading of the candidate the action flies to (the
+  nearest one), and it is trained on the expected critic value of its choice,
   L_actor = -mean omega . (sum_i sum_k p_ik q(o_i, i, a_ik, r_ik) + V(s)), p_i the softmax of
   UAV i's scores (the factored critic scores each UAV's candidates alone; the "all-action" policy
   gradient of mean actor-critic, Allen et al. 2017). Why: with the action as three numbers beside
@@ -105,7 +106,7 @@ class FactoredCritic(nn.Module):
                                  persistent=False)
 
     def reading(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """(..., m, 1): with a look-ahead ``layout``, the reading (x ``READING_SCALE``) of the candidate
+        """(..., m, 1): with a candidate ``layout``, the reading (x ``READING_SCALE``) of the candidate
         nearest each action (..., m, 3), the one a scoring actor's action flies to."""
         from twin.planning.scoring import READING_SCALE, flown_actions
 
@@ -126,7 +127,7 @@ class FactoredCritic(nn.Module):
 
     def candidate_values(self, obs: torch.Tensor, actions: torch.Tensor, reading: torch.Tensor) -> torch.Tensor:
         """(B, m, k, 5): each UAV's term q(o_i, i, a_ik, r_ik) at k candidate actions (B, m, k, 3) whose
-        readings are ``reading`` (B, m, k) (a look-ahead ``layout``). The first layer's observation
+        readings are ``reading`` (B, m, k) (a candidate ``layout``). The first layer's observation
         part is computed once per UAV: the cost is that of the k candidates' four inputs, not of k
         whole observations."""
         first, rest = self.q[0], self.q[1:]
@@ -197,25 +198,25 @@ class Maddpg:
     learns = True
 
     def __init__(self, n_agents: int, obs_dim: int, state_dim: int, config: PlanningConfig,
-                 generator: torch.Generator, act_dim: int = 3, ahead_layout: Any = None) -> None:
+                 generator: torch.Generator, act_dim: int = 3, layout: Any = None) -> None:
         self.n, self.act_dim, self.config = n_agents, act_dim, config
-        self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "ahead_layout": ahead_layout})
+        self._spec = ((n_agents, obs_dim, state_dim), {"act_dim": act_dim, "layout": layout})
         self.generator = generator
         h = config.training.hidden
         in_dim = obs_dim + n_agents
         self.scoring = config.maddpg.actor == "scores"
         # one shared actor and one critic pair (clipped double-Q), each in a list of one set
         if self.scoring:
-            if ahead_layout is None or act_dim != 3:
-                raise TwinError("actor = scores picks one of the look-ahead sensor's candidates; set observe_ahead = "
-                                "true, or actor = mlp")
+            if layout is None or act_dim != 3:
+                raise TwinError("actor = scores picks one of the look-ahead sensor's or the LoS probes' candidates; "
+                                "set observe_ahead = true or observe_probes = true, or actor = mlp")
             from twin.planning.scoring import ScoringActor
 
-            self.actors = nn.ModuleList([ScoringActor(ahead_layout, in_dim, h)])
+            self.actors = nn.ModuleList([ScoringActor(layout, in_dim, h)])
         else:
             self.actors = nn.ModuleList([Actor(in_dim, act_dim, h)])
-        layout = ahead_layout if self.scoring else None
-        self.critics = nn.ModuleList([nn.ModuleList(FactoredCritic(n_agents, obs_dim, state_dim, act_dim, h, layout)
+        self.critics = nn.ModuleList([nn.ModuleList(FactoredCritic(n_agents, obs_dim, state_dim, act_dim, h,
+                                                                   layout if self.scoring else None)
                                                     for _ in range(2))])
         init_uniform(self.actors, generator)
         init_uniform(self.critics, generator)

@@ -51,16 +51,19 @@ to the candidate's reading: never enough to outweigh one more user left to it (3
 
 
 @dataclass(frozen=True)
-class AheadLayout:
-    """Where an observation holds the look-ahead sensor (``observe_ahead``) and what each of its
-    candidates is, read by an actor that scores them (``actor = "scores"``). Candidate k's env
-    action is ``clip((offsets[k], (altitudes[k] - z) * climb), -1, 1)``, z the observed altitude
-    feature (index 2): the action :meth:`twin.planning.placement.CandidateGrid.poses` flies."""
+class CandidateLayout:
+    """Where an observation holds a sensor with one reading per candidate pose, and what each
+    candidate is, read by an actor that scores them (``actor = "scores"``): the look-ahead sensor
+    (``observe_ahead``, :meth:`AheadSensor.layout`) or, without it, the LoS probes
+    (:func:`probe_layout`). Candidate k's env action is ``clip((offsets[k], (altitudes[k] - z) *
+    climb), -1, 1)``, z the observed altitude feature (index 2): for the look-ahead sensor the
+    action :meth:`twin.planning.placement.CandidateGrid.poses` flies, for the probes the probe rule's."""
 
     start: int  # index of candidate 0's feature
     offsets: np.ndarray  # (n, 2): horizontal offsets over one step's reach (v_max dt)
     altitudes: np.ndarray  # (n,): target altitudes as fractions of [h_min, h_max]
     climb: float  # (h_max - h_min) over the reach
+    legs: np.ndarray  # (n,) float32: the squared horizontal leg over the reach's, as the rules order ties
 
     def __len__(self) -> int:
         return len(self.altitudes)
@@ -72,8 +75,7 @@ class AheadLayout:
         r = np.asarray(reading, dtype=np.float32)
         z = np.asarray(z, dtype=np.float32)
         dz = np.clip((self.altitudes.astype(np.float32) - z[..., None]) * np.float32(self.climb), -1.0, 1.0)
-        off2 = (self.offsets.astype(np.float32) ** 2).sum(-1)
-        leg2 = np.minimum(off2 + dz * dz, np.float32(1.0))
+        leg2 = np.minimum(self.legs + dz * dz, np.float32(1.0))
         by_leg = np.argsort(leg2, axis=-1, kind="stable")
         by_reading = np.argsort(-np.take_along_axis(r, by_leg, -1), axis=-1, kind="stable")
         return np.take_along_axis(by_leg, by_reading, -1)
@@ -107,9 +109,10 @@ class AheadSensor:
         self.climb = (w.h_max - w.h_min) / reach
         self.placement = np.full(w.n_uavs, -1, dtype=np.int64)
 
-    def layout(self, start: int) -> AheadLayout:
+    def layout(self, start: int) -> CandidateLayout:
         """The sensor's candidates as an observation holds them from index ``start``."""
-        return AheadLayout(start, self.offsets, self.altitudes, self.climb)
+        legs = (self.offsets.astype(np.float32) ** 2).sum(-1)
+        return CandidateLayout(start, self.offsets, self.altitudes, self.climb, legs)
 
     def read(self, env: Any) -> np.ndarray:
         """(m, AHEAD) the reading of every UAV of ``env`` (:func:`ahead`); the placement it is read
@@ -170,11 +173,37 @@ def ahead(env: Any) -> np.ndarray:
     return env._ahead.read(env)
 
 
-def ahead_layout(env: Any) -> AheadLayout | None:
+def ahead_layout(env: Any) -> CandidateLayout | None:
     """Where an observation holds the look-ahead sensor (``observe_ahead``, else None): its last block."""
     if not env.config.observe_ahead:
         return None
     return env._ahead.layout(env.obs_dim - len(env._ahead.grid))
+
+
+def probe_layout(env: Any) -> CandidateLayout | None:
+    """The LoS probes (``observe_probes``, else None) as candidates: the UAV's own place and the
+    PROBES bearings at ``probe_m`` (the probe above is not one: the rule reads it, never picks it),
+    every one flown to at h_max. Their first-best is the probe rule's choice
+    (:class:`twin.planning.baselines.ProbePlanner`: the best bearing if it sees more than here,
+    ties to the first, else stay; the look-ahead rule's order puts "here", the shortest leg, first
+    among equal readings, and the bearings' legs are equal, so the first of tied bearings), so a
+    scoring actor over them starts at that rule."""
+    c, w = env.config, env.world
+    if not c.observe_probes:
+        return None
+    reach = w.v_max * w.dt_s
+    start = _probes_start(c, w.n_uavs)
+    offsets = np.vstack([np.zeros((1, 2)), c.probe_m / reach * PROBE_BEARINGS])
+    legs = np.full(PROBES + 1, np.float32((c.probe_m / reach) ** 2), dtype=np.float32)
+    legs[0] = 0.0
+    return CandidateLayout(start, offsets, np.ones(PROBES + 1), (w.h_max - w.h_min) / reach, legs)
+
+
+def scoring_layout(env: Any) -> CandidateLayout | None:
+    """The candidates a scoring actor picks from: the look-ahead sensor's where it is observed, else
+    the LoS probes' (None without either)."""
+    layout = ahead_layout(env)
+    return layout if layout is not None else probe_layout(env)
 
 
 def nearest_urllc(env: Any) -> np.ndarray:
@@ -327,14 +356,18 @@ def global_state(env: Any) -> np.ndarray:
     return np.minimum(np.maximum(out, -1.0), 1.0).astype(np.float32)
 
 
+def _probes_start(config: Any, n_uavs: int) -> int:
+    """Where the optional blocks start (the LoS probes first): after the pose, the others' poses, the
+    load share, the nearest URLLC users, omega and the cluster."""
+    return 3 + 3 * (n_uavs - 1) + 1 + 4 * config.near_users + 5 + 3
+
+
 def obs_dim(config: Any, n_uavs: int) -> int:
     """The length of one UAV's observation under ``config``."""
-    m = n_uavs
-    d = 3 + 3 * (m - 1) + 1 + 4 * config.near_users + 5 + 3
-    d += PROBES + 2 if config.observe_probes else 0
+    d = _probes_start(config, n_uavs) + (PROBES + 2 if config.observe_probes else 0)
     return d + (4 if config.observe_walls else 0) + (AHEAD if config.observe_ahead else 0)
 
 
-__all__ = ["AHEAD", "AheadLayout", "AheadSensor", "ahead", "ahead_layout", "PROBES", "PROBE_BEARINGS", "PROBE_SCALE",
-           "nearest_urllc", "cluster", "probes", "walls", "pose_features", "global_cells", "density", "uncovered_mask",
-           "observations", "global_state", "obs_dim"]
+__all__ = ["AHEAD", "AheadSensor", "CandidateLayout", "ahead", "ahead_layout", "probe_layout", "scoring_layout",
+           "PROBES", "PROBE_BEARINGS", "PROBE_SCALE", "nearest_urllc", "cluster", "probes", "walls", "pose_features",
+           "global_cells", "density", "uncovered_mask", "observations", "global_state", "obs_dim"]

@@ -1,21 +1,26 @@
 """The scoring actor: a deterministic policy that picks one of its UAV's candidate poses.
 
-With the look-ahead sensor in the observation (``observe_ahead``: a reading per candidate pose of
-the UAV's grid, :func:`twin.planning.observations.ahead`), MADDPG's actor (``actor = "scores"``)
-scores every candidate from its reading, its geometry and the rest of the observation,
+The candidates are those of a sensor with one reading per pose
+(:func:`twin.planning.observations.scoring_layout`): with the look-ahead sensor in the observation
+(``observe_ahead``: a reading per candidate pose of the UAV's grid,
+:func:`twin.planning.observations.ahead`) its grid, whose first-best is the look-ahead rule's
+choice; on the paper's observation the LoS probes (here and 8 bearings, flown to at h_max,
+:func:`twin.planning.observations.probe_layout`), whose first-best is the probe rule's. MADDPG's
+actor (``actor = "scores"``) scores every candidate from its reading, its geometry and the rest of
+the observation,
 
     h_k  = relu(C(context) + G geo_k + u_1 r_k + u_2 (r_k - max_j r_j) + u_3 rank_k)   (SCORE_HIDDEN,)
     s_k  = g (v . h_k + b) - beta k             one score per candidate of the shortlist (k its place)
     a    = a_{argmax s}
 
-over a shortlist of the candidates in the look-ahead rule's order (the largest readings, ties to
-the shorter leg; rank_k the place on it over its length; beta, learnt, starts at ``RULE_PRIOR``
+over a shortlist of the candidates in the rule's order (the largest readings, ties to the shorter
+leg, then the first; rank_k the place on it over its length; beta, learnt, starts at ``RULE_PRIOR``
 and the gain g at 0, so the untrained actor plays the rule), with
 r_k the reading (x ``READING_SCALE``), geo_k the candidate's offset and altitude, context
 the observation without the sensor (plus the agent id) through two ReLU layers, and a_k the env
-action that flies to candidate k (:meth:`twin.planning.observations.AheadLayout.actions`). The
-action taken is a candidate's exactly (so the policy can express the look-ahead rule, the
-argmax of the reading). RL trains the scores through p = softmax(s): MADDPG's actor loss is the
+action that flies to candidate k (:meth:`twin.planning.observations.CandidateLayout.actions`). The
+action taken is a candidate's exactly (so the policy can express the rule, the argmax of the
+reading). RL trains the scores through p = softmax(s): MADDPG's actor loss is the
 critic's expected value of the choice, sum_k p_k Q(a_k) (:mod:`twin.planning.maddpg`), over the
 listed candidates and their readings that :meth:`ScoringActor.forward` leaves in ``listed`` and
 ``listed_reading``. One hidden layer over (candidate, context) pairs: the first layer is a sum
@@ -35,30 +40,32 @@ import torch
 from torch import nn
 
 SHORTLIST = 32
-"""Candidates scored per UAV: those with the largest readings, ties to the shorter leg (the look-ahead
-rule's order); the rest are never picked. The rule's choice is always on the list, first."""
+"""Candidates scored per UAV: those with the largest readings, ties to the shorter leg (the rule's
+order); the rest are never picked. The rule's choice is always on the list, first. The probes'
+9 candidates are all listed."""
 SCORE_HIDDEN = 32
 """Hidden units of the per-candidate layer (the context layers have ``planning.training.hidden``): the
 B x m x n x SCORE_HIDDEN pass is the actor's whole cost."""
 RULE_PRIOR = 1.0
 """The scores start at -RULE_PRIOR x the place on the shortlist (a learnt scale), the network's
 term at zero (a learnt gain that starts at 0, ReZero, Bachlechner et al. 2021): the untrained
-actor plays the look-ahead rule, and imitation and the critic's gradient move it from there."""
+actor plays its sensor's rule, and imitation and the critic's gradient move it from there."""
 READING_SCALE = 10.0
-"""The sensor's share of the URLLC users enters the scores times this (one user of 30 -> 0.33)."""
+"""A reading enters the scores times this: the look-ahead sensor's share of the URLLC users (one
+user of 30 -> 0.33), a probe's count over PROBE_SCALE = 10 (one user -> 1)."""
 
 
 def flown_actions(offsets: torch.Tensor, altitudes: torch.Tensor, climb: float, z: torch.Tensor) -> torch.Tensor:
     """(..., k, 3) the env actions that fly to candidates of horizontal ``offsets`` (..., k, 2) and
     target ``altitudes`` (..., k) from altitude features ``z`` (..., 1), as
-    :meth:`twin.planning.observations.AheadLayout.actions` (clipped to [-1, 1])."""
+    :meth:`twin.planning.observations.CandidateLayout.actions` (clipped to [-1, 1])."""
     dz = (altitudes - z) * climb
     return torch.cat([offsets.expand(*dz.shape, 2), dz[..., None]], -1).clamp(-1.0, 1.0)
 
 
 class ScoringActor(nn.Module):
     """mu: actor input (in_dim,) -> (action (3,), scores (n,)) over the candidates of ``layout``
-    (:class:`twin.planning.observations.AheadLayout`; its indices are into the actor's input)."""
+    (:class:`twin.planning.observations.CandidateLayout`; its indices are into the actor's input)."""
 
     def __init__(self, layout: Any, in_dim: int, hidden: int) -> None:
         super().__init__()
@@ -70,7 +77,8 @@ class ScoringActor(nn.Module):
                              persistent=False)
         self.register_buffer("altitudes", torch.as_tensor(np.asarray(layout.altitudes), dtype=torch.float32),
                              persistent=False)
-        self.register_buffer("offsets2", (self.offsets**2).sum(-1), persistent=False)
+        self.register_buffer("offsets2", torch.as_tensor(np.asarray(layout.legs), dtype=torch.float32),
+                             persistent=False)
         self.context = nn.Sequential(nn.Linear(in_dim - self.n, hidden), nn.ReLU(), nn.Linear(hidden, SCORE_HIDDEN))
         self.candidate = nn.Linear(3, SCORE_HIDDEN, bias=False)
         self.reading = nn.Linear(3, SCORE_HIDDEN, bias=False)
@@ -85,8 +93,8 @@ class ScoringActor(nn.Module):
         self.listed_reading: torch.Tensor | None = None
 
     def shortlist(self, x: torch.Tensor) -> torch.Tensor:
-        """(..., k) indices of the candidates scored: the head of the look-ahead rule's order
-        (:meth:`twin.planning.observations.AheadLayout.order`, the same sorts in torch)."""
+        """(..., k) indices of the candidates scored: the head of the rule's order
+        (:meth:`twin.planning.observations.CandidateLayout.order`, the same sorts in torch)."""
         dz = ((self.altitudes - x[..., 2:3]) * self.climb).clamp(-1.0, 1.0)
         leg2 = (self.offsets2 + dz * dz).clamp(max=1.0)  # the squared leg over the reach, as the rule's
         # the rule's order: reading down, then leg up, then grid order (two stable sorts)
