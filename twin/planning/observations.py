@@ -187,7 +187,9 @@ def probe_layout(env: Any) -> CandidateLayout | None:
     (:class:`twin.planning.baselines.ProbePlanner`: the best bearing if it sees more than here,
     ties to the first, else stay; the look-ahead rule's order puts "here", the shortest leg, first
     among equal readings, and the bearings' legs are equal, so the first of tied bearings), so a
-    scoring actor over them starts at that rule."""
+    scoring actor over them starts at that rule. The actions are the rule's while one step reaches
+    the probe (``probe_m`` and the climb to h_max within v_max Delta t, as at the defaults); beyond
+    that the candidate's action is clipped per axis where the rule's is scaled down whole."""
     c, w = env.config, env.world
     if not c.observe_probes:
         return None
