@@ -129,12 +129,16 @@ class FactoredCritic(nn.Module):
         """(B, m, k, 5): each UAV's term q(o_i, i, a_ik, r_ik) at k candidate actions (B, m, k, 3) whose
         readings are ``reading`` (B, m, k) (a candidate ``layout``). The first layer's observation
         part is computed once per UAV: the cost is that of the k candidates' four inputs, not of k
-        whole observations."""
-        first, rest = self.q[0], self.q[1:]
+        whole observations. Values only (no gradient: the scoring actor's loss weighs them by its
+        choice's probabilities), with the ReLUs in place: the same values as ``q``'s layers,
+        without a fresh B x m x k x hidden tensor per ReLU."""
+        first, hidden, last = self.q[0], self.q[2], self.q[4]
         d = self.obs_dim + self.n
-        base = torch.cat([obs, self.ids.expand(*obs.shape[:-1], self.n)], -1) @ first.weight[:, :d].T + first.bias
-        own = torch.cat([actions, reading[..., None]], -1) @ first.weight[:, d:].T
-        return rest(base[..., None, :] + own)
+        with torch.no_grad():
+            base = torch.cat([obs, self.ids.expand(*obs.shape[:-1], self.n)], -1) @ first.weight[:, :d].T + first.bias
+            own = torch.cat([actions, reading[..., None]], -1) @ first.weight[:, d:].T
+            h = nn.functional.linear((base[..., None, :] + own).relu_(), hidden.weight, hidden.bias).relu_()
+            return nn.functional.linear(h, last.weight, last.bias)
 
     def shift(self, delta: torch.Tensor) -> None:
         """Add ``delta`` (5,) to every output (V's last bias: it enters Q once, the q_i m times)."""
