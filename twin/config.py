@@ -185,7 +185,8 @@ class TrainingConfig:
     critic_lr: float = _f(1e-3, "critic learning rate", lo=0.0, lo_open=True, hi=1.0)
     hidden: int = _f(128, "hidden units per layer (two layers) of actors and critics", lo=4, hi=4096)
     batch_size: int = _f(128, "minibatch size", lo=1, hi=65536)
-    buffer_size: int = _f(100000, "replay buffer capacity [transitions]", lo=1, hi=10_000_000)
+    buffer_size: int = _f(100000, "replay ring capacity [transitions] (a teacher's DAgger "
+                                      "transitions are kept beside it, for good)", lo=1, hi=10_000_000)
     warmup_steps: int = _f(1000, "uniform-random actions and no updates for this many first transitions", lo=0,
                             hi=100_000_000)
     update_every: int = _f(2, "one gradient update of every network per this many env steps (2: 0.5 updates "
@@ -226,7 +227,7 @@ class MaddpgConfig:
                       "predictive-snapshot | oracle | probe (DAgger for teacher_episodes episodes: every transition "
                       "labelled with the teacher's action at its state, the behaviour the teacher's action with a "
                       "probability falling from 1 to 0 over the phase, else the student's; then RL fine-tuning with "
-                      "the labelled transitions kept in the replay and the TD3+BC actor loss)",
+                      "the labelled transitions kept for good beside the replay ring and the TD3+BC actor loss)",
                       choices=("none", "predictive", "predictive-snapshot", "oracle", "probe", "ahead"))
     teacher_episodes: int = _f(200, "DAgger episodes with a teacher (labels and mixed behaviour)", lo=1,
                                 hi=10_000_000)

@@ -175,8 +175,7 @@ def test_the_untrained_actor_plays_the_rule_and_distilling_the_oracle_moves_it_t
     tr = Trainer(scn, "maddpg", episodes=6, seed=3, out=tmp_path / "run", config=cfg)
     buf = tr.learner.buffer
     tr.run()
-    n = len(buf)
-    obs, label = buf.data["obs"][:n], buf.data["best_action"][:n]
+    obs, label = buf.held("obs"), buf.held("best_action")
     fresh = make_agent("maddpg", tr.env, cfg, 3)
     rule = make_agent("ahead", tr.env, replace_config(cfg, teacher="none"), 0)
     layout = tr.env.ahead_layout
@@ -191,6 +190,20 @@ def test_the_untrained_actor_plays_the_rule_and_distilling_the_oracle_moves_it_t
     before = agree(fresh.act, lambda o, a: a)
     assert before < 0.9  # the oracle often picks otherwise (the check can fail)
     assert agree(tr.agent.act, lambda o, a: a) > before + 0.1
+
+
+def test_the_evaluation_counts_the_decisions_on_the_rules_candidate(scn: Scenario) -> None:
+    from twin.planning.evaluate import evaluate_policy
+    from twin.planning.reward import AdaptiveWeights
+
+    env = make_env(scn, "maddpg", CFG, split="eval")
+    agent = make_agent("maddpg", env, CFG, 0)
+    weights = AdaptiveWeights(env.state_dim, CFG, torch.Generator().manual_seed(1))
+    assert evaluate_policy(env, agent, weights, 1, bound=False)["rule_share"] == 100.0  # the untrained actor: the rule
+    with torch.no_grad():
+        agent.actors[0].prior.fill_(-1.0)  # the scores reversed: the last listed candidate wins
+    assert evaluate_policy(env, agent, weights, 1, bound=False)["rule_share"] == 0.0
+    assert "rule_share" not in evaluate_policy(env, make_agent("kmeans", env, CFG, 0), weights, 1, bound=False)
 
 
 def test_the_sensor_reads_nothing_after_the_decision_instant(scn: Scenario) -> None:

@@ -13,7 +13,7 @@ from tests.conftest import tiny_config
 from tests.planning.test_predictive import changed_after, with_store
 from twin.errors import TwinError
 from twin.planning import planning_config, replace_config
-from twin.planning.buffer import ReplayBuffer
+from twin.planning.buffer import Replay, ReplayBuffer
 from twin.planning.train import RunDir, Trainer, make_agent, make_env, train
 from twin.scenario import Scenario
 
@@ -36,14 +36,15 @@ def test_dagger_labels_the_first_episodes_and_the_behaviour_starts_at_the_teache
                                                                                    tmp_path: Path) -> None:
     tr = Trainer(scn, "maddpg", episodes=3, seed=1, out=tmp_path / "run", config=CFG)
     tr.run()
-    buf: ReplayBuffer = tr.learner.buffer
+    buf: Replay = tr.learner.buffer
     steps = CFG.episode_steps
-    has = buf.data["has_best"][:len(buf)]
+    has = buf.held("has_best")
     assert has[:2 * steps].tolist() == [1.0] * (2 * steps) and not has[2 * steps:].any()
+    assert len(buf.demos) == 2 * steps and not buf.online.data["has_best"].any()  # the labels kept apart
     # episode 1 flies the teacher's actions (beta = 1): each stored action is its label
-    np.testing.assert_allclose(buf.data["action"][:steps], buf.data["best_action"][:steps], atol=1e-6)
+    np.testing.assert_allclose(buf.held("action")[:steps], buf.held("best_action")[:steps], atol=1e-6)
     # the labels are the oracle's actions at the stored states
-    assert np.abs(buf.data["best_action"][:2 * steps]).max() > 0
+    assert np.abs(buf.held("best_action")[:2 * steps]).max() > 0
 
 
 def test_behaviour_cloning_pulls_the_actor_to_the_teacher(scn: Scenario, tmp_path: Path) -> None:
@@ -53,9 +54,8 @@ def test_behaviour_cloning_pulls_the_actor_to_the_teacher(scn: Scenario, tmp_pat
     buf = tr.learner.buffer
     tr.run()
     assert tr.agent.updates >= 16
-    n = len(buf)
-    obs = buf.data["obs"][:n]
-    label = buf.data["best_action"][:n]
+    obs = buf.held("obs")
+    label = buf.held("best_action")
     fresh = make_agent("maddpg", tr.env, cfg, 3)  # the same initial networks
     before = np.mean([((fresh.act(o, None) - a) ** 2).sum(-1).mean() for o, a in zip(obs, label)])
     after = np.mean([((tr.agent.act(o, None) - a) ** 2).sum(-1).mean() for o, a in zip(obs, label)])
@@ -68,6 +68,35 @@ def test_a_teacher_run_resumes_exactly(scn: Scenario, tmp_path: Path) -> None:
     train(scn, "maddpg", episodes=4, seed=2, out=tmp_path / "part", resume=True)
     full, part = RunDir(tmp_path / "full").read_metrics(), RunDir(tmp_path / "part").read_metrics()
     assert strip(full) == strip(part)
+
+
+def test_the_demonstrations_outlive_the_ring_and_a_run_resumes_exactly_after_it_wrapped(scn: Scenario,
+                                                                                         tmp_path: Path) -> None:
+    cfg = replace_config(CFG, buffer_size=4)  # 2 DAgger episodes x 3 steps = 6 labels, then a 4-transition ring
+    train(scn, "maddpg", episodes=6, seed=2, out=tmp_path / "full", config=cfg)
+    train(scn, "maddpg", episodes=3, seed=2, out=tmp_path / "part", config=cfg)
+    tr = Trainer(scn, "maddpg", episodes=6, seed=2, out=tmp_path / "part", resume=True)
+    tr.run()
+    replay: Replay = tr.learner.buffer
+    assert replay.online.added == 12 > replay.online.capacity  # the ring has wrapped
+    assert len(replay.demos) == 6 and replay.demos.data["has_best"].all()
+    assert (tmp_path / "part" / "checkpoints" / "demos.journal").is_file()
+    drawn = replay.sample(256, np.random.default_rng(0))["has_best"]
+    assert 0.2 < float(drawn.mean()) < 0.8  # 6 of the 10 held, uniformly
+    full, part = RunDir(tmp_path / "full").read_metrics(), RunDir(tmp_path / "part").read_metrics()
+    assert strip(full) == strip(part)
+
+
+def test_a_replay_draws_what_one_ring_holding_everything_draws_until_it_wraps() -> None:
+    rng = np.random.default_rng(5)
+    ring, replay = ReplayBuffer(10, 2, 3, 4), Replay(ReplayBuffer(6, 2, 3, 4), ReplayBuffer(4, 2, 3, 4))
+    for t in range(10):
+        x = {k: rng.standard_normal(v.shape[1:]).astype(np.float32) for k, v in ring.data.items()}
+        x["has_best"] = np.float32(t < 4)
+        ring.add(**x)
+        replay.add(**x)
+    a, b = ring.sample(64, np.random.default_rng(1)), replay.sample(64, np.random.default_rng(1))
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_the_student_acts_on_its_observation_alone(scn: Scenario, tmp_path: Path) -> None:

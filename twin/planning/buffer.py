@@ -1,4 +1,5 @@
-"""Replay buffer of joint transitions (all agents' observations, the global state, the Phi vector).
+"""Replay buffer of joint transitions (all agents' observations, the global state, the Phi vector),
+and the replay a learner draws from: that ring and a teacher's demonstrations beside it.
 
 Stores the (5,) Phi terms and the episode's weights omega rather than one scalar reward, so that
 the vector critic of MADDPG learns each term's return and SAC can scalarise with the weights
@@ -81,3 +82,49 @@ class ReplayBuffer:
                 self.data[k][:keep] = 0.0
         self.size = self.added = keep
         self.pos = keep % self.capacity
+
+
+class Replay:
+    """What a learner draws its minibatches from: the ``online`` ring and, with a teacher, its
+    ``demos``: the labelled transitions of the DAgger episodes, kept for good beside the ring
+    (DDPGfD, Vecerik et al. 2017, keeps its demonstrations in the replay permanently). In the
+    ring the labels would leave once it had taken ``capacity`` more, and the behaviour-cloning
+    term of the actor loss with them (docs/PLANNING.md, MADDPG's "Teacher"). A labelled transition goes to ``demos`` while they have
+    room, every other one to the ring; a minibatch is uniform over both, the demonstrations
+    numbered first, so until the ring wraps it draws what one ring holding all of them in the
+    order taken draws."""
+
+    def __init__(self, online: ReplayBuffer, demos: ReplayBuffer | None = None) -> None:
+        self.online, self.demos = online, demos
+
+    def __len__(self) -> int:
+        return len(self.online) + (len(self.demos) if self.demos is not None else 0)
+
+    def add(self, **transition: np.ndarray) -> None:
+        """Store one transition (:meth:`ReplayBuffer.add`) where the class doc says."""
+        demos = self.demos
+        if demos is not None and float(transition.get("has_best", 0.0)) > 0 and len(demos) < demos.capacity:
+            demos.add(**transition)
+        else:
+            self.online.add(**transition)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """A uniform minibatch (with replacement) over the demonstrations and the ring."""
+        d = len(self.demos) if self.demos is not None else 0
+        if d == 0:
+            return self.online.sample(batch_size, rng)
+        idx = rng.integers(0, d + len(self.online), size=batch_size)
+        mine = idx < d
+        out = {}
+        for k, v in self.online.data.items():
+            x = np.empty((batch_size, *v.shape[1:]), dtype=v.dtype)
+            x[mine] = self.demos.data[k][idx[mine]]
+            x[~mine] = v[idx[~mine] - d]
+            out[k] = torch.from_numpy(x)
+        return out
+
+    def held(self, key: str) -> np.ndarray:
+        """Field ``key`` of every transition held, the demonstrations first, each part in the
+        order taken while the ring has not wrapped."""
+        parts = [self.demos] if self.demos is not None else []
+        return np.concatenate([b.data[key][:len(b)] for b in (*parts, self.online)])

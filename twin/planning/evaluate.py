@@ -31,6 +31,9 @@ Metrics (means over episodes; per-step values averaged over the episode's steps)
   ranks policies by, whatever weights the WeightNet chose); ``reward``: the undiscounted return;
 - ``phi``: each reward term's mean per step, ``{"thr", "cov", "bal", "energy", "coll"}`` (the
   per-term view of ``utility``: which term a planner gains or loses on);
+- ``rule_share``, for a scoring actor only (``planning.maddpg.actor = "scores"``): the share of
+  UAV-decisions on which it flies its sensor's rule's candidate, the first of its shortlist [%]:
+  a student's agreement with the look-ahead (or probe) rule on held-out states;
 - diagnostics: ``blocked`` / ``detoured`` UAVs per step, ``saturated`` share of action components
   at |a| >= 0.99, ``edge`` share of UAV-steps at the city's edge.
 """
@@ -203,11 +206,16 @@ def evaluate_policy(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, e
     evenly over ``env``'s split, the channel seeds of :data:`EVAL_SEED`; ``bound`` adds the ceiling."""
     gap = GapCounter(env.config.dense_substeps)
     ceiling = CeilingCounter(env) if bound else None
+    scoring = agent.actors[0] if getattr(agent, "scoring", False) else None
+    rule = [0, 0]  # a scoring actor's decisions on its rule's candidate, all its decisions
 
     def hook(e: UavCoverageEnv) -> None:
         gap(e)
         if ceiling is not None:
             ceiling(e)
+        if scoring is not None and scoring.last_places is not None:  # the decision just flown
+            rule[0] += int((scoring.last_places == 0).sum())
+            rule[1] += scoring.last_places.size
 
     records, phis, cont = [], [], []
     for k, start in enumerate(env.world.eval_starts(episodes)):
@@ -232,6 +240,8 @@ def evaluate_policy(env: UavCoverageEnv, agent: Any, weights: AdaptiveWeights, e
         out["bound_inexact_steps"] = ceiling.inexact
     for k in ("reward", "utility", "blocked", "detoured", "saturated", "edge", "q_u_rate"):
         out[k] = float(np.mean([r[k] for r in records]))
+    if rule[1]:
+        out["rule_share"] = 100.0 * rule[0] / rule[1]
     out["phi"] = dict(zip(TERMS, (float(x) for x in np.concatenate(phis).mean(0))))
     out["per_episode"] = {k: [round(float(r[k]), 6) for r in records] for k in (*KEYS[:-1], "utility")}
     out["per_episode"]["urllc_cr_continuous"] = [round(c, 6) for c in cont]

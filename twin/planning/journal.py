@@ -15,6 +15,9 @@ checkpoint names; restoring cuts it off. Once the file holds more than twice the
 rewritten from the ring (temporary file, rename), so it stays under ``2 x capacity`` records; a
 checkpoint older than the rewrite then finds its first records gone and resumes with an empty
 buffer (said in a warning), as one whose buffer file is missing always has.
+
+A teacher's demonstrations (:class:`twin.planning.buffer.Replay`) have a journal of their own,
+``checkpoints/demos.journal``, in the same format; they never wrap, so it is never rewritten.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 NAME = "buffer.journal"
+DEMOS = "demos.journal"
+"""The journal of a teacher's demonstrations (:class:`twin.planning.buffer.Replay`), beside the ring's."""
 MAGIC = b"TWINJRNL"
 HEADER = 4096
 """Bytes before the first record: magic, a little-endian u32 length, then the layout as JSON."""
@@ -56,7 +61,7 @@ def _header(buffer: ReplayBuffer, first: int) -> bytes:
 def _records(buffer: ReplayBuffer, start: int, stop: int) -> bytes:
     """Transitions ``start`` to ``stop`` (global numbers, all still in the ring) as journal records."""
     slots = np.arange(start, stop) % buffer.capacity
-    parts = [v[slots].reshape(len(slots), -1) for v in buffer.data.values()]
+    parts = [v[slots].reshape(len(slots), int(np.prod(v.shape[1:], dtype=np.int64))) for v in buffer.data.values()]
     return np.ascontiguousarray(np.concatenate(parts, axis=1), dtype=np.float32).tobytes()
 
 

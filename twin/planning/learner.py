@@ -31,7 +31,7 @@ import torch
 
 from twin.errors import TwinError
 from twin.planning import PlanningConfig, config_dict, planning_config
-from twin.planning.buffer import ReplayBuffer
+from twin.planning.buffer import Replay
 
 
 class NanLoss(Exception):
@@ -69,7 +69,7 @@ class Learner:
     runs the update rounds where ``config.training.learner`` says (module doc)."""
 
     agent: Any
-    buffer: ReplayBuffer | None
+    buffer: Replay | None
     config: PlanningConfig
     total_steps: int = 0
     due: int = 0

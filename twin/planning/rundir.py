@@ -26,9 +26,9 @@ import torch
 from twin.atomic import append_whole, write_bytes
 from twin.config import SEED_MAX, to_dict
 from twin.errors import TwinError, clipped, shown
-from twin.planning.buffer import ReplayBuffer
+from twin.planning.buffer import Replay
+from twin.planning.journal import DEMOS, Journal
 from twin.planning.journal import NAME as JOURNAL
-from twin.planning.journal import Journal
 
 log = logging.getLogger(__name__)
 
@@ -60,9 +60,10 @@ RUN_OPTIONAL: dict[str, type | tuple[type, ...]] = {
 CKPT_KEYS: dict[str, type | tuple[type, ...]] = {
     "algo": str, "seed": int, "episode": int, "total_steps": int, "n_agents": int, "obs_dim": int, "state_dim": int,
     "config": dict, "agent": dict, "weights": dict}
-CKPT_OPTIONAL: dict[str, type | tuple[type, ...]] = {"due": int, "journal": int, "buffer": str}
-"""``journal``: the transitions the buffer had taken (its journal); ``buffer``: the ``.npz`` of the
-buffer that checkpoints written before the journal name instead."""
+CKPT_OPTIONAL: dict[str, type | tuple[type, ...]] = {"due": int, "journal": int, "demos": int, "buffer": str}
+"""``journal``: the transitions the replay's ring had taken (its journal); ``demos``: those its
+demonstrations had (theirs, with a teacher); ``buffer``: the ``.npz`` of the buffer that
+checkpoints written before the journal name instead."""
 BUFFER_NAME = re.compile(r"^buffer-\d{6}\.npz$")
 
 
@@ -76,6 +77,7 @@ class RunDir:
         self.ckpts = self.root / "checkpoints"
         self.lock_path = self.root / LOCK_NAME
         self.journal = Journal(self.ckpts / JOURNAL)
+        self.demo_journal = Journal(self.ckpts / DEMOS)
         self._lock_fd: int | None = None
         self.torn_lines: list[int] = []  # 1-based numbers of the lines the last read_metrics skipped
 
@@ -134,7 +136,7 @@ class RunDir:
         if not self.run_json.is_file():
             return
         ours = re.compile(r"^\.?(run\.json|metrics\.jsonl|bo\.json|fit\.json|evaluation[\w-]*\.json|ckpt-\d+\.pt"
-                          r"|buffer-\d+\.npz|buffer\.journal)(\.\d+\.tmp|\.tmp|\.tmp\.npz)$")
+                          r"|buffer-\d+\.npz|buffer\.journal|demos\.journal)(\.\d+\.tmp|\.tmp|\.tmp\.npz)$")
         for folder in (self.root, self.ckpts):
             for p in folder.glob("*tmp*"):
                 if ours.match(p.name) and p.is_file() and not p.is_symlink():
@@ -321,12 +323,14 @@ class RunDir:
         append_whole(self.metrics, lambda size: b"\n" + line if size and _last_byte(self.metrics, size) != b"\n"
                      else line, create=True)
 
-    def save_checkpoint(self, episode: int, payload: dict[str, Any], buffer: ReplayBuffer | None) -> Path:
-        """Write checkpoint ``episode``: the buffer's new transitions onto the journal first, then
-        the payload naming how many it holds; the last ``KEEP_CHECKPOINTS`` stay."""
+    def save_checkpoint(self, episode: int, payload: dict[str, Any], buffer: Replay | None) -> Path:
+        """Write checkpoint ``episode``: the replay's new transitions onto the journals first, then
+        the payload naming how many each holds; the last ``KEEP_CHECKPOINTS`` stay."""
         self.ckpts.mkdir(parents=True, exist_ok=True)
         if buffer is not None:
-            payload["journal"] = self.journal.append(buffer)
+            payload["journal"] = self.journal.append(buffer.online)
+            if buffer.demos is not None:
+                payload["demos"] = self.demo_journal.append(buffer.demos)
         path = self.ckpts / f"ckpt-{episode:06d}.pt"
         blob = io.BytesIO()  # torch's own writer reports a full disk as a RuntimeError without the path
         torch.save(payload, blob)
@@ -357,7 +361,7 @@ class RunDir:
                       "total_steps": payload["total_steps"] >= 0, "due": payload.get("due", 0) >= 0,
                       "n_agents": payload["n_agents"] >= 1, "obs_dim": payload["obs_dim"] >= 1,
                       "state_dim": payload["state_dim"] >= 1,
-                      "journal": payload.get("journal", 0) >= 0,
+                      "journal": payload.get("journal", 0) >= 0, "demos": payload.get("demos", 0) >= 0,
                       "buffer": BUFFER_NAME.match(payload.get("buffer", "buffer-000000.npz")) is not None}
             bad = next((k for k, ok in checks.items() if not ok), None)
         if bad is not None:

@@ -91,6 +91,9 @@ class ScoringActor(nn.Module):
         self.gain = nn.Parameter(torch.zeros(()))  # ReZero: the network's term starts at 0
         self.listed: torch.Tensor | None = None
         self.listed_reading: torch.Tensor | None = None
+        self.last_places: np.ndarray | None = None
+        """(m,) each UAV's place on its shortlist that the last :meth:`act` flew to (0: the rule's
+        choice)."""
 
     def shortlist(self, x: torch.Tensor) -> torch.Tensor:
         """(..., k) indices of the candidates scored: the head of the rule's order
@@ -155,7 +158,8 @@ class ScoringActor(nn.Module):
         geo = self.geo.cpu().numpy() @ p["candidate.weight"].T
         h = np.maximum(ctx[:, None, :] + geo[idx] + rd @ p["reading.weight"].T, 0.0)
         sc = p["gain"] * (h @ p["out.weight"][0] + p["out.bias"][0]) - p["prior"] * self.place.cpu().numpy()
-        best = idx[np.arange(len(idx)), sc.argmax(-1)]
+        self.last_places = sc.argmax(-1)
+        best = idx[np.arange(len(idx)), self.last_places]
         dz = (alt[best] - x[:, 2]) * np.float32(self.climb)
         return np.clip(np.column_stack([off[best], dz]), -1.0, 1.0).astype(np.float32)
 

@@ -7,8 +7,9 @@ A run directory holds::
     run.lock                    while a trainer writes the folder: its pid (one writer per folder)
     metrics.jsonl               one JSON object per finished episode, in order, each exactly once
     checkpoints/ckpt-NNNNNN.pt  networks, optimisers, WeightNet, counters (torch, weights only)
-    checkpoints/buffer.journal  the replay buffer's transitions, appended at each checkpoint
+    checkpoints/buffer.journal  the replay ring's transitions, appended at each checkpoint
                                 (:mod:`twin.planning.journal`)
+    checkpoints/demos.journal   with a teacher, its demonstrations (:class:`twin.planning.buffer.Replay`)
     bo.json, bo_trials.jsonl    MADDPG-BO's search result and trials
 
 Determinism: every random draw of episode e comes from ``SeedSequence(seed, spawn_key=(e,))``
@@ -48,7 +49,7 @@ from twin.errors import TwinError
 from twin.planning import PlanningConfig, config_dict, planning_config, replace_config
 from twin.planning.algos import TABLE, check_algo, make_agent, make_env  # noqa: F401 (the run's makers)
 from twin.planning.bo import VAL_SEED_OFFSET, trial_config
-from twin.planning.buffer import ReplayBuffer
+from twin.planning.buffer import Replay, ReplayBuffer
 from twin.planning.env import UavCoverageEnv
 from twin.planning.learner import Learner, NanLoss
 from twin.planning.maddpg import noise_std
@@ -89,6 +90,17 @@ def make_teacher(env: UavCoverageEnv, config: PlanningConfig, seed: int) -> Any:
     if config.maddpg.teacher == "none":
         return None
     return make_agent(config.maddpg.teacher, env, replace_config(config, teacher="none", pis_estimator="mdn"), seed)
+
+
+def replay(config: PlanningConfig, n_agents: int, obs_dim: int, state_dim: int) -> Replay:
+    """A learner's replay: the ``buffer_size`` ring and, with a teacher, room beside it for the
+    labelled transitions of its ``teacher_episodes`` DAgger episodes, kept for good
+    (:class:`twin.planning.buffer.Replay`)."""
+    online = ReplayBuffer(config.training.buffer_size, n_agents, obs_dim, state_dim)
+    if config.maddpg.teacher == "none":
+        return Replay(online)
+    return Replay(online, ReplayBuffer(config.maddpg.teacher_episodes * config.episode_steps, n_agents, obs_dim,
+                                       state_dim))
 
 
 def planned_updates(episodes: int, config: PlanningConfig) -> int:
@@ -239,7 +251,7 @@ class Trainer:
         self.weights = AdaptiveWeights(self.env.state_dim, self.config if learner
                                        else replace_config(self.config, weights="fixed"), g)
         m = len(self.env.possible_agents)
-        buffer = ReplayBuffer(self.config.training.buffer_size, m, self.env.obs_dim, self.env.state_dim) if learner else None
+        buffer = replay(self.config, m, self.env.obs_dim, self.env.state_dim) if learner else None
         self.learner = Learner(self.agent, buffer, self.config)
         self.teacher = make_teacher(self.env, self.config, self.seed) if learner else None
         self.done = 0
@@ -291,13 +303,15 @@ class Trainer:
             raise TwinError(f"{path}: checkpoint does not fit this run ({str(e).splitlines()[0][:120]}); "
                             "delete it to resume from the previous one") from None
         if self.learner.buffer is not None and "journal" in p:
-            self.dir.journal.restore(self.learner.buffer, p["journal"], path)
+            self.dir.journal.restore(self.learner.buffer.online, p["journal"], path)
+            if self.learner.buffer.demos is not None and "demos" in p:
+                self.dir.demo_journal.restore(self.learner.buffer.demos, p["demos"], path)
         elif self.learner.buffer is not None:
             bname = p.get("buffer")
             bpath = self.dir.ckpts / bname if bname else None
             if bpath is not None and bpath.is_file():
                 try:
-                    self.learner.buffer.load(bpath)
+                    self.learner.buffer.online.load(bpath)
                 except (zipfile.BadZipFile, zlib.error, EOFError, IndexError, TypeError) as e:
                     raise TwinError(f"{bpath}: damaged replay buffer ({str(e)[:80]}); delete it to resume with an "
                                     "empty buffer") from None
@@ -392,7 +406,7 @@ def trial_utility(scenario: Any, config: PlanningConfig, seed: int) -> float:
     env = make_env(scenario, "maddpg", config, split="fit")
     agent = make_agent("maddpg", env, config, seed)
     weights = AdaptiveWeights(env.state_dim, config, torch.Generator().manual_seed(seed + 1))
-    buffer = ReplayBuffer(config.training.buffer_size, len(env.possible_agents), env.obs_dim, env.state_dim)
+    buffer = replay(config, len(env.possible_agents), env.obs_dim, env.state_dim)
     learner = Learner(agent, buffer, config)
     try:
         for episode in range(1, config.bo.episodes + 1):
