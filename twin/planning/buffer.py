@@ -89,10 +89,10 @@ class Replay:
     ``demos``: the labelled transitions of the DAgger episodes, kept for good beside the ring
     (DDPGfD, Vecerik et al. 2017, keeps its demonstrations in the replay permanently). In the
     ring the labels would leave once it had taken ``capacity`` more, and the behaviour-cloning
-    term of the actor loss with them (docs/PLANNING.md, MADDPG's "Teacher"). A labelled transition goes to ``demos`` while they have
-    room, every other one to the ring; a minibatch is uniform over both, the demonstrations
-    numbered first, so until the ring wraps it draws what one ring holding all of them in the
-    order taken draws."""
+    term of the actor loss with them (docs/PLANNING.md, MADDPG's "Teacher"). A labelled
+    transition goes to ``demos`` while they have room, every other one to the ring; a minibatch
+    is uniform over both, the demonstrations numbered first, so until the ring wraps it draws
+    what one ring holding all of them in the order taken draws (tested)."""
 
     def __init__(self, online: ReplayBuffer, demos: ReplayBuffer | None = None) -> None:
         self.online, self.demos = online, demos
