@@ -134,8 +134,9 @@ def figure(path: str | Path, folders: list[str | Path], refs: dict[str, float] |
             f" s{s['seed']}"
         ax.plot([r["env_steps"] for r in rows], [r["urllc_cr"] for r in rows], marker="o", label=label[:60])
     for k, (name, value) in enumerate((refs or {}).items()):
-        ax.axhline(value, color=f"C{k + 3}", ls="--", lw=1)
-        ax.text(0.01, value, f"{name} {value:.1f} %", color=f"C{k + 3}", fontsize=8, va="bottom",
+        colour = f"C{(len(folders) + k) % 10}"  # past the curves' own colours
+        ax.axhline(value, color=colour, ls="--", lw=1)
+        ax.text(0.01, value, f"{name} {value:.1f} %", color=colour, fontsize=8, va="bottom",
                 transform=ax.get_yaxis_transform())
     ax.axvline(50_000, color="grey", ls=":", lw=1)
     ax.text(50_000, 0.01, " paper's 2000 episodes", color="grey", fontsize=8, va="bottom",
