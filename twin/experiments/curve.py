@@ -28,9 +28,8 @@ MILESTONES = (12_500, 25_000, 50_000, 100_000, 200_000, 400_000, 800_000, 1_500_
 past the paper's 50 000 (2000 episodes), to openai/maddpg's 60 000 x 25 = 1.5 M."""
 EVAL_EPISODES = 10
 """Held-out windows per point, as the ladder's (twin.experiments.ladder.EVAL_EPISODES)."""
-KEYS = ("urllc_cr", "urllc_cr_continuous", "embb_cr", "jain", "reward")
-"""Each point's figures; with them the reference utility, and a scoring actor's ``rule_share``
-(twin.planning.evaluate)."""
+KEYS = ("urllc_cr", "urllc_cr_continuous", "embb_cr", "jain", "reward", "utility", "rule_share")
+"""Each point's figures (twin.planning.evaluate; ``rule_share`` only for a scoring actor)."""
 
 
 def milestones(steps: int, episode_steps: int) -> list[int]:
@@ -102,7 +101,7 @@ def run(scenario: Any, algo: str, *, seed: int, out: str | Path, steps: int, pla
         _, env, agent, weights, ckpt = load_policy(out / "train", scenario)
         metrics = evaluate_policy(env, agent, weights, eval_episodes, bound=False)
         row = {"episodes": episodes, "env_steps": episodes * config.episode_steps, "checkpoint": ckpt.name,
-               **{k: round(float(metrics[k]), 4) for k in (*KEYS, "utility", "rule_share") if k in metrics},
+               **{k: round(float(metrics[k]), 4) for k in KEYS if k in metrics},
                "train_s": round(train_s, 1),
                "eval_s": round(time.perf_counter() - t0 - train_s, 1)}
         curve["rows"].append(row)
